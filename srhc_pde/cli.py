@@ -1,0 +1,194 @@
+"""The ``srhc-pde`` command line.
+
+Each subcommand has an ``add_*`` function for its arguments and a handler; ``main(argv)``
+returns the exit code. Input errors print one line on stderr and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from . import __version__
+from .errors import SrhcError
+
+__all__ = ["main"]
+
+
+def _eprint(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _model(args):
+    from .model import DubinsModel
+
+    return DubinsModel(v=args.v, sigma=args.sigma)
+
+
+def _stats_table(stats: dict) -> str:
+    keys = [("unknowns", "unknowns", "{:,}"), ("nonzeros", "nonzeros", "{:,}"), ("method", "solver", "{}"),
+            ("assembly_s", "assembly (s)", "{:.2f}"), ("setup_s", "set-up (s)", "{:.2f}"),
+            ("solve_s", "solve (s)", "{:.2f}"), ("iterations", "iterations", "{}"),
+            ("residual", "true residual", "{:.1e}"), ("max_principle_violation", "outside [0,1] by", "{:.1e}")]
+    lines = []
+    for key, label, fmt in keys:
+        if key in stats:
+            lines.append(f"  {label:<18} {fmt.format(stats[key])}")
+    return "\n".join(lines)
+
+
+# -- solve ------------------------------------------------------------------------------------
+def add_solve(p):
+    p.add_argument("domain", help="domain TOML file")
+    p.add_argument("--h", type=float, default=None, help="grid spacing in mm (default: per domain)")
+    p.add_argument("--n-theta", type=int, default=None, help="number of headings")
+    p.add_argument("--scheme", default=None, help="discretization scheme (default: the project's)")
+    p.add_argument("--solver", default="auto", help="linear solver: auto, direct, rs, air, sa")
+    p.add_argument("--tol", type=float, default=1e-10, help="true relative residual to reach")
+    p.add_argument("--v", type=float, default=20.0, help="forward speed, mm/s")
+    p.add_argument("--sigma", type=float, default=0.25, help="heading noise, rad/sqrt(s)")
+    p.add_argument("-o", "--output", required=True, help="field file to write (.npz)")
+
+
+def cmd_solve(args) -> int:
+    from .domain import load_domain
+    from .pipeline import solve_field
+
+    out = Path(args.output)
+    if not out.parent.is_dir():
+        raise SrhcError(f"{out}: output directory {out.parent} does not exist")
+    domain = load_domain(args.domain)
+    opts = {} if args.scheme is None else {"scheme": args.scheme}
+    t0 = time.perf_counter()
+    field = solve_field(domain, _model(args), args.h, args.n_theta, solver=args.solver, tol=args.tol,
+                        progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"), **opts)
+    field.save(out)
+    gr = field.grid
+    print(f"{domain.name}: h = {gr.h:g} mm, n_theta = {gr.n_theta}, scheme {field.meta['scheme']} -> {out}")
+    print(_stats_table(field.stats))
+    return 0
+
+
+# -- check ------------------------------------------------------------------------------------
+def add_check(p):
+    p.add_argument("domain", help="domain TOML file")
+    p.add_argument("--h", type=float, default=None, help="grid spacing in mm to check against")
+    p.add_argument("--n-theta", type=int, default=None, help="number of headings")
+
+
+def cmd_check(args) -> int:
+    from .domain import load_domain
+    from .grid import GOAL, INTERIOR, classify_nodes
+    from .pipeline import make_grid
+
+    domain = load_domain(args.domain)
+    grid = make_grid(domain, args.h, args.n_theta)
+    labels = classify_nodes(grid, domain)
+    r = domain.region
+    print(f"{args.domain}: domain {domain.name!r} is valid")
+    print(f"  outer boundary   {len(r.outer)} vertices, {len(r.holes)} hole(s), area {r.area:g} mm^2")
+    print(f"  goal             center {domain.goal.center}, radius {domain.goal.radius:g} mm")
+    print(f"  grid             h = {grid.h:g} mm, n_theta = {grid.n_theta}, {grid.nx} x {grid.ny} nodes")
+    print(f"  unknowns         {int((labels == INTERIOR).sum()) * grid.n_theta:,} "
+          f"({int((labels == GOAL).sum())} goal nodes per heading)")
+    return 0
+
+
+# -- info -------------------------------------------------------------------------------------
+def add_info(p):
+    p.add_argument("field", help="field file (.npz)")
+
+
+def cmd_info(args) -> int:
+    from .field import Field
+
+    f = Field.load(args.field)
+    gr = f.grid
+    print(f"{args.field}: field of domain {f.domain.name!r} (geometry {f.domain.digest()})")
+    print(f"  model            {f.meta.get('model')}")
+    print(f"  scheme           {f.meta.get('scheme')}  method {f.meta.get('method')}")
+    print(f"  grid             h = {gr.h:g} mm, n_theta = {gr.n_theta}, {gr.nx} x {gr.ny} x {gr.n_theta}")
+    print(f"  g                min {f.g.min():.3g}, max {f.g.max():.3g}")
+    print(f"  written by       srhc-pde {f.meta.get('package_version')}")
+    print(_stats_table(f.stats))
+    return 0
+
+
+# -- export-vtk -------------------------------------------------------------------------------
+def add_export_vtk(p):
+    p.add_argument("field", help="field file (.npz)")
+    p.add_argument("output", help="VTK file to write (.vtu or .vtk)")
+
+
+def cmd_export_vtk(args) -> int:
+    from .field import Field
+
+    out = Path(args.output)
+    if out.suffix not in (".vtu", ".vtk"):
+        raise SrhcError(f"{out}: VTK output must end in .vtu or .vtk")
+    if not out.parent.is_dir():
+        raise SrhcError(f"{out}: output directory {out.parent} does not exist")
+    Field.load(args.field).export_vtk(out)
+    print(f"wrote {out}")
+    return 0
+
+
+# -- plot -------------------------------------------------------------------------------------
+def add_plot(p):
+    p.add_argument("field", help="field file (.npz)")
+    p.add_argument("-o", "--output", required=True, help="PNG file to write")
+
+
+def cmd_plot(args) -> int:
+    from .field import Field
+    from .plots import plot_field_slices
+
+    out = Path(args.output)
+    if not out.parent.is_dir():
+        raise SrhcError(f"{out}: output directory {out.parent} does not exist")
+    plot_field_slices(Field.load(args.field), out)
+    print(f"wrote {out}")
+    return 0
+
+
+COMMANDS = {
+    "solve": (add_solve, cmd_solve, "solve a domain's field g and the feedback omega*"),
+    "check": (add_check, cmd_check, "validate a domain file and show its grid"),
+    "info": (add_info, cmd_info, "describe a field file"),
+    "export-vtk": (add_export_vtk, cmd_export_vtk, "export a field for ParaView"),
+    "plot": (add_plot, cmd_plot, "plot g and omega* at three headings"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="srhc-pde", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"srhc-pde {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, (add, handler, help_) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        add(p)
+        p.set_defaults(handler=handler)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Run the CLI; returns the exit code (0 ok, 2 bad input or failed solve)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse already printed its usage line
+        return int(exc.code or 0)
+    try:
+        return args.handler(args)
+    except (SrhcError, OSError, ValueError) as exc:
+        _eprint(f"srhc-pde {args.command}: error: {exc}")
+        return 2
+    except KeyboardInterrupt:
+        _eprint(f"srhc-pde {args.command}: interrupted")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,269 @@
+"""Domains of one leg: a region D (polygon with obstacle holes) and a goal disc E.
+
+A domain file is TOML::
+
+    name = "straight"
+    [boundary]
+    mesh = "straight.msh"          # any 2D mesh meshio reads, relative to this file
+    # or an inline polygon (mm, any orientation), with optional holes:
+    # polygon = [[-30, -50], [230, -50], [230, 50], [-30, 50]]
+    # holes = [[[50, -10], [70, -10], [70, 10], [50, 10]]]
+    [goal]
+    center = [200.0, 0.0]          # mm
+    radius = 20.0                  # mm
+
+From a mesh, the boundary is the set of edges used by exactly one triangle or
+quadrilateral (or, for a mesh of line cells only, the line cells), chained into
+loops; the loop enclosing the largest area is the outer boundary, the others are holes.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DomainError
+from .geometry import Region, self_intersections, signed_area
+
+__all__ = ["GoalDisc", "Domain", "load_domain", "read_boundary_mesh"]
+
+
+@dataclass(frozen=True)
+class GoalDisc:
+    """Goal set E = {|p − center| ≤ radius} (mm)."""
+
+    center: tuple[float, float]
+    radius: float
+
+    def __post_init__(self):
+        c = tuple(float(v) for v in self.center)
+        if len(c) != 2 or not all(np.isfinite(c)):
+            raise DomainError(f"goal center must be two finite numbers (mm), got {self.center!r}")
+        r = float(self.radius)
+        if not np.isfinite(r) or r <= 0:
+            raise DomainError(f"goal radius must be finite and > 0 mm, got {self.radius!r}")
+        object.__setattr__(self, "center", c)
+        object.__setattr__(self, "radius", r)
+
+    def contains(self, points) -> np.ndarray:
+        """Mask of ``(n, 2)`` points in the closed disc."""
+        p = np.asarray(points, float).reshape(-1, 2)
+        return np.hypot(p[:, 0] - self.center[0], p[:, 1] - self.center[1]) <= self.radius
+
+
+@dataclass(frozen=True)
+class Domain:
+    """One leg's domain: region, goal disc and a name. Validated on construction."""
+
+    name: str
+    region: Region
+    goal: GoalDisc
+    source: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        where = f"domain {self.name!r}" + (f" ({self.source})" if self.source else "")
+        for k, loop in enumerate(self.region.loops):
+            what = "outer boundary" if k == 0 else f"hole {k}"
+            if len(loop) < 3:
+                raise DomainError(f"{where}: {what} has {len(loop)} vertices; a polygon needs at least 3")
+            if not np.all(np.isfinite(loop)):
+                raise DomainError(f"{where}: {what} has non-finite vertex coordinates")
+            if abs(signed_area(loop)) <= 1e-12 * max(1.0, np.ptp(loop) ** 2):
+                raise DomainError(f"{where}: {what} has zero area")
+            bad = self_intersections(loop)
+            if bad:
+                i, j = bad[0]
+                raise DomainError(
+                    f"{where}: {what} intersects itself (edges {i} and {j} meet); "
+                    "give a simple polygon with vertices in order"
+                )
+        if self.region.area <= 0:
+            raise DomainError(f"{where}: the holes cover the whole region (area {self.region.area:g} mm²)")
+        c = np.array([self.goal.center])
+        if not self.region.contains(c)[0]:
+            raise DomainError(f"{where}: goal center {self.goal.center} is not inside the domain")
+        clearance = float(self.region.distance_to_boundary(c)[0])
+        if clearance <= self.goal.radius:
+            raise DomainError(
+                f"{where}: goal disc (center {self.goal.center}, radius {self.goal.radius:g} mm) "
+                f"is not inside the domain: the boundary is {clearance:g} mm from its center; "
+                f"use a radius below {clearance:g} mm or move the goal"
+            )
+
+    def contains(self, points) -> np.ndarray:
+        """Mask of ``(n, 2)`` points in D (open region; boundary points may go either way)."""
+        return self.region.contains(points)
+
+    def mirrored_y(self, name: str | None = None) -> "Domain":
+        """The domain reflected in the x axis: the left turn becomes the right turn."""
+        cx, cy = self.goal.center
+        return Domain(name or f"{self.name}-mirrored", self.region.mirrored_y(), GoalDisc((cx, -cy), self.goal.radius))
+
+    def digest(self) -> str:
+        """Hash of the geometry (region and goal), for caches and field metadata."""
+        import hashlib
+
+        g = f"{self.goal.center[0]:.9f},{self.goal.center[1]:.9f},{self.goal.radius:.9f}"
+        return hashlib.sha256((self.region.digest() + g).encode()).hexdigest()[:16]
+
+    def describe(self) -> dict:
+        """JSON-able description."""
+        return {
+            "name": self.name,
+            "outer": self.region.outer.tolist(),
+            "holes": [h.tolist() for h in self.region.holes],
+            "goal_center": list(self.goal.center),
+            "goal_radius": self.goal.radius,
+            "digest": self.digest(),
+        }
+
+    @classmethod
+    def from_description(cls, d: dict) -> "Domain":
+        """Inverse of :meth:`describe`."""
+        return cls(d["name"], Region(np.array(d["outer"]), tuple(np.array(h) for h in d["holes"])),
+                   GoalDisc(tuple(d["goal_center"]), d["goal_radius"]))
+
+
+def _chain_loops(edges: np.ndarray, path: str) -> list[np.ndarray]:
+    """Chain undirected vertex-index edges into closed loops of vertex indices."""
+    adj: dict[int, list[int]] = {}
+    for a, b in edges:
+        adj.setdefault(int(a), []).append(int(b))
+        adj.setdefault(int(b), []).append(int(a))
+    odd = [v for v, n in adj.items() if len(n) != 2]
+    if odd:
+        raise DomainError(
+            f"{path}: the mesh boundary is not a set of closed loops "
+            f"(vertex {odd[0]} has {len(adj[odd[0]])} boundary edges, expected 2)"
+        )
+    loops, seen = [], set()
+    for start in adj:
+        if start in seen:
+            continue
+        loop, prev, cur = [start], None, start
+        seen.add(start)
+        while True:
+            a, b = adj[cur]
+            nxt = b if a == prev else a
+            if nxt == start:
+                break
+            loop.append(nxt)
+            seen.add(nxt)
+            prev, cur = cur, nxt
+        loops.append(np.array(loop))
+    return loops
+
+
+def _drop_collinear(loop: np.ndarray) -> np.ndarray:
+    """Remove vertices that lie on the straight line through their neighbours."""
+    keep = []
+    n = len(loop)
+    for i in range(n):
+        a, b, c = loop[i - 1], loop[i], loop[(i + 1) % n]
+        cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+        if abs(cross) > 1e-9 * max(1.0, np.hypot(*(c - a))) ** 2:
+            keep.append(i)
+    return loop[keep]
+
+
+def read_boundary_mesh(path) -> Region:
+    """Read a 2D mesh with meshio and return its boundary as a :class:`Region`.
+
+    Raises
+    ------
+    DomainError
+        Missing or unreadable file, no 2D cells (or line cells), or a boundary that is
+        not a set of closed loops.
+    """
+    import meshio
+
+    path = Path(path)
+    if not path.is_file():
+        raise DomainError(f"{path}: mesh file not found")
+    try:
+        mesh = meshio.read(path)
+    except Exception as exc:  # meshio raises many types for unreadable files
+        raise DomainError(f"{path}: meshio cannot read this mesh ({type(exc).__name__}: {exc})") from None
+    pts = np.asarray(mesh.points, float)
+    if pts.ndim != 2 or pts.shape[1] < 2 or len(pts) == 0:
+        raise DomainError(f"{path}: the mesh has no points")
+    if pts.shape[1] > 2 and np.ptp(pts[:, 2]) > 1e-9 * max(1.0, np.ptp(pts[:, :2])):
+        raise DomainError(f"{path}: the mesh is not planar (z varies); give a 2D mesh in the x-y plane")
+    pts = pts[:, :2]
+    faces = [c.data for c in mesh.cells if c.type in ("triangle", "quad", "polygon")]
+    lines = [c.data for c in mesh.cells if c.type == "line"]
+    if faces:
+        e = np.concatenate([np.concatenate([f[:, [i, (i + 1) % f.shape[1]]] for i in range(f.shape[1])]) for f in faces])
+        e = np.sort(e, axis=1)
+        uniq, counts = np.unique(e, axis=0, return_counts=True)
+        edges = uniq[counts == 1]
+    elif lines:
+        edges = np.unique(np.sort(np.concatenate(lines), axis=1), axis=0)
+    else:
+        kinds = sorted({c.type for c in mesh.cells}) or ["none"]
+        raise DomainError(
+            f"{path}: no 2D cells (triangle, quad, polygon) or line cells in the mesh; found {', '.join(kinds)}"
+        )
+    loops = [_drop_collinear(pts[idx]) for idx in _chain_loops(edges, str(path))]
+    areas = [abs(signed_area(lp)) for lp in loops]
+    k = int(np.argmax(areas))
+    return Region(loops[k], tuple(lp for i, lp in enumerate(loops) if i != k))
+
+
+def _polygon(value, path, key) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise DomainError(f"{path}: {key} must be a list of [x, y] pairs in mm") from None
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise DomainError(f"{path}: {key} must be a list of [x, y] pairs in mm, got shape {arr.shape}")
+    return arr
+
+
+def load_domain(path) -> Domain:
+    """Load a domain from its TOML file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The TOML file (see the module docstring for the format).
+
+    Returns
+    -------
+    Domain
+
+    Raises
+    ------
+    DomainError
+        With the file name and the problem: missing or unreadable file, missing keys,
+        mesh problems, bad geometry, goal disc not inside the domain.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DomainError(f"{path}: domain file not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise DomainError(f"{path}: not a valid TOML file ({exc})") from None
+    name = data.get("name", path.stem)
+    boundary = data.get("boundary")
+    if not isinstance(boundary, dict):
+        raise DomainError(f"{path}: missing [boundary] table (with 'mesh = FILE' or 'polygon = [[x, y], ...]')")
+    if ("mesh" in boundary) == ("polygon" in boundary):
+        raise DomainError(f"{path}: [boundary] needs exactly one of 'mesh' or 'polygon'")
+    if "mesh" in boundary:
+        region = read_boundary_mesh(path.parent / str(boundary["mesh"]))
+    else:
+        holes = tuple(_polygon(h, path, f"boundary.holes[{i}]") for i, h in enumerate(boundary.get("holes", [])))
+        region = Region(_polygon(boundary["polygon"], path, "boundary.polygon"), holes)
+    goal = data.get("goal")
+    if not isinstance(goal, dict) or "center" not in goal or "radius" not in goal:
+        raise DomainError(f"{path}: missing [goal] table with 'center = [x, y]' and 'radius' (mm)")
+    try:
+        disc = GoalDisc(tuple(goal["center"]), goal["radius"])
+    except (TypeError, ValueError) as exc:
+        raise DomainError(f"{path}: {exc}") from None
+    return Domain(str(name), region, disc, source=str(path))

@@ -1,0 +1,32 @@
+"""Exceptions a user can act on.
+
+Every error the package raises for bad input subclasses :class:`SrhcError`
+(itself a :class:`ValueError`), so callers and the CLI can catch them in one place.
+Messages name the file or parameter, the bad value and what would be valid.
+"""
+
+__all__ = ["SrhcError", "ModelError", "DomainError", "GridError", "FieldFileError", "SolverError"]
+
+
+class SrhcError(ValueError):
+    """Base class of the package's input and solver errors."""
+
+
+class ModelError(SrhcError):
+    """An invalid model parameter (speed, noise)."""
+
+
+class DomainError(SrhcError):
+    """A domain file or geometry that cannot be used."""
+
+
+class GridError(SrhcError):
+    """A grid resolution that cannot represent the domain."""
+
+
+class FieldFileError(SrhcError, OSError):
+    """A field file that is missing, truncated, corrupted or not a field file."""
+
+
+class SolverError(SrhcError):
+    """A linear solve that failed its own checks (residual, maximum principle)."""

@@ -1,0 +1,261 @@
+"""A solved field: g(x, y, θ) on the grid, the feedback ω* = σ² ∂θ log g, evaluation and files.
+
+Evaluation (:meth:`Field.probability`, :meth:`Field.omega`) is trilinear in (x, y, θ) on the
+node values, periodic in θ (any real θ is accepted). States outside D give g = 0 and
+ω = NaN (there is no control there: callers decide what to do); states in the goal disc give
+g = 1 and ω = 0.
+
+Node values of ω* use the central difference of log g in θ,
+
+    ω*_k = σ² (log g_{k+1} − log g_{k−1}) / (2Δθ),
+
+with log g floored at ``log(G_FLOOR)`` (1e-250), so that ω* is finite everywhere: where a
+neighbour heading underflows to 0 the control saturates towards the other heading, and at
+nodes whose three headings all underflow (on walls, or cut off from the goal) ω* = 0.
+
+Files are ``.npz`` written without pickle: arrays ``g``, ``omega``, ``labels`` and ``meta`` (UTF-8
+JSON as bytes: format, package version, model, domain with its geometry hash, grid, scheme,
+solver statistics and a SHA-256 checksum of the arrays). Writes go to a temporary file that is
+renamed into place.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .domain import Domain
+from .errors import FieldFileError
+from .grid import Grid
+
+__all__ = ["Field", "G_FLOOR", "omega_from_g", "atomic_write"]
+
+G_FLOOR = 1e-250
+FORMAT = "srhc-pde-field"
+FORMAT_VERSION = 1
+
+
+def omega_from_g(g: np.ndarray, sigma2: np.ndarray | float, dtheta: float) -> np.ndarray:
+    """Node values of ω* = σ² ∂θ log g for ``g`` of shape ``(..., nθ)`` (see module docstring)."""
+    logg = np.log(np.maximum(g, G_FLOOR))
+    return sigma2 * (np.roll(logg, -1, axis=-1) - np.roll(logg, 1, axis=-1)) / (2 * dtheta)
+
+
+def atomic_write(path: Path, write) -> None:
+    """Call ``write(tmp_path)`` for a temporary file beside ``path`` (same suffix), then rename it.
+
+    Readers never see a half-written file, and a failed write leaves no file behind.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp")
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def _checksum(*arrays) -> str:
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class Field:
+    """g and ω* on a grid, for one domain.
+
+    Attributes
+    ----------
+    domain : Domain
+    grid : Grid
+    g : (nx, ny, nθ) float64
+        Probability of reaching the goal before the walls, at every node.
+    omega_nodes : (nx, ny, nθ) float64
+        ω* at every node (rad/s).
+    labels : (nx, ny) int8
+        Node classes (``WALL``, ``INTERIOR``, ``GOAL``).
+    meta : dict
+        ``model``, ``scheme``, ``stats`` and other provenance.
+    """
+
+    domain: Domain
+    grid: Grid
+    g: np.ndarray
+    omega_nodes: np.ndarray
+    labels: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def stats(self) -> dict:
+        """Solver statistics: ``unknowns``, ``iterations``, ``residual``, ``assembly_s``, ``setup_s``, ``solve_s``, …"""
+        return self.meta.get("stats", {})
+
+    # -- evaluation -------------------------------------------------------------------------
+    def _interp(self, values: np.ndarray, q: np.ndarray) -> np.ndarray:
+        gr = self.grid
+        fx = (q[:, 0] / gr.h) - gr.i0
+        fy = (q[:, 1] / gr.h) - gr.j0
+        ft = np.mod(q[:, 2], 2 * np.pi) / gr.dtheta
+        i = np.clip(np.floor(fx).astype(np.int64), 0, gr.nx - 2)
+        j = np.clip(np.floor(fy).astype(np.int64), 0, gr.ny - 2)
+        k = np.floor(ft).astype(np.int64) % gr.n_theta
+        tx, ty = np.clip(fx - i, 0, 1), np.clip(fy - j, 0, 1)
+        tt = ft - np.floor(ft)
+        k1 = (k + 1) % gr.n_theta
+        out = np.zeros(len(q))
+        for di, wx in ((0, 1 - tx), (1, tx)):
+            for dj, wy in ((0, 1 - ty), (1, ty)):
+                w = wx * wy
+                out += w * ((1 - tt) * values[i + di, j + dj, k] + tt * values[i + di, j + dj, k1])
+        return out
+
+    def _states(self, q) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        if q.ndim == 1 and q.shape == (3,):
+            q = q[None, :]
+        if q.ndim != 2 or q.shape[1] != 3:
+            raise ValueError(f"states must be an (n, 3) array of (x mm, y mm, theta rad), got shape {q.shape}")
+        return q
+
+    def probability(self, q) -> np.ndarray:
+        """g at states ``q`` ``(n, 3)`` (local frame: x mm, y mm, θ rad) → ``(n,)``; NaN rows give NaN."""
+        q = self._states(q)
+        out = np.clip(self._interp(self.g, q), 0.0, 1.0)
+        inside = self.domain.contains(q[:, :2])
+        out[~inside] = 0.0
+        out[inside & self.domain.goal.contains(q[:, :2])] = 1.0
+        out[~np.all(np.isfinite(q), axis=1)] = np.nan
+        return out
+
+    def omega(self, q) -> np.ndarray:
+        """ω* (rad/s) at states ``q`` ``(n, 3)`` → ``(n,)``; NaN outside D, 0 in the goal disc."""
+        q = self._states(q)
+        out = self._interp(self.omega_nodes, q)
+        pts = q[:, :2]
+        inside = self.domain.contains(pts)
+        out[~inside] = np.nan
+        out[inside & self.domain.goal.contains(pts)] = 0.0
+        out[~np.all(np.isfinite(q), axis=1)] = np.nan
+        return out
+
+    # -- files ------------------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """Write the field to ``path`` (``.npz``, no pickle, atomic). Returns the path."""
+        path = Path(path)
+        meta = dict(self.meta)
+        meta.update(
+            format=FORMAT,
+            format_version=FORMAT_VERSION,
+            domain=self.domain.describe(),
+            grid=self.grid.describe(),
+            checksum=_checksum(self.g, self.omega_nodes, self.labels),
+        )
+        payload = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
+
+        def write(tmp):
+            np.savez_compressed(tmp, g=self.g, omega=self.omega_nodes, labels=self.labels, meta=payload)
+
+        try:
+            atomic_write(path, write)
+        except OSError as exc:
+            raise FieldFileError(f"{path}: cannot write field file ({exc.strerror or exc})") from None
+        return path
+
+    @classmethod
+    def load(cls, path) -> "Field":
+        """Read a field written by :meth:`save`.
+
+        Raises
+        ------
+        FieldFileError
+            Missing, truncated, corrupted or foreign file (the message names the file).
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FieldFileError(f"{path}: field file not found")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                missing = {"g", "omega", "labels", "meta"} - set(z.files)
+                if missing:
+                    raise FieldFileError(f"{path}: not a srhc-pde field file (missing {', '.join(sorted(missing))})")
+                g, om, labels = z["g"], z["omega"], z["labels"]
+                meta = json.loads(bytes(z["meta"]).decode("utf-8"))
+        except FieldFileError:
+            raise
+        except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, UnicodeDecodeError) as exc:
+            raise FieldFileError(f"{path}: not a readable field file ({type(exc).__name__}: {exc})") from None
+        if meta.get("format") != FORMAT:
+            raise FieldFileError(f"{path}: not a srhc-pde field file (format {meta.get('format')!r})")
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise FieldFileError(
+                f"{path}: field format version {meta.get('format_version')!r}; this version reads {FORMAT_VERSION}"
+            )
+        if meta.get("checksum") != _checksum(g, om, labels):
+            raise FieldFileError(f"{path}: checksum mismatch: the file is corrupted")
+        try:
+            grid = Grid(**meta["grid"])
+            domain = Domain.from_description(meta["domain"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise FieldFileError(f"{path}: bad field metadata ({exc})") from None
+        if g.shape != grid.shape or om.shape != grid.shape or labels.shape != grid.shape[:2]:
+            raise FieldFileError(f"{path}: array shapes {g.shape} do not match the grid {grid.shape}")
+        for key in ("format", "format_version", "domain", "grid", "checksum"):
+            meta.pop(key)
+        return cls(domain, grid, g, om, labels, meta)
+
+    def export_vtk(self, path) -> Path:
+        """Write the field as a VTK unstructured grid (``.vtu``) for ParaView.
+
+        Points are (x mm, y mm, θ in degrees): the heading is the third axis, with the θ = 360°
+        layer repeated so the cells close around the circle. Point data: ``g``, ``omega``, ``label``.
+        """
+        import meshio
+
+        gr = self.grid
+        nt1 = gr.n_theta + 1
+        X, Y, T = np.meshgrid(gr.x, gr.y, np.degrees(np.append(gr.theta, 2 * np.pi)), indexing="ij")
+        pts = np.column_stack([X.ravel(), Y.ravel(), T.ravel()])
+
+        def wrap(a):
+            return np.concatenate([a, a[..., :1]], axis=-1).ravel()
+
+        nid = np.arange(gr.nx * gr.ny * nt1).reshape(gr.nx, gr.ny, nt1)
+        c = nid[:-1, :-1, :-1]
+        hexes = np.stack(
+            [c, nid[1:, :-1, :-1], nid[1:, 1:, :-1], nid[:-1, 1:, :-1],
+             nid[:-1, :-1, 1:], nid[1:, :-1, 1:], nid[1:, 1:, 1:], nid[:-1, 1:, 1:]], axis=-1
+        ).reshape(-1, 8)
+        lab = np.broadcast_to(self.labels[:, :, None], gr.shape)
+        mesh = meshio.Mesh(pts, [("hexahedron", hexes)],
+                           point_data={"g": wrap(self.g), "omega": wrap(self.omega_nodes),
+                                       "label": wrap(lab).astype(np.int32)})
+        path = Path(path)
+        suffix = path.suffix or ".vtu"
+        try:
+            atomic_write(path, lambda tmp: meshio.write(tmp, mesh, file_format=_vtk_format(suffix)))
+        except OSError as exc:
+            raise FieldFileError(f"{path}: cannot write VTK file ({exc.strerror or exc})") from None
+        return path
+
+
+def _vtk_format(suffix: str) -> str:
+    formats = {".vtu": "vtu", ".vtk": "vtk"}
+    if suffix not in formats:
+        raise FieldFileError(f"VTK export writes .vtu or .vtk files, got {suffix!r}")
+    return formats[suffix]

@@ -1,0 +1,246 @@
+"""Planar geometry: polygons with holes, ray/segment crossings, SE(2) poses.
+
+numpy and the standard library only: the robot runtime imports this module.
+Polygons are ``(n, 2)`` float arrays of vertices in mm without a repeated last vertex.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "Region",
+    "Pose",
+    "signed_area",
+    "points_in_polygon",
+    "self_intersections",
+    "segment_crossing",
+    "circle_entry",
+    "wrap_angle",
+]
+
+
+def wrap_angle(theta):
+    """Angles wrapped to [-π, π)."""
+    return (np.asarray(theta, float) + np.pi) % (2 * np.pi) - np.pi
+
+
+def signed_area(vertices: np.ndarray) -> float:
+    """Shoelace area, positive for counter-clockwise vertex order (mm²)."""
+    x, y = vertices[:, 0], vertices[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def _edges(vertices: np.ndarray) -> np.ndarray:
+    return np.stack([vertices, np.roll(vertices, -1, axis=0)], axis=1)
+
+
+def points_in_polygon(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Crossing-number test for ``(n, 2)`` points against one polygon.
+
+    Points exactly on an edge may land on either side; callers that care about the
+    boundary treat it separately (the domain boundary carries g = 0 anyway).
+    """
+    px, py = points[:, 0], points[:, 1]
+    inside = np.zeros(len(points), dtype=bool)
+    for (x0, y0), (x1, y1) in _edges(vertices):
+        if y0 == y1:
+            continue
+        straddles = (y0 > py) != (y1 > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_cross = x0 + (py - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= straddles & (px < x_cross)
+    return inside
+
+
+def _orient(a, b, c):
+    return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+
+
+def self_intersections(vertices: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs of non-adjacent edges ``(i, j)`` that touch or cross (edge i joins vertex i to i+1)."""
+    e = _edges(vertices)
+    n = len(e)
+    bad = []
+    for i in range(n):
+        for j in range(i + 1, n):
+            if j == i + 1 or (i == 0 and j == n - 1):
+                continue
+            a, b = e[i]
+            c, d = e[j]
+            o1, o2 = _orient(a, b, c), _orient(a, b, d)
+            o3, o4 = _orient(c, d, a), _orient(c, d, b)
+            if (o1 * o2 <= 0) and (o3 * o4 <= 0):
+                # collinear disjoint segments satisfy the sign test too: check the boxes
+                if o1 == o2 == 0 and (
+                    max(a[0], b[0]) < min(c[0], d[0])
+                    or max(c[0], d[0]) < min(a[0], b[0])
+                    or max(a[1], b[1]) < min(c[1], d[1])
+                    or max(c[1], d[1]) < min(a[1], b[1])
+                ):
+                    continue
+                bad.append((i, j))
+    return bad
+
+
+def segment_crossing(p0: np.ndarray, p1: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """First crossing of segments ``p0 → p1`` with a set of edges.
+
+    Parameters
+    ----------
+    p0, p1 : (n, 2) arrays
+        Segment start and end points (mm).
+    edges : (m, 2, 2) array
+        Edge end points.
+
+    Returns
+    -------
+    (n,) array
+        The smallest parameter ``t ∈ [0, 1]`` at which the segment meets an edge,
+        ``inf`` where it meets none.
+    """
+    d = p1 - p0  # (n,2)
+    a = edges[:, 0, :]  # (m,2)
+    e = edges[:, 1, :] - a  # (m,2)
+    denom = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]  # (n,m)
+    w0 = a[None, :, 0] - p0[:, None, 0]
+    w1 = a[None, :, 1] - p0[:, None, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (w0 * e[None, :, 1] - w1 * e[None, :, 0]) / denom
+        s = (w0 * d[:, None, 1] - w1 * d[:, None, 0]) / denom
+    hit = (denom != 0) & (t >= 0) & (t <= 1) & (s >= 0) & (s <= 1)
+    return np.where(hit, t, np.inf).min(axis=1) if len(edges) else np.full(len(p0), np.inf)
+
+
+def circle_entry(p0: np.ndarray, p1: np.ndarray, center, radius: float) -> np.ndarray:
+    """Smallest ``t ∈ [0, 1]`` with ``|p0 + t (p1 − p0) − center| ≤ radius``, ``inf`` if none."""
+    c = np.asarray(center, float)
+    d = p1 - p0
+    f = p0 - c
+    a = np.einsum("ij,ij->i", d, d)
+    b = 2 * np.einsum("ij,ij->i", f, d)
+    cc = np.einsum("ij,ij->i", f, f) - radius**2
+    out = np.full(len(p0), np.inf)
+    out[cc <= 0] = 0.0
+    disc = b * b - 4 * a * cc
+    ok = (cc > 0) & (a > 0) & (disc >= 0)
+    t = (-b[ok] - np.sqrt(disc[ok])) / (2 * a[ok])
+    tt = np.where((t >= 0) & (t <= 1), t, np.inf)
+    out[ok] = tt
+    return out
+
+
+@dataclass(frozen=True)
+class Region:
+    """A polygon with polygonal holes (obstacles), in mm.
+
+    The outer boundary is stored counter-clockwise and holes clockwise, whatever
+    order they were given in.
+    """
+
+    outer: np.ndarray
+    holes: tuple = field(default_factory=tuple)
+
+    def __post_init__(self):
+        outer = np.array(self.outer, dtype=float).reshape(-1, 2)
+        if signed_area(outer) < 0:
+            outer = outer[::-1]
+        holes = []
+        for h in self.holes:
+            h = np.array(h, dtype=float).reshape(-1, 2)
+            if signed_area(h) > 0:
+                h = h[::-1]
+            holes.append(h)
+        outer.setflags(write=False)
+        for h in holes:
+            h.setflags(write=False)
+        object.__setattr__(self, "outer", outer)
+        object.__setattr__(self, "holes", tuple(holes))
+
+    @property
+    def loops(self) -> tuple:
+        """Outer boundary followed by the holes."""
+        return (self.outer,) + self.holes
+
+    @property
+    def edges(self) -> np.ndarray:
+        """All boundary edges, ``(m, 2, 2)``."""
+        return np.concatenate([_edges(v) for v in self.loops], axis=0)
+
+    @property
+    def area(self) -> float:
+        """Area in mm² (holes subtracted)."""
+        return signed_area(self.outer) + sum(signed_area(h) for h in self.holes)
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """``(xmin, ymin, xmax, ymax)`` of the outer boundary."""
+        lo, hi = self.outer.min(axis=0), self.outer.max(axis=0)
+        return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+    def contains(self, points) -> np.ndarray:
+        """Boolean mask of ``(n, 2)`` points inside the region (outside every hole)."""
+        pts = np.asarray(points, float).reshape(-1, 2)
+        inside = points_in_polygon(pts, self.outer)
+        for h in self.holes:
+            inside &= ~points_in_polygon(pts, h)
+        return inside
+
+    def distance_to_boundary(self, points) -> np.ndarray:
+        """Euclidean distance (mm) from ``(n, 2)`` points to the nearest boundary edge."""
+        pts = np.asarray(points, float).reshape(-1, 2)
+        e = self.edges
+        a, ab = e[:, 0], e[:, 1] - e[:, 0]
+        L2 = np.einsum("ij,ij->i", ab, ab)
+        out = np.empty(len(pts))
+        step = max(1, 2_000_000 // len(e))  # bound the (points x edges) temporaries
+        for s in range(0, len(pts), step):
+            p = pts[s : s + step, None, :]
+            t = np.clip(((p - a[None]) * ab[None]).sum(-1) / L2[None], 0, 1)
+            out[s : s + step] = np.sqrt(((p - a[None] - t[..., None] * ab[None]) ** 2).sum(-1)).min(axis=1)
+        return out
+
+    def mirrored_y(self) -> "Region":
+        """The region reflected in the x axis (y → −y)."""
+        flip = np.array([1.0, -1.0])
+        return Region(self.outer * flip, tuple(h * flip for h in self.holes))
+
+    def digest(self) -> str:
+        """Stable hash of the geometry (vertex coordinates rounded to 1e-9 mm)."""
+        hsh = hashlib.sha256()
+        for loop in self.loops:
+            hsh.update(np.round(loop, 9).astype("<f8").tobytes())
+            hsh.update(b"|")
+        return hsh.hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Pose:
+    """An SE(2) placement: a local frame with origin ``(x, y)`` mm and heading ``phi`` rad in the world."""
+
+    x: float = 0.0
+    y: float = 0.0
+    phi: float = 0.0
+
+    def to_local(self, q) -> np.ndarray:
+        """World states ``(n, 3)`` (x, y, θ) to this frame's local coordinates."""
+        q = np.asarray(q, float).reshape(-1, 3)
+        c, s = np.cos(self.phi), np.sin(self.phi)
+        dx, dy = q[:, 0] - self.x, q[:, 1] - self.y
+        return np.column_stack([c * dx + s * dy, -s * dx + c * dy, q[:, 2] - self.phi])
+
+    def to_world(self, q) -> np.ndarray:
+        """Local states ``(n, 3)`` to world coordinates."""
+        q = np.asarray(q, float).reshape(-1, 3)
+        c, s = np.cos(self.phi), np.sin(self.phi)
+        return np.column_stack(
+            [self.x + c * q[:, 0] - s * q[:, 1], self.y + s * q[:, 0] + c * q[:, 1], q[:, 2] + self.phi]
+        )
+
+    def points_to_world(self, p) -> np.ndarray:
+        """Local points ``(n, 2)`` to world coordinates."""
+        p = np.asarray(p, float).reshape(-1, 2)
+        return self.to_world(np.column_stack([p, np.zeros(len(p))]))[:, :2]

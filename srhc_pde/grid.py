@@ -1,0 +1,140 @@
+"""The (x, y, θ) grid and the classification of its nodes.
+
+Nodes sit on the lattice ``x_i = h·(i0 + i)``, ``y_j = h·(j0 + j)`` (multiples of h, so that a
+domain and its mirror image get mirrored grids) and ``θ_k = 2πk/nθ``, k = 0 … nθ−1
+(periodic, no duplicated endpoint). Arrays over the grid have shape ``(nx, ny, nθ)`` in C
+order: θ varies fastest, so θ-lines are contiguous and the flat index of node (i, j, k)
+is ``(i·ny + j)·nθ + k``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import GridError
+
+__all__ = ["Grid", "WALL", "INTERIOR", "GOAL", "classify_nodes"]
+
+WALL, INTERIOR, GOAL = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A tensor grid over a rectangle of the plane times the circle.
+
+    Parameters
+    ----------
+    i0, j0 : int
+        Lattice index of the first node in x and y (the node is at ``h·i0``, ``h·j0`` mm).
+    nx, ny : int
+        Nodes in x and y.
+    h : float
+        Spacing in mm.
+    n_theta : int
+        Headings.
+    """
+
+    i0: int
+    j0: int
+    nx: int
+    ny: int
+    h: float
+    n_theta: int
+
+    def __post_init__(self):
+        if not (math.isfinite(self.h) and self.h > 0):
+            raise GridError(f"grid spacing h must be finite and > 0 mm, got {self.h!r}")
+        if int(self.n_theta) != self.n_theta or self.n_theta < 4:
+            raise GridError(f"n_theta must be an integer >= 4, got {self.n_theta!r}")
+        if self.nx < 2 or self.ny < 2:
+            raise GridError(f"grid needs at least 2 nodes in x and y, got {self.nx} x {self.ny}")
+        object.__setattr__(self, "h", float(self.h))
+        object.__setattr__(self, "n_theta", int(self.n_theta))
+
+    @classmethod
+    def covering(cls, bounds, h: float, n_theta: int) -> "Grid":
+        """The smallest lattice grid covering ``bounds = (xmin, ymin, xmax, ymax)``."""
+        try:
+            h = float(h)
+        except (TypeError, ValueError):
+            raise GridError(f"grid spacing h must be a number in mm, got {h!r}") from None
+        if not (math.isfinite(h) and h > 0):
+            raise GridError(f"grid spacing h must be finite and > 0 mm, got {h!r}")
+        xmin, ymin, xmax, ymax = bounds
+        eps = 1e-9
+        i0, i1 = math.floor(xmin / h + eps), math.ceil(xmax / h - eps)
+        j0, j1 = math.floor(ymin / h + eps), math.ceil(ymax / h - eps)
+        if (i1 - i0 + 1) * (j1 - j0 + 1) * n_theta > 2e8:
+            raise GridError(f"h = {h:g} mm with n_theta = {n_theta} gives over 2e8 nodes; use a coarser grid")
+        return cls(i0, j0, i1 - i0 + 1, j1 - j0 + 1, h, n_theta)
+
+    @property
+    def x(self) -> np.ndarray:
+        """Node x coordinates (mm), ``(nx,)``."""
+        return self.h * (self.i0 + np.arange(self.nx))
+
+    @property
+    def y(self) -> np.ndarray:
+        """Node y coordinates (mm), ``(ny,)``."""
+        return self.h * (self.j0 + np.arange(self.ny))
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Headings (rad), ``(nθ,)``, θ_k = 2πk/nθ."""
+        return 2 * np.pi * np.arange(self.n_theta) / self.n_theta
+
+    @property
+    def dtheta(self) -> float:
+        """Heading spacing 2π/nθ (rad)."""
+        return 2 * np.pi / self.n_theta
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """``(nx, ny, nθ)``."""
+        return (self.nx, self.ny, self.n_theta)
+
+    @property
+    def size(self) -> int:
+        """Number of nodes."""
+        return self.nx * self.ny * self.n_theta
+
+    def points(self) -> np.ndarray:
+        """Planar node positions, ``(nx·ny, 2)``, x-major like the node arrays."""
+        X, Y = np.meshgrid(self.x, self.y, indexing="ij")
+        return np.column_stack([X.ravel(), Y.ravel()])
+
+    def states(self) -> np.ndarray:
+        """All node states ``(size, 3)`` (x, y, θ) in flat-index order."""
+        X, Y, T = np.meshgrid(self.x, self.y, self.theta, indexing="ij")
+        return np.column_stack([X.ravel(), Y.ravel(), T.ravel()])
+
+    def refined(self, factor: int = 2) -> "Grid":
+        """The grid with h and 2π/nθ divided by ``factor`` over the same lattice box."""
+        return Grid(self.i0 * factor, self.j0 * factor, (self.nx - 1) * factor + 1, (self.ny - 1) * factor + 1,
+                    self.h / factor, self.n_theta * factor)
+
+    def describe(self) -> dict:
+        """JSON-able description."""
+        return {"i0": self.i0, "j0": self.j0, "nx": self.nx, "ny": self.ny, "h": self.h, "n_theta": self.n_theta}
+
+
+def classify_nodes(grid: Grid, domain) -> np.ndarray:
+    """Label each planar node ``WALL`` (outside D or on ∂D), ``INTERIOR`` or ``GOAL`` (in E).
+
+    Returns
+    -------
+    (nx, ny) int8 array
+    """
+    pts = grid.points()
+    inside = domain.region.contains(pts)
+    # nodes on the boundary (to round-off) belong to ∂D, where g = 0
+    on_edge = np.zeros_like(inside)
+    on_edge[inside] = domain.region.distance_to_boundary(pts[inside]) <= 1e-9 * grid.h
+    inside &= ~on_edge
+    labels = np.full(len(pts), WALL, dtype=np.int8)
+    labels[inside] = INTERIOR
+    labels[inside & domain.goal.contains(pts)] = GOAL
+    return labels.reshape(grid.nx, grid.ny)

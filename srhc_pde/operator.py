@@ -1,0 +1,236 @@
+"""Monotone discretization of the backward Kolmogorov operator (DESIGN §2–§3).
+
+For the generator  L p = s(q)(cos θ, sin θ)·∇p + ω(q) ∂θ p + ½ σ(q)² ∂θθ p  on (D \\ E) × S¹,
+p = goal value on E, p = 0 outside D, every scheme here writes each interior row as
+
+    Σ_j r_j (p_j − p_i) = 0,    r_j ≥ 0,
+
+the generator of a continuous-time Markov chain on the nodes (Kushner–Dupuis). The
+matrix is then an M-matrix with zero row sums before the Dirichlet nodes are eliminated,
+the discrete maximum principle holds, and the discrete solution is exactly the probability
+that the chain reaches the goal before the walls.
+
+A *scheme* is a function ``scheme(grid, labels, unknowns, *, speed, sigma, omega) -> Stencil``
+that returns the jump rates out of every interior node. Schemes are chosen by name from
+:data:`SCHEMES`; coefficients (speed, θ-drift, noise) and the goal's Dirichlet data are inputs,
+so the same assembly serves the uncontrolled field, closed-loop solves and chained missions.
+
+Schemes
+-------
+``upwind``
+    Axis-split first-order upwinding: the x jump goes to the neighbour in the direction of
+    sign(cos θ) at rate s|cos θ|/h, likewise y; θ uses the central second difference
+    (rate σ²/(2Δθ²) to each neighbour) plus the upwinded θ-drift (rate max(±ω, 0)/Δθ).
+    Consistent to first order in h and Δθ; walls and goal are the staircase of node labels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Union
+
+import numpy as np
+import scipy.sparse as sp
+
+from .grid import GOAL, INTERIOR, Grid
+
+__all__ = ["Stencil", "LinearSystem", "SCHEMES", "assemble", "build_system", "upwind_stencil"]
+
+GoalValue = Union[float, Callable[[np.ndarray], np.ndarray]]
+
+
+@dataclass(frozen=True)
+class Stencil:
+    """Jump rates out of each of ``n`` interior nodes.
+
+    Attributes
+    ----------
+    targets : (n, K) int64
+        Flat grid index of each jump's target node (interior or Dirichlet).
+    rates : (n, K) float
+        Jump rates (1/s), ≥ 0; zero entries are ignored.
+    exit_rates : (n, Ke) float
+        Rates of jumps to exact boundary points (cut cells); may have ``Ke = 0``.
+    exit_states : (n, Ke, 3) float
+        The boundary state (x, y, θ) each exit jump lands on.
+    exit_kinds : (n, Ke) int8
+        ``WALL`` (value 0) or ``GOAL`` (the goal's Dirichlet value) for each exit.
+    """
+
+    targets: np.ndarray
+    rates: np.ndarray
+    exit_rates: np.ndarray | None = None
+    exit_states: np.ndarray | None = None
+    exit_kinds: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class LinearSystem:
+    """``A p = b`` over the interior unknowns, with what is needed to rebuild the grid field.
+
+    Attributes
+    ----------
+    A : scipy.sparse.csr_matrix
+        ``(n, n)`` M-matrix, unknowns in increasing flat-index order (θ fastest).
+    b : (n,) float
+        Right-hand side carrying the eliminated Dirichlet values.
+    unknowns : (n,) int64
+        Flat grid index of each unknown.
+    node_values : (grid.size,) float
+        Dirichlet values at the non-interior nodes (0 on walls, goal data on goal nodes).
+    """
+
+    A: sp.csr_matrix
+    b: np.ndarray
+    unknowns: np.ndarray
+    node_values: np.ndarray
+
+    def full(self, p: np.ndarray) -> np.ndarray:
+        """The grid-shaped field: ``p`` at the unknowns, Dirichlet values elsewhere (flat)."""
+        out = self.node_values.copy()
+        out[self.unknowns] = p
+        return out
+
+
+def _as_interior(value, n: int, what: str) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (n,))
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be finite at every interior node")
+    return arr
+
+
+def upwind_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, speed, sigma, omega) -> Stencil:
+    """Axis-split upwind rates (see the module docstring)."""
+    nt, ny = grid.n_theta, grid.ny
+    k = unknowns % nt
+    theta = grid.theta[k]
+    c, s = np.cos(theta), np.sin(theta)
+    c[np.abs(c) < 1e-12] = 0.0
+    s[np.abs(s) < 1e-12] = 0.0
+    dth = grid.dtheta
+    diff = 0.5 * sigma**2 / dth**2
+    base = unknowns - k
+    targets = np.stack(
+        [
+            unknowns + np.where(c >= 0, ny * nt, -ny * nt),
+            unknowns + np.where(s >= 0, nt, -nt),
+            base + (k + 1) % nt,
+            base + (k - 1) % nt,
+        ],
+        axis=1,
+    )
+    rates = np.stack(
+        [
+            speed * np.abs(c) / grid.h,
+            speed * np.abs(s) / grid.h,
+            diff + np.maximum(omega, 0.0) / dth,
+            diff + np.maximum(-omega, 0.0) / dth,
+        ],
+        axis=1,
+    )
+    return Stencil(targets, rates)
+
+
+SCHEMES: dict[str, Callable[..., Stencil]] = {"upwind": upwind_stencil}
+
+
+def _goal_values(goal_value: GoalValue, states: np.ndarray) -> np.ndarray:
+    if callable(goal_value):
+        v = np.asarray(goal_value(states), dtype=float).reshape(len(states))
+    else:
+        v = np.full(len(states), float(goal_value))
+    if not np.all(np.isfinite(v) & (v >= 0) & (v <= 1)):
+        raise ValueError("goal values must be probabilities in [0, 1]")
+    return v
+
+
+def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Stencil,
+             goal_value: GoalValue = 1.0) -> LinearSystem:
+    """Turn a stencil of jump rates into the linear system over the interior unknowns.
+
+    Parameters
+    ----------
+    grid, labels
+        The grid and its ``(nx, ny)`` node labels from :func:`~srhc_pde.grid.classify_nodes`.
+    unknowns : (n,) int64
+        Flat indices of the interior nodes, increasing.
+    stencil : Stencil
+        Rates out of each unknown, in the same order.
+    goal_value : float or callable
+        Dirichlet value on the goal: a probability, or ``f(states (m, 3)) -> (m,)``
+        (chained missions take it from the next leg's field).
+    """
+    n = len(unknowns)
+    index = np.full(grid.size, -1, dtype=np.int64)
+    index[unknowns] = np.arange(n)
+
+    node_labels = np.repeat(labels.ravel(), grid.n_theta)
+    node_values = np.zeros(grid.size)
+    goal_nodes = np.flatnonzero(node_labels == GOAL)
+    if len(goal_nodes):
+        node_values[goal_nodes] = _goal_values(goal_value, _states_of(grid, goal_nodes))
+
+    T, R = stencil.targets, stencil.rates
+    if np.any(R < 0):
+        raise ValueError("a monotone scheme needs non-negative jump rates")
+    col = index[T]
+    interior = (col >= 0) & (R > 0)
+    diag = R.sum(axis=1)
+    b = np.where(col < 0, R * node_values[T], 0.0).sum(axis=1)
+    if stencil.exit_rates is not None and stencil.exit_rates.size:
+        Re = stencil.exit_rates
+        diag = diag + Re.sum(axis=1)
+        goal = (stencil.exit_kinds == GOAL) & (Re > 0)
+        if goal.any():
+            vals = np.zeros(Re.shape)
+            vals[goal] = _goal_values(goal_value, stencil.exit_states[goal])
+            b = b + (Re * vals).sum(axis=1)
+
+    data = np.concatenate([diag[:, None], -R], axis=1)
+    cols = np.concatenate([np.arange(n)[:, None], col], axis=1)
+    keep = np.concatenate([np.ones((n, 1), bool), interior], axis=1)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(keep.sum(axis=1), out=indptr[1:])
+    A = sp.csr_matrix((data[keep], cols[keep], indptr), shape=(n, n))
+    A.sum_duplicates()  # also sorts the column indices
+    return LinearSystem(A, b, unknowns, node_values)
+
+
+def _states_of(grid: Grid, flat: np.ndarray) -> np.ndarray:
+    i, rem = np.divmod(flat, grid.ny * grid.n_theta)
+    j, k = np.divmod(rem, grid.n_theta)
+    return np.column_stack([grid.x[i], grid.y[j], grid.theta[k]])
+
+
+def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
+                 scheme: str = "upwind") -> LinearSystem:
+    """Assemble the system for given coefficients.
+
+    Parameters
+    ----------
+    grid, labels
+        Grid and node labels.
+    speed, sigma, omega
+        Forward speed (mm/s), noise (rad/√s) and θ-drift (rad/s): scalars or ``(n,)`` arrays
+        over the interior nodes in flat-index order. A callable of the states ``(n, 3)``
+        is evaluated there.
+    goal_value
+        Dirichlet data on the goal (see :func:`assemble`).
+    scheme : str
+        A name from :data:`SCHEMES`.
+    """
+    if scheme not in SCHEMES:
+        raise ValueError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
+    node_labels = np.repeat(labels.ravel(), grid.n_theta)
+    unknowns = np.flatnonzero(node_labels == INTERIOR)
+    if len(unknowns) == 0:
+        raise ValueError("the grid has no interior node: refine it")
+    states = None
+    coef = {}
+    for what, value in (("speed", speed), ("sigma", sigma), ("omega", omega)):
+        if callable(value):
+            states = _states_of(grid, unknowns) if states is None else states
+            value = value(states)
+        coef[what] = _as_interior(value, len(unknowns), what)
+    stencil = SCHEMES[scheme](grid, labels, unknowns, **coef)
+    return assemble(grid, labels, unknowns, stencil, goal_value)

@@ -1,0 +1,126 @@
+"""``solve_field``: domain + model → Field, the package's main entry point."""
+
+from __future__ import annotations
+
+import time
+from importlib import metadata
+
+import numpy as np
+
+from .domain import Domain
+from .errors import GridError, SolverError
+from .field import Field, omega_from_g
+from .grid import Grid, classify_nodes
+from .model import DubinsModel
+from .operator import SCHEMES, build_system
+from .solve import make_solver
+
+__all__ = ["solve_field", "default_resolution", "make_grid", "DEFAULT_H", "DEFAULT_N_THETA", "MAX_PRINCIPLE_TOL"]
+
+DEFAULT_H = 2.0
+DEFAULT_N_THETA = 32
+#: Round-off allowance for 0 ≤ g ≤ 1; anything further out is a solver failure.
+MAX_PRINCIPLE_TOL = 1e-7
+
+
+def _version() -> str:
+    try:
+        return metadata.version("srhc-pde")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+def default_resolution(domain: Domain) -> tuple[float, int]:
+    """The default ``(h mm, nθ)`` for a domain."""
+    return DEFAULT_H, DEFAULT_N_THETA
+
+
+def make_grid(domain: Domain, h: float | None = None, n_theta: int | None = None) -> Grid:
+    """The grid covering ``domain`` at the given (or default) resolution, with its checks.
+
+    Raises
+    ------
+    GridError
+        Non-positive h, too few headings, or a goal radius under two grid cells.
+    """
+    dh, dn = default_resolution(domain)
+    h = dh if h is None else h
+    n_theta = dn if n_theta is None else n_theta
+    if isinstance(n_theta, float) and n_theta.is_integer():
+        n_theta = int(n_theta)
+    if not isinstance(n_theta, (int, np.integer)) or n_theta < 4:
+        raise GridError(f"n_theta must be an integer >= 4, got {n_theta!r}")
+    grid = Grid.covering(domain.region.bounds, h, int(n_theta))
+    if domain.goal.radius < 2 * grid.h:
+        raise GridError(
+            f"domain {domain.name!r}: goal radius {domain.goal.radius:g} mm is under two grid cells "
+            f"(h = {grid.h:g} mm); use h <= {domain.goal.radius / 2:g} mm"
+        )
+    return grid
+
+
+def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_theta: int | None = None,
+                *, scheme: str = "upwind", solver: str = "auto", progress=None, **solver_options) -> Field:
+    """Solve the backward Kolmogorov equation for g on one domain.
+
+    Parameters
+    ----------
+    domain : Domain
+    model : DubinsModel
+    h : float, optional
+        Grid spacing in mm (default: :func:`default_resolution`).
+    n_theta : int, optional
+        Number of headings.
+    scheme : str
+        Discretization, a name from :data:`srhc_pde.operator.SCHEMES`.
+    solver : str
+        Linear solver, a name from :data:`srhc_pde.solve.SOLVERS`.
+    progress : callable, optional
+        Called with a short message at each stage (the CLI prints them).
+    **solver_options
+        ``tol``, ``maxiter``, ``accel``, ``direct_limit``, ``amg_options`` (see :class:`~srhc_pde.solve.Solver`).
+
+    Returns
+    -------
+    Field
+        With ``stats``: ``unknowns``, ``nonzeros``, ``iterations``, ``residual``, ``assembly_s``,
+        ``setup_s``, ``solve_s``, ``max_principle_violation``.
+
+    Raises
+    ------
+    GridError, SolverError, ValueError
+        Bad resolution, unknown scheme or solver, or a solve that fails its checks.
+    """
+    say = progress or (lambda msg: None)
+    if scheme not in SCHEMES:
+        raise ValueError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
+    slv = make_solver(solver, **solver_options)
+    grid = make_grid(domain, h, n_theta)
+    t0 = time.perf_counter()
+    labels = classify_nodes(grid, domain)
+    sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
+    system = build_system(grid, labels, model.v, sigma, scheme=scheme)
+    assembly_s = time.perf_counter() - t0
+    n = system.A.shape[0]
+    say(f"assembled {n:,} unknowns ({system.A.nnz:,} nonzeros) in {assembly_s:.2f} s; solving with "
+        f"{slv.resolved_name(n)}")
+    p, stats = slv(system.A, system.b)
+    violation = float(max(0.0, -p.min(), p.max() - 1.0))
+    if violation > MAX_PRINCIPLE_TOL:
+        raise SolverError(
+            f"solution leaves [0, 1] by {violation:.2e} (> {MAX_PRINCIPLE_TOL:g}): the discrete maximum "
+            "principle is violated, so the solve is not trustworthy; tighten tol or change solver"
+        )
+    g = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)
+    if model.sigma_is_constant:
+        sigma2 = model.sigma**2
+    else:
+        X, Y, T = np.meshgrid(grid.x, grid.y, grid.theta, indexing="ij")
+        sigma2 = model.sigma_at(X, Y, T) ** 2
+    omega = omega_from_g(g, sigma2, grid.dtheta)
+    stats.update(assembly_s=assembly_s, max_principle_violation=violation)
+    say(f"solved in {stats['setup_s'] + stats['solve_s']:.2f} s ({stats['iterations']} iterations, "
+        f"residual {stats['residual']:.1e})")
+    meta = {"model": model.describe(), "scheme": scheme, "stats": stats, "package_version": _version(),
+            "method": "pde"}
+    return Field(domain, grid, g, omega, labels, meta)
