@@ -71,9 +71,11 @@ class Domain:
                 raise DomainError(f"{where}: {what} has {len(loop)} vertices; a polygon needs at least 3")
             if not np.all(np.isfinite(loop)):
                 raise DomainError(f"{where}: {what} has non-finite vertex coordinates")
-            if abs(signed_area(loop)) <= 1e-12 * max(1.0, np.ptp(loop) ** 2):
+            d = loop - loop[0]
+            collinear = np.linalg.matrix_rank(d, tol=1e-9 * max(1.0, float(np.abs(d).max()))) < 2
+            bad = [] if collinear else self_intersections(loop)
+            if collinear or (not bad and abs(signed_area(loop)) <= 1e-12 * max(1.0, np.ptp(loop) ** 2)):
                 raise DomainError(f"{where}: {what} has zero area")
-            bad = self_intersections(loop)
             if bad:
                 i, j = bad[0]
                 raise DomainError(
@@ -185,7 +187,7 @@ def read_boundary_mesh(path) -> Region:
         raise DomainError(f"{path}: mesh file not found")
     try:
         mesh = meshio.read(path)
-    except Exception as exc:  # meshio raises many types for unreadable files
+    except (Exception, SystemExit) as exc:  # meshio raises many types (even SystemExit) for unreadable files
         raise DomainError(f"{path}: meshio cannot read this mesh ({type(exc).__name__}: {exc})") from None
     pts = np.asarray(mesh.points, float)
     if pts.ndim != 2 or pts.shape[1] < 2 or len(pts) == 0:

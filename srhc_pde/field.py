@@ -109,6 +109,7 @@ class Field:
     # -- evaluation -------------------------------------------------------------------------
     def _interp(self, values: np.ndarray, q: np.ndarray) -> np.ndarray:
         gr = self.grid
+        q = np.where(np.isfinite(q), q, 0.0)  # callers mask non-finite rows afterwards
         fx = (q[:, 0] / gr.h) - gr.i0
         fy = (q[:, 1] / gr.h) - gr.j0
         ft = np.mod(q[:, 2], 2 * np.pi) / gr.dtheta

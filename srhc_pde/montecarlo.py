@@ -1,0 +1,252 @@
+"""Feynman–Kac Monte Carlo: hit probabilities of the goal before the walls (DESIGN §5).
+
+Euler–Maruyama on  dx = s cos θ dt, dy = s sin θ dt, dθ = ω dt + σ dW  with an explicit
+``numpy.random.Generator``. Exits are detected on the straight segment of every step, against
+every boundary edge (outer boundary and holes) and the goal circle, so a path that crosses a
+corner between two samples is not missed; the x–y path is C¹, so the remaining bias is O(dt).
+
+Work is split into tasks of at most ``CHUNK`` paths per start state; task (i, c) draws from
+``SeedSequence(seed, spawn_key=(i, c))``, so results for a given seed do not depend on the
+number of workers.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import circle_entry, segment_crossing
+
+__all__ = ["MonteCarloResult", "hit_probability_mc", "wilson_interval", "simulate_paths", "CHUNK"]
+
+CHUNK = 8192
+
+
+def wilson_interval(hits, n, confidence: float = 0.95):
+    """Wilson score interval for a binomial proportion; returns ``(low, high)`` arrays."""
+    from statistics import NormalDist
+
+    z = NormalDist().inv_cdf(0.5 + confidence / 2)
+    hits, n = np.asarray(hits, float), np.asarray(n, float)
+    p = hits / n
+    denom = 1 + z**2 / n
+    centre = (p + z**2 / (2 * n)) / denom
+    half = z * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
+    return np.clip(centre - half, 0, 1), np.clip(centre + half, 0, 1)
+
+
+@dataclass(frozen=True)
+class MonteCarloResult:
+    """Hit-probability estimates at ``m`` start states.
+
+    Attributes
+    ----------
+    p, low, high : (m,) arrays
+        Estimate and Wilson 95 % interval.
+    hits, undecided : (m,) int arrays
+        Paths that reached the goal; paths still inside D \\ E at the time horizon (counted in
+        neither hits nor misses' favour: they are reported, and count as not hitting in ``p``).
+    n_paths : int
+    steps : int
+        Path-steps simulated in total.
+    wall_s : float
+    """
+
+    p: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    hits: np.ndarray
+    undecided: np.ndarray
+    n_paths: int
+    steps: int
+    wall_s: float
+
+    def interval(self, confidence: float):
+        """Wilson interval at another confidence level."""
+        return wilson_interval(self.hits, self.n_paths, confidence)
+
+
+def simulate_paths(domain, model, q0, n: int, dt: float, t_max: float, rng, feedback=None,
+                   hold_s: float | None = None, record_every: int = 0):
+    """Simulate ``n`` paths from one start state until they hit the goal, leave D, or time runs out.
+
+    Parameters
+    ----------
+    domain, model
+        The leg's domain and the model (speed v, σ).
+    q0 : (3,) array
+        Start state (x mm, y mm, θ rad), local frame.
+    n : int
+    dt : float
+        Step, s.
+    t_max : float
+        Time horizon, s.
+    rng : numpy.random.Generator
+    feedback : callable, optional
+        ``feedback(q (k, 3)) -> omega (k,)`` or ``-> (omega, speed)``; None is the uncontrolled
+        process (ω = 0, speed v).
+    hold_s : float, optional
+        Evaluate the feedback only every ``hold_s`` seconds and hold it in between (a sampled
+        controller); None evaluates it every step.
+    record_every : int
+        If > 0, also return the states of every path every ``record_every`` steps.
+
+    Returns
+    -------
+    outcome : (n,) int8
+        1 hit the goal, 0 left D, -1 undecided at ``t_max``.
+    steps : int
+        Path-steps simulated.
+    trajectory : list of (n, 3) arrays
+        Only with ``record_every`` (NaN after a path ends).
+    """
+    edges = domain.region.edges
+    c, r = domain.goal.center, domain.goal.radius
+    q = np.tile(np.asarray(q0, float), (n, 1))
+    outcome = np.full(n, -1, dtype=np.int8)
+    in_goal = domain.goal.contains(q[:, :2])
+    outcome[in_goal] = 1
+    alive = np.flatnonzero(~in_goal)
+    sqdt = math.sqrt(dt)
+    n_steps = int(math.ceil(t_max / dt))
+    hold_steps = None if hold_s is None else max(1, int(round(hold_s / dt)))
+    omega = np.zeros(n)
+    speed = np.full(n, model.v)
+    traj = [q.copy()] if record_every else []
+    steps = 0
+    for step in range(n_steps):
+        if len(alive) == 0:
+            break
+        qa = q[alive]
+        if feedback is not None and (hold_steps is None or step % hold_steps == 0):
+            out = feedback(qa)
+            if isinstance(out, tuple):
+                omega[alive], speed[alive] = out
+            else:
+                omega[alive] = out
+        sig = model.sigma if model.sigma_is_constant else model.sigma_at(qa[:, 0], qa[:, 1], qa[:, 2])
+        s_a = speed[alive] * dt
+        p0 = qa[:, :2]
+        p1 = p0 + s_a[:, None] * np.column_stack([np.cos(qa[:, 2]), np.sin(qa[:, 2])])
+        t_wall = segment_crossing(p0, p1, edges)
+        t_goal = circle_entry(p0, p1, c, r)
+        hit = np.isfinite(t_goal) & (t_goal <= t_wall)
+        out_ = np.isfinite(t_wall) & ~hit
+        q[alive, :2] = p1
+        q[alive, 2] = qa[:, 2] + omega[alive] * dt + sig * sqdt * rng.standard_normal(len(alive))
+        outcome[alive[hit]] = 1
+        outcome[alive[out_]] = 0
+        steps += len(alive)
+        alive = alive[~(hit | out_)]
+        if record_every and (step + 1) % record_every == 0:
+            snap = q.copy()
+            snap[outcome >= 0] = np.nan
+            traj.append(snap)
+    return (outcome, steps, traj) if record_every else (outcome, steps)
+
+
+def _task(args):
+    domain, model, q0, n, dt, t_max, seed, key, feedback, hold_s = args
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+    outcome, steps = simulate_paths(domain, model, q0, n, dt, t_max, rng, feedback, hold_s)
+    return key, int((outcome == 1).sum()), int((outcome == -1).sum()), steps
+
+
+def _check_inputs(domain, q, n_paths, dt):
+    q = np.asarray(q, dtype=float)
+    if q.ndim == 1 and q.shape == (3,):
+        q = q[None, :]
+    if q.ndim != 2 or q.shape[1] != 3:
+        raise ValueError(f"start states must be an (m, 3) array of (x mm, y mm, theta rad), got shape {q.shape}")
+    if not np.all(np.isfinite(q)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(q), axis=1))[0])
+        raise ValueError(f"start state {row} is not finite: {q[row].tolist()}")
+    outside = ~domain.contains(q[:, :2])
+    if outside.any():
+        row = int(np.flatnonzero(outside)[0])
+        raise ValueError(f"start state {row} at ({q[row, 0]:g}, {q[row, 1]:g}) mm is outside domain {domain.name!r}")
+    if int(n_paths) != n_paths or n_paths < 1:
+        raise ValueError(f"n_paths must be an integer >= 1, got {n_paths!r}")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be finite and > 0 s, got {dt!r}")
+    return q
+
+
+def default_horizon(domain, model) -> float:
+    """A time horizon (s) long enough for almost every path to decide: 20 × diameter / v."""
+    x0, y0, x1, y1 = domain.region.bounds
+    return 20.0 * math.hypot(x1 - x0, y1 - y0) / model.v
+
+
+def hit_probability_mc(domain, model, q, n_paths: int, dt: float = 0.01, seed: int = 0, workers: int = 1,
+                       t_max: float | None = None, feedback=None, hold_s: float | None = None,
+                       progress=None) -> MonteCarloResult:
+    """Monte Carlo estimate of g(q) = P[reach the goal before leaving D | start at q].
+
+    Parameters
+    ----------
+    domain : Domain
+    model : DubinsModel
+    q : (m, 3) array
+        Start states (x mm, y mm, θ rad) inside D.
+    n_paths : int
+        Paths per start state (≥ 1).
+    dt : float
+        Euler–Maruyama step, s (> 0).
+    seed : int
+        Seed; the result for a seed is the same for any ``workers``.
+    workers : int
+        Processes (1 runs in this process).
+    t_max : float, optional
+        Horizon, s (default :func:`default_horizon`); paths still inside then are ``undecided``.
+    feedback, hold_s
+        A feedback law and its hold time, see :func:`simulate_paths` (``workers > 1`` needs a
+        picklable feedback).
+    progress : callable, optional
+        Called with ``(done_tasks, total_tasks)``.
+
+    Returns
+    -------
+    MonteCarloResult
+
+    Raises
+    ------
+    ValueError
+        ``n_paths < 1``, ``dt <= 0``, non-finite states or states outside D.
+    """
+    q = _check_inputs(domain, q, n_paths, dt)
+    n_paths = int(n_paths)
+    t_max = default_horizon(domain, model) if t_max is None else float(t_max)
+    tasks = []
+    for i, q0 in enumerate(q):
+        for cidx, start in enumerate(range(0, n_paths, CHUNK)):
+            tasks.append((domain, model, q0, min(CHUNK, n_paths - start), dt, t_max, seed, (i, cidx),
+                          feedback, hold_s))
+    t0 = time.perf_counter()
+    hits = np.zeros(len(q), dtype=np.int64)
+    undecided = np.zeros(len(q), dtype=np.int64)
+    steps = 0
+    workers = max(1, min(int(workers), len(tasks), os.cpu_count() or 1))
+    if workers == 1:
+        results = map(_task, tasks)
+        pool = None
+    else:
+        pool = ProcessPoolExecutor(max_workers=workers)
+        results = pool.map(_task, tasks, chunksize=max(1, len(tasks) // (8 * workers)))
+    try:
+        for done, ((i, _), h, u, s) in enumerate(results, 1):
+            hits[i] += h
+            undecided[i] += u
+            steps += s
+            if progress is not None:
+                progress(done, len(tasks))
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    low, high = wilson_interval(hits, n_paths)
+    return MonteCarloResult(hits / n_paths, low, high, hits, undecided, n_paths, steps, time.perf_counter() - t0)

@@ -1,0 +1,98 @@
+"""The CLI through main([...]): outputs, and one clear line plus exit 2 for every bad input."""
+
+import pytest
+
+from srhc_pde import Field
+from srhc_pde.cli import main
+
+from conftest import MESHES
+
+
+def test_solve_info_export_plot(tmp_path, capsys):
+    out = tmp_path / "s.npz"
+    assert main(["solve", str(MESHES / "straight.toml"), "--h", "4", "--n-theta", "16", "-o", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "assembled" in cap.err and "true residual" in cap.out and "iterations" in cap.out
+    f = Field.load(out)
+    assert f.grid.h == 4.0 and f.grid.n_theta == 16 and f.meta["scheme"] == "upwind"
+    assert main(["info", str(out)]) == 0
+    assert "straight" in capsys.readouterr().out
+    assert main(["export-vtk", str(out), str(tmp_path / "s.vtu")]) == 0
+    assert (tmp_path / "s.vtu").stat().st_size > 0
+    assert main(["plot", str(out), "-o", str(tmp_path / "s.png")]) == 0
+    assert (tmp_path / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_check(capsys):
+    assert main(["check", str(MESHES / "left.toml"), "--h", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "is valid" in out and "6 vertices" in out
+
+
+def _bad(tmp_path, capsys, argv, needle):
+    before = set(tmp_path.iterdir())
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 2
+    assert needle in err, err
+    assert "Traceback" not in err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and needle in errors[0], err
+    assert set(tmp_path.iterdir()) == before, "no output file may be left behind"
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["solve", "missing.toml"], "domain file not found"),
+        (["solve", str(MESHES / "straight.toml"), "--h", "15"], "under two grid cells"),
+        (["solve", str(MESHES / "straight.toml"), "--h", "-2"], "h must be"),
+        (["solve", str(MESHES / "straight.toml"), "--scheme", "magic"], "valid schemes"),
+        (["solve", str(MESHES / "straight.toml"), "--solver", "magic"], "valid solvers"),
+        (["solve", str(MESHES / "straight.toml"), "--sigma", "0"], "sigma"),
+        (["solve", str(MESHES / "straight.toml"), "--n-theta", "3"], "n_theta"),
+    ],
+)
+def test_bad_solve_inputs(tmp_path, capsys, args, needle):
+    _bad(tmp_path, capsys, args + ["-o", str(tmp_path / "out.npz")], needle)
+
+
+def test_bad_domain_file(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[boundary]\npolygon = [[0, 0], [10, 10], [10, 0], [0, 10]]\n[goal]\ncenter = [5, 5]\nradius = 1\n")
+    _bad(tmp_path, capsys, ["solve", str(bad), "-o", str(tmp_path / "o.npz")], "intersects itself")
+    _bad(tmp_path, capsys, ["check", str(bad)], "bad.toml")
+
+
+def test_bad_field_files(tmp_path, capsys):
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    _bad(tmp_path, capsys, ["info", str(junk)], "junk.npz")
+    _bad(tmp_path, capsys, ["export-vtk", str(junk), str(tmp_path / "o.vtu")], "junk.npz")
+    _bad(tmp_path, capsys, ["plot", str(junk), "-o", str(tmp_path / "o.png")], "junk.npz")
+    _bad(tmp_path, capsys, ["info", str(tmp_path / "nothing.npz")], "not found")
+
+
+def test_bad_output_paths(tmp_path, capsys, coarse_fields):
+    f = coarse_fields["straight"].save(tmp_path / "f.npz")
+    _bad(tmp_path, capsys, ["export-vtk", str(f), str(tmp_path / "o.txt")], ".vtu or .vtk")
+    _bad(tmp_path, capsys, ["solve", str(MESHES / "straight.toml"), "-o", str(tmp_path / "no" / "o.npz")],
+         "does not exist")
+
+
+def test_usage_error_exit_code(capsys):
+    assert main(["solve"]) == 2
+    assert main([]) == 2
+
+
+def test_failed_solve_leaves_no_file(tmp_path, capsys, monkeypatch):
+    """A solve that fails after starting must not leave a field file."""
+    import srhc_pde.field as field_mod
+
+    def boom(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(field_mod.np, "savez_compressed", boom)
+    _bad(tmp_path, capsys, ["solve", str(MESHES / "straight.toml"), "--h", "5", "--n-theta", "16",
+                            "-o", str(tmp_path / "o.npz")], "No space left")
+    assert not any(p.name.startswith(".o.npz") for p in tmp_path.iterdir())

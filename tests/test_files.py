@@ -1,0 +1,83 @@
+"""Field files and VTK export: round-trips and refusals."""
+
+import json
+import zipfile
+
+import meshio
+import numpy as np
+import pytest
+
+import srhc_pde
+from srhc_pde import Field, FieldFileError
+
+
+def test_round_trip(tmp_path, coarse_fields, rng):
+    f = coarse_fields["left"]
+    path = f.save(tmp_path / "left.npz")
+    g = Field.load(path)
+    assert g.g.dtype == np.float64 and g.labels.dtype == f.labels.dtype
+    assert np.array_equal(g.g, f.g) and np.array_equal(g.omega_nodes, f.omega_nodes)
+    assert g.grid == f.grid and g.domain.digest() == f.domain.digest()
+    assert g.meta["scheme"] == f.meta["scheme"] and g.meta["model"] == {"v": 20.0, "sigma": 0.25}
+    assert g.stats["iterations"] == f.stats["iterations"]
+    assert g.meta["package_version"] == srhc_pde.__version__
+    q = np.column_stack([rng.uniform(-30, 150, 50), rng.uniform(-50, 180, 50), rng.uniform(-7, 7, 50)])
+    assert np.array_equal(g.probability(q), f.probability(q))
+    assert [p.name for p in tmp_path.iterdir()] == ["left.npz"], "no temporary files left behind"
+
+
+def test_truncated_file(tmp_path, coarse_fields):
+    path = coarse_fields["straight"].save(tmp_path / "f.npz")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(FieldFileError, match="f.npz"):
+        Field.load(path)
+
+
+def test_corrupted_array(tmp_path, coarse_fields):
+    f = coarse_fields["straight"]
+    path = tmp_path / "f.npz"
+    f.save(path)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["g"] = arrays["g"].copy()
+    arrays["g"][3, 3, 3] += 0.01
+    np.savez(path, **arrays)
+    with pytest.raises(FieldFileError, match="checksum"):
+        Field.load(path)
+
+
+def test_foreign_files(tmp_path):
+    np.savez(tmp_path / "other.npz", x=np.arange(3))
+    with pytest.raises(FieldFileError, match="not a srhc-pde field file"):
+        Field.load(tmp_path / "other.npz")
+    (tmp_path / "text.npz").write_text("hello")
+    with pytest.raises(FieldFileError, match="text.npz"):
+        Field.load(tmp_path / "text.npz")
+    with pytest.raises(FieldFileError, match="not found"):
+        Field.load(tmp_path / "missing.npz")
+    meta = np.frombuffer(json.dumps({"format": "something-else"}).encode(), dtype=np.uint8)
+    np.savez(tmp_path / "meta.npz", g=np.zeros(1), omega=np.zeros(1), labels=np.zeros(1), meta=meta)
+    with pytest.raises(FieldFileError, match="format 'something-else'"):
+        Field.load(tmp_path / "meta.npz")
+
+
+def test_no_pickle_in_file(tmp_path, coarse_fields):
+    path = coarse_fields["straight"].save(tmp_path / "f.npz")
+    with zipfile.ZipFile(path) as z:
+        for name in z.namelist():
+            header = z.read(name)[:128]
+            assert b"'descr': '|O'" not in header and b"<O" not in header
+
+
+def test_vtk_round_trip(tmp_path, coarse_fields):
+    f = coarse_fields["straight"]
+    out = f.export_vtk(tmp_path / "f.vtu")
+    m = meshio.read(out)
+    gr = f.grid
+    assert len(m.points) == gr.nx * gr.ny * (gr.n_theta + 1)
+    g = m.point_data["g"].reshape(gr.nx, gr.ny, gr.n_theta + 1)
+    assert np.allclose(g[..., :-1], f.g) and np.allclose(g[..., -1], f.g[..., 0])
+    om = m.point_data["omega"].reshape(gr.nx, gr.ny, gr.n_theta + 1)
+    assert np.allclose(om[..., :-1], f.omega_nodes)
+    assert m.cells_dict["hexahedron"].shape == ((gr.nx - 1) * (gr.ny - 1) * gr.n_theta, 8)

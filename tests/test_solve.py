@@ -1,0 +1,85 @@
+import numpy as np
+import pytest
+
+import srhc_pde
+from srhc_pde.errors import SolverError
+from srhc_pde.grid import classify_nodes
+from srhc_pde.operator import build_system
+from srhc_pde.pipeline import make_grid
+from srhc_pde.solve import SOLVERS, make_solver
+
+
+@pytest.fixture(scope="module")
+def system(domains):
+    d = domains["left"]
+    grid = make_grid(d, h=5.0, n_theta=16)
+    return build_system(grid, classify_nodes(grid, d), 20.0, 0.25)
+
+
+@pytest.mark.parametrize("name", ["rs", "air", "sa"])
+def test_amg_matches_direct(system, name):
+    x_ref, st_ref = make_solver("direct")(system.A, system.b)
+    x, st = make_solver(name, tol=1e-11, maxiter=2000)(system.A, system.b)
+    assert st["residual"] <= 1e-11
+    assert np.max(np.abs(x - x_ref)) < 1e-8
+    assert st["method"] == name and st["iterations"] >= 1
+
+
+def test_auto_picks_direct_for_small(system):
+    assert make_solver("auto").resolved_name(system.A.shape[0]) == "direct"
+    assert make_solver("auto", direct_limit=10).resolved_name(system.A.shape[0]) == "rs"
+
+
+def test_reuse_hierarchy_for_new_rhs(system):
+    s = make_solver("rs")
+    x1, st1 = s(system.A, system.b)
+    x2, st2 = s(system.A, 0.5 * system.b, reuse=True)
+    assert st2["setup_s"] == 0.0
+    assert np.allclose(x2, 0.5 * x1, atol=1e-9)
+
+
+def test_unmet_tolerance_is_an_error(system):
+    with pytest.raises(SolverError, match="true relative residual"):
+        make_solver("rs", tol=1e-14, maxiter=2)(system.A, system.b)
+
+
+def test_bad_solver_names_and_options():
+    with pytest.raises(ValueError, match="valid solvers: " + ", ".join(SOLVERS)):
+        make_solver("cg")
+    with pytest.raises(ValueError, match="bad solver option"):
+        make_solver("rs", bogus=1)
+    with pytest.raises(ValueError, match="tol must be in"):
+        make_solver("rs", tol=0)
+
+
+def test_solve_field_rejects_bad_inputs(domains, model):
+    with pytest.raises(ValueError, match="valid schemes"):
+        srhc_pde.solve_field(domains["straight"], model, h=4, n_theta=16, scheme="magic")
+    with pytest.raises(srhc_pde.GridError, match="n_theta"):
+        srhc_pde.solve_field(domains["straight"], model, h=4, n_theta=2)
+    with pytest.raises(srhc_pde.GridError, match="h must be"):
+        srhc_pde.solve_field(domains["straight"], model, h=-1, n_theta=16)
+    with pytest.raises(srhc_pde.ModelError, match="sigma"):
+        srhc_pde.DubinsModel(20.0, 0.0)
+    with pytest.raises(srhc_pde.ModelError, match="speed"):
+        srhc_pde.DubinsModel(float("nan"), 0.25)
+
+
+def test_maximum_principle_violation_is_a_solver_failure(domains, model, monkeypatch):
+    import srhc_pde.pipeline as pipeline
+
+    real = pipeline.make_solver
+
+    def skewed(*args, **kwargs):
+        inner = real(*args, **kwargs)
+
+        def solve(A, b):
+            x, stats = inner(A, b)
+            return x - 1e-3, stats
+
+        solve.resolved_name = inner.resolved_name
+        return solve
+
+    monkeypatch.setattr(pipeline, "make_solver", skewed)
+    with pytest.raises(SolverError, match="maximum principle"):
+        srhc_pde.solve_field(domains["straight"], model, h=5, n_theta=16)
