@@ -34,7 +34,7 @@ import scipy.sparse as sp
 
 from .grid import GOAL, INTERIOR, Grid
 
-__all__ = ["Stencil", "LinearSystem", "SCHEMES", "assemble", "build_system", "upwind_stencil"]
+__all__ = ["Stencil", "LinearSystem", "SCHEMES", "assemble", "build_system", "upwind_stencil", "sweep_orderings"]
 
 GoalValue = Union[float, Callable[[np.ndarray], np.ndarray]]
 
@@ -103,31 +103,26 @@ def upwind_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spee
     """Axis-split upwind rates (see the module docstring)."""
     nt, ny = grid.n_theta, grid.ny
     k = unknowns % nt
-    theta = grid.theta[k]
-    c, s = np.cos(theta), np.sin(theta)
-    c[np.abs(c) < 1e-12] = 0.0
-    s[np.abs(s) < 1e-12] = 0.0
+    # per-heading tables, gathered by k (cheaper than trigonometry per node)
+    cos_t, sin_t = np.cos(grid.theta), np.sin(grid.theta)
+    cos_t[np.abs(cos_t) < 1e-12] = 0.0
+    sin_t[np.abs(sin_t) < 1e-12] = 0.0
+    dx_t = np.where(cos_t >= 0, ny * nt, -ny * nt)
+    dy_t = np.where(sin_t >= 0, nt, -nt)
+    kp_t = (np.arange(nt) + 1) % nt - np.arange(nt)
+    km_t = (np.arange(nt) - 1) % nt - np.arange(nt)
     dth = grid.dtheta
     diff = 0.5 * sigma**2 / dth**2
-    base = unknowns - k
-    targets = np.stack(
-        [
-            unknowns + np.where(c >= 0, ny * nt, -ny * nt),
-            unknowns + np.where(s >= 0, nt, -nt),
-            base + (k + 1) % nt,
-            base + (k - 1) % nt,
-        ],
-        axis=1,
-    )
-    rates = np.stack(
-        [
-            speed * np.abs(c) / grid.h,
-            speed * np.abs(s) / grid.h,
-            diff + np.maximum(omega, 0.0) / dth,
-            diff + np.maximum(-omega, 0.0) / dth,
-        ],
-        axis=1,
-    )
+    targets = np.empty((len(unknowns), 4), dtype=np.int64)
+    targets[:, 0] = unknowns + dx_t[k]
+    targets[:, 1] = unknowns + dy_t[k]
+    targets[:, 2] = unknowns + kp_t[k]
+    targets[:, 3] = unknowns + km_t[k]
+    rates = np.empty((len(unknowns), 4))
+    rates[:, 0] = speed * (np.abs(cos_t) / grid.h)[k]
+    rates[:, 1] = speed * (np.abs(sin_t) / grid.h)[k]
+    rates[:, 2] = diff + np.maximum(omega, 0.0) / dth
+    rates[:, 3] = diff + np.maximum(-omega, 0.0) / dth
     return Stencil(targets, rates)
 
 
@@ -176,7 +171,8 @@ def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Sten
     col = index[T]
     interior = (col >= 0) & (R > 0)
     diag = R.sum(axis=1)
-    b = np.where(col < 0, R * node_values[T], 0.0).sum(axis=1)
+    rb, cb = np.nonzero((col < 0) & (R > 0))
+    b = np.bincount(rb, weights=R[rb, cb] * node_values[T[rb, cb]], minlength=n)
     if stencil.exit_rates is not None and stencil.exit_rates.size:
         Re = stencil.exit_rates
         diag = diag + Re.sum(axis=1)
@@ -186,10 +182,15 @@ def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Sten
             vals[goal] = _goal_values(goal_value, stencil.exit_states[goal])
             b = b + (Re * vals).sum(axis=1)
 
-    data = np.concatenate([diag[:, None], -R], axis=1)
-    cols = np.concatenate([np.arange(n)[:, None], col], axis=1)
-    keep = np.concatenate([np.ones((n, 1), bool), interior], axis=1)
-    indptr = np.zeros(n + 1, dtype=np.int64)
+    K = R.shape[1]
+    itype = np.int32 if n * (K + 1) < 2**31 else np.int64
+    data = np.empty((n, K + 1))
+    data[:, 0], data[:, 1:] = diag, -R
+    cols = np.empty((n, K + 1), dtype=itype)
+    cols[:, 0], cols[:, 1:] = np.arange(n, dtype=itype), col
+    keep = np.empty((n, K + 1), dtype=bool)
+    keep[:, 0], keep[:, 1:] = True, interior
+    indptr = np.zeros(n + 1, dtype=itype)
     np.cumsum(keep.sum(axis=1), out=indptr[1:])
     A = sp.csr_matrix((data[keep], cols[keep], indptr), shape=(n, n))
     A.sum_duplicates()  # also sorts the column indices
@@ -234,3 +235,15 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
         coef[what] = _as_interior(value, len(unknowns), what)
     stencil = SCHEMES[scheme](grid, labels, unknowns, **coef)
     return assemble(grid, labels, unknowns, stencil, goal_value)
+
+
+def sweep_orderings(grid: Grid, unknowns: np.ndarray) -> list[np.ndarray]:
+    """Extra unknown orderings for transport sweeps: the lattice order with y reversed.
+
+    The natural order (x, then y, then θ, ascending) sweeps forward for headings with
+    cos θ < 0, sin θ < 0 and backward for cos θ > 0, sin θ > 0; the y-reversed order covers
+    the two other quadrants. Returns permutations ``perm`` (new position → unknown index).
+    """
+    i, rem = np.divmod(unknowns, grid.ny * grid.n_theta)
+    j, k = np.divmod(rem, grid.n_theta)
+    return [np.argsort((i * grid.ny + (grid.ny - 1 - j)) * grid.n_theta + k, kind="stable")]

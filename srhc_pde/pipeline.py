@@ -12,11 +12,12 @@ from .errors import GridError, SolverError
 from .field import Field, omega_from_g
 from .grid import Grid, classify_nodes
 from .model import DubinsModel
-from .operator import SCHEMES, build_system
+from .operator import SCHEMES, build_system, sweep_orderings
 from .solve import make_solver
 
-__all__ = ["solve_field", "default_resolution", "make_grid", "DEFAULT_H", "DEFAULT_N_THETA", "MAX_PRINCIPLE_TOL"]
+__all__ = ["solve_field", "default_resolution", "make_grid", "DEFAULT_SCHEME", "DEFAULT_H", "DEFAULT_N_THETA", "MAX_PRINCIPLE_TOL"]
 
+DEFAULT_SCHEME = "upwind"
 DEFAULT_H = 2.0
 DEFAULT_N_THETA = 32
 #: Round-off allowance for 0 ≤ g ≤ 1; anything further out is a solver failure.
@@ -60,7 +61,7 @@ def make_grid(domain: Domain, h: float | None = None, n_theta: int | None = None
 
 
 def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_theta: int | None = None,
-                *, scheme: str = "upwind", solver: str = "auto", progress=None, **solver_options) -> Field:
+                *, scheme: str = DEFAULT_SCHEME, solver: str = "auto", progress=None, **solver_options) -> Field:
     """Solve the backward Kolmogorov equation for g on one domain.
 
     Parameters
@@ -104,7 +105,7 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
     n = system.A.shape[0]
     say(f"assembled {n:,} unknowns ({system.A.nnz:,} nonzeros) in {assembly_s:.2f} s; solving with "
         f"{slv.resolved_name(n)}")
-    p, stats = slv(system.A, system.b)
+    p, stats = slv(system.A, system.b, orderings=sweep_orderings(grid, system.unknowns))
     violation = float(max(0.0, -p.min(), p.max() - 1.0))
     if violation > MAX_PRINCIPLE_TOL:
         raise SolverError(

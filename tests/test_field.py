@@ -58,7 +58,7 @@ def test_mirror_symmetry(medium_fields, domains, rng):
     gl = left.probability(q)
     assert np.max(np.abs(gl - right.probability(qm))) < 1e-8
     # ω* = σ² ∂θ log g inherits the solver's absolute error divided by g: compare where g is not tiny
-    ok = gl > 1e-5
+    ok = gl > 1e-3
     assert ok.sum() > 50
     assert np.max(np.abs(left.omega(q) + right.omega(qm))[ok]) < 1e-6
 

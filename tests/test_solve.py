@@ -16,7 +16,7 @@ def system(domains):
     return build_system(grid, classify_nodes(grid, d), 20.0, 0.25)
 
 
-@pytest.mark.parametrize("name", ["rs", "air", "sa"])
+@pytest.mark.parametrize("name", ["sweep", "rs", "air", "sa"])
 def test_amg_matches_direct(system, name):
     x_ref, st_ref = make_solver("direct")(system.A, system.b)
     x, st = make_solver(name, tol=1e-11, maxiter=2000)(system.A, system.b)
@@ -27,7 +27,7 @@ def test_amg_matches_direct(system, name):
 
 def test_auto_picks_direct_for_small(system):
     assert make_solver("auto").resolved_name(system.A.shape[0]) == "direct"
-    assert make_solver("auto", direct_limit=10).resolved_name(system.A.shape[0]) == "rs"
+    assert make_solver("auto", direct_limit=10).resolved_name(system.A.shape[0]) == "sweep"
 
 
 def test_reuse_hierarchy_for_new_rhs(system):
@@ -73,8 +73,8 @@ def test_maximum_principle_violation_is_a_solver_failure(domains, model, monkeyp
     def skewed(*args, **kwargs):
         inner = real(*args, **kwargs)
 
-        def solve(A, b):
-            x, stats = inner(A, b)
+        def solve(A, b, **kw):
+            x, stats = inner(A, b, **kw)
             return x - 1e-3, stats
 
         solve.resolved_name = inner.resolved_name

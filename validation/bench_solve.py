@@ -1,0 +1,117 @@
+"""Benchmark the field solve over refinements of a canonical domain.
+
+Each case runs in a fresh subprocess so its peak resident memory is its own. Prints a
+table and writes JSON (with the commit and machine it measured) to
+``validation/results/bench_solve.json``.
+
+    python validation/bench_solve.py                       # straight, default and upwind, 3 levels
+    python validation/bench_solve.py --domain left --levels 4:16 2:32
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "validation" / "results"
+
+
+def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str) -> dict:
+    """Solve one case in this process and return its statistics (used by the subprocess)."""
+    import srhc_pde
+
+    d = srhc_pde.load_domain(ROOT / "meshes" / f"{domain}.toml")
+    t0 = time.perf_counter()
+    f = srhc_pde.solve_field(d, srhc_pde.DubinsModel(), h=h, n_theta=n_theta, scheme=scheme, solver=solver)
+    total = time.perf_counter() - t0
+    st = f.stats
+    return {
+        "domain": domain, "h": h, "n_theta": n_theta, "scheme": scheme, "solver": st["method"],
+        "unknowns": st["unknowns"], "nonzeros": st["nonzeros"], "assembly_s": st["assembly_s"],
+        "setup_s": st["setup_s"], "solve_s": st["solve_s"], "total_s": total, "iterations": st["iterations"],
+        "residual": st["residual"],
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+def _commit() -> str:
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
+                               text=True).stdout.strip()
+        return sha + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def machine() -> dict:
+    return {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
+            "processor": platform.processor() or platform.machine()}
+
+
+COLUMNS = [("scheme", "{:<8}"), ("h", "{:>4g}"), ("n_theta", "{:>4d}"), ("unknowns", "{:>10,}"),
+           ("nonzeros", "{:>11,}"), ("assembly_s", "{:>8.2f}"), ("setup_s", "{:>7.2f}"), ("solve_s", "{:>7.2f}"),
+           ("total_s", "{:>7.2f}"), ("iterations", "{:>5d}"), ("residual", "{:>8.1e}"), ("peak_rss_mb", "{:>8.0f}")]
+HEADERS = ["scheme", "h mm", "nθ", "unknowns", "nonzeros", "assembly", "set-up", "solve", "total", "its",
+           "residual", "peak MB"]
+
+
+def table(rows) -> str:
+    widths = [max(len(hd), *(len(fmt.format(r[k])) for r in rows)) for (k, fmt), hd in zip(COLUMNS, HEADERS)]
+    lines = [" | ".join(hd.rjust(w) for hd, w in zip(HEADERS, widths)),
+             "-|-".join("-" * w for w in widths)]
+    for r in rows:
+        lines.append(" | ".join(fmt.format(r[k]).rjust(w) for (k, fmt), w in zip(COLUMNS, widths)))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--domain", default="straight")
+    p.add_argument("--levels", nargs="+", default=["4:16", "2:32", "1:64"], help="h:n_theta pairs")
+    p.add_argument("--schemes", nargs="+", default=None, help="schemes (default: the default scheme and upwind)")
+    p.add_argument("--solver", default="auto")
+    p.add_argument("--json", default=str(RESULTS / "bench_solve.json"))
+    p.add_argument("--case", nargs=5, metavar=("DOMAIN", "H", "NTHETA", "SCHEME", "SOLVER"), help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.case:
+        d, h, n, scheme, solver = args.case
+        print(json.dumps(run_case(d, float(h), int(n), scheme, solver)))
+        return 0
+    from srhc_pde.pipeline import DEFAULT_SCHEME
+
+    schemes = args.schemes or list(dict.fromkeys([DEFAULT_SCHEME, "upwind"]))
+    rows = []
+    for scheme in schemes:
+        for level in args.levels:
+            h, n = level.split(":")
+            out = subprocess.run([sys.executable, __file__, "--case", args.domain, h, n, scheme, args.solver],
+                                 capture_output=True, text=True)
+            if out.returncode != 0:
+                print(out.stderr, file=sys.stderr)
+                return 1
+            rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+            print(table(rows[-1:]).splitlines()[-1], flush=True)
+    print()
+    print(f"domain {args.domain}, solver {args.solver}, {machine()}")
+    print(table(rows))
+    result = {"benchmark": "bench_solve", "commit": _commit(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+              "machine": machine(), "domain": args.domain, "rows": rows}
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(args.json).with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=1))
+    os.replace(tmp, args.json)
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
