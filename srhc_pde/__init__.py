@@ -8,15 +8,30 @@ The public API: load a domain, choose a model, solve the field, evaluate or save
     field.probability([[0.0, 0.0, 0.0]]), field.omega([[0.0, 0.0, 0.0]])
 """
 
+from importlib import import_module as _import_module
 from importlib import metadata as _metadata
 
+# numpy-only modules load eagerly; the robot runtime imports the package without scipy,
+# pyamg, meshio or matplotlib, so names from heavier modules load on first use.
 from .domain import Domain, GoalDisc, load_domain
 from .errors import DomainError, FieldFileError, GridError, ModelError, SolverError, SrhcError
 from .field import Field
 from .geometry import Pose, Region
 from .grid import Grid
 from .model import DubinsModel
-from .pipeline import default_resolution, solve_field
+
+_LAZY = {
+    "solve_field": "pipeline",
+    "default_resolution": "pipeline",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        value = getattr(_import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'srhc_pde' has no attribute {name!r}")
 
 try:
     __version__ = _metadata.version("srhc-pde")

@@ -22,7 +22,7 @@ import numpy as np
 
 from .geometry import circle_entry, segment_crossing
 
-__all__ = ["MonteCarloResult", "hit_probability_mc", "wilson_interval", "simulate_paths", "CHUNK"]
+__all__ = ["MonteCarloResult", "hit_probability_mc", "wilson_interval", "simulate_paths", "advance", "CHUNK"]
 
 CHUNK = 8192
 
@@ -113,14 +113,11 @@ def simulate_paths(domain, model, q0, n: int, dt: float, t_max: float, rng, feed
     trajectory : list of (n, 3) arrays
         Only with ``record_every`` (NaN after a path ends).
     """
-    edges = domain.region.edges
-    center, radius = np.asarray(domain.goal.center, float), domain.goal.radius
     q = np.tile(np.asarray(q0, float), (n, 1))
     outcome = np.full(n, -1, dtype=np.int8)
     in_goal = domain.goal.contains(q[:, :2])
     outcome[in_goal] = 1
     alive = np.flatnonzero(~in_goal)
-    sqdt = math.sqrt(dt)
     n_steps = int(math.ceil(t_max / dt))
     if feedback is not None:
         hold = 1 if hold_s is None else max(1, int(round(hold_s / dt)))
@@ -134,54 +131,15 @@ def simulate_paths(domain, model, q0, n: int, dt: float, t_max: float, rng, feed
         K = min(block, n_steps - step, hold - step % hold)
         if record_every:
             K = min(K, record_every - step % record_every)
-        qa = q[alive]
         if feedback is not None and step % hold == 0:
-            out = feedback(qa)
+            out = feedback(q[alive])
             if isinstance(out, tuple):
                 omega[alive], speed[alive] = out
             else:
                 omega[alive] = out
-        na = len(alive)
-        sig = model.sigma if model.sigma_is_constant else model.sigma_at(qa[:, 0], qa[:, 1], qa[:, 2])[:, None]
-        # headings used by the K moves (θ_0 … θ_{K-1}) and the heading after the block
-        incr = np.empty((na, K))
-        incr[:, 0] = 0.0
-        incr[:, 1:] = sig * sqdt * rng.standard_normal((na, K - 1)) + (omega[alive] * dt)[:, None]
-        theta = qa[:, 2:3] + np.cumsum(incr, axis=1)
-        last = theta[:, -1] + omega[alive] * dt + (sig if np.ndim(sig) == 0 else sig[:, 0]) * sqdt * rng.standard_normal(na)
-        ds = (speed[alive] * dt)[:, None]
-        px = qa[:, 0:1] + np.cumsum(ds * np.cos(theta), axis=1)
-        py = qa[:, 1:2] + np.cumsum(ds * np.sin(theta), axis=1)
-        reach = speed[alive] * dt * K * (1 + 1e-9) + 1e-9
-        p0 = qa[:, :2]
-        risky = (domain.region.distance_to_boundary(p0) <= reach) | (
-            np.hypot(p0[:, 0] - center[0], p0[:, 1] - center[1]) - radius <= reach)
-        ends = np.full(na, K)  # steps each path takes in this block
-        res = np.full(na, -1, dtype=np.int8)
-        idx = np.flatnonzero(risky)
-        if len(idx):
-            sx = np.column_stack([qa[idx, 0], px[idx]])
-            sy = np.column_stack([qa[idx, 1], py[idx]])
-            pending = np.arange(len(idx))
-            for k in range(K):
-                if len(pending) == 0:
-                    break
-                a = np.column_stack([sx[pending, k], sy[pending, k]])
-                b = np.column_stack([sx[pending, k + 1], sy[pending, k + 1]])
-                t_wall = segment_crossing(a, b, edges)
-                t_goal = circle_entry(a, b, center, radius)
-                hit = np.isfinite(t_goal) & (t_goal <= t_wall)
-                gone = np.isfinite(t_wall) & ~hit
-                done = hit | gone
-                res[idx[pending[hit]]] = 1
-                res[idx[pending[gone]]] = 0
-                ends[idx[pending[done]]] = k + 1
-                pending = pending[~done]
+        q[alive], res, taken = advance(q[alive], omega[alive], speed[alive], model, K, dt, rng, domain)
+        steps += int(taken.sum())
         decided = res >= 0
-        q[alive, 0] = px[:, -1]
-        q[alive, 1] = py[:, -1]
-        q[alive, 2] = last
-        steps += int(ends.sum())
         outcome[alive[decided]] = res[decided]
         alive = alive[~decided]
         step += K
@@ -190,6 +148,67 @@ def simulate_paths(domain, model, q0, n: int, dt: float, t_max: float, rng, feed
             snap[outcome >= 0] = np.nan
             traj.append(snap)
     return (outcome, steps, traj) if record_every else (outcome, steps)
+
+
+def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool = True):
+    """Advance states ``q (n, 3)`` by ``K`` Euler–Maruyama steps with fixed ω and speed per path.
+
+    Paths that cannot reach a wall or the goal within the block (their distance exceeds
+    K·speed·dt) take all steps at once; the others are checked step by step with exact segment
+    crossings against the walls and, when ``goal`` is true, the goal circle.
+
+    Returns
+    -------
+    q_new : (n, 3)
+        States after the block (for decided paths: the end of the block's path, not the exit point).
+    result : (n,) int8
+        1 entered the goal, 0 crossed a wall, -1 neither.
+    taken : (n,) int
+        Steps each path took before its event (K if none).
+    """
+    n = len(q)
+    sqdt = math.sqrt(dt)
+    sig = model.sigma if model.sigma_is_constant else model.sigma_at(q[:, 0], q[:, 1], q[:, 2])
+    sig_col = sig if np.ndim(sig) == 0 else sig[:, None]
+    incr = np.empty((n, K))
+    incr[:, 0] = 0.0
+    incr[:, 1:] = sig_col * sqdt * rng.standard_normal((n, K - 1)) + (omega * dt)[:, None]
+    theta = q[:, 2:3] + np.cumsum(incr, axis=1)
+    last = theta[:, -1] + omega * dt + sig * sqdt * rng.standard_normal(n)
+    ds = (speed * dt)[:, None]
+    px = q[:, 0:1] + np.cumsum(ds * np.cos(theta), axis=1)
+    py = q[:, 1:2] + np.cumsum(ds * np.sin(theta), axis=1)
+    center, radius = np.asarray(domain.goal.center, float), domain.goal.radius
+    reach = speed * dt * K * (1 + 1e-9) + 1e-9
+    risky = domain.region.distance_to_boundary(q[:, :2]) <= reach
+    if goal:
+        risky |= np.hypot(q[:, 0] - center[0], q[:, 1] - center[1]) - radius <= reach
+    taken = np.full(n, K)
+    result = np.full(n, -1, dtype=np.int8)
+    idx = np.flatnonzero(risky)
+    if len(idx):
+        edges = domain.region.edges
+        sx = np.column_stack([q[idx, 0], px[idx]])
+        sy = np.column_stack([q[idx, 1], py[idx]])
+        pending = np.arange(len(idx))
+        for k in range(K):
+            if len(pending) == 0:
+                break
+            a = np.column_stack([sx[pending, k], sy[pending, k]])
+            b = np.column_stack([sx[pending, k + 1], sy[pending, k + 1]])
+            t_wall = segment_crossing(a, b, edges)
+            if goal:
+                t_goal = circle_entry(a, b, center, radius)
+                hit = np.isfinite(t_goal) & (t_goal <= t_wall)
+            else:
+                hit = np.zeros(len(pending), dtype=bool)
+            gone = np.isfinite(t_wall) & ~hit
+            done = hit | gone
+            result[idx[pending[hit]]] = 1
+            result[idx[pending[gone]]] = 0
+            taken[idx[pending[done]]] = k + 1
+            pending = pending[~done]
+    return np.column_stack([px[:, -1], py[:, -1], last]), result, taken
 
 
 def _task(args):

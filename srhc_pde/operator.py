@@ -20,8 +20,9 @@ Schemes
 ``upwind``
     Axis-split first-order upwinding: the x jump goes to the neighbour in the direction of
     sign(cos θ) at rate s|cos θ|/h, likewise y; θ uses the central second difference
-    (rate σ²/(2Δθ²) to each neighbour) plus the upwinded θ-drift (rate max(±ω, 0)/Δθ).
-    Consistent to first order in h and Δθ; walls and goal are the staircase of node labels.
+    (rate σ²/(2Δθ²) to each neighbour); a θ-drift ω (closed loop) enters by Scharfetter–Gummel
+    exponential fitting (:func:`theta_rates`), monotone for any ω. Consistent to first order in h
+    (second order in Δθ where ω = 0); walls and goal are the staircase of node labels.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ import scipy.sparse as sp
 
 from .grid import GOAL, INTERIOR, Grid
 
-__all__ = ["Stencil", "LinearSystem", "SCHEMES", "assemble", "build_system", "upwind_stencil", "sweep_orderings"]
+__all__ = ["Stencil", "LinearSystem", "SCHEMES", "assemble", "build_system", "upwind_stencil", "sweep_orderings",
+           "theta_rates", "bernoulli"]
 
 GoalValue = Union[float, Callable[[np.ndarray], np.ndarray]]
 
@@ -112,7 +114,6 @@ def upwind_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spee
     kp_t = (np.arange(nt) + 1) % nt - np.arange(nt)
     km_t = (np.arange(nt) - 1) % nt - np.arange(nt)
     dth = grid.dtheta
-    diff = 0.5 * sigma**2 / dth**2
     targets = np.empty((len(unknowns), 4), dtype=np.int64)
     targets[:, 0] = unknowns + dx_t[k]
     targets[:, 1] = unknowns + dy_t[k]
@@ -121,9 +122,31 @@ def upwind_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spee
     rates = np.empty((len(unknowns), 4))
     rates[:, 0] = speed * (np.abs(cos_t) / grid.h)[k]
     rates[:, 1] = speed * (np.abs(sin_t) / grid.h)[k]
-    rates[:, 2] = diff + np.maximum(omega, 0.0) / dth
-    rates[:, 3] = diff + np.maximum(-omega, 0.0) / dth
+    rates[:, 2], rates[:, 3] = theta_rates(sigma, omega, dth)
     return Stencil(targets, rates)
+
+
+def bernoulli(x):
+    """B(x) = x / (eˣ − 1), with B(0) = 1; positive for every real x."""
+    x = np.asarray(x, dtype=float)
+    small = np.abs(x) < 1e-6
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        out = x / np.expm1(x)
+    out = np.where(small, 1.0 - 0.5 * x, out)
+    return np.where(x > 700, 0.0, out)
+
+
+def theta_rates(sigma, omega, dth: float):
+    """Jump rates to θ_{k+1} and θ_{k−1} for ω ∂θ + ½σ² ∂θθ (Scharfetter–Gummel fitting).
+
+    With D = σ²/(2Δθ²) and Péclet number P = ω/(Δθ·D) the rates are D·B(−P) and D·B(P): positive
+    for any ω (monotone), central differencing when |P| is small, upwinding when it is large,
+    and exact for constant coefficients in 1D. Plain upwinding would add a numerical θ-diffusion
+    |ω|Δθ/2, which at the robot's sharp turns (0.6 rad/s) and nθ = 32 is three times σ²/2.
+    """
+    D = 0.5 * np.asarray(sigma, float) ** 2 / dth**2
+    P = np.asarray(omega, float) / (dth * D)
+    return D * bernoulli(-P), D * bernoulli(P)
 
 
 SCHEMES: dict[str, Callable[..., Stencil]] = {"upwind": upwind_stencil}

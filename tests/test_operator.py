@@ -10,6 +10,13 @@ from srhc_pde.operator import SCHEMES, build_system
 from srhc_pde.pipeline import make_grid
 
 
+def sg_rate(sigma, omega, dth, direction):
+    """Scharfetter–Gummel rate towards θ ± Δθ, written out: D·P/(e^P − 1) with P = ∓ω/(Δθ·D)."""
+    D = 0.5 * sigma**2 / dth**2
+    P = -direction * omega / (dth * D)
+    return D if P == 0 else D * P / math.expm1(P)
+
+
 def slow_upwind(grid, labels, speed, sigma, omega, goal_value):
     """Loop over nodes; write each row Σ r_j (p_j − p_i) = 0 from the formulas."""
     nx, ny, nt = grid.shape
@@ -28,8 +35,8 @@ def slow_upwind(grid, labels, speed, sigma, omega, goal_value):
         jumps = [
             ((i + (1 if c >= 0 else -1), j, k), v * abs(c) / grid.h),
             ((i, j + (1 if s >= 0 else -1), k), v * abs(s) / grid.h),
-            ((i, j, (k + 1) % nt), 0.5 * sg**2 / dth**2 + max(om, 0) / dth),
-            ((i, j, (k - 1) % nt), 0.5 * sg**2 / dth**2 + max(-om, 0) / dth),
+            ((i, j, (k + 1) % nt), sg_rate(sg, om, dth, +1)),
+            ((i, j, (k - 1) % nt), sg_rate(sg, om, dth, -1)),
         ]
         for (a, bb, kk), rate in jumps:
             A[row, row] += rate
@@ -108,3 +115,18 @@ def test_unknown_ordering_theta_fastest(domains):
     # every planar interior node contributes a contiguous block of n_theta unknowns
     assert len(u) % grid.n_theta == 0
     assert np.all(u.reshape(-1, grid.n_theta) % grid.n_theta == np.arange(grid.n_theta))
+
+
+def test_theta_rates_limits():
+    from srhc_pde.operator import theta_rates
+
+    up, down = theta_rates(0.25, 0.0, 0.1)
+    assert up == pytest.approx(0.5 * 0.25**2 / 0.01) and down == pytest.approx(up)
+    # small drift: central differencing, D ± ω/(2Δθ)
+    up, down = theta_rates(0.25, 1e-3, 0.1)
+    D = 0.5 * 0.25**2 / 0.01
+    assert up == pytest.approx(D + 1e-3 / 0.2, rel=1e-6) and down == pytest.approx(D - 1e-3 / 0.2, rel=1e-6)
+    # large drift: upwinding, rate ω/Δθ one way and (almost) nothing the other way
+    up, down = theta_rates(0.01, 5.0, 0.1)
+    assert up == pytest.approx(5.0 / 0.1, rel=1e-6) and 0 <= down < 1e-12
+    assert np.all(np.array(theta_rates(0.25, np.linspace(-50, 50, 101), 0.2)) >= 0)

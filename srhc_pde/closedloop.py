@@ -1,0 +1,273 @@
+"""The implemented controller in closed loop: success probabilities and simulation (DESIGN §6).
+
+*PDE.* With the quantized command c(q) at every node, the success probability p solves the
+closed-loop backward equation
+
+    s_c(q) (cos θ, sin θ)·∇p + ω_c(q) ∂θ p + ½ σ² ∂θθ p = 0,   p = goal data on ∂E, 0 on ∂D,
+
+assembled by the same monotone operator (θ-drift upwinded) and solver as g. Chaining legs
+backwards (p_i's goal data = p_{i+1} at the same world state) gives the probability that the
+whole mission succeeds. The command at a node is the quantized ω* *at that node*; the
+simulated controller quantizes the interpolated ω*, which differs only within a cell of a
+command boundary.
+
+*Monte Carlo.* :func:`simulate_mission` runs the mission with a policy in the loop (commands
+held between pose updates at the feedback rate, or updated every step), switching legs when
+a pose update finds the robot inside the current goal disc; success = reaching the final goal
+without crossing the current leg's walls.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from .field import Field
+from .grid import INTERIOR
+from .montecarlo import advance, wilson_interval
+
+__all__ = ["closed_loop_field", "mission_success_fields", "CommandFeedback", "simulate_mission", "MissionRuns",
+           "node_commands"]
+
+
+def node_commands(field: Field, profile) -> np.ndarray:
+    """Command index at every node ``(nx, ny, nθ)`` from ω* at the node (-1 where undefined)."""
+    return profile.quantize(field.omega_nodes)
+
+
+def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np.ndarray | None = None,
+                      solver: str = "auto", **solver_options) -> Field:
+    """Success probability of a fixed command policy on one leg, as a Field (``g`` = p).
+
+    Parameters
+    ----------
+    field : Field
+        The leg's solved field (grid, labels, ω*).
+    profile : RobotProfile
+    model : DubinsModel
+        Supplies σ (the speed and turn rate come from the commands).
+    goal_value : float or callable
+        Dirichlet data on the goal (chaining: the next leg's success probability).
+    commands : (nx, ny, nθ) int array, optional
+        Command index per node; default the quantized ω* (:func:`node_commands`).
+    """
+    from .operator import build_system, sweep_orderings
+    from .solve import make_solver
+
+    grid, labels = field.grid, field.labels
+    cmd = node_commands(field, profile) if commands is None else np.asarray(commands)
+    flat = cmd.ravel()
+    unknowns = np.flatnonzero(np.repeat(labels.ravel(), grid.n_theta) == INTERIOR)
+    c = flat[unknowns]
+    if np.any(c < 0):
+        raise ValueError("every interior node needs a command (ω* undefined somewhere)")
+    sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
+    t0 = time.perf_counter()
+    system = build_system(grid, labels, profile.speeds[c], sigma, omega=profile.rates[c], goal_value=goal_value,
+                          scheme=field.meta.get("scheme", "upwind"))
+    assembly_s = time.perf_counter() - t0
+    p, stats = make_solver(solver, **solver_options)(system.A, system.b,
+                                                      orderings=sweep_orderings(grid, system.unknowns))
+    stats["assembly_s"] = assembly_s
+    full = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)
+    rate = np.where(cmd >= 0, profile.rates[np.maximum(cmd, 0)], 0.0)
+    meta = {"model": model.describe(), "scheme": field.meta.get("scheme"), "stats": stats, "method": "closed-loop",
+            "profile": profile.name}
+    return Field(field.domain, grid, full, rate, labels, meta)
+
+
+def _to_next(leg_from, leg_to):
+    """Map local states of ``leg_from`` to local states of ``leg_to`` (through the world frame)."""
+    def f(q):
+        return leg_to.pose.to_local(leg_from.pose.to_world(q))
+    return f
+
+
+def mission_success_fields(legs, profile, model, **solver_options) -> list[Field]:
+    """Chained closed-loop success fields, last leg first solved: ``out[i]`` is P[finish the mission
+    from leg i], with leg i's goal data taken from ``out[i + 1]``."""
+    out: list[Field | None] = [None] * len(legs)
+    for i in range(len(legs) - 1, -1, -1):
+        if i == len(legs) - 1:
+            goal = 1.0
+        else:
+            nxt, to_next = out[i + 1], _to_next(legs[i], legs[i + 1])
+
+            def goal(q, nxt=nxt, to_next=to_next):
+                return nxt.probability(to_next(q))
+        out[i] = closed_loop_field(legs[i].field, profile, model, goal_value=goal, **solver_options)
+    return out
+
+
+class CommandFeedback:
+    """Picklable feedback for :func:`~srhc_pde.montecarlo.hit_probability_mc`: the quantized ω* of a
+    field (or a fixed policy) → the command's achieved (rate, speed)."""
+
+    def __init__(self, field: Field, profile):
+        self.field, self.rates, self.speeds = field, profile.rates, profile.speeds
+        self.profile = profile
+
+    def __call__(self, q):
+        idx = self.profile.quantize(self.field.omega(q))
+        idx = np.where(idx < 0, self.profile.neutral, idx)
+        return self.rates[idx], self.speeds[idx]
+
+
+@dataclass(frozen=True)
+class MissionRuns:
+    """Outcome of simulated missions.
+
+    Attributes
+    ----------
+    success : (n,) bool
+    legs_done : (n,) int
+        Legs completed by each run.
+    time_s : (n,) float
+        Time of success or failure (NaN if undecided at the horizon).
+    p, low, high : float
+        Success rate and its Wilson 95 % interval.
+    trajectories : list
+        For the first ``record`` runs: dicts with arrays ``t``, ``x``, ``y``, ``theta`` (world),
+        ``leg`` and ``command``.
+    """
+
+    success: np.ndarray
+    legs_done: np.ndarray
+    time_s: np.ndarray
+    p: float
+    low: float
+    high: float
+    trajectories: list
+    wall_s: float
+
+
+def _run_chunk(args):
+    policy, legs, model, start, n, dt, hold_s, t_max, seed, key, record = args
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+    n_legs = len(legs)
+    world = np.tile(np.asarray(start, float), (n, 1))
+    leg = np.zeros(n, dtype=np.int64)
+    q = legs[0].pose.to_local(world)
+    status = np.full(n, -1, dtype=np.int8)
+    t_end = np.full(n, np.nan)
+    cmd = np.full(n, -1, dtype=np.int64)
+    hold = 1 if hold_s is None else max(1, int(round(hold_s / dt)))
+    n_steps = int(math.ceil(t_max / dt))
+    rates, speeds = policy.profile.rates, policy.profile.speeds
+    rec = min(record, n)
+    traj = {"t": [], "x": [], "y": [], "theta": [], "leg": [], "command": []}
+    step = 0
+    while step < n_steps and np.any(status < 0):
+        running = np.flatnonzero(status < 0)
+        # pose update: switch legs while inside the current goal, then choose commands
+        for _ in range(n_legs):
+            r = running[legs_in_goal(legs, leg[running], q[running])]
+            if len(r) == 0:
+                break
+            last = leg[r] == n_legs - 1
+            status[r[last]] = 1
+            t_end[r[last]] = step * dt
+            move = r[~last]
+            for li in np.unique(leg[move]):
+                m = move[leg[move] == li]
+                q[m] = _to_next(legs[li], legs[li + 1])(q[m])
+                leg[m] = li + 1
+            running = np.flatnonzero(status < 0)
+        for li in np.unique(leg[running]):
+            m = running[leg[running] == li]
+            c = policy.command_indices(int(li), q[m])
+            cmd[m] = np.where(c < 0, policy.profile.neutral, c)
+        if rec:
+            w = np.array([legs[leg[i]].pose.to_world(q[i:i + 1])[0] for i in range(rec)])
+            w[status[:rec] >= 0] = np.nan
+            for k, v in zip(("t", "x", "y", "theta"), (np.full(rec, step * dt), w[:, 0], w[:, 1], w[:, 2])):
+                traj[k].append(v)
+            traj["leg"].append(leg[:rec].copy())
+            traj["command"].append(np.where(status[:rec] < 0, cmd[:rec], -1))
+        K = min(hold, n_steps - step)
+        for li in np.unique(leg[running]):
+            m = running[leg[running] == li]
+            final = li == n_legs - 1
+            q[m], res, taken = advance(q[m], rates[cmd[m]], speeds[cmd[m]], model, K, dt, rng, legs[li].field.domain,
+                                       goal=bool(final))
+            status[m[res == 0]] = 0
+            status[m[res == 1]] = 1
+            ended = res >= 0
+            t_end[m[ended]] = (step + taken[ended]) * dt
+        step += K
+    legs_done = np.where(status == 1, n_legs, leg)
+    trajectories = []
+    if rec:
+        arr = {k: np.array(v) for k, v in traj.items()}
+        for i in range(rec):
+            trajectories.append({k: arr[k][:, i] for k in arr})
+    return key, status == 1, legs_done, t_end, trajectories
+
+
+def legs_in_goal(legs, leg_idx: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Mask of local states ``q`` inside the goal disc of their leg."""
+    out = np.zeros(len(q), dtype=bool)
+    for li in np.unique(leg_idx):
+        m = leg_idx == li
+        out[m] = legs[li].field.domain.goal.contains(q[m, :2])
+    return out
+
+
+def simulate_mission(policy, legs, model, start, n_runs: int, dt: float = 0.01, hold_s: float | None = 1 / 3,
+                     t_max: float | None = None, seed: int = 0, workers: int = 1, record: int = 0,
+                     chunk: int = 2000) -> MissionRuns:
+    """Monte Carlo of a whole mission with ``policy`` in the loop.
+
+    Parameters
+    ----------
+    policy
+        Has ``profile`` and ``command_indices(leg, q_local (n, 3)) -> (n,)`` (e.g.
+        :class:`~srhc_pde.controller.SwitchingController`); where it returns -1 the profile's
+        neutral command is used.
+    legs : sequence of Leg
+    model : DubinsModel
+        σ of the noise (speed and turn rate come from the commands).
+    start : (3,) world state
+    n_runs : int
+    dt : float
+        Integration step, s.
+    hold_s : float or None
+        Time between pose updates (1/3 s for 3 Hz); None updates every step (continuous feedback).
+    t_max : float, optional
+        Horizon, s (default 10 × the waypoint path length / slowest speed).
+    seed, workers
+        Results for a seed do not depend on ``workers``.
+    record : int
+        Keep the trajectories of the first ``record`` runs.
+    """
+    if int(n_runs) != n_runs or n_runs < 1:
+        raise ValueError(f"n_runs must be an integer >= 1, got {n_runs!r}")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be finite and > 0 s, got {dt!r}")
+    if t_max is None:
+        pts = [np.asarray(start[:2], float)] + [np.array(leg.goal_world()) for leg in legs]
+        length = sum(float(np.hypot(*(b - a))) for a, b in zip(pts, pts[1:]))
+        t_max = 10.0 * length / float(min(policy.profile.speeds))
+    tasks = []
+    for c, s in enumerate(range(0, int(n_runs), chunk)):
+        n = min(chunk, int(n_runs) - s)
+        tasks.append((policy, legs, model, tuple(start), n, dt, hold_s, t_max, seed, (c,), record if c == 0 else 0))
+    t0 = time.perf_counter()
+    workers = max(1, min(int(workers), len(tasks), os.cpu_count() or 1))
+    if workers == 1:
+        results = list(map(_run_chunk, tasks))
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            results = list(pool.map(_run_chunk, tasks))
+    results.sort(key=lambda r: r[0])
+    success = np.concatenate([r[1] for r in results])
+    legs_done = np.concatenate([r[2] for r in results])
+    t_end = np.concatenate([r[3] for r in results])
+    low, high = wilson_interval(success.sum(), len(success))
+    return MissionRuns(success, legs_done, t_end, float(success.mean()), float(low), float(high),
+                       results[0][4], time.perf_counter() - t0)

@@ -1,0 +1,199 @@
+"""Robot profiles: the discrete motor-gain commands and the ω → command quantization.
+
+numpy and the standard library only (the robot runtime imports this). A profile is TOML::
+
+    name = "octoroach"
+    [[commands]]
+    name = "Straight"
+    omega_min = -0.0625      # rad/s; -inf / inf for open ends
+    omega_max = 0.0625
+    min_inclusive = true     # whether omega_min itself belongs to this command
+    max_inclusive = true
+    gains = [80, 80]         # [left, right] motor gains
+    rate = 0.0               # angular rate the robot achieves with it, rad/s
+    speed = 20.0             # forward speed it achieves, mm/s
+    [stop]
+    gains = [0, 0]
+
+The commands' ranges must tile the real line: sorted by ``omega_min``, each range starts where
+the previous one ends, and every boundary value belongs to exactly one of the two commands.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SrhcError
+
+__all__ = ["ProfileError", "CommandSpec", "RobotProfile", "load_profile", "STOP"]
+
+STOP = "Stop"
+
+
+class ProfileError(SrhcError):
+    """A robot profile that cannot be used."""
+
+
+@dataclass(frozen=True)
+class CommandSpec:
+    """One motor command: the ω range it serves and what the robot does with it.
+
+    Attributes
+    ----------
+    name : str
+    omega_min, omega_max : float
+        Range of requested ω (rad/s) mapped to this command.
+    min_inclusive, max_inclusive : bool
+    gains : (int, int)
+        ``(left, right)`` motor gains.
+    rate : float
+        Angular rate the robot achieves, rad/s (counter-clockwise positive).
+    speed : float
+        Forward speed it achieves, mm/s.
+    """
+
+    name: str
+    omega_min: float
+    omega_max: float
+    min_inclusive: bool
+    max_inclusive: bool
+    gains: tuple
+    rate: float
+    speed: float
+
+
+@dataclass(frozen=True)
+class RobotProfile:
+    """The command table of a robot; ``commands`` sorted by ω range."""
+
+    name: str
+    commands: tuple
+    stop_gains: tuple = (0, 0)
+    notes: str = ""
+    source: str = ""
+
+    def __post_init__(self):
+        where = f"robot profile {self.name!r}" + (f" ({self.source})" if self.source else "")
+        cmds = tuple(sorted(self.commands, key=lambda c: c.omega_min))
+        if not cmds:
+            raise ProfileError(f"{where}: no commands")
+        names = [c.name for c in cmds]
+        if len(set(names)) != len(names) or STOP in names:
+            raise ProfileError(f"{where}: command names must be unique and not {STOP!r}: {names}")
+        for c in cmds:
+            if not (c.omega_min <= c.omega_max) or math.isnan(c.omega_min) or math.isnan(c.omega_max):
+                raise ProfileError(f"{where}: command {c.name!r} has an empty ω range [{c.omega_min}, {c.omega_max}]")
+            if c.omega_min == c.omega_max and not (c.min_inclusive and c.max_inclusive):
+                raise ProfileError(f"{where}: command {c.name!r} has an empty ω range")
+            if not (math.isfinite(c.rate) and math.isfinite(c.speed) and c.speed > 0):
+                raise ProfileError(f"{where}: command {c.name!r} needs a finite rate and a speed > 0 mm/s")
+            if len(c.gains) != 2:
+                raise ProfileError(f"{where}: command {c.name!r} gains must be [left, right]")
+        if cmds[0].omega_min != -math.inf:
+            raise ProfileError(f"{where}: ω below {cmds[0].omega_min} is not covered (command {cmds[0].name!r} "
+                               "should start at -inf)")
+        if cmds[-1].omega_max != math.inf:
+            raise ProfileError(f"{where}: ω above {cmds[-1].omega_max} is not covered (command {cmds[-1].name!r} "
+                               "should end at inf)")
+        for a, b in zip(cmds, cmds[1:]):
+            if a.omega_max < b.omega_min:
+                raise ProfileError(f"{where}: gap in ω between commands {a.name!r} (up to {a.omega_max}) and "
+                                   f"{b.name!r} (from {b.omega_min})")
+            if a.omega_max > b.omega_min:
+                raise ProfileError(f"{where}: commands {a.name!r} and {b.name!r} overlap on "
+                                   f"[{b.omega_min}, {a.omega_max}]")
+            if a.max_inclusive == b.min_inclusive:
+                which = "both" if a.max_inclusive else "neither"
+                raise ProfileError(f"{where}: ω = {a.omega_max} belongs to {which} of {a.name!r} and {b.name!r}; "
+                                   "exactly one must include it")
+        object.__setattr__(self, "commands", cmds)
+        object.__setattr__(self, "stop_gains", tuple(int(g) for g in self.stop_gains))
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.commands]
+
+    @property
+    def rates(self) -> np.ndarray:
+        """Achieved angular rate of each command, rad/s."""
+        return np.array([c.rate for c in self.commands])
+
+    @property
+    def speeds(self) -> np.ndarray:
+        """Achieved speed of each command, mm/s."""
+        return np.array([c.speed for c in self.commands])
+
+    @property
+    def neutral(self) -> int:
+        """Index of the command that serves ω = 0 (the fallback where no ω is defined)."""
+        return self.quantize_one(0.0)
+
+    def quantize(self, omega) -> np.ndarray:
+        """Command index for each requested ω (rad/s); NaN maps to -1 (Stop)."""
+        w = np.asarray(omega, dtype=float)
+        idx = np.full(w.shape, -1, dtype=np.int64)
+        for i, c in enumerate(self.commands):
+            lo = (w >= c.omega_min) if c.min_inclusive else (w > c.omega_min)
+            hi = (w <= c.omega_max) if c.max_inclusive else (w < c.omega_max)
+            idx[lo & hi] = i
+        return idx
+
+    def quantize_one(self, omega: float) -> int:
+        """Scalar :meth:`quantize` without numpy overhead (for the control loop)."""
+        if omega != omega:
+            return -1
+        for i, c in enumerate(self.commands):
+            lo = omega >= c.omega_min if c.min_inclusive else omega > c.omega_min
+            hi = omega <= c.omega_max if c.max_inclusive else omega < c.omega_max
+            if lo and hi:
+                return i
+        return -1
+
+    def describe(self) -> dict:
+        """JSON-able description (also the bundle's copy of the profile)."""
+        return {"name": self.name, "notes": self.notes, "stop_gains": list(self.stop_gains),
+                "commands": [{"name": c.name, "omega_min": c.omega_min, "omega_max": c.omega_max,
+                              "min_inclusive": c.min_inclusive, "max_inclusive": c.max_inclusive,
+                              "gains": list(c.gains), "rate": c.rate, "speed": c.speed} for c in self.commands]}
+
+    @classmethod
+    def from_description(cls, d: dict, source: str = "") -> "RobotProfile":
+        """Inverse of :meth:`describe` (also reads the parsed TOML)."""
+        where = source or "robot profile"
+        try:
+            cmds = tuple(
+                CommandSpec(str(c["name"]), float(c["omega_min"]), float(c["omega_max"]),
+                            bool(c.get("min_inclusive", True)), bool(c.get("max_inclusive", True)),
+                            tuple(int(g) for g in c["gains"]), float(c["rate"]), float(c["speed"]))
+                for c in d["commands"])
+        except KeyError as exc:
+            raise ProfileError(f"{where}: a command is missing the key {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise ProfileError(f"{where}: bad command entry ({exc})") from None
+        stop = d.get("stop_gains", d.get("stop", {}).get("gains", (0, 0)))
+        return cls(str(d.get("name", "profile")), cmds, tuple(stop), str(d.get("notes", "")), source)
+
+
+def load_profile(path) -> RobotProfile:
+    """Read a robot profile TOML file (see the module docstring).
+
+    Raises
+    ------
+    ProfileError
+        Missing or invalid file, missing keys, gaps or overlaps in the ω ranges (naming the commands).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ProfileError(f"{path}: robot profile not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ProfileError(f"{path}: not a valid TOML file ({exc})") from None
+    if "commands" not in data:
+        raise ProfileError(f"{path}: no [[commands]] tables")
+    return RobotProfile.from_description(data, source=str(path))

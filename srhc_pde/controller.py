@@ -1,0 +1,207 @@
+"""The switching stochastic receding horizon controller (DESIGN §6).
+
+numpy and the standard library only: the same code runs in simulation, in validation and on
+the robot. A :class:`Leg` is a solved field in its local frame plus an SE(2) placement in the
+world. On each pose the controller maps the world pose into the current leg's frame,
+interpolates ω*, quantizes it with the robot profile, and switches to the next leg when the
+pose is inside the current goal disc. After the last goal it returns Stop with ``done``.
+
+It never raises in the control loop and never runs blind: a non-finite pose, a pose outside
+the current leg's domain, or time going backwards give Stop with a ``reason``; the next valid
+pose resumes control (reaching the final goal is the only state that stays stopped).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .commands import STOP, RobotProfile
+from .field import Field
+from .geometry import Pose
+
+__all__ = ["Command", "Leg", "SwitchingController"]
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the controller asks of the robot for one pose.
+
+    Attributes
+    ----------
+    name : str
+        Command name from the profile, or ``"Stop"``.
+    gains : (int, int)
+        ``(left, right)`` motor gains.
+    omega : float
+        Requested ω* (rad/s); NaN when stopped for a fault.
+    rate, speed : float
+        Angular rate (rad/s) and speed (mm/s) the profile says the robot achieves.
+    leg : int
+        Index of the current leg.
+    done : bool
+        The final goal has been reached.
+    reason : str
+        Why the command is Stop (empty otherwise).
+    index : int
+        Command index in the profile, -1 for Stop.
+    """
+
+    name: str
+    gains: tuple
+    omega: float
+    rate: float
+    speed: float
+    leg: int
+    done: bool = False
+    reason: str = ""
+    index: int = -1
+
+
+class _FastField:
+    """Scalar evaluation of one leg's field without numpy call overhead."""
+
+    def __init__(self, field: Field):
+        gr = field.grid
+        self.h, self.i0, self.j0 = gr.h, gr.i0, gr.j0
+        self.nx, self.ny, self.nt = gr.nx, gr.ny, gr.n_theta
+        self.dth = gr.dtheta
+        self.omega = np.ascontiguousarray(field.omega_nodes, dtype=np.float64).ravel().tolist()
+        d = field.domain
+        self.loops = [[(float(a), float(b)) for a, b in loop] for loop in d.region.loops]
+        self.cx, self.cy = d.goal.center
+        self.r2 = d.goal.radius**2
+
+    def inside(self, x: float, y: float) -> bool:
+        inside = False
+        for k, loop in enumerate(self.loops):
+            c = False
+            n = len(loop)
+            x0, y0 = loop[-1]
+            for i in range(n):
+                x1, y1 = loop[i]
+                if (y1 > y) != (y0 > y) and x < x0 + (y - y0) * (x1 - x0) / (y1 - y0):
+                    c = not c
+                x0, y0 = x1, y1
+            if k == 0:
+                inside = c
+            elif c:
+                return False
+        return inside
+
+    def in_goal(self, x: float, y: float) -> bool:
+        return (x - self.cx) ** 2 + (y - self.cy) ** 2 <= self.r2
+
+    def omega_at(self, x: float, y: float, th: float) -> float:
+        fx = x / self.h - self.i0
+        fy = y / self.h - self.j0
+        ft = (th % TWO_PI) / self.dth
+        i = min(max(int(math.floor(fx)), 0), self.nx - 2)
+        j = min(max(int(math.floor(fy)), 0), self.ny - 2)
+        k = int(ft) % self.nt
+        tx = min(max(fx - i, 0.0), 1.0)
+        ty = min(max(fy - j, 0.0), 1.0)
+        tt = ft - int(ft)
+        k1 = (k + 1) % self.nt
+        w = self.omega
+        nt, ny = self.nt, self.ny
+        out = 0.0
+        for di, wx in ((0, 1.0 - tx), (1, tx)):
+            for dj, wy in ((0, 1.0 - ty), (1, ty)):
+                base = ((i + di) * ny + (j + dj)) * nt
+                out += wx * wy * ((1.0 - tt) * w[base + k] + tt * w[base + k1])
+        return out
+
+
+@dataclass(frozen=True)
+class Leg:
+    """A solved field placed in the world by ``pose`` (its local origin and heading)."""
+
+    field: Field
+    pose: Pose
+    name: str = ""
+
+    def goal_world(self) -> tuple[float, float]:
+        """The goal centre in world coordinates (mm)."""
+        p = self.pose.points_to_world(np.array([self.field.domain.goal.center]))[0]
+        return float(p[0]), float(p[1])
+
+
+class SwitchingController:
+    """Switch between leg controllers as the robot enters each goal disc.
+
+    Parameters
+    ----------
+    legs : sequence of Leg
+    profile : RobotProfile
+    """
+
+    def __init__(self, legs, profile: RobotProfile):
+        self.legs = tuple(legs)
+        if not self.legs:
+            raise ValueError("a controller needs at least one leg")
+        self.profile = profile
+        self._fast = [_FastField(leg.field) for leg in self.legs]
+        self._trig = [(math.cos(leg.pose.phi), math.sin(leg.pose.phi)) for leg in self.legs]
+        self.reset()
+
+    def reset(self, leg: int = 0) -> None:
+        """Start again from ``leg``."""
+        self.leg = leg
+        self.done = False
+        self.last_t = -math.inf
+
+    def _stop(self, reason: str, omega: float = math.nan, done: bool = False) -> Command:
+        return Command(STOP, self.profile.stop_gains, omega, 0.0, 0.0, self.leg, done, reason, -1)
+
+    def _local(self, leg: int, x: float, y: float, theta: float):
+        p = self.legs[leg].pose
+        c, s = self._trig[leg]
+        dx, dy = x - p.x, y - p.y
+        return c * dx + s * dy, -s * dx + c * dy, theta - p.phi
+
+    def step(self, x: float, y: float, theta: float, t: float) -> Command:
+        """The command for the pose ``(x mm, y mm, θ rad)`` observed at time ``t`` (s). Never raises."""
+        try:
+            x, y, theta, t = float(x), float(y), float(theta), float(t)
+        except (TypeError, ValueError):
+            return self._stop("pose is not numeric")
+        if self.done:
+            return self._stop("final goal reached", omega=0.0, done=True)
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta) and math.isfinite(t)):
+            return self._stop("pose or time is not finite")
+        if t < self.last_t:
+            return self._stop(f"time went backwards ({t:g} s after {self.last_t:g} s)")
+        self.last_t = t
+        while True:
+            xl, yl, tl = self._local(self.leg, x, y, theta)
+            fast = self._fast[self.leg]
+            if not fast.in_goal(xl, yl):
+                break
+            if self.leg + 1 == len(self.legs):
+                self.done = True
+                return self._stop("final goal reached", omega=0.0, done=True)
+            self.leg += 1
+        if not fast.inside(xl, yl):
+            return self._stop(f"pose ({x:.1f}, {y:.1f}) mm is outside the domain of leg {self.leg}")
+        omega = fast.omega_at(xl, yl, tl)
+        idx = self.profile.quantize_one(omega)
+        if idx < 0:
+            return self._stop("omega* is not finite here")
+        c = self.profile.commands[idx]
+        return Command(c.name, c.gains, omega, c.rate, c.speed, self.leg, False, "", idx)
+
+    def command_indices(self, leg: int, q_local: np.ndarray) -> np.ndarray:
+        """Vectorized: profile command index at local states ``(n, 3)`` of ``leg`` (-1 outside D)."""
+        return self.profile.quantize(self.legs[leg].field.omega(q_local))
+
+    @classmethod
+    def from_mission(cls, mission, cache_dir=None, progress=None) -> "SwitchingController":
+        """Build the controller of a mission, solving its fields or loading them from the cache."""
+        from .mission import mission_legs
+
+        return cls(mission_legs(mission, cache_dir=cache_dir, progress=progress), mission.profile)

@@ -1,0 +1,259 @@
+"""Missions: a start state, a model, a robot profile and a sequence of placed legs.
+
+A mission file is TOML (paths relative to it; headings in degrees)::
+
+    name = "wall_course"
+    profile = "profiles/octoroach.toml"
+    feedback_hz = 3.0
+    mode = "omega"                 # the quantized ω* controller
+    workspace = "workspace.msh"    # optional: every placed domain must lie inside it
+    [start]
+    x = 0.0                        # mm
+    y = 0.0
+    theta_deg = 0.0
+    [model]
+    v = 20.0                       # mm/s
+    sigma = 0.25                   # rad/√s
+    [resolution]                   # optional; default: the domain's default resolution
+    h = 2.0
+    n_theta = 32
+    [[legs]]
+    domain = "straight.toml"
+    heading_deg = 0.0              # chained: origin at the previous goal centre (the start for leg 0)
+    [[legs]]
+    domain = "left.toml"
+    pose = [400.0, 0.0, 0.0]       # or explicit: origin x, y (mm) and heading (deg)
+
+Checks (errors name the leg): successive waypoints (start, then each goal centre) more than
+2ε apart; each leg's domain contains the goal disc it starts from (the previous leg's, or the
+start point for leg 0) and its own goal disc; each domain inside the workspace when given.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .commands import RobotProfile, load_profile
+from .domain import Domain, load_domain, read_boundary_mesh
+from .errors import SrhcError
+from .geometry import Pose, Region
+from .model import DubinsModel
+
+__all__ = ["MissionError", "MissionLeg", "Mission", "load_mission", "mission_legs", "check_mission", "MODES"]
+
+MODES = ("omega",)
+
+
+class MissionError(SrhcError):
+    """A mission file or mission geometry that cannot be flown."""
+
+
+@dataclass(frozen=True)
+class MissionLeg:
+    """One leg: a domain and its placement in the world."""
+
+    domain: Domain
+    pose: Pose
+    source: str = ""
+
+    def goal_world(self) -> np.ndarray:
+        """Goal centre in world coordinates (mm)."""
+        return self.pose.points_to_world(np.array([self.domain.goal.center]))[0]
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A validated mission (see the module docstring)."""
+
+    name: str
+    start: tuple
+    model: DubinsModel
+    profile: RobotProfile
+    legs: tuple
+    feedback_hz: float = 3.0
+    resolution: tuple = (None, None)
+    workspace: Region | None = None
+    mode: str = "omega"
+    source: str = ""
+
+    @property
+    def waypoints(self) -> np.ndarray:
+        """Start position and every goal centre, world frame, ``(n_legs + 1, 2)``."""
+        return np.vstack([np.array(self.start[:2])] + [leg.goal_world() for leg in self.legs])
+
+
+def _disc_inside(domain: Domain, center_local, radius: float) -> tuple[bool, float]:
+    c = np.asarray(center_local, float).reshape(1, 2)
+    if not domain.contains(c)[0]:
+        return False, -math.inf
+    clearance = float(domain.region.distance_to_boundary(c)[0])
+    return clearance > radius, clearance
+
+
+def check_mission(mission: Mission) -> None:
+    """Raise :class:`MissionError` (naming the leg) if the mission breaks a waypoint condition."""
+    where = f"mission {mission.name!r}" + (f" ({mission.source})" if mission.source else "")
+    wps = mission.waypoints
+    for i, leg in enumerate(mission.legs):
+        eps = leg.domain.goal.radius
+        prev_eps = mission.legs[i - 1].domain.goal.radius if i else 0.0
+        gap = float(np.hypot(*(wps[i + 1] - wps[i])))
+        need = 2 * max(eps, prev_eps)
+        if gap <= need:
+            raise MissionError(f"{where}: leg {i} ({leg.domain.name}): its goal is {gap:g} mm from the previous "
+                               f"waypoint; successive waypoints must be more than 2*epsilon = {need:g} mm apart")
+        start_local = leg.pose.to_local(np.array([[wps[i][0], wps[i][1], 0.0]]))[0, :2]
+        if i == 0:
+            if not leg.domain.contains(start_local[None])[0]:
+                raise MissionError(f"{where}: leg 0 ({leg.domain.name}): the start ({wps[0][0]:g}, {wps[0][1]:g}) "
+                                   "mm is not inside its domain")
+        else:
+            ok, clearance = _disc_inside(leg.domain, start_local, prev_eps)
+            if not ok:
+                raise MissionError(
+                    f"{where}: leg {i} ({leg.domain.name}): its domain does not contain the goal disc it starts "
+                    f"from (leg {i - 1}'s, centre ({wps[i][0]:g}, {wps[i][1]:g}) mm, radius {prev_eps:g} mm; "
+                    f"clearance {clearance:g} mm); move the placement or enlarge the domain")
+        if mission.workspace is not None:
+            outer = leg.pose.points_to_world(leg.domain.region.outer)
+            closed = np.vstack([outer, outer[:1]])
+            samples = np.vstack([np.linspace(a, b, max(2, int(np.hypot(*(b - a))) + 1))
+                                 for a, b in zip(closed[:-1], closed[1:])])
+            inside = mission.workspace.contains(samples) | (mission.workspace.distance_to_boundary(samples) < 1e-6)
+            if not inside.all():
+                bad = samples[~inside][0]
+                raise MissionError(f"{where}: leg {i} ({leg.domain.name}): its domain leaves the workspace at "
+                                   f"({bad[0]:.1f}, {bad[1]:.1f}) mm")
+
+
+def _number(table: dict, key: str, where: str, default=None) -> float:
+    value = table.get(key, default)
+    if value is None:
+        raise MissionError(f"{where}: missing '{key}'")
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise MissionError(f"{where}: '{key}' must be a number, got {value!r}") from None
+    if not math.isfinite(value):
+        raise MissionError(f"{where}: '{key}' must be finite, got {value!r}")
+    return value
+
+
+def load_mission(path) -> Mission:
+    """Read and check a mission file.
+
+    Raises
+    ------
+    MissionError, DomainError, ProfileError
+        With the file (and leg) named.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MissionError(f"{path}: mission file not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise MissionError(f"{path}: not a valid TOML file ({exc})") from None
+    base = path.parent
+    start_t = data.get("start", {})
+    if not isinstance(start_t, dict):
+        raise MissionError(f"{path}: [start] must be a table with x, y (mm) and theta_deg")
+    start = (_number(start_t, "x", f"{path} [start]", 0.0), _number(start_t, "y", f"{path} [start]", 0.0),
+             math.radians(_number(start_t, "theta_deg", f"{path} [start]", 0.0)))
+    m = data.get("model", {})
+    model = DubinsModel(_number(m, "v", f"{path} [model]", 20.0), _number(m, "sigma", f"{path} [model]", 0.25))
+    if "profile" not in data:
+        raise MissionError(f"{path}: missing 'profile = FILE' (a robot profile TOML)")
+    profile = load_profile(base / str(data["profile"]))
+    feedback_hz = _number(data, "feedback_hz", str(path), 3.0)
+    if feedback_hz <= 0:
+        raise MissionError(f"{path}: feedback_hz must be > 0, got {feedback_hz:g}")
+    mode = str(data.get("mode", "omega"))
+    if mode not in MODES:
+        raise MissionError(f"{path}: unknown mode {mode!r}; valid modes: {', '.join(MODES)}")
+    res = data.get("resolution", {})
+    resolution = (res.get("h"), res.get("n_theta"))
+    workspace = read_boundary_mesh(base / str(data["workspace"])) if "workspace" in data else None
+    legs_t = data.get("legs")
+    if not isinstance(legs_t, list) or not legs_t:
+        raise MissionError(f"{path}: no [[legs]]")
+    legs = []
+    origin = np.array(start[:2])
+    for i, lt in enumerate(legs_t):
+        where = f"{path}: leg {i}"
+        if "domain" not in lt:
+            raise MissionError(f"{where}: missing 'domain = FILE'")
+        domain = load_domain(base / str(lt["domain"]))
+        if ("pose" in lt) == ("heading_deg" in lt):
+            raise MissionError(f"{where}: give exactly one of 'pose = [x, y, phi_deg]' or 'heading_deg' (chained)")
+        if "pose" in lt:
+            pose_v = lt["pose"]
+            if not isinstance(pose_v, list) or len(pose_v) != 3:
+                raise MissionError(f"{where}: 'pose' must be [x mm, y mm, phi_deg]")
+            pose = Pose(float(pose_v[0]), float(pose_v[1]), math.radians(float(pose_v[2])))
+        else:
+            pose = Pose(float(origin[0]), float(origin[1]), math.radians(_number(lt, "heading_deg", where)))
+        leg = MissionLeg(domain, pose, str(base / str(lt["domain"])))
+        legs.append(leg)
+        origin = leg.goal_world()
+    mission = Mission(str(data.get("name", path.stem)), start, model, profile, tuple(legs), feedback_hz,
+                      resolution, workspace, mode, str(path))
+    check_mission(mission)
+    return mission
+
+
+def default_cache_dir() -> Path:
+    """``$SRHC_PDE_CACHE``, else ``~/.cache/srhc_pde``."""
+    return Path(os.environ.get("SRHC_PDE_CACHE", Path.home() / ".cache" / "srhc_pde"))
+
+
+def field_cache_key(domain: Domain, model: DubinsModel, h, n_theta, scheme: str) -> str:
+    """Cache key of a field: geometry, model, resolution and scheme."""
+    blob = json.dumps([domain.digest(), model.describe(), h, n_theta, scheme], sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def cached_field(domain: Domain, model: DubinsModel, h=None, n_theta=None, cache_dir=None, progress=None):
+    """Load the field from the cache or solve and store it."""
+    from .errors import FieldFileError
+    from .field import Field
+    from .pipeline import DEFAULT_SCHEME, solve_field
+
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    key = field_cache_key(domain, model, h, n_theta, DEFAULT_SCHEME)
+    path = cache / f"{domain.name}-{key}.npz"
+    if path.is_file():
+        try:
+            field = Field.load(path)
+            if progress:
+                progress(f"{domain.name}: field from cache {path}")
+            return field
+        except FieldFileError:
+            pass  # a damaged cache entry is solved again and replaced
+    field = solve_field(domain, model, h, n_theta, progress=progress)
+    cache.mkdir(parents=True, exist_ok=True)
+    field.save(path)
+    return field
+
+
+def mission_legs(mission: Mission, cache_dir=None, progress=None):
+    """The controller legs of a mission (fields solved or loaded from the cache), one per leg."""
+    from .controller import Leg
+
+    h, n_theta = mission.resolution
+    fields: dict[str, object] = {}
+    legs = []
+    for i, leg in enumerate(mission.legs):
+        key = leg.domain.digest()
+        if key not in fields:
+            fields[key] = cached_field(leg.domain, mission.model, h, n_theta, cache_dir, progress)
+        legs.append(Leg(fields[key], leg.pose, f"{i}:{leg.domain.name}"))
+    return legs

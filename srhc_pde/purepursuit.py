@@ -1,0 +1,56 @@
+"""A deterministic baseline: pure pursuit through the same waypoints with the same command table.
+
+At each pose the robot aims at the current goal centre: with α the bearing of the goal
+relative to the heading and L its distance, pure pursuit asks for the curvature 2 sin α / L,
+i.e. ω = 2 v sin α / L, which the robot profile quantizes exactly like ω*. Legs switch when the
+pose enters the current goal disc. numpy and the standard library only.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .controller import SwitchingController
+
+__all__ = ["PurePursuitController"]
+
+
+class PurePursuitController(SwitchingController):
+    """Pure pursuit of each leg's goal centre; same interface as :class:`SwitchingController`.
+
+    Parameters
+    ----------
+    legs : sequence of Leg
+        Only the domains, goals and placements are used (the fields are ignored).
+    profile : RobotProfile
+    v : float
+        Nominal speed (mm/s) in ω = 2 v sin α / L.
+    """
+
+    def __init__(self, legs, profile, v: float = 20.0):
+        self.v = float(v)
+        super().__init__(legs, profile)
+
+    def _omega_local(self, leg: int, q: np.ndarray) -> np.ndarray:
+        cx, cy = self.legs[leg].field.domain.goal.center
+        dx, dy = cx - q[:, 0], cy - q[:, 1]
+        alpha = np.arctan2(dy, dx) - q[:, 2]
+        return 2.0 * self.v * np.sin(alpha) / np.maximum(np.hypot(dx, dy), 1e-9)
+
+    def command_indices(self, leg: int, q_local: np.ndarray) -> np.ndarray:
+        q = np.asarray(q_local, float).reshape(-1, 3)
+        idx = self.profile.quantize(self._omega_local(leg, q))
+        idx[~self.legs[leg].field.domain.contains(q[:, :2])] = -1
+        return idx
+
+    def step(self, x, y, theta, t):
+        """As :meth:`SwitchingController.step`, with the pure-pursuit ω instead of ω*."""
+        cmd = super().step(x, y, theta, t)
+        if cmd.index < 0:
+            return cmd
+        xl, yl, tl = self._local(cmd.leg, float(x), float(y), float(theta))
+        omega = float(self._omega_local(cmd.leg, np.array([[xl, yl, tl]]))[0])
+        c = self.profile.commands[self.profile.quantize_one(omega)]
+        return type(cmd)(c.name, c.gains, omega, c.rate, c.speed, cmd.leg, False, "", self.profile.quantize_one(omega))
