@@ -56,7 +56,7 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
     commands : (nx, ny, nθ) int array, optional
         Command index per node; default the quantized ω* (:func:`node_commands`).
     """
-    from .operator import build_system, sweep_orderings
+    from .operator import Discretization
     from .solve import make_solver
 
     grid, labels = field.grid, field.labels
@@ -68,16 +68,16 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
         raise ValueError("every interior node needs a command (ω* undefined somewhere)")
     sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
     t0 = time.perf_counter()
-    system = build_system(grid, labels, profile.speeds[c], sigma, omega=profile.rates[c], goal_value=goal_value,
-                          scheme=field.meta.get("scheme", "upwind"))
+    family = Discretization(grid, labels, profile.speeds[c], sigma, omega=profile.rates[c], goal_value=goal_value,
+                            scheme=field.meta.get("scheme", "upwind"), domain=field.domain)
+    system = family.system()
     assembly_s = time.perf_counter() - t0
-    p, stats = make_solver(solver, **solver_options)(system.A, system.b,
-                                                      orderings=sweep_orderings(grid, system.unknowns))
+    p, stats = make_solver(solver, **solver_options)(system.A, system.b, family=family)
     stats["assembly_s"] = assembly_s
     full = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)
     rate = np.where(cmd >= 0, profile.rates[np.maximum(cmd, 0)], 0.0)
     meta = {"model": model.describe(), "scheme": field.meta.get("scheme"), "stats": stats, "method": "closed-loop",
-            "profile": profile.name}
+            "profile": profile.name, "goal_value": float(goal_value) if not callable(goal_value) else None}
     return Field(field.domain, grid, full, rate, labels, meta)
 
 

@@ -34,6 +34,7 @@ import numpy as np
 from .domain import Domain
 from .errors import FieldFileError
 from .grid import Grid
+from .lookahead import lookahead, needs_lookahead
 
 __all__ = ["Field", "G_FLOOR", "omega_from_g", "atomic_write"]
 
@@ -46,6 +47,11 @@ def omega_from_g(g: np.ndarray, sigma2: np.ndarray | float, dtheta: float) -> np
     """Node values of ω* = σ² ∂θ log g for ``g`` of shape ``(..., nθ)`` (see module docstring)."""
     logg = np.log(np.maximum(g, G_FLOOR))
     return sigma2 * (np.roll(logg, -1, axis=-1) - np.roll(logg, 1, axis=-1)) / (2 * dtheta)
+
+
+def omega_from_pair(g_up, g_down, sigma2, dtheta: float):
+    """σ² (log g(θ+Δθ) − log g(θ−Δθ)) / (2Δθ) with the same floor as :func:`omega_from_g`."""
+    return sigma2 * (np.log(np.maximum(g_up, G_FLOOR)) - np.log(np.maximum(g_down, G_FLOOR))) / (2 * dtheta)
 
 
 def atomic_write(path: Path, write) -> None:
@@ -134,24 +140,55 @@ class Field:
             raise ValueError(f"states must be an (n, 3) array of (x mm, y mm, theta rad), got shape {q.shape}")
         return q
 
+    @property
+    def goal_value(self) -> float | None:
+        """The constant value on the goal (1 for g), or None when the goal data vary (chained fields)."""
+        return self.meta.get("goal_value", 1.0)
+
     def probability(self, q) -> np.ndarray:
-        """g at states ``q`` ``(n, 3)`` (local frame: x mm, y mm, θ rad) → ``(n,)``; NaN rows give NaN."""
+        """g at states ``q`` ``(n, 3)`` (local frame: x mm, y mm, θ rad) → ``(n,)``; NaN rows give NaN.
+
+        Within a cell of a wall or of the goal the value is read by looking ahead along the
+        heading (:mod:`srhc_pde.lookahead`), so the boundary's Dirichlet values do not leak in.
+        """
         q = self._states(q)
         out = np.clip(self._interp(self.g, q), 0.0, 1.0)
-        inside = self.domain.contains(q[:, :2])
+        pts = q[:, :2]
+        inside = self.domain.contains(pts)
+        in_goal = inside & self.domain.goal.contains(pts)
+        edge = inside & ~in_goal & np.all(np.isfinite(q), axis=1)
+        edge[edge] = needs_lookahead(self, q[edge])
+        if edge.any():
+            out[edge] = np.clip(lookahead(self, self.g, q[edge], self.goal_value), 0.0, 1.0)
         out[~inside] = 0.0
-        out[inside & self.domain.goal.contains(q[:, :2])] = 1.0
+        if self.goal_value is not None:
+            out[in_goal] = self.goal_value
         out[~np.all(np.isfinite(q), axis=1)] = np.nan
         return out
 
     def omega(self, q) -> np.ndarray:
-        """ω* (rad/s) at states ``q`` ``(n, 3)`` → ``(n,)``; NaN outside D, 0 in the goal disc."""
+        """ω* (rad/s) at states ``q`` ``(n, 3)`` → ``(n,)``; NaN outside D, 0 in the goal disc.
+
+        Near walls and the goal (constant σ): σ² times the central difference in θ (step Δθ) of
+        log of the boundary-aware g; elsewhere the trilinear interpolation of the node values.
+        """
         q = self._states(q)
         out = self._interp(self.omega_nodes, q)
         pts = q[:, :2]
         inside = self.domain.contains(pts)
+        in_goal = inside & self.domain.goal.contains(pts)
+        sigma = self.meta.get("model", {}).get("sigma")
+        if isinstance(sigma, (int, float)):
+            edge = inside & ~in_goal & np.all(np.isfinite(q), axis=1)
+            edge[edge] = needs_lookahead(self, q[edge])
+            if edge.any():
+                dth = self.grid.dtheta
+                qe = q[edge]
+                up = lookahead(self, self.g, qe + [0.0, 0.0, dth], self.goal_value)
+                dn = lookahead(self, self.g, qe - [0.0, 0.0, dth], self.goal_value)
+                out[edge] = omega_from_pair(up, dn, sigma**2, dth)
         out[~inside] = np.nan
-        out[inside & self.domain.goal.contains(pts)] = 0.0
+        out[in_goal] = 0.0
         out[~np.all(np.isfinite(q), axis=1)] = np.nan
         return out
 

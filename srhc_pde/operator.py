@@ -10,7 +10,7 @@ matrix is then an M-matrix with zero row sums before the Dirichlet nodes are eli
 the discrete maximum principle holds, and the discrete solution is exactly the probability
 that the chain reaches the goal before the walls.
 
-A *scheme* is a function ``scheme(grid, labels, unknowns, *, speed, sigma, omega) -> Stencil``
+A *scheme* is a function ``scheme(grid, labels, unknowns, *, speed, sigma, omega, domain) -> Stencil``
 that returns the jump rates out of every interior node. Schemes are chosen by name from
 :data:`SCHEMES`; coefficients (speed, θ-drift, noise) and the goal's Dirichlet data are inputs,
 so the same assembly serves the uncontrolled field, closed-loop solves and chained missions.
@@ -27,6 +27,7 @@ Schemes
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable, Union
 
@@ -34,36 +35,11 @@ import numpy as np
 import scipy.sparse as sp
 
 from .grid import GOAL, INTERIOR, Grid
+from .stencil import Stencil, theta_rates
 
-__all__ = ["Stencil", "LinearSystem", "SCHEMES", "assemble", "build_system", "upwind_stencil", "sweep_orderings",
-           "theta_rates", "bernoulli"]
+__all__ = ["LinearSystem", "Discretization", "SCHEMES", "assemble", "build_system", "upwind_stencil", "sweep_orderings"]
 
 GoalValue = Union[float, Callable[[np.ndarray], np.ndarray]]
-
-
-@dataclass(frozen=True)
-class Stencil:
-    """Jump rates out of each of ``n`` interior nodes.
-
-    Attributes
-    ----------
-    targets : (n, K) int64
-        Flat grid index of each jump's target node (interior or Dirichlet).
-    rates : (n, K) float
-        Jump rates (1/s), ≥ 0; zero entries are ignored.
-    exit_rates : (n, Ke) float
-        Rates of jumps to exact boundary points (cut cells); may have ``Ke = 0``.
-    exit_states : (n, Ke, 3) float
-        The boundary state (x, y, θ) each exit jump lands on.
-    exit_kinds : (n, Ke) int8
-        ``WALL`` (value 0) or ``GOAL`` (the goal's Dirichlet value) for each exit.
-    """
-
-    targets: np.ndarray
-    rates: np.ndarray
-    exit_rates: np.ndarray | None = None
-    exit_states: np.ndarray | None = None
-    exit_kinds: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -101,7 +77,8 @@ def _as_interior(value, n: int, what: str) -> np.ndarray:
     return arr
 
 
-def upwind_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, speed, sigma, omega) -> Stencil:
+def upwind_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, speed, sigma, omega,
+                   domain=None) -> Stencil:
     """Axis-split upwind rates (see the module docstring)."""
     nt, ny = grid.n_theta, grid.ny
     k = unknowns % nt
@@ -126,30 +103,19 @@ def upwind_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spee
     return Stencil(targets, rates)
 
 
-def bernoulli(x):
-    """B(x) = x / (eˣ − 1), with B(0) = 1; positive for every real x."""
-    x = np.asarray(x, dtype=float)
-    small = np.abs(x) < 1e-6
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        out = x / np.expm1(x)
-    out = np.where(small, 1.0 - 0.5 * x, out)
-    return np.where(x > 700, 0.0, out)
+def _aligned(cells):
+    def scheme(*args, **kwargs):
+        from .aligned import aligned_stencil
+
+        return aligned_stencil(*args, cells=cells, **kwargs)
+
+    return scheme
 
 
-def theta_rates(sigma, omega, dth: float):
-    """Jump rates to θ_{k+1} and θ_{k−1} for ω ∂θ + ½σ² ∂θθ (Scharfetter–Gummel fitting).
-
-    With D = σ²/(2Δθ²) and Péclet number P = ω/(Δθ·D) the rates are D·B(−P) and D·B(P): positive
-    for any ω (monotone), central differencing when |P| is small, upwinding when it is large,
-    and exact for constant coefficients in 1D. Plain upwinding would add a numerical θ-diffusion
-    |ω|Δθ/2, which at the robot's sharp turns (0.6 rad/s) and nθ = 32 is three times σ²/2.
-    """
-    D = 0.5 * np.asarray(sigma, float) ** 2 / dth**2
-    P = np.asarray(omega, float) / (dth * D)
-    return D * bernoulli(-P), D * bernoulli(P)
-
-
-SCHEMES: dict[str, Callable[..., Stencil]] = {"upwind": upwind_stencil}
+#: ``aligned`` lands three lattice lines ahead (chosen by measurement against Monte Carlo:
+#: see validation/README.md); ``aligned1`` and ``aligned2`` are kept for comparison.
+SCHEMES: dict[str, Callable[..., Stencil]] = {"upwind": upwind_stencil, "aligned": _aligned(3),
+                                              "aligned1": _aligned(1), "aligned2": _aligned(2)}
 
 
 def _goal_values(goal_value: GoalValue, states: np.ndarray) -> np.ndarray:
@@ -227,7 +193,7 @@ def _states_of(grid: Grid, flat: np.ndarray) -> np.ndarray:
 
 
 def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
-                 scheme: str = "upwind") -> LinearSystem:
+                 scheme: str = "upwind", domain=None) -> LinearSystem:
     """Assemble the system for given coefficients.
 
     Parameters
@@ -242,6 +208,8 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
         Dirichlet data on the goal (see :func:`assemble`).
     scheme : str
         A name from :data:`SCHEMES`.
+    domain : Domain, optional
+        The domain the labels came from; schemes with exact boundary crossings need it.
     """
     if scheme not in SCHEMES:
         raise ValueError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
@@ -256,7 +224,7 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
             states = _states_of(grid, unknowns) if states is None else states
             value = value(states)
         coef[what] = _as_interior(value, len(unknowns), what)
-    stencil = SCHEMES[scheme](grid, labels, unknowns, **coef)
+    stencil = SCHEMES[scheme](grid, labels, unknowns, domain=domain, **coef)
     return assemble(grid, labels, unknowns, stencil, goal_value)
 
 
@@ -270,3 +238,48 @@ def sweep_orderings(grid: Grid, unknowns: np.ndarray) -> list[np.ndarray]:
     i, rem = np.divmod(unknowns, grid.ny * grid.n_theta)
     j, k = np.divmod(rem, grid.n_theta)
     return [np.argsort((i * grid.ny + (grid.ny - 1 - j)) * grid.n_theta + k, kind="stable")]
+
+
+class Discretization:
+    """One problem (grid, labels, coefficients, goal data, scheme), assembled on demand at its own
+    and at coarser heading resolutions (the angular multigrid levels).
+
+    Coefficients are scalars, callables of the states ``(n, 3)``, or arrays over the interior
+    unknowns of the full-resolution grid (flat order); arrays are injected to a coarser nθ
+    (every ``nθ / nθ_coarse``-th heading).
+    """
+
+    def __init__(self, grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
+                 scheme: str = "upwind", domain=None):
+        self.grid, self.labels, self.scheme, self.domain = grid, labels, scheme, domain
+        self.coef = {"speed": speed, "sigma": sigma, "omega": omega}
+        self.goal_value = goal_value
+        self._systems: dict[int, LinearSystem] = {}
+
+    @property
+    def n_theta(self) -> int:
+        return self.grid.n_theta
+
+    def _coarse(self, value, n_theta: int):
+        if callable(value) or np.ndim(value) == 0:
+            return value
+        arr = np.asarray(value)
+        step = self.grid.n_theta // n_theta
+        return arr.reshape(-1, self.grid.n_theta)[:, ::step].ravel()
+
+    def system(self, n_theta: int | None = None) -> LinearSystem:
+        """The assembled system at ``n_theta`` headings (default: the grid's); cached."""
+        nt = self.grid.n_theta if n_theta is None else int(n_theta)
+        if nt not in self._systems:
+            if self.grid.n_theta % nt:
+                raise ValueError(f"n_theta {nt} does not divide {self.grid.n_theta}")
+            grid = dataclasses.replace(self.grid, n_theta=nt)
+            c = {k: self._coarse(v, nt) for k, v in self.coef.items()}
+            self._systems[nt] = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"],
+                                             self.goal_value, self.scheme, self.domain)
+        return self._systems[nt]
+
+    def orderings(self, n_theta: int | None = None) -> list[np.ndarray]:
+        """Sweep orderings (:func:`sweep_orderings`) of the system at ``n_theta``."""
+        nt = self.grid.n_theta if n_theta is None else int(n_theta)
+        return sweep_orderings(dataclasses.replace(self.grid, n_theta=nt), self.system(nt).unknowns)

@@ -12,14 +12,17 @@ from .errors import GridError, SolverError
 from .field import Field, omega_from_g
 from .grid import Grid, classify_nodes
 from .model import DubinsModel
-from .operator import SCHEMES, build_system, sweep_orderings
+from .operator import SCHEMES, Discretization
 from .solve import make_solver
 
 __all__ = ["solve_field", "default_resolution", "make_grid", "DEFAULT_SCHEME", "DEFAULT_H", "DEFAULT_N_THETA", "MAX_PRINCIPLE_TOL"]
 
-DEFAULT_SCHEME = "upwind"
-DEFAULT_H = 2.0
-DEFAULT_N_THETA = 32
+DEFAULT_SCHEME = "aligned"
+#: Default resolution, chosen by measurement (validation/results/bench_solve_*.json): the aligned
+#: scheme at h = 1 mm, nθ = 64 meets RMS ≤ 0.008 and max ≤ 0.04 against the Monte Carlo
+#: reference on all three canonical domains in about 5 s each.
+DEFAULT_H = 1.0
+DEFAULT_N_THETA = 64
 #: Round-off allowance for 0 ≤ g ≤ 1; anything further out is a solver failure.
 MAX_PRINCIPLE_TOL = 1e-7
 
@@ -100,12 +103,13 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
     t0 = time.perf_counter()
     labels = classify_nodes(grid, domain)
     sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
-    system = build_system(grid, labels, model.v, sigma, scheme=scheme)
+    family = Discretization(grid, labels, model.v, sigma, scheme=scheme, domain=domain)
+    system = family.system()
     assembly_s = time.perf_counter() - t0
     n = system.A.shape[0]
     say(f"assembled {n:,} unknowns ({system.A.nnz:,} nonzeros) in {assembly_s:.2f} s; solving with "
-        f"{slv.resolved_name(n)}")
-    p, stats = slv(system.A, system.b, orderings=sweep_orderings(grid, system.unknowns))
+        f"{slv.resolved_name(n, family)}")
+    p, stats = slv(system.A, system.b, family=family)
     violation = float(max(0.0, -p.min(), p.max() - 1.0))
     if violation > MAX_PRINCIPLE_TOL:
         raise SolverError(

@@ -8,13 +8,14 @@ is spent; then it raises :class:`~srhc_pde.errors.SolverError`.
 
 Solvers
 -------
-``auto``   ``direct`` below ``direct_limit`` unknowns (default 20 000), else ``sweep``.
+``auto``   ``direct`` below ``direct_limit`` unknowns (default 20 000), else ``angular`` when the
+           discretization family is given, else ``sweep``.
 ``direct`` SuperLU (scipy). Exact to round-off; memory and time grow fast with size.
-``sweep``  GMRES preconditioned by transport sweeps: Gauss–Seidel forward and backward in the
-           unknown ordering, and again in each extra ordering the caller gives (the assembly
-           gives the ordering with y reversed). Upwind transport along a heading only looks
-           downstream, so the four sweeps (x±, y±) invert the transport of each heading quadrant
-           exactly and leave the weak θ coupling to GMRES. No set-up beyond one permuted copy of A.
+``angular`` GMRES preconditioned by angular multigrid: θ-coarsened rediscretizations smoothed by
+           transport sweeps (:mod:`srhc_pde.sweeps`). Needs the discretization ``family``.
+           Iterations flat under refinement.
+``sweep``  GMRES preconditioned by the four transport sweeps alone (no coarse levels; iterations
+           grow under refinement).
 ``rs``     Classical Ruge–Stüben AMG (pyamg) as a preconditioner for GMRES.
 ``air``    Approximate ideal restriction AMG (pyamg), made for upwinded advection.
 ``sa``     Smoothed aggregation, non-symmetric variant (pyamg).
@@ -29,9 +30,9 @@ import numpy as np
 
 from .errors import SolverError
 
-__all__ = ["Solver", "SweepPreconditioner", "make_solver", "SOLVERS"]
+__all__ = ["Solver", "make_solver", "SOLVERS"]
 
-SOLVERS = ("auto", "direct", "sweep", "rs", "air", "sa")
+SOLVERS = ("auto", "direct", "angular", "sweep", "rs", "air", "sa")
 
 
 @dataclass
@@ -68,20 +69,31 @@ class Solver:
         if not (0 < self.tol < 1):
             raise ValueError(f"solver tol must be in (0, 1), got {self.tol!r}")
 
-    def resolved_name(self, n: int) -> str:
+    coarsest: int = 16
+    coarse_sweeps: int = 4
+
+    def resolved_name(self, n: int, family=None) -> str:
         """The concrete method used for ``n`` unknowns."""
         if self.name == "auto":
-            return "direct" if n <= self.direct_limit else "sweep"
+            if n <= self.direct_limit:
+                return "direct"
+            return "angular" if family is not None else "sweep"
         return self.name
 
-    def setup(self, A, orderings=()):
+    def setup(self, A, family=None):
         """Build (and keep) the preconditioner for ``A``; returns the set-up time in s."""
         import pyamg
 
+        from .sweeps import AngularMultigrid, SweepPreconditioner
+
         t0 = time.perf_counter()
-        name = self.resolved_name(A.shape[0])
-        if name == "sweep":
-            self.hierarchy = SweepPreconditioner(A, orderings)
+        name = self.resolved_name(A.shape[0], family)
+        if name == "angular":
+            if family is None:
+                raise ValueError("the angular solver needs the discretization family (use solve_field)")
+            self.hierarchy = AngularMultigrid(A, family.n_theta, family, self.coarsest, self.coarse_sweeps)
+        elif name == "sweep":
+            self.hierarchy = SweepPreconditioner(A, family.orderings(family.n_theta) if family is not None else ())
         elif name == "rs":
             self.hierarchy = pyamg.ruge_stuben_solver(A, **self.amg_options)
         elif name == "air":
@@ -92,7 +104,7 @@ class Solver:
             raise ValueError(f"solver {name!r} has no set-up")
         return time.perf_counter() - t0
 
-    def __call__(self, A, b, x0=None, reuse: bool = False, orderings=()):
+    def __call__(self, A, b, x0=None, reuse: bool = False, family=None):
         """Solve ``A x = b``.
 
         Parameters
@@ -102,8 +114,9 @@ class Solver:
             Initial guess for the iterative solvers.
         reuse : bool
             Keep the hierarchy from an earlier :meth:`setup` (same matrix, new right-hand side).
-        orderings : sequence of (n,) int arrays
-            Extra unknown orderings (permutations) for the ``sweep`` preconditioner.
+        family : Discretization, optional
+            The discretization ``A`` came from (:class:`~srhc_pde.operator.Discretization`): the
+            sweep orderings and θ-coarsened operators for ``sweep`` and ``angular``.
 
         Returns
         -------
@@ -113,7 +126,7 @@ class Solver:
             ``residual`` (true, relative), plus ``levels`` and ``operator_complexity`` for AMG.
         """
         n = A.shape[0]
-        name = self.resolved_name(n)
+        name = self.resolved_name(n, family)
         bnorm = float(np.linalg.norm(b)) or 1.0
         stats = {"method": name, "unknowns": int(n), "nonzeros": int(A.nnz)}
         if name == "direct":
@@ -123,7 +136,7 @@ class Solver:
             x = spla.spsolve(A.tocsc(), b)
             stats.update(setup_s=0.0, solve_s=time.perf_counter() - t0, iterations=1)
         else:
-            setup_s = 0.0 if (reuse and self.hierarchy is not None) else self.setup(A, orderings)
+            setup_s = 0.0 if (reuse and self.hierarchy is not None) else self.setup(A, family)
             ml = self.hierarchy
             t0 = time.perf_counter()
             x = np.zeros(n) if x0 is None else np.array(x0, float)
@@ -158,55 +171,3 @@ def make_solver(name: str = "auto", **options) -> Solver:
         return Solver(name, **options)
     except TypeError as exc:
         raise ValueError(f"bad solver option: {exc}") from None
-
-
-class SweepPreconditioner:
-    """Gauss–Seidel transport sweeps, forward and backward, in the matrix ordering and in each
-    extra ordering; used as a GMRES preconditioner through :meth:`solve` (same calling
-    convention as a pyamg hierarchy's ``solve``)."""
-
-    def __init__(self, A, orderings=()):
-        A = A.tocsr()
-        A.sort_indices()
-        self.A = A
-        self.n = A.shape[0]
-        self.copies = []
-        for perm in orderings:
-            perm = np.asarray(perm, dtype=np.int64)
-            Ap = A[perm][:, perm].tocsr()
-            Ap.sort_indices()
-            self.copies.append((perm, Ap))
-
-    @staticmethod
-    def _gs(M, x, b):
-        from pyamg import amg_core
-
-        n = M.shape[0]
-        amg_core.gauss_seidel(M.indptr, M.indices, M.data, x, b, 0, n, 1)
-        amg_core.gauss_seidel(M.indptr, M.indices, M.data, x, b, n - 1, -1, -1)
-
-    def apply(self, r):
-        """One preconditioner application: all sweeps from a zero guess."""
-        r = np.ascontiguousarray(r, dtype=float)
-        z = np.zeros(self.n)
-        self._gs(self.A, z, r)
-        for perm, Ap in self.copies:
-            zp, rp = z[perm], r[perm]
-            self._gs(Ap, zp, rp)
-            z[perm] = zp
-        return z
-
-    def solve(self, b, x0, tol, accel, maxiter, residuals):
-        """GMRES (scipy, restarted every 60) preconditioned by :meth:`apply`."""
-        import scipy.sparse.linalg as spla
-
-        M = spla.LinearOperator((self.n, self.n), matvec=self.apply, dtype=float)
-        restart = 60
-
-        def count(_):
-            residuals.append(0.0)
-
-        residuals.append(0.0)
-        x, _ = spla.gmres(self.A, b, x0=x0, rtol=tol, atol=0.0, restart=restart,
-                          maxiter=max(1, -(-maxiter // restart)), M=M, callback=count, callback_type="pr_norm")
-        return x

@@ -14,7 +14,7 @@ def test_solve_info_export_plot(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "assembled" in cap.err and "true residual" in cap.out and "iterations" in cap.out
     f = Field.load(out)
-    assert f.grid.h == 4.0 and f.grid.n_theta == 16 and f.meta["scheme"] == "upwind"
+    assert f.grid.h == 4.0 and f.grid.n_theta == 16 and f.meta["scheme"] == "aligned"
     assert main(["info", str(out)]) == 0
     assert "straight" in capsys.readouterr().out
     assert main(["export-vtk", str(out), str(tmp_path / "s.vtu")]) == 0

@@ -88,15 +88,17 @@ def test_state_dependent_sigma(model):
         srhc_pde.solve_field(d, bad, h=4.0, n_theta=16)
 
 
-def test_observed_convergence_order(model):
-    """Self-convergence under joint refinement of h and Δθ: successive differences shrink at order ≈ 1."""
+@pytest.mark.parametrize("scheme,low,high", [("upwind", 0.6, 1.6), ("aligned", 0.8, 2.5)])
+def test_observed_convergence_order(model, scheme, low, high):
+    """Self-convergence under joint refinement of h and Δθ: successive differences shrink at the
+    scheme's order (upwind ≈ 1; aligned at least 1, observed ≈ 1.9 on this pre-asymptotic range)."""
     d = _short_straight(20.0)
     q = np.array([[0.0, 0.0, 0.0], [20.0, 10.0, 0.2], [50.0, -10.0, 0.1], [70.0, 15.0, -0.4], [10.0, -20.0, 0.5]])
     levels = [(6.0, 12), (3.0, 24), (1.5, 48)]
-    g = [srhc_pde.solve_field(d, model, h=h, n_theta=n).probability(q) for h, n in levels]
+    g = [srhc_pde.solve_field(d, model, h=h, n_theta=n, scheme=scheme).probability(q) for h, n in levels]
     d1, d2 = np.linalg.norm(g[0] - g[1]), np.linalg.norm(g[1] - g[2])
     order = np.log2(d1 / d2)
-    assert 0.6 < order < 1.6, f"observed order {order:.2f} (differences {d1:.3g}, {d2:.3g})"
+    assert low < order < high, f"{scheme}: observed order {order:.2f} (differences {d1:.3g}, {d2:.3g})"
 
 
 def test_agrees_with_monte_carlo(medium_fields, coarse_fields, domains, model):

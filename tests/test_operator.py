@@ -77,7 +77,7 @@ def test_m_matrix_structure(domains, scheme):
     d = domains["straight"]
     grid = make_grid(d, h=5.0, n_theta=16)
     labels = classify_nodes(grid, d)
-    sysm = build_system(grid, labels, 20.0, 0.25, omega=0.1, scheme=scheme)
+    sysm = build_system(grid, labels, 20.0, 0.25, omega=0.1, scheme=scheme, domain=d)
     A = sysm.A.tocoo()
     off = A.row != A.col
     assert np.all(A.data[off] <= 0), "off-diagonals must be non-positive"
@@ -88,11 +88,12 @@ def test_m_matrix_structure(domains, scheme):
     # what a row loses to elimination is exactly its rate into Dirichlet nodes
     unknowns = sysm.unknowns
     st = SCHEMES[scheme](grid, labels, unknowns, speed=np.full(len(unknowns), 20.0),
-                         sigma=np.full(len(unknowns), 0.25), omega=np.full(len(unknowns), 0.1))
+                         sigma=np.full(len(unknowns), 0.25), omega=np.full(len(unknowns), 0.1), domain=d)
     total = st.rates.sum(axis=1) + (st.exit_rates.sum(axis=1) if st.exit_rates is not None else 0)
     assert np.allclose(A.diagonal(), total, rtol=1e-14)
     node_labels = np.repeat(labels.ravel(), grid.n_theta)
     to_dirichlet = np.where(node_labels[st.targets] != INTERIOR, st.rates, 0).sum(axis=1)
+    assert np.all(st.rates >= 0) and (st.exit_rates is None or np.all(st.exit_rates >= 0))
     if st.exit_rates is not None:
         to_dirichlet = to_dirichlet + st.exit_rates.sum(axis=1)
     assert np.allclose(rowsum, to_dirichlet, atol=1e-12)
@@ -118,7 +119,7 @@ def test_unknown_ordering_theta_fastest(domains):
 
 
 def test_theta_rates_limits():
-    from srhc_pde.operator import theta_rates
+    from srhc_pde.stencil import theta_rates
 
     up, down = theta_rates(0.25, 0.0, 0.1)
     assert up == pytest.approx(0.5 * 0.25**2 / 0.01) and down == pytest.approx(up)
@@ -130,3 +131,120 @@ def test_theta_rates_limits():
     up, down = theta_rates(0.01, 5.0, 0.1)
     assert up == pytest.approx(5.0 / 0.1, rel=1e-6) and 0 <= down < 1e-12
     assert np.all(np.array(theta_rates(0.25, np.linspace(-50, 50, 101), 0.2)) >= 0)
+
+
+def _ray_event(p, q, domain):
+    """First event on segment p→q, written out: (t, 'wall' | 'goal') or (inf, None)."""
+    best, kind = math.inf, None
+    for a, b in domain.region.edges.tolist():
+        d = (q[0] - p[0], q[1] - p[1])
+        e = (b[0] - a[0], b[1] - a[1])
+        den = d[0] * e[1] - d[1] * e[0]
+        if den == 0:
+            continue
+        w = (a[0] - p[0], a[1] - p[1])
+        t = (w[0] * e[1] - w[1] * e[0]) / den
+        u = (w[0] * d[1] - w[1] * d[0]) / den
+        if 0 <= t <= 1 and 0 <= u <= 1 and t < best:
+            best, kind = t, "wall"
+    cx, cy = domain.goal.center
+    r = domain.goal.radius
+    d = (q[0] - p[0], q[1] - p[1])
+    f = (p[0] - cx, p[1] - cy)
+    A2 = d[0] ** 2 + d[1] ** 2
+    B = 2 * (f[0] * d[0] + f[1] * d[1])
+    C = f[0] ** 2 + f[1] ** 2 - r * r
+    disc = B * B - 4 * A2 * C
+    if C <= 0:
+        tg = 0.0
+    elif disc >= 0 and A2 > 0:
+        tg = (-B - math.sqrt(disc)) / (2 * A2)
+        tg = tg if 0 <= tg <= 1 else math.inf
+    else:
+        tg = math.inf
+    if tg <= best:
+        best, kind = tg, "goal"
+    return best, kind
+
+
+def _slow_transport(grid, labels, domain, i, j, k, th, c, s, cells, speed):
+    """One node's transport jump landing ``cells`` lines ahead; retried nearer when the upstream
+    bracket is beyond a boundary (at one line: all weight on the interior bracket)."""
+    h = grid.h
+    x, y = grid.x[i], grid.y[j]
+    sx, sy = (1 if c >= 0 else -1), (1 if s >= 0 else -1)
+    if abs(c) >= abs(s):
+        delta = cells * h / abs(c)
+        off = cells * abs(s) / abs(c)
+        w = math.floor(off + 1e-12)
+        na, nb = (i + cells * sx, j + w * sy), (i + cells * sx, j + (w + 1) * sy)
+    else:
+        delta = cells * h / abs(s)
+        off = cells * abs(c) / abs(s)
+        w = math.floor(off + 1e-12)
+        na, nb = (i + w * sx, j + cells * sy), (i + (w + 1) * sx, j + cells * sy)
+    t = min(max(off - w, 0.0), 1.0)
+    if t == 0:
+        nb = na  # lands on a node: the second bracket node is not used
+    rate = speed / delta
+    land = (x + delta * math.cos(th), y + delta * math.sin(th))
+    t_ev, kind = _ray_event((x, y), land, domain)
+    if t_ev > 1 and not domain.contains(np.array([land]))[0]:
+        t_ev, kind = 1.0, "wall"
+    if t_ev <= 1:
+        dist = max(t_ev * delta, 1e-9 * h)
+        return [], speed / dist, (1.0 if kind == "goal" else 0.0)
+    ina, inb = labels[na] == INTERIOR, labels[nb] == INTERIOR
+    if ina and not inb:
+        o_xy = (grid.x[nb[0]], grid.y[nb[1]])
+        tc, kc = _ray_event(land, o_xy, domain)
+        if math.isfinite(tc):
+            pos = t * h
+            lam = pos / (pos + tc * (h - pos))
+            return [((na[0], na[1], k), rate * (1 - lam))], rate * lam, (1.0 if kc == "goal" else 0.0)
+    if inb and not ina:
+        if cells > 1:
+            return _slow_transport(grid, labels, domain, i, j, k, th, c, s, cells - 1, speed)
+        return [((nb[0], nb[1], k), rate)], 0.0, 0.0
+    return [((na[0], na[1], k), rate * (1 - t)), ((nb[0], nb[1], k), rate * t)], 0.0, 0.0
+
+
+def slow_aligned(grid, labels, domain, cells, speed, sigma, omega):
+    """Loop over nodes: land ``cells`` lattice lines ahead, exits and bracket crossings written out."""
+    nx, ny, nt = grid.shape
+    unknowns = [(i, j, k) for i in range(nx) for j in range(ny) for k in range(nt) if labels[i, j] == INTERIOR]
+    index = {node: n for n, node in enumerate(unknowns)}
+    A = np.zeros((len(unknowns), len(unknowns)))
+    b = np.zeros(len(unknowns))
+    dth = 2 * math.pi / nt
+    for row, (i, j, k) in enumerate(unknowns):
+        th = 2 * math.pi * k / nt
+        c, s = math.cos(th), math.sin(th)
+        c = 0.0 if abs(c) < 1e-12 else c
+        s = 0.0 if abs(s) < 1e-12 else s
+        jumps = [((i, j, (k + 1) % nt), sg_rate(sigma, omega, dth, +1)),
+                 ((i, j, (k - 1) % nt), sg_rate(sigma, omega, dth, -1))]
+        more, exit_rate, exit_val = _slow_transport(grid, labels, domain, i, j, k, th, c, s, cells, speed)
+        jumps += more
+        A[row, row] += exit_rate
+        b[row] += exit_rate * exit_val
+        for (a_, b_, kk), r in jumps:
+            A[row, row] += r
+            if labels[a_, b_] == INTERIOR:
+                A[row, index[(a_, b_, kk)]] -= r
+            elif labels[a_, b_] == GOAL:
+                b[row] += r
+    return A, b
+
+
+@pytest.mark.parametrize("cells", [1, 3])
+@pytest.mark.parametrize("name", ["left", "straight"])
+def test_aligned_matches_slow_reference(domains, name, cells):
+    d = domains[name]
+    grid = make_grid(d, h=10.0, n_theta=8)
+    labels = classify_nodes(grid, d)
+    scheme = "aligned" if cells == 3 else f"aligned{cells}"
+    sysm = build_system(grid, labels, 20.0, 0.25, 0.2, scheme=scheme, domain=d)
+    A_ref, b_ref = slow_aligned(grid, labels, d, cells, 20.0, 0.25, 0.2)
+    assert np.allclose(sysm.A.toarray(), A_ref, rtol=1e-12, atol=1e-10)
+    assert np.allclose(sysm.b, b_ref, rtol=1e-12, atol=1e-10)

@@ -1,0 +1,57 @@
+"""Accuracy against the committed Monte Carlo reference, and near-wall evaluation."""
+
+import json
+
+import numpy as np
+import pytest
+
+import srhc_pde
+from srhc_pde.montecarlo import hit_probability_mc
+
+from conftest import ROOT
+
+
+def reference(name):
+    ref = json.loads((ROOT / "validation" / "reference" / f"mc_{name}.json").read_text())
+    return np.array(ref["states"]), np.array(ref["p"]), np.array(ref["near_wall"])
+
+
+@pytest.mark.parametrize("name", ["straight", "left", "right"])
+def test_aligned_beats_upwind_at_equal_unknowns(domains, model, name):
+    """At h = 2 mm, nθ = 32 (same grid, same unknowns) the aligned scheme's RMS error against the
+    20 000-path reference (95 % half-width ≤ 0.007) is at least 1.5× smaller than upwind's."""
+    q, p, near = reference(name)
+    rms = {}
+    for scheme in ("upwind", "aligned"):
+        f = srhc_pde.solve_field(domains[name], model, h=2.0, n_theta=32, scheme=scheme)
+        e = f.probability(q[~near]) - p[~near]
+        rms[scheme] = float(np.sqrt(np.mean(e**2)))
+    assert rms["aligned"] * 1.5 <= rms["upwind"], rms
+    assert rms["aligned"] < 0.025, rms
+
+
+def test_near_wall_evaluation(coarse_fields, domains, model):
+    """States 0.1–1 mm below the straight domain's top wall: heading out they exit at once (g ≈ 0);
+    heading in, g agrees with Monte Carlo instead of being dragged to the wall's 0."""
+    d = domains["straight"]
+    f = srhc_pde.solve_field(d, model, h=2.0, n_theta=32)
+    gaps = np.array([0.1, 0.4, 1.0])
+    out = np.column_stack([np.full(3, 120.0), 50.0 - gaps, np.full(3, np.pi / 2)])
+    assert np.all(f.probability(out) < 0.01)
+    inward = np.column_stack([np.full(3, 120.0), 50.0 - gaps, np.full(3, -0.35)])
+    mc = hit_probability_mc(d, model, inward, 4000, seed=11)
+    low, high = mc.interval(0.999)
+    g = f.probability(inward)
+    assert np.all(mc.p > 0.3), mc.p  # a state heading inward near the wall is far from 0
+    assert np.all((g >= low - 0.04) & (g <= high + 0.04)), (g, mc.p)
+    # the omega* near the wall is finite and steers away from it (clockwise, negative) when heading along it
+    along = np.column_stack([np.full(3, 120.0), 50.0 - gaps, np.full(3, 0.0)])
+    assert np.all(np.isfinite(f.omega(along))) and np.all(f.omega(along) < 0)
+
+
+def test_near_goal_heading_away_reads_zero(domains, model):
+    """1 mm outside the goal circle heading straight away, the interpolation must not borrow the goal's 1."""
+    d = domains["straight"]
+    f = srhc_pde.solve_field(d, model, h=2.0, n_theta=32)
+    q = np.array([[179.0, 0.0, np.pi], [200.0, -21.0, -np.pi / 2]])
+    assert np.all(f.probability(q) < 0.02), f.probability(q)
