@@ -37,7 +37,8 @@ import scipy.sparse as sp
 from .grid import GOAL, INTERIOR, Grid
 from .stencil import Stencil, theta_rates
 
-__all__ = ["LinearSystem", "Discretization", "SCHEMES", "assemble", "build_system", "upwind_stencil", "sweep_orderings"]
+__all__ = ["LinearSystem", "Discretization", "SCHEMES", "assemble", "build_system", "upwind_stencil", "sweep_orderings",
+           "quadrant_ordering"]
 
 GoalValue = Union[float, Callable[[np.ndarray], np.ndarray]]
 
@@ -240,6 +241,34 @@ def sweep_orderings(grid: Grid, unknowns: np.ndarray) -> list[np.ndarray]:
     return [np.argsort((i * grid.ny + (grid.ny - 1 - j)) * grid.n_theta + k, kind="stable")]
 
 
+def quadrant_ordering(grid: Grid, unknowns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One ordering in which a single Gauss–Seidel pass sweeps every heading downstream.
+
+    Unknowns are grouped by heading quadrant; each group is ordered so that a forward (or
+    backward) pass over it visits the nodes in the direction of motion: (−,−) natural order
+    forward, (+,+) natural backward, (−,+) y-reversed forward, (+,−) y-reversed backward.
+
+    Returns
+    -------
+    perm : (n,) int
+        New position → unknown index.
+    bounds : (5,) int
+        Row ranges of the four groups in the new order.
+    forward : (4,) bool
+        Sweep direction of each group.
+    """
+    nt = grid.n_theta
+    ij, k = np.divmod(unknowns, nt)
+    i, j = np.divmod(ij, grid.ny)
+    c, s = np.cos(grid.theta)[k], np.sin(grid.theta)[k]
+    east, north = c >= -1e-12, s >= -1e-12  # the schemes' own sign convention for cos, sin = 0
+    group = np.where(~east & ~north, 0, np.where(east & north, 1, np.where(~east & north, 2, 3)))
+    jj = np.where(group >= 2, grid.ny - 1 - j, j)
+    perm = np.argsort(((group * grid.nx + i) * grid.ny + jj) * nt + k, kind="stable")
+    bounds = np.concatenate([[0], np.cumsum(np.bincount(group, minlength=4))])
+    return perm, bounds, np.array([True, False, True, False])
+
+
 class Discretization:
     """One problem (grid, labels, coefficients, goal data, scheme), assembled on demand at its own
     and at coarser heading resolutions (the angular multigrid levels).
@@ -278,6 +307,11 @@ class Discretization:
             self._systems[nt] = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"],
                                              self.goal_value, self.scheme, self.domain)
         return self._systems[nt]
+
+    def quadrant_ordering(self, n_theta: int | None = None):
+        """:func:`quadrant_ordering` of the system at ``n_theta``."""
+        nt = self.grid.n_theta if n_theta is None else int(n_theta)
+        return quadrant_ordering(dataclasses.replace(self.grid, n_theta=nt), self.system(nt).unknowns)
 
     def orderings(self, n_theta: int | None = None) -> list[np.ndarray]:
         """Sweep orderings (:func:`sweep_orderings`) of the system at ``n_theta``."""

@@ -70,7 +70,7 @@ class Solver:
             raise ValueError(f"solver tol must be in (0, 1), got {self.tol!r}")
 
     coarsest: int = 16
-    coarse_sweeps: int = 4
+    coarse_sweeps: int = 2
 
     def resolved_name(self, n: int, family=None) -> str:
         """The concrete method used for ``n`` unknowns."""

@@ -9,16 +9,17 @@ ascending) and in the order with y reversed cover the four quadrants ("4 sweeps"
 which grows under refinement (the θ-jump rate σ²/Δθ² grows faster than the transport rate
 s/h). Those errors are smooth in θ, so the coarse levels keep the spatial grid and halve nθ,
 rediscretizing the operator (same scheme, injected coefficients); restriction is full
-weighting in θ and prolongation linear interpolation in θ. A V-cycle with one 4-sweep smoothing
-before and after each coarse correction preconditions GMRES; iteration counts stay flat when
-h and Δθ are refined together (4, 5, 6 on the straight domain from 25 k to 1.6 M unknowns).
+weighting in θ and prolongation linear interpolation in θ. A V-cycle smoothing before and after
+each coarse correction with two quadrant-ordered passes (every heading swept downstream once
+per pass, a quarter of the four full sweeps) preconditions GMRES; iteration counts stay flat
+when h and Δθ are refined together (see validation/results/bench_solve.json).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SweepSmoother", "SweepPreconditioner", "AngularMultigrid", "gmres_solve"]
+__all__ = ["SweepSmoother", "QuadrantSmoother", "SweepPreconditioner", "AngularMultigrid", "gmres_solve"]
 
 
 def _gs(M, x, b):
@@ -27,6 +28,17 @@ def _gs(M, x, b):
     n = M.shape[0]
     amg_core.gauss_seidel(M.indptr, M.indices, M.data, x, b, 0, n, 1)
     amg_core.gauss_seidel(M.indptr, M.indices, M.data, x, b, n - 1, -1, -1)
+
+
+def permuted(A, perm):
+    """``P A Pᵀ`` for the permutation ``perm`` (new position → old index), CSR with sorted indices."""
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(len(perm))
+    Ap = A[perm]  # row gather
+    Ap.indices = inv[Ap.indices].astype(Ap.indices.dtype)
+    Ap.has_sorted_indices = False
+    Ap.sort_indices()
+    return Ap
 
 
 class SweepSmoother:
@@ -40,9 +52,7 @@ class SweepSmoother:
         self.copies = []
         for perm in orderings:
             perm = np.asarray(perm, dtype=np.int64)
-            Ap = A[perm][:, perm].tocsr()
-            Ap.sort_indices()
-            self.copies.append((perm, Ap))
+            self.copies.append((perm, permuted(A, perm)))
 
     def smooth(self, x, r, times: int = 1):
         """``times`` rounds of all sweeps on ``A x = r``, in place; returns ``x``."""
@@ -52,6 +62,40 @@ class SweepSmoother:
                 xp, rp = x[perm], r[perm]
                 _gs(Ap, xp, rp)
                 x[perm] = xp
+        return x
+
+
+class QuadrantSmoother:
+    """Two Gauss–Seidel passes in the quadrant ordering (:func:`~srhc_pde.operator.quadrant_ordering`):
+    each pass visits every row once, each heading quadrant in its own downstream order; the second
+    pass takes the quadrants in reverse order. A quarter of the work of the four full sweeps per
+    pass; used on the angular multigrid levels, where the coarse levels carry the θ coupling."""
+
+    def __init__(self, A, ordering, passes: int = 2):
+        from pyamg import amg_core
+
+        self._gs = amg_core.gauss_seidel
+        perm, bounds, forward = ordering
+        A = A.tocsr()
+        self.A = A
+        self.n = A.shape[0]
+        self.perm = np.asarray(perm, dtype=np.int64)
+        self.Ap = permuted(A, self.perm)
+        self.blocks = [(int(bounds[q]), int(bounds[q + 1]), bool(forward[q])) for q in range(4)
+                       if bounds[q + 1] > bounds[q]]
+        self.passes = passes
+
+    def smooth(self, x, r, times: int = 1):
+        """``times`` × ``passes`` passes on ``A x = r``, in place; returns ``x``."""
+        M, p = self.Ap, self.perm
+        xp, rp = x[p], np.ascontiguousarray(r[p])
+        for t in range(times * self.passes):
+            for lo, hi, fwd in (self.blocks if t % 2 == 0 else self.blocks[::-1]):
+                if fwd:
+                    self._gs(M.indptr, M.indices, M.data, xp, rp, lo, hi, 1)
+                else:
+                    self._gs(M.indptr, M.indices, M.data, xp, rp, hi - 1, lo - 1, -1)
+        x[p] = xp
         return x
 
 
@@ -92,20 +136,20 @@ class AngularMultigrid:
         carrying all nθ headings.
     n_theta : int
     family
-        Has ``system(n_theta)`` (the rediscretized LinearSystem) and ``orderings(n_theta)``.
+        Has ``system(n_theta)`` (the rediscretized LinearSystem) and ``quadrant_ordering(n_theta)``.
     coarsest : int
         Stop halving nθ below this (and where nθ is odd).
     coarse_sweeps : int
         Sweep rounds on the coarsest level.
     """
 
-    def __init__(self, A, n_theta: int, family, coarsest: int = 16, coarse_sweeps: int = 4):
-        self.levels = [(n_theta, SweepSmoother(A, family.orderings(n_theta)))]
+    def __init__(self, A, n_theta: int, family, coarsest: int = 16, coarse_sweeps: int = 2):
+        self.levels = [(n_theta, QuadrantSmoother(A, family.quadrant_ordering(n_theta)))]
         nt = n_theta
         while nt % 2 == 0 and nt // 2 >= max(coarsest, 4):
             nt //= 2
             sysc = family.system(nt)
-            self.levels.append((nt, SweepSmoother(sysc.A, family.orderings(nt))))
+            self.levels.append((nt, QuadrantSmoother(sysc.A, family.quadrant_ordering(nt))))
         self.coarse_sweeps = coarse_sweeps
         self.A = self.levels[0][1].A
 
