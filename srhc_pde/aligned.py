@@ -76,14 +76,17 @@ def aligned_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spe
     exit_rates = np.zeros((n, 1))
     exit_states = np.zeros((n, 1, 3))
     exit_kinds = np.full((n, 1), WALL, dtype=np.int8)
-    rows = np.arange(n)
-    for m in range(int(cells), 0, -1):
+    T, R, er, es, ek, bad = _transport_rows(grid, labels, unknowns, speed, domain, int(cells), last=cells == 1)
+    targets[:, :2], rates[:, :2] = T, R
+    exit_rates[:, 0], exit_states[:, 0], exit_kinds[:, 0] = er, es, ek
+    rows = np.flatnonzero(bad)
+    for m in range(int(cells) - 1, 0, -1):
+        if len(rows) == 0:
+            break
         T, R, er, es, ek, bad = _transport_rows(grid, labels, unknowns[rows], speed[rows], domain, m, last=m == 1)
         targets[rows, :2], rates[rows, :2] = T, R
         exit_rates[rows, 0], exit_states[rows, 0], exit_kinds[rows, 0] = er, es, ek
         rows = rows[bad]
-        if len(rows) == 0:
-            break
     return Stencil(targets, rates, exit_rates, exit_states, exit_kinds)
 
 

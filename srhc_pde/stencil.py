@@ -53,5 +53,9 @@ def theta_rates(sigma, omega, dth: float):
     |ω|Δθ/2, which at the robot's sharp turns (0.6 rad/s) and nθ = 32 is three times σ²/2.
     """
     D = 0.5 * np.asarray(sigma, float) ** 2 / dth**2
-    P = np.asarray(omega, float) / (dth * D)
+    omega = np.asarray(omega, float)
+    if not omega.any():  # no drift: plain central diffusion (B(0) = 1)
+        D = np.broadcast_to(D, np.broadcast_shapes(D.shape, omega.shape))
+        return D.copy(), D.copy()
+    P = omega / (dth * D)
     return D * bernoulli(-P), D * bernoulli(P)

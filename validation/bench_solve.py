@@ -1,11 +1,15 @@
-"""Benchmark the field solve over refinements of a canonical domain.
+"""Benchmark the field solve: cost and accuracy over refinements of the canonical domains.
 
-Each case runs in a fresh subprocess so its peak resident memory is its own. Prints a
-table and writes JSON (with the commit and machine it measured) to
-``validation/results/bench_solve.json``.
+Each case runs in a fresh subprocess, so its timings include a cold start and its peak
+resident memory is its own. Accuracy is measured against the committed Monte Carlo reference
+(validation/reference/mc_<domain>.json, 20 000 paths per state; its own 95 % half-width is up
+to 0.007, so RMS errors near 0.003 are at its noise floor): RMS and max error at the states
+≥ 5 mm from walls, and max error at the states 0.1–5 mm from a wall. Prints a table, writes
+JSON (with the commit and machine it measured) to ``validation/results/bench_solve.json`` and
+a plot of error against unknowns and against seconds to ``validation/results/bench_solve.png``.
 
-    python validation/bench_solve.py                       # straight, default and upwind, 3 levels
-    python validation/bench_solve.py --domain left --levels 4:16 2:32
+    python validation/bench_solve.py                              # all domains, aligned and upwind
+    python validation/bench_solve.py --domains left --levels 4:16 2:32
 """
 
 from __future__ import annotations
@@ -33,7 +37,17 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str) -> d
     f = srhc_pde.solve_field(d, srhc_pde.DubinsModel(), h=h, n_theta=n_theta, scheme=scheme, solver=solver)
     total = time.perf_counter() - t0
     st = f.stats
-    return {
+    acc = {}
+    ref_path = ROOT / "validation" / "reference" / f"mc_{domain}.json"
+    if ref_path.is_file():
+        import numpy as np
+
+        ref = json.loads(ref_path.read_text())
+        q, p, near = np.array(ref["states"]), np.array(ref["p"]), np.array(ref["near_wall"], bool)
+        e = f.probability(q) - p
+        acc = {"rms_far": float(np.sqrt(np.mean(e[~near] ** 2))), "max_far": float(np.abs(e[~near]).max()),
+               "max_near": float(np.abs(e[near]).max()) if near.any() else float("nan")}
+    return {**acc,
         "domain": domain, "h": h, "n_theta": n_theta, "scheme": scheme, "solver": st["method"],
         "unknowns": st["unknowns"], "nonzeros": st["nonzeros"], "assembly_s": st["assembly_s"],
         "setup_s": st["setup_s"], "solve_s": st["solve_s"], "total_s": total, "iterations": st["iterations"],
@@ -57,11 +71,12 @@ def machine() -> dict:
             "processor": platform.processor() or platform.machine()}
 
 
-COLUMNS = [("scheme", "{:<8}"), ("h", "{:>4g}"), ("n_theta", "{:>4d}"), ("unknowns", "{:>10,}"),
+COLUMNS = [("domain", "{:<8}"), ("scheme", "{:<8}"), ("h", "{:>4g}"), ("n_theta", "{:>4d}"), ("unknowns", "{:>10,}"),
            ("nonzeros", "{:>11,}"), ("assembly_s", "{:>8.2f}"), ("setup_s", "{:>7.2f}"), ("solve_s", "{:>7.2f}"),
-           ("total_s", "{:>7.2f}"), ("iterations", "{:>5d}"), ("residual", "{:>8.1e}"), ("peak_rss_mb", "{:>8.0f}")]
-HEADERS = ["scheme", "h mm", "nθ", "unknowns", "nonzeros", "assembly", "set-up", "solve", "total", "its",
-           "residual", "peak MB"]
+           ("total_s", "{:>7.2f}"), ("iterations", "{:>5d}"), ("residual", "{:>8.1e}"), ("peak_rss_mb", "{:>8.0f}"),
+           ("rms_far", "{:>7.4f}"), ("max_far", "{:>7.4f}"), ("max_near", "{:>7.4f}")]
+HEADERS = ["domain", "scheme", "h mm", "nθ", "unknowns", "nonzeros", "assembly", "set-up", "solve", "total", "its",
+           "residual", "peak MB", "RMS err", "max err", "max near"]
 
 
 def table(rows) -> str:
@@ -75,7 +90,7 @@ def table(rows) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--domain", default="straight")
+    p.add_argument("--domains", nargs="+", default=["straight", "left", "right"])
     p.add_argument("--levels", nargs="+", default=["4:16", "2:32", "1:64"], help="h:n_theta pairs")
     p.add_argument("--schemes", nargs="+", default=None, help="schemes (default: the default scheme and upwind)")
     p.add_argument("--solver", default="auto")
@@ -90,27 +105,59 @@ def main(argv=None) -> int:
 
     schemes = args.schemes or list(dict.fromkeys([DEFAULT_SCHEME, "upwind"]))
     rows = []
-    for scheme in schemes:
-        for level in args.levels:
-            h, n = level.split(":")
-            out = subprocess.run([sys.executable, __file__, "--case", args.domain, h, n, scheme, args.solver],
-                                 capture_output=True, text=True)
-            if out.returncode != 0:
-                print(out.stderr, file=sys.stderr)
-                return 1
-            rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-            print(table(rows[-1:]).splitlines()[-1], flush=True)
+    print(" | ".join(HEADERS), flush=True)
+    for domain in args.domains:
+        for scheme in schemes:
+            for level in args.levels:
+                h, n = level.split(":")
+                out = subprocess.run([sys.executable, __file__, "--case", domain, h, n, scheme, args.solver],
+                                     capture_output=True, text=True)
+                if out.returncode != 0:
+                    print(out.stderr, file=sys.stderr)
+                    return 1
+                rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+                print(table(rows[-1:]).splitlines()[-1], flush=True)
     print()
-    print(f"domain {args.domain}, solver {args.solver}, {machine()}")
+    print(f"solver {args.solver}, {machine()}")
     print(table(rows))
     result = {"benchmark": "bench_solve", "commit": _commit(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-              "machine": machine(), "domain": args.domain, "rows": rows}
+              "machine": machine(), "rows": rows}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(args.json).with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1))
     os.replace(tmp, args.json)
     print(f"wrote {args.json}")
+    if rows and "rms_far" in rows[0]:
+        png = Path(args.json).with_suffix(".png")
+        plot(rows, png)
+        print(f"wrote {png}")
     return 0
+
+
+def plot(rows, path: Path) -> None:
+    """Error against unknowns and against seconds, one line per domain and scheme."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    keys = sorted({(r["domain"], r["scheme"]) for r in rows})
+    for domain, scheme in keys:
+        rs = sorted((r for r in rows if r["domain"] == domain and r["scheme"] == scheme), key=lambda r: r["unknowns"])
+        style = "-o" if scheme != "upwind" else "--s"
+        for ax, x in zip(axes, ("unknowns", "total_s")):
+            ax.loglog([r[x] for r in rs], [r["rms_far"] for r in rs], style, label=f"{domain} {scheme}")
+    for ax, xl in zip(axes, ("unknowns", "wall time, s (assembly + set-up + solve)")):
+        ax.axhline(0.008, color="k", lw=0.8, ls=":")
+        ax.set_xlabel(xl)
+        ax.set_ylabel("RMS error in g vs Monte Carlo")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title("error per unknown (dotted: target 0.008)")
+    axes[1].set_title("error per second")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
