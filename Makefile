@@ -1,4 +1,4 @@
-# Quick start: `make demo` (solve and plot the canonical domains) and `make test`.
+# Quick start: `make demo` (the wall-course mission end to end) and `make test`.
 # Both create .venv when missing and install the package with its test extra.
 PYTHON ?= python3
 VENV   := .venv
@@ -15,12 +15,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	mkdir -p $(OUT)
-	for d in straight left right; do \
-	  $(BIN)/srhc-pde solve meshes/$$d.toml -o $(OUT)/$$d.npz && \
-	  $(BIN)/srhc-pde plot $(OUT)/$$d.npz -o $(OUT)/$$d.png || exit 1; \
-	done
-	@echo "demo figures in $(OUT)/"
+	$(BIN)/srhc-pde mission meshes/wall_course.toml -o $(OUT)
+	@echo "demo results in $(OUT)/ (summary.md, figure5.png, fan.png)"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -153,12 +153,40 @@ def cmd_plot(args) -> int:
     return 0
 
 
+# -- mission ----------------------------------------------------------------------------------
+def add_mission(p):
+    p.add_argument("mission", help="mission TOML file")
+    p.add_argument("-o", "--output", default="mission_out", help="output directory (default mission_out)")
+    p.add_argument("--runs", type=int, default=1000, help="Monte Carlo runs per controller (default 1000)")
+    p.add_argument("--continuous-runs", type=int, default=None, help="runs with continuous feedback (default --runs)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2, help="processes for the Monte Carlo runs")
+    p.add_argument("--cache", default=None, help="field cache directory (default $SRHC_PDE_CACHE or ~/.cache/srhc_pde)")
+
+
+def cmd_mission(args) -> int:
+    from .mission import load_mission
+    from .missionrun import evaluate_mission, summary_markdown
+
+    if args.runs < 1:
+        raise SrhcError(f"--runs must be >= 1, got {args.runs}")
+    mission = load_mission(args.mission)
+    t0 = time.perf_counter()
+    summary = evaluate_mission(mission, args.output, runs=args.runs, continuous_runs=args.continuous_runs,
+                               seed=args.seed, workers=args.workers, cache_dir=args.cache,
+                               progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"))
+    print(summary_markdown(summary))
+    print(f"wrote {args.output}/summary.md, summary.json, figure5.png, fan.png, fan_pure_pursuit.png")
+    return 0
+
+
 COMMANDS = {
     "solve": (add_solve, cmd_solve, "solve a domain's field g and the feedback omega*"),
     "check": (add_check, cmd_check, "validate a domain file and show its grid"),
     "info": (add_info, cmd_info, "describe a field file"),
     "export-vtk": (add_export_vtk, cmd_export_vtk, "export a field for ParaView"),
     "plot": (add_plot, cmd_plot, "plot g and omega* at three headings"),
+    "mission": (add_mission, cmd_mission, "solve, simulate and evaluate a mission (figures and summary)"),
 }
 
 

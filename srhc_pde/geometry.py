@@ -159,6 +159,9 @@ class Region:
             h.setflags(write=False)
         object.__setattr__(self, "outer", outer)
         object.__setattr__(self, "holes", tuple(holes))
+        edges = np.concatenate([_edges(v) for v in (outer, *holes)], axis=0)
+        edges.setflags(write=False)
+        object.__setattr__(self, "_edge_array", edges)
 
     @property
     def loops(self) -> tuple:
@@ -167,8 +170,8 @@ class Region:
 
     @property
     def edges(self) -> np.ndarray:
-        """All boundary edges, ``(m, 2, 2)``."""
-        return np.concatenate([_edges(v) for v in self.loops], axis=0)
+        """All boundary edges, ``(m, 2, 2)`` (read-only)."""
+        return self._edge_array
 
     @property
     def area(self) -> float:

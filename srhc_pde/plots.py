@@ -8,7 +8,7 @@ import numpy as np
 
 from .field import Field, atomic_write
 
-__all__ = ["plot_field_slices"]
+__all__ = ["plot_field_slices", "plot_mission_run", "plot_mission_fan"]
 
 
 def _pyplot():
@@ -69,6 +69,72 @@ def plot_field_slices(field: Field, path, headings_deg=(0.0, 90.0, -90.0), omega
             ax.set_aspect("equal")
             ax.set_xlabel("x (mm)")
             fig.colorbar(im, ax=ax, shrink=0.8)
+    path = Path(path)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return path
+
+
+def _course(ax, legs, waypoints):
+    for leg in legs:
+        dom = leg.field.domain
+        for loop in dom.region.loops:
+            w = leg.pose.points_to_world(np.vstack([loop, loop[:1]]))
+            ax.plot(w[:, 0], w[:, 1], "k-", lw=1.0, alpha=0.6)
+        cx, cy = leg.goal_world()
+        t = np.linspace(0, 2 * np.pi, 60)
+        r = dom.goal.radius
+        ax.plot(cx + r * np.cos(t), cy + r * np.sin(t), "r:", lw=0.8)
+    ax.plot(waypoints[:, 0], waypoints[:, 1], "r*", ms=9, label="waypoints")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+
+
+def plot_mission_run(legs, waypoints, run: dict, profile, path, title: str = "") -> Path:
+    """The paper's Figure 5 for one simulated run: the path over the course (domains, goal discs,
+    waypoints), the motor gains against time, and x, y and θ against time."""
+    plt = _pyplot()
+    fig = plt.figure(figsize=(12, 7), constrained_layout=True)
+    gs = fig.add_gridspec(3, 2, width_ratios=[1.5, 1])
+    ax = fig.add_subplot(gs[:, 0])
+    _course(ax, legs, waypoints)
+    ok = np.isfinite(run["x"])
+    ax.plot(run["x"][ok], run["y"][ok], "b-", lw=1.5, label="path")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title or "path over the course")
+    t = run["t"][ok]
+    cmd = run["command"][ok]
+    gains = np.array([profile.commands[c].gains if c >= 0 else profile.stop_gains for c in cmd], float)
+    a1 = fig.add_subplot(gs[0, 1])
+    a1.step(t, gains[:, 0], where="post", label="left")
+    a1.step(t, gains[:, 1], where="post", label="right")
+    a1.set_ylabel("motor gain")
+    a1.legend(fontsize=8)
+    a2 = fig.add_subplot(gs[1, 1], sharex=a1)
+    a2.plot(t, run["x"][ok], label="x")
+    a2.plot(t, run["y"][ok], label="y")
+    a2.set_ylabel("mm")
+    a2.legend(fontsize=8)
+    a3 = fig.add_subplot(gs[2, 1], sharex=a1)
+    a3.plot(t, np.degrees(run["theta"][ok]), "g-")
+    a3.set_ylabel("θ (deg)")
+    a3.set_xlabel("t (s)")
+    path = Path(path)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return path
+
+
+def plot_mission_fan(legs, waypoints, runs: list, success, path, title: str = "") -> Path:
+    """Simulated trajectories over the course, successes in blue and failures in red."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 5), constrained_layout=True)
+    _course(ax, legs, waypoints)
+    for run, ok in zip(runs, success):
+        m = np.isfinite(run["x"])
+        ax.plot(run["x"][m], run["y"][m], "-", color="tab:blue" if ok else "tab:red", lw=0.6, alpha=0.5)
+    ax.set_title(title or f"{len(runs)} simulated runs (blue: success, red: failure)")
     path = Path(path)
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)

@@ -1,0 +1,156 @@
+"""Evaluate a mission end to end: fields, closed-loop success probabilities, simulations, figures.
+
+:func:`evaluate_mission` is what ``srhc-pde mission`` runs (and ``make demo``): it solves or
+loads the legs' fields, computes the implemented controller's success probability by the
+closed-loop PDE (per leg and chained over the mission), simulates the mission by Monte Carlo
+with the feedback sampled at the mission's rate and continuously, simulates the pure-pursuit
+baseline, and writes the figures and a summary (Markdown and JSON) to the output directory.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .closedloop import closed_loop_field, mission_success_fields, simulate_mission
+from .controller import SwitchingController
+from .field import atomic_write
+from .mission import Mission, mission_legs
+from .purepursuit import PurePursuitController
+
+__all__ = ["evaluate_mission", "summary_markdown"]
+
+
+def _leg_starts(mission: Mission, legs) -> list[np.ndarray]:
+    """Local start state of each leg: the previous waypoint, heading along the leg's frame."""
+    wps = mission.waypoints
+    out = []
+    for i, leg in enumerate(legs):
+        theta = mission.start[2] if i == 0 else leg.pose.phi
+        out.append(leg.pose.to_local(np.array([[wps[i][0], wps[i][1], theta]]))[0])
+    return out
+
+
+def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_runs: int | None = None,
+                     seed: int = 0, workers: int = 1, cache_dir=None, progress=None) -> dict:
+    """Run the whole evaluation and write ``out_dir/{summary.md, summary.json, figure5.png, fan.png}``.
+
+    Parameters
+    ----------
+    mission : Mission
+    out_dir : path
+        Created if missing.
+    runs : int
+        Monte Carlo runs for the sampled-feedback controller and for pure pursuit.
+    continuous_runs : int, optional
+        Runs with continuous feedback (default ``runs``).
+    seed, workers
+        Monte Carlo seed and processes.
+    cache_dir : path, optional
+        Field cache (default: :func:`srhc_pde.mission.default_cache_dir`).
+    progress : callable, optional
+        Called with one-line messages.
+
+    Returns
+    -------
+    dict
+        Everything in ``summary.json``.
+    """
+    from .plots import plot_mission_fan, plot_mission_run
+
+    say = progress or (lambda m: None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    legs = mission_legs(mission, cache_dir=cache_dir, progress=say)
+    ctrl = SwitchingController(legs, mission.profile)
+    hold = 1.0 / mission.feedback_hz
+    starts = _leg_starts(mission, legs)
+
+    say("closed-loop success probability (PDE), per leg and chained")
+    per_leg = []
+    for i, leg in enumerate(legs):
+        p = closed_loop_field(leg.field, mission.profile, mission.model)
+        per_leg.append(float(p.probability(starts[i][None])[0]))
+    chained = mission_success_fields(legs, mission.profile, mission.model)
+    p_mission = float(chained[0].probability(np.array([starts[0]]))[0])
+
+    say(f"Monte Carlo: {runs} runs at {mission.feedback_hz:g} Hz feedback")
+    mc_sampled = simulate_mission(ctrl, legs, mission.model, mission.start, runs, hold_s=hold, seed=seed,
+                                  workers=workers, record=50)
+    n_cont = runs if continuous_runs is None else continuous_runs
+    say(f"Monte Carlo: {n_cont} runs with continuous feedback")
+    mc_cont = simulate_mission(ctrl, legs, mission.model, mission.start, n_cont, hold_s=None, seed=seed + 1,
+                               workers=workers)
+    say(f"Monte Carlo: pure-pursuit baseline, {runs} runs at {mission.feedback_hz:g} Hz")
+    pp = PurePursuitController(legs, mission.profile, v=mission.model.v)
+    mc_pp = simulate_mission(pp, legs, mission.model, mission.start, runs, hold_s=hold, seed=seed + 2,
+                             workers=workers, record=50)
+
+    n_legs = len(legs)
+
+    def leg_rates(r):
+        return [float(np.mean(r.legs_done > i)) for i in range(n_legs)]
+
+    summary = {
+        "mission": mission.name,
+        "source": mission.source,
+        "profile": mission.profile.name,
+        "model": mission.model.describe(),
+        "feedback_hz": mission.feedback_hz,
+        "legs": [{"index": i, "domain": leg.field.domain.name, "pose": [leg.pose.x, leg.pose.y, leg.pose.phi],
+                  "grid": leg.field.grid.describe(), "scheme": leg.field.meta.get("scheme"),
+                  "pde_success": per_leg[i]} for i, leg in enumerate(legs)],
+        "pde_mission_success": p_mission,
+        "srhc_sampled": {"runs": runs, "success": mc_sampled.p, "ci95": [mc_sampled.low, mc_sampled.high],
+                         "legs_completed": leg_rates(mc_sampled)},
+        "srhc_continuous": {"runs": n_cont, "success": mc_cont.p, "ci95": [mc_cont.low, mc_cont.high],
+                            "legs_completed": leg_rates(mc_cont)},
+        "pure_pursuit_sampled": {"runs": runs, "success": mc_pp.p, "ci95": [mc_pp.low, mc_pp.high],
+                                 "legs_completed": leg_rates(mc_pp)},
+        "seed": seed,
+        "wall_s": None,
+    }
+    wps = mission.waypoints
+    ok = np.flatnonzero(mc_sampled.success[: len(mc_sampled.trajectories)])
+    shown = int(ok[0]) if len(ok) else 0
+    if mc_sampled.trajectories:
+        plot_mission_run(legs, wps, mc_sampled.trajectories[shown], mission.profile, out / "figure5.png",
+                         title=f"{mission.name}: simulated run {shown} at {mission.feedback_hz:g} Hz "
+                               f"({'success' if mc_sampled.success[shown] else 'failure'})")
+        plot_mission_fan(legs, wps, mc_sampled.trajectories, mc_sampled.success, out / "fan.png",
+                         title=f"SRHC, {len(mc_sampled.trajectories)} runs at {mission.feedback_hz:g} Hz")
+        plot_mission_fan(legs, wps, mc_pp.trajectories, mc_pp.success, out / "fan_pure_pursuit.png",
+                         title=f"pure pursuit, {len(mc_pp.trajectories)} runs at {mission.feedback_hz:g} Hz")
+    summary["wall_s"] = time.perf_counter() - t0
+    text = json.dumps(summary, indent=1)
+    atomic_write(out / "summary.json", lambda tmp: tmp.write_text(text))
+    md = summary_markdown(summary)
+    atomic_write(out / "summary.md", lambda tmp: tmp.write_text(md))
+    return summary
+
+
+def summary_markdown(s: dict) -> str:
+    """The summary table of :func:`evaluate_mission` as Markdown."""
+    def ci(d):
+        return f"{d['success']:.3f} [{d['ci95'][0]:.3f}, {d['ci95'][1]:.3f}] ({d['runs']} runs)"
+
+    lines = [f"# Mission {s['mission']}", "",
+             f"Profile `{s['profile']}`, model v = {s['model']['v']:g} mm/s, sigma = {s['model']['sigma']}, "
+             f"feedback {s['feedback_hz']:g} Hz.", "",
+             "| controller | success (95 % CI) | legs completed (fraction of runs) |", "|---|---|---|",
+             f"| SRHC, {s['feedback_hz']:g} Hz feedback (Monte Carlo) | {ci(s['srhc_sampled'])} | "
+             + ", ".join(f"{v:.3f}" for v in s["srhc_sampled"]["legs_completed"]) + " |",
+             f"| SRHC, continuous feedback (Monte Carlo) | {ci(s['srhc_continuous'])} | "
+             + ", ".join(f"{v:.3f}" for v in s["srhc_continuous"]["legs_completed"]) + " |",
+             f"| SRHC, continuous feedback (closed-loop PDE, chained) | {s['pde_mission_success']:.3f} | |",
+             f"| pure pursuit, {s['feedback_hz']:g} Hz (Monte Carlo) | {ci(s['pure_pursuit_sampled'])} | "
+             + ", ".join(f"{v:.3f}" for v in s["pure_pursuit_sampled"]["legs_completed"]) + " |",
+             "", "| leg | domain | closed-loop PDE success from its start |", "|---|---|---|"]
+    lines += [f"| {leg['index']} | {leg['domain']} | {leg['pde_success']:.4f} |" for leg in s["legs"]]
+    lines += ["", "Figures: `figure5.png` (one run: path, motor gains, x, y, theta), `fan.png` and "
+              "`fan_pure_pursuit.png` (50 runs each).", ""]
+    return "\n".join(lines)
