@@ -17,6 +17,7 @@ numpy and the standard library only (the robot runtime imports this). A profile 
 
 The commands' ranges must tile the real line: sorted by ``omega_min``, each range starts where
 the previous one ends, and every boundary value belongs to exactly one of the two commands.
+Infinite ends always include ±inf (a saturated ω* maps to the extreme commands).
 """
 
 from __future__ import annotations
@@ -138,8 +139,8 @@ class RobotProfile:
         w = np.asarray(omega, dtype=float)
         idx = np.full(w.shape, -1, dtype=np.int64)
         for i, c in enumerate(self.commands):
-            lo = (w >= c.omega_min) if c.min_inclusive else (w > c.omega_min)
-            hi = (w <= c.omega_max) if c.max_inclusive else (w < c.omega_max)
+            lo = (w >= c.omega_min) if c.min_inclusive or c.omega_min == -math.inf else (w > c.omega_min)
+            hi = (w <= c.omega_max) if c.max_inclusive or c.omega_max == math.inf else (w < c.omega_max)
             idx[lo & hi] = i
         return idx
 
@@ -148,8 +149,8 @@ class RobotProfile:
         if omega != omega:
             return -1
         for i, c in enumerate(self.commands):
-            lo = omega >= c.omega_min if c.min_inclusive else omega > c.omega_min
-            hi = omega <= c.omega_max if c.max_inclusive else omega < c.omega_max
+            lo = omega >= c.omega_min if c.min_inclusive or c.omega_min == -math.inf else omega > c.omega_min
+            hi = omega <= c.omega_max if c.max_inclusive or c.omega_max == math.inf else omega < c.omega_max
             if lo and hi:
                 return i
         return -1

@@ -1,0 +1,76 @@
+"""Closed-loop success probability: PDE against Monte Carlo, chaining, and the mission simulator."""
+
+import numpy as np
+import pytest
+
+import srhc_pde
+from srhc_pde.closedloop import CommandFeedback, closed_loop_field, mission_success_fields, simulate_mission
+from srhc_pde.commands import load_profile
+from srhc_pde.controller import Leg, SwitchingController
+from srhc_pde.geometry import Pose
+from srhc_pde.montecarlo import hit_probability_mc
+
+from conftest import MESHES
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return load_profile(MESHES / "profiles" / "octoroach_slow.toml")
+
+
+def test_closed_loop_pde_agrees_with_monte_carlo(domains, model, profile):
+    """The slow-turning profile makes success far from 1, so the comparison has teeth. Bound:
+    99.9 % Wilson half-width plus the scheme's own error estimate 1.5·|p_h − p_2h|."""
+    d = domains["left"]
+    f2, f4 = (srhc_pde.solve_field(d, model, h=h, n_theta=n) for h, n in ((2.0, 32), (4.0, 16)))
+    p2, p4 = closed_loop_field(f2, profile, model), closed_loop_field(f4, profile, model)
+    q = np.array([[0.0, 0.0, 0.0], [20.0, 10.0, 0.5], [90.0, 0.0, 1.2], [70.0, -20.0, 0.3]])
+    mc = hit_probability_mc(d, model, q, 2000, feedback=CommandFeedback(f2, profile), seed=5, workers=2)
+    low, high = mc.interval(0.999)
+    g, g4 = p2.probability(q), p4.probability(q)
+    assert np.all((mc.p > 0.05) | (g < 0.1))
+    assert 0.1 < np.mean(mc.p) < 0.95, mc.p  # not a trivial all-succeed case
+    bound = np.where(g > mc.p, high - mc.p, mc.p - low) + 1.5 * np.abs(g - g4)
+    assert np.all(np.abs(g - mc.p) <= bound), (g, mc.p, bound)
+
+
+def test_all_straight_policy_reduces_to_g(coarse_fields, model):
+    """With every node commanding Straight (rate 0 at the model speed) the closed-loop equation is
+    the open-loop one: p = g."""
+    prof = load_profile(MESHES / "profiles" / "octoroach.toml")
+    f = coarse_fields["straight"]
+    straight = np.full(f.grid.shape, prof.names.index("Straight"))
+    p = closed_loop_field(f, prof, model, commands=straight)
+    assert np.allclose(p.g, f.g, atol=1e-8)
+
+
+def test_chaining_multiplies_through(coarse_fields, model):
+    """Two identical legs in a row: chained success from the start ≤ single-leg success, and the
+    chained goal data are the next leg's probabilities."""
+    prof = load_profile(MESHES / "profiles" / "octoroach.toml")
+    f = coarse_fields["straight"]
+    legs = [Leg(f, Pose(0.0, 0.0, 0.0)), Leg(f, Pose(200.0, 0.0, 0.0))]
+    chained = mission_success_fields(legs, prof, model)
+    single = closed_loop_field(f, prof, model)
+    q0 = np.array([[0.0, 0.0, 0.0]])
+    assert chained[0].probability(q0)[0] <= single.probability(q0)[0] + 1e-9
+    assert chained[0].goal_value is None and chained[1].goal_value == 1.0
+    # at a goal node of leg 0 the value is leg 1's probability at the same world state
+    i, j = np.argwhere(f.labels == 2)[0]
+    q_goal = np.array([[f.grid.x[i], f.grid.y[j], 0.0]])
+    assert chained[0].g[i, j, 0] == pytest.approx(chained[1].probability(q_goal - [200.0, 0.0, 0.0])[0], abs=1e-9)
+
+
+def test_mission_simulation_seed_and_workers(coarse_fields, model):
+    prof = load_profile(MESHES / "profiles" / "octoroach.toml")
+    legs = [Leg(coarse_fields["straight"], Pose(0.0, 0.0, 0.0)), Leg(coarse_fields["left"], Pose(200.0, 0.0, 0.0))]
+    c = SwitchingController(legs, prof)
+    a = simulate_mission(c, legs, model, (0.0, 0.0, 0.0), 300, seed=4, workers=1, chunk=100, record=3)
+    b = simulate_mission(c, legs, model, (0.0, 0.0, 0.0), 300, seed=4, workers=2, chunk=100)
+    assert np.array_equal(a.success, b.success) and np.array_equal(a.legs_done, b.legs_done)
+    assert 0.5 < a.p <= 1.0 and a.low <= a.p <= a.high
+    run = a.trajectories[0]
+    assert set(run) == {"t", "x", "y", "theta", "leg", "command"}
+    assert np.all(np.diff(run["t"]) > 0)
+    with pytest.raises(ValueError, match="n_runs"):
+        simulate_mission(c, legs, model, (0.0, 0.0, 0.0), 0)
