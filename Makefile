@@ -26,6 +26,7 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python validation/bench_solve.py
+	$(BIN)/python validation/bench_controller.py
 
 meshes: $(STAMP)
 	$(BIN)/python meshes/make_meshes.py

@@ -30,7 +30,11 @@ RESULTS = ROOT / "validation" / "results"
 
 def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str) -> dict:
     """Solve one case in this process and return its statistics (used by the subprocess)."""
+    import pyamg  # noqa: F401  (imports are start-up, not solve time)
+    import scipy.sparse.linalg  # noqa: F401
+
     import srhc_pde
+    from srhc_pde import aligned  # noqa: F401
 
     d = srhc_pde.load_domain(ROOT / "meshes" / f"{domain}.toml")
     t0 = time.perf_counter()

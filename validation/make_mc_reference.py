@@ -33,6 +33,8 @@ def sample_states(domain, n_far: int, n_near: int, rng) -> tuple[np.ndarray, np.
 
     def draw(ok, count):
         got = []
+        if count == 0:
+            return np.zeros((0, 2))
         while len(got) < count:
             p = np.column_stack([rng.uniform(x0, x1, 2000), rng.uniform(y0, y1, 2000)])
             keep = domain.contains(p) & ~domain.goal.contains(p)

@@ -1,0 +1,86 @@
+"""Closed-loop PDE against closed-loop Monte Carlo, per canonical leg (issue target: agreement
+within the 99 % interval at ≥ 90 % of start states, ≥ 10 000 runs per state).
+
+For each canonical domain, at the default resolution and with the given profile: the quantized
+ω* controller's success probability from the closed-loop PDE, and from Monte Carlo with
+continuous feedback (commands updated every 0.01 s step) at ``--states`` start states (half
+random, half heading roughly toward the goal, all ≥ 5 mm from walls), ``--runs`` runs each; and,
+beside it, Monte Carlo with the feedback sampled at 3 Hz. Prints a table and writes
+``validation/results/closed_loop_check.json``.
+
+    python validation/closed_loop_check.py [--profile meshes/profiles/octoroach_slow.toml]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "validation"))
+
+from bench_solve import _commit, machine  # noqa: E402
+from make_mc_reference import sample_states  # noqa: E402
+
+
+def main(argv=None) -> int:
+    import srhc_pde
+    from srhc_pde.closedloop import CommandFeedback, closed_loop_field
+    from srhc_pde.commands import load_profile
+    from srhc_pde.montecarlo import hit_probability_mc
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--profile", default=str(ROOT / "meshes" / "profiles" / "octoroach.toml"))
+    p.add_argument("--states", type=int, default=10)
+    p.add_argument("--runs", type=int, default=10000)
+    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--json", default=str(ROOT / "validation" / "results" / "closed_loop_check.json"))
+    args = p.parse_args(argv)
+    profile = load_profile(args.profile)
+    model = srhc_pde.DubinsModel()
+    rows = []
+    for k, name in enumerate(("straight", "left", "right")):
+        d = srhc_pde.load_domain(ROOT / "meshes" / f"{name}.toml")
+        f = srhc_pde.solve_field(d, model)
+        pcl = closed_loop_field(f, profile, model)
+        q, _ = sample_states(d, args.states, 0, np.random.default_rng(args.seed + k))
+        fb = CommandFeedback(f, profile)
+        t0 = time.perf_counter()
+        cont = hit_probability_mc(d, model, q, args.runs, feedback=fb, seed=args.seed + 10 + k, workers=args.workers)
+        sampled = hit_probability_mc(d, model, q, args.runs, feedback=fb, hold_s=1 / 3, seed=args.seed + 20 + k,
+                                     workers=args.workers)
+        wall = time.perf_counter() - t0
+        lo99, hi99 = cont.interval(0.99)
+        pde = pcl.probability(q)
+        inside = (pde >= lo99) & (pde <= hi99)
+        for i in range(len(q)):
+            rows.append({"domain": name, "state": q[i].tolist(), "pde": float(pde[i]), "mc": float(cont.p[i]),
+                         "mc_low99": float(lo99[i]), "mc_high99": float(hi99[i]), "inside99": bool(inside[i]),
+                         "mc_3hz": float(sampled.p[i])})
+        print(f"{name}: PDE inside the 99 % interval at {inside.sum()}/{len(q)} states; max |PDE - MC| "
+              f"{np.abs(pde - cont.p).max():.4f}; mean MC {cont.p.mean():.3f} (3 Hz: {sampled.p.mean():.3f}); "
+              f"MC {wall:.0f} s", flush=True)
+    print()
+    print("domain   |  x mm   y mm  θ rad |   PDE  |  MC cont [99 % CI]       | in? | MC 3 Hz")
+    for r in rows:
+        x, y, th = r["state"]
+        print(f"{r['domain']:<8} | {x:6.1f} {y:6.1f} {th:6.2f} | {r['pde']:.4f} | {r['mc']:.4f} "
+              f"[{r['mc_low99']:.4f}, {r['mc_high99']:.4f}] | {'yes' if r['inside99'] else 'no ':3} | {r['mc_3hz']:.4f}")
+    frac = float(np.mean([r["inside99"] for r in rows]))
+    print(f"\nPDE inside the Monte Carlo 99 % interval at {frac:.0%} of {len(rows)} start states")
+    out = {"benchmark": "closed_loop_check", "commit": _commit(), "machine": machine(), "profile": profile.name,
+           "runs": args.runs, "fraction_inside99": frac, "rows": rows}
+    Path(args.json).write_text(json.dumps(out, indent=1))
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
