@@ -24,7 +24,7 @@ from .geometry import circle_entry, segment_crossing
 
 __all__ = ["MonteCarloResult", "hit_probability_mc", "wilson_interval", "simulate_paths", "advance", "CHUNK"]
 
-CHUNK = 8192
+CHUNK = 16384
 
 
 def wilson_interval(hits, n, confidence: float = 0.95):
@@ -150,6 +150,43 @@ def simulate_paths(domain, model, q0, n: int, dt: float, t_max: float, rng, feed
     return (outcome, steps, traj) if record_every else (outcome, steps)
 
 
+class ClearanceMap:
+    """A conservative lower bound of the distance to the walls, looked up on a raster.
+
+    Cell values are the exact distance at the cell centre minus half the cell diagonal, so for
+    any point in the cell the true distance is at least the value; points outside the raster
+    read 0. Replaces an exact distance computation (cost ∝ number of edges) by one lookup.
+    """
+
+    def __init__(self, region, cell: float = 2.0):
+        x0, y0, x1, y1 = region.bounds
+        self.x0, self.y0, self.cell = x0, y0, float(cell)
+        self.nx = max(1, int(np.ceil((x1 - x0) / cell)))
+        self.ny = max(1, int(np.ceil((y1 - y0) / cell)))
+        cx = x0 + (np.arange(self.nx) + 0.5) * cell
+        cy = y0 + (np.arange(self.ny) + 0.5) * cell
+        X, Y = np.meshgrid(cx, cy, indexing="ij")
+        d = region.distance_to_boundary(np.column_stack([X.ravel(), Y.ravel()])) - cell / np.sqrt(2.0)
+        self.values = np.maximum(d, 0.0).reshape(self.nx, self.ny)
+
+    def __call__(self, p: np.ndarray) -> np.ndarray:
+        i = np.floor((p[:, 0] - self.x0) / self.cell).astype(np.int64)
+        j = np.floor((p[:, 1] - self.y0) / self.cell).astype(np.int64)
+        ok = (i >= 0) & (i < self.nx) & (j >= 0) & (j < self.ny)
+        out = np.zeros(len(p))
+        out[ok] = self.values[i[ok], j[ok]]
+        return out
+
+
+def clearance_map(domain) -> ClearanceMap:
+    """The domain's :class:`ClearanceMap`, built once per domain object."""
+    cm = getattr(domain, "_clearance_map", None)
+    if cm is None:
+        cm = ClearanceMap(domain.region)
+        object.__setattr__(domain, "_clearance_map", cm)
+    return cm
+
+
 def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool = True):
     """Advance states ``q (n, 3)`` by ``K`` Euler–Maruyama steps with fixed ω and speed per path.
 
@@ -170,17 +207,28 @@ def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool =
     sqdt = math.sqrt(dt)
     sig = model.sigma if model.sigma_is_constant else model.sigma_at(q[:, 0], q[:, 1], q[:, 2])
     sig_col = sig if np.ndim(sig) == 0 else sig[:, None]
-    incr = np.empty((n, K))
-    incr[:, 0] = 0.0
-    incr[:, 1:] = sig_col * sqdt * rng.standard_normal((n, K - 1)) + (omega * dt)[:, None]
-    theta = q[:, 2:3] + np.cumsum(incr, axis=1)
-    last = theta[:, -1] + omega * dt + sig * sqdt * rng.standard_normal(n)
+    # heading increments of the K steps (the last one gives the heading after the block); the
+    # normals are drawn in float32 (their resolution, 6e-8, is far below the noise they model)
+    incr = rng.standard_normal((n, K), dtype=np.float32).astype(np.float64)
+    incr *= sig_col * sqdt
+    incr += (omega * dt)[:, None]
+    np.cumsum(incr, axis=1, out=incr)
+    last = q[:, 2] + incr[:, -1]
+    theta = np.empty((n, K))
+    theta[:, 0] = q[:, 2]
+    theta[:, 1:] = q[:, 2:3] + incr[:, :-1]
     ds = (speed * dt)[:, None]
-    px = q[:, 0:1] + np.cumsum(ds * np.cos(theta), axis=1)
-    py = q[:, 1:2] + np.cumsum(ds * np.sin(theta), axis=1)
+    px = np.cos(theta)
+    px *= ds
+    np.cumsum(px, axis=1, out=px)
+    px += q[:, 0:1]
+    py = np.sin(theta, out=theta)
+    py *= ds
+    np.cumsum(py, axis=1, out=py)
+    py += q[:, 1:2]
     center, radius = np.asarray(domain.goal.center, float), domain.goal.radius
     reach = speed * dt * K * (1 + 1e-9) + 1e-9
-    risky = domain.region.distance_to_boundary(q[:, :2]) <= reach
+    risky = clearance_map(domain)(q[:, :2]) <= reach
     if goal:
         risky |= np.hypot(q[:, 0] - center[0], q[:, 1] - center[1]) - radius <= reach
     taken = np.full(n, K)
