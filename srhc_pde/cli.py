@@ -180,6 +180,29 @@ def cmd_mission(args) -> int:
     return 0
 
 
+# -- validate ---------------------------------------------------------------------------------
+def add_validate(p):
+    p.add_argument("--quick", action="store_true", help="fewer convergence and cost cases (what CI runs)")
+    p.add_argument("-o", "--output", default="validation_report", help="output directory")
+    p.add_argument("--workers", type=int, default=2, help="processes for Monte Carlo")
+
+
+def cmd_validate(args) -> int:
+    from .report import build_report
+
+    t0 = time.perf_counter()
+    doc = build_report(args.output, quick=args.quick, workers=args.workers,
+                       progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"))
+    hl = doc["accuracy_per_cost"]["headline"]
+    for n, a in doc["pde_vs_mc"].items():
+        print(f"{n:<9} RMS {a['rms_far']:.4f}  max {a['max_far']:.4f}  near-wall max {a['max_near']:.4f}  "
+              f"inside MC 99 % interval {a['inside99']:.0%}")
+    print(f"headline: 500-path Monte Carlo field {hl['cost_ratio']:,.0f}x the PDE's cost on the same grid "
+          f"(RMS {hl['mc500_rms']:.4f} vs PDE {hl['pde_rms']:.4f})")
+    print(f"wrote {args.output}/report.md and report.json")
+    return 0
+
+
 COMMANDS = {
     "solve": (add_solve, cmd_solve, "solve a domain's field g and the feedback omega*"),
     "check": (add_check, cmd_check, "validate a domain file and show its grid"),
@@ -187,6 +210,7 @@ COMMANDS = {
     "export-vtk": (add_export_vtk, cmd_export_vtk, "export a field for ParaView"),
     "plot": (add_plot, cmd_plot, "plot g and omega* at three headings"),
     "mission": (add_mission, cmd_mission, "solve, simulate and evaluate a mission (figures and summary)"),
+    "validate": (add_validate, cmd_validate, "build the validation report (PDE vs Monte Carlo, convergence, cost)"),
 }
 
 

@@ -5,9 +5,10 @@ Euler–Maruyama on  dx = s cos θ dt, dy = s sin θ dt, dθ = ω dt + σ dW  wi
 every boundary edge (outer boundary and holes) and the goal circle, so a path that crosses a
 corner between two samples is not missed; the x–y path is C¹, so the remaining bias is O(dt).
 
-Work is split into tasks of at most ``CHUNK`` paths per start state; task (i, c) draws from
-``SeedSequence(seed, spawn_key=(i, c))``, so results for a given seed do not depend on the
-number of workers.
+Work is split into tasks of about ``CHUNK`` paths (chunks of one state's paths, or groups of
+whole states when there are fewer paths per state); each task draws from
+``SeedSequence(seed, spawn_key=(first state, chunk))``, so results for a given seed do not
+depend on the number of workers.
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ class MonteCarloResult:
 
 def simulate_paths(domain, model, q0, n: int, dt: float, t_max: float, rng, feedback=None,
                    hold_s: float | None = None, record_every: int = 0, block: int = 32):
-    """Simulate ``n`` paths from one start state until they hit the goal, leave D, or time runs out.
+    """Simulate ``n`` paths from each start state until they hit the goal, leave D, or time runs out.
 
     Paths advance in blocks of up to ``block`` Euler–Maruyama steps: a path farther from every
     wall and from the goal than it can travel in the block takes all of them at once (its
@@ -85,9 +86,11 @@ def simulate_paths(domain, model, q0, n: int, dt: float, t_max: float, rng, feed
     ----------
     domain, model
         The leg's domain and the model (speed v, σ).
-    q0 : (3,) array
-        Start state (x mm, y mm, θ rad), local frame.
+    q0 : (3,) or (m, 3) array
+        Start state(s) (x mm, y mm, θ rad), local frame; paths are state-major (rows
+        ``i·n … i·n + n − 1`` start from state ``i``).
     n : int
+        Paths per start state.
     dt : float
         Step, s.
     t_max : float
@@ -106,14 +109,15 @@ def simulate_paths(domain, model, q0, n: int, dt: float, t_max: float, rng, feed
 
     Returns
     -------
-    outcome : (n,) int8
+    outcome : (m·n,) int8
         1 hit the goal, 0 left D, -1 undecided at ``t_max``.
     steps : int
         Path-steps simulated.
     trajectory : list of (n, 3) arrays
         Only with ``record_every`` (NaN after a path ends).
     """
-    q = np.tile(np.asarray(q0, float), (n, 1))
+    q = np.repeat(np.asarray(q0, float).reshape(-1, 3), n, axis=0)
+    n = len(q)
     outcome = np.full(n, -1, dtype=np.int8)
     in_goal = domain.goal.contains(q[:, :2])
     outcome[in_goal] = 1
@@ -263,7 +267,25 @@ def _task(args):
     domain, model, q0, n, dt, t_max, seed, key, feedback, hold_s = args
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
     outcome, steps = simulate_paths(domain, model, q0, n, dt, t_max, rng, feedback, hold_s)
-    return key, int((outcome == 1).sum()), int((outcome == -1).sum()), steps
+    out = outcome.reshape(-1, n)
+    return key, (out == 1).sum(axis=1), (out == -1).sum(axis=1), steps
+
+
+def _tasks(q, n_paths, args, seed):
+    """Work units of about CHUNK paths: chunks of one state's paths, or groups of whole states.
+    The split depends only on the states and n_paths, so results do not depend on the workers."""
+    tasks = []
+    if n_paths >= CHUNK:
+        for i, q0 in enumerate(q):
+            for c, start in enumerate(range(0, n_paths, CHUNK)):
+                tasks.append((i, 1, (args[0], args[1], q0, min(CHUNK, n_paths - start), *args[2:4], seed, (i, c),
+                                     *args[4:])))
+    else:
+        group = max(1, CHUNK // n_paths)
+        for i in range(0, len(q), group):
+            block = q[i:i + group]
+            tasks.append((i, len(block), (args[0], args[1], block, n_paths, *args[2:4], seed, (i, 0), *args[4:])))
+    return tasks
 
 
 def _check_inputs(domain, q, n_paths, dt):
@@ -331,31 +353,98 @@ def hit_probability_mc(domain, model, q, n_paths: int, dt: float = 0.01, seed: i
     q = _check_inputs(domain, q, n_paths, dt)
     n_paths = int(n_paths)
     t_max = default_horizon(domain, model) if t_max is None else float(t_max)
-    tasks = []
-    for i, q0 in enumerate(q):
-        for cidx, start in enumerate(range(0, n_paths, CHUNK)):
-            tasks.append((domain, model, q0, min(CHUNK, n_paths - start), dt, t_max, seed, (i, cidx),
-                          feedback, hold_s))
+    tasks = _tasks(q, n_paths, (domain, model, dt, t_max, feedback, hold_s), seed)
     t0 = time.perf_counter()
     hits = np.zeros(len(q), dtype=np.int64)
     undecided = np.zeros(len(q), dtype=np.int64)
     steps = 0
     workers = max(1, min(int(workers), len(tasks), os.cpu_count() or 1))
+    where = {t[2][7]: (t[0], t[1]) for t in tasks}
+    jobs = [t[2] for t in tasks]
     if workers == 1:
-        results = map(_task, tasks)
+        results = map(_task, jobs)
         pool = None
     else:
         pool = ProcessPoolExecutor(max_workers=workers)
-        results = pool.map(_task, tasks, chunksize=max(1, len(tasks) // (8 * workers)))
+        results = pool.map(_task, jobs, chunksize=max(1, len(jobs) // (8 * workers)))
     try:
-        for done, ((i, _), h, u, s) in enumerate(results, 1):
-            hits[i] += h
-            undecided[i] += u
+        for done, (key, h, u, s) in enumerate(results, 1):
+            first, count = where[key]
+            hits[first:first + count] += h
+            undecided[first:first + count] += u
             steps += s
             if progress is not None:
-                progress(done, len(tasks))
+                progress(done, len(jobs))
     finally:
         if pool is not None:
             pool.shutdown()
     low, high = wilson_interval(hits, n_paths)
     return MonteCarloResult(hits / n_paths, low, high, hits, undecided, n_paths, steps, time.perf_counter() - t0)
+
+
+def _interior_states(grid, labels) -> tuple[np.ndarray, np.ndarray]:
+    from .grid import INTERIOR
+
+    flat = np.flatnonzero(np.repeat(labels.ravel(), grid.n_theta) == INTERIOR)
+    i, rem = np.divmod(flat, grid.ny * grid.n_theta)
+    j, k = np.divmod(rem, grid.n_theta)
+    return flat, np.column_stack([grid.x[i], grid.y[j], grid.theta[k]])
+
+
+def estimate_field_cost(domain, model, grid, labels, n_paths: int, dt: float = 0.01, workers: int = 1,
+                        sample: int = 200, seed: int = 0) -> dict:
+    """Projected cost of the Monte Carlo field method on ``grid``, measured on a random subset.
+
+    Runs ``n_paths`` paths from ``sample`` random interior nodes, measures the mean path length
+    (steps) and the throughput (path-steps/s), and extrapolates to every interior node.
+
+    Returns
+    -------
+    dict
+        ``nodes``, ``sample``, ``steps_per_path``, ``path_steps_per_s``, ``projected_s``.
+    """
+    _, states = _interior_states(grid, labels)
+    rng = np.random.default_rng(seed)
+    pick = states[rng.choice(len(states), size=min(sample, len(states)), replace=False)]
+    r = hit_probability_mc(domain, model, pick, n_paths, dt=dt, seed=seed, workers=workers)
+    steps_per_path = r.steps / (len(pick) * n_paths)
+    rate = r.steps / r.wall_s
+    return {"nodes": int(len(states)), "sample": int(len(pick)), "steps_per_path": float(steps_per_path),
+            "path_steps_per_s": float(rate), "sample_s": float(r.wall_s),
+            "projected_s": float(len(states) * n_paths * steps_per_path / rate)}
+
+
+def montecarlo_field(domain, model, grid, n_paths: int = 500, dt: float = 0.01, seed: int = 0, workers: int = 1,
+                     progress=None):
+    """The original offline method: g at every interior node by Monte Carlo (``n_paths`` each).
+
+    Returns a :class:`~srhc_pde.field.Field` like the PDE backend (ω* from the noisy g by the
+    same formula), with ``stats`` holding the paths, path-steps, undecided paths and wall time.
+    Before the full run it reports the projected run time through ``progress``.
+    """
+    from .field import Field, omega_from_g
+    from .grid import classify_nodes
+
+    say = progress or (lambda m: None)
+    labels = classify_nodes(grid, domain)
+    flat, states = _interior_states(grid, labels)
+    est = estimate_field_cost(domain, model, grid, labels, n_paths, dt, workers, sample=min(100, len(states)),
+                              seed=seed + 1)
+    say(f"Monte Carlo field: {len(states):,} nodes x {n_paths} paths; projected {est['projected_s']:.0f} s "
+        f"({est['steps_per_path']:.0f} steps per path at {est['path_steps_per_s'] / 1e6:.1f} M path-steps/s)")
+    r = hit_probability_mc(domain, model, states, n_paths, dt=dt, seed=seed, workers=workers,
+                           progress=(lambda d, n: say(f"  {d}/{n} tasks")) if progress else None)
+    g = np.zeros(grid.size)
+    g[np.repeat(labels.ravel(), grid.n_theta) == 2] = 1.0
+    g[flat] = r.p
+    g = g.reshape(grid.shape)
+    sigma2 = model.sigma ** 2 if model.sigma_is_constant else None
+    if sigma2 is None:
+        X, Y, T = np.meshgrid(grid.x, grid.y, grid.theta, indexing="ij")
+        sigma2 = model.sigma_at(X, Y, T) ** 2
+    stats = {"method": "montecarlo", "unknowns": int(len(states)), "n_paths": int(n_paths), "dt": dt,
+             "path_steps": int(r.steps), "undecided": int(r.undecided.sum()), "solve_s": r.wall_s,
+             "assembly_s": 0.0, "setup_s": 0.0, "iterations": 0, "residual": float("nan"),
+             "max_half_width": float(np.max(r.high - r.low) / 2)}
+    meta = {"model": model.describe(), "scheme": "montecarlo", "stats": stats, "method": "montecarlo"}
+    return Field(domain, grid, g, omega_from_g(g, sigma2, grid.dtheta), labels, meta)

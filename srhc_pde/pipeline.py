@@ -64,7 +64,8 @@ def make_grid(domain: Domain, h: float | None = None, n_theta: int | None = None
 
 
 def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_theta: int | None = None,
-                *, scheme: str = DEFAULT_SCHEME, solver: str = "auto", progress=None, **solver_options) -> Field:
+                *, scheme: str = DEFAULT_SCHEME, solver: str = "auto", method: str = "pde", progress=None,
+                **solver_options) -> Field:
     """Solve the backward Kolmogorov equation for g on one domain.
 
     Parameters
@@ -79,10 +80,15 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
         Discretization, a name from :data:`srhc_pde.operator.SCHEMES`.
     solver : str
         Linear solver, a name from :data:`srhc_pde.solve.SOLVERS`.
+    method : str
+        ``"pde"`` (this package's solve) or ``"montecarlo"``: the original offline procedure, g at
+        every node by Monte Carlo (options ``n_paths`` (default 500), ``dt``, ``seed``, ``workers``);
+        expensive by nature, it reports its projected run time through ``progress`` first.
     progress : callable, optional
         Called with a short message at each stage (the CLI prints them).
     **solver_options
-        ``tol``, ``maxiter``, ``accel``, ``direct_limit``, ``amg_options`` (see :class:`~srhc_pde.solve.Solver`).
+        ``tol``, ``maxiter``, ``accel``, ``direct_limit``, ``amg_options``, ``coarsest``,
+        ``coarse_sweeps`` (see :class:`~srhc_pde.solve.Solver`).
 
     Returns
     -------
@@ -96,6 +102,17 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
         Bad resolution, unknown scheme or solver, or a solve that fails its checks.
     """
     say = progress or (lambda msg: None)
+    if method == "montecarlo":
+        from .montecarlo import montecarlo_field
+
+        mc_opts = {k: solver_options.pop(k) for k in ("n_paths", "dt", "seed", "workers") if k in solver_options}
+        if solver_options:
+            raise ValueError(f"options {sorted(solver_options)} do not apply to method='montecarlo'")
+        field = montecarlo_field(domain, model, make_grid(domain, h, n_theta), progress=progress, **mc_opts)
+        field.meta["package_version"] = _version()
+        return field
+    if method != "pde":
+        raise ValueError(f"unknown method {method!r}; valid methods: pde, montecarlo")
     if scheme not in SCHEMES:
         raise ValueError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
     slv = make_solver(solver, **solver_options)
