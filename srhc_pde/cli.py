@@ -49,6 +49,10 @@ def add_solve(p):
     p.add_argument("--tol", type=float, default=1e-10, help="true relative residual to reach")
     p.add_argument("--v", type=float, default=20.0, help="forward speed, mm/s")
     p.add_argument("--sigma", type=float, default=0.25, help="heading noise, rad/sqrt(s)")
+    p.add_argument("--method", default="pde", help="pde, or montecarlo (the original method: g at every node by sampling)")
+    p.add_argument("--n-paths", type=int, default=500, help="paths per node for --method montecarlo")
+    p.add_argument("--workers", type=int, default=2, help="processes for --method montecarlo")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address for --method montecarlo")
     p.add_argument("-o", "--output", required=True, help="field file to write (.npz)")
 
 
@@ -60,13 +64,19 @@ def cmd_solve(args) -> int:
     if not out.parent.is_dir():
         raise SrhcError(f"{out}: output directory {out.parent} does not exist")
     domain = load_domain(args.domain)
-    opts = {} if args.scheme is None else {"scheme": args.scheme}
+    if args.method == "montecarlo":
+        opts = {"n_paths": args.n_paths, "workers": args.workers, "scheduler": args.scheduler}
+    else:
+        opts = {"solver": args.solver, "tol": args.tol}
+        if args.scheme is not None:
+            opts["scheme"] = args.scheme
     t0 = time.perf_counter()
-    field = solve_field(domain, _model(args), args.h, args.n_theta, solver=args.solver, tol=args.tol,
+    field = solve_field(domain, _model(args), args.h, args.n_theta, method=args.method,
                         progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"), **opts)
     field.save(out)
     gr = field.grid
-    print(f"{domain.name}: h = {gr.h:g} mm, n_theta = {gr.n_theta}, scheme {field.meta['scheme']} -> {out}")
+    print(f"{domain.name}: h = {gr.h:g} mm, n_theta = {gr.n_theta}, {field.meta['method']} "
+          f"({field.meta['scheme']}) -> {out}")
     print(_stats_table(field.stats))
     return 0
 
@@ -162,6 +172,7 @@ def add_mission(p):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2, help="processes for the Monte Carlo runs")
     p.add_argument("--cache", default=None, help="field cache directory (default $SRHC_PDE_CACHE or ~/.cache/srhc_pde)")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for the Monte Carlo runs")
 
 
 def cmd_mission(args) -> int:
@@ -173,7 +184,7 @@ def cmd_mission(args) -> int:
     mission = load_mission(args.mission)
     t0 = time.perf_counter()
     summary = evaluate_mission(mission, args.output, runs=args.runs, continuous_runs=args.continuous_runs,
-                               seed=args.seed, workers=args.workers, cache_dir=args.cache,
+                               seed=args.seed, workers=args.workers, cache_dir=args.cache, scheduler=args.scheduler,
                                progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"))
     print(summary_markdown(summary))
     print(f"wrote {args.output}/summary.md, summary.json, figure5.png, fan.png, fan_pure_pursuit.png")
@@ -185,13 +196,14 @@ def add_validate(p):
     p.add_argument("--quick", action="store_true", help="fewer convergence and cost cases (what CI runs)")
     p.add_argument("-o", "--output", default="validation_report", help="output directory")
     p.add_argument("--workers", type=int, default=2, help="processes for Monte Carlo")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for the Monte Carlo")
 
 
 def cmd_validate(args) -> int:
     from .report import build_report
 
     t0 = time.perf_counter()
-    doc = build_report(args.output, quick=args.quick, workers=args.workers,
+    doc = build_report(args.output, quick=args.quick, workers=args.workers, scheduler=args.scheduler,
                        progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"))
     hl = doc["accuracy_per_cost"]["headline"]
     for n, a in doc["pde_vs_mc"].items():

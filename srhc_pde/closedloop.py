@@ -20,16 +20,14 @@ without crossing the current leg's walls.
 from __future__ import annotations
 
 import math
-import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from .field import Field
 from .grid import INTERIOR
-from .montecarlo import advance, wilson_interval
+from .montecarlo import advance, run_tasks, wilson_interval
 
 __all__ = ["closed_loop_field", "mission_success_fields", "CommandFeedback", "simulate_mission", "MissionRuns",
            "node_commands"]
@@ -220,7 +218,7 @@ def legs_in_goal(legs, leg_idx: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def simulate_mission(policy, legs, model, start, n_runs: int, dt: float = 0.01, hold_s: float | None = 1 / 3,
                      t_max: float | None = None, seed: int = 0, workers: int = 1, record: int = 0,
-                     chunk: int = 2000) -> MissionRuns:
+                     chunk: int = 2000, scheduler=None) -> MissionRuns:
     """Monte Carlo of a whole mission with ``policy`` in the loop.
 
     Parameters
@@ -242,6 +240,8 @@ def simulate_mission(policy, legs, model, start, n_runs: int, dt: float = 0.01, 
         Horizon, s (default 10 × the waypoint path length / slowest speed).
     seed, workers
         Results for a seed do not depend on ``workers``.
+    scheduler : str or distributed.Client, optional
+        Run the chunks on a Dask cluster instead (same result).
     record : int
         Keep the trajectories of the first ``record`` runs.
     """
@@ -258,13 +258,7 @@ def simulate_mission(policy, legs, model, start, n_runs: int, dt: float = 0.01, 
         n = min(chunk, int(n_runs) - s)
         tasks.append((policy, legs, model, tuple(start), n, dt, hold_s, t_max, seed, (c,), record if c == 0 else 0))
     t0 = time.perf_counter()
-    workers = max(1, min(int(workers), len(tasks), os.cpu_count() or 1))
-    if workers == 1:
-        results = list(map(_run_chunk, tasks))
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            results = list(pool.map(_run_chunk, tasks))
-    results.sort(key=lambda r: r[0])
+    results = sorted(run_tasks(_run_chunk, tasks, workers, scheduler), key=lambda r: r[0])
     success = np.concatenate([r[1] for r in results])
     legs_done = np.concatenate([r[2] for r in results])
     t_end = np.concatenate([r[3] for r in results])

@@ -35,7 +35,7 @@ def _leg_starts(mission: Mission, legs) -> list[np.ndarray]:
 
 
 def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_runs: int | None = None,
-                     seed: int = 0, workers: int = 1, cache_dir=None, progress=None) -> dict:
+                     seed: int = 0, workers: int = 1, cache_dir=None, progress=None, scheduler=None) -> dict:
     """Run the whole evaluation and write ``out_dir/{summary.md, summary.json, figure5.png, fan.png}``.
 
     Parameters
@@ -49,6 +49,8 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
         Runs with continuous feedback (default ``runs``).
     seed, workers
         Monte Carlo seed and processes.
+    scheduler : str or distributed.Client, optional
+        Run the Monte Carlo on a Dask cluster instead of local processes.
     cache_dir : path, optional
         Field cache (default: :func:`srhc_pde.mission.default_cache_dir`).
     progress : callable, optional
@@ -80,15 +82,15 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
 
     say(f"Monte Carlo: {runs} runs at {mission.feedback_hz:g} Hz feedback")
     mc_sampled = simulate_mission(ctrl, legs, mission.model, mission.start, runs, hold_s=hold, seed=seed,
-                                  workers=workers, record=50)
+                                  workers=workers, record=50, scheduler=scheduler)
     n_cont = runs if continuous_runs is None else continuous_runs
     say(f"Monte Carlo: {n_cont} runs with continuous feedback")
     mc_cont = simulate_mission(ctrl, legs, mission.model, mission.start, n_cont, hold_s=None, seed=seed + 1,
-                               workers=workers)
+                               workers=workers, scheduler=scheduler)
     say(f"Monte Carlo: pure-pursuit baseline, {runs} runs at {mission.feedback_hz:g} Hz")
     pp = PurePursuitController(legs, mission.profile, v=mission.model.v)
     mc_pp = simulate_mission(pp, legs, mission.model, mission.start, runs, hold_s=hold, seed=seed + 2,
-                             workers=workers, record=50)
+                             workers=workers, record=50, scheduler=scheduler)
 
     n_legs = len(legs)
 

@@ -316,7 +316,7 @@ def default_horizon(domain, model) -> float:
 
 def hit_probability_mc(domain, model, q, n_paths: int, dt: float = 0.01, seed: int = 0, workers: int = 1,
                        t_max: float | None = None, feedback=None, hold_s: float | None = None,
-                       progress=None) -> MonteCarloResult:
+                       progress=None, scheduler=None) -> MonteCarloResult:
     """Monte Carlo estimate of g(q) = P[reach the goal before leaving D | start at q].
 
     Parameters
@@ -340,6 +340,8 @@ def hit_probability_mc(domain, model, q, n_paths: int, dt: float = 0.01, seed: i
         picklable feedback).
     progress : callable, optional
         Called with ``(done_tasks, total_tasks)``.
+    scheduler : str or distributed.Client, optional
+        Run the tasks on a Dask cluster instead (same tasks and seeds: same result).
 
     Returns
     -------
@@ -358,28 +360,57 @@ def hit_probability_mc(domain, model, q, n_paths: int, dt: float = 0.01, seed: i
     hits = np.zeros(len(q), dtype=np.int64)
     undecided = np.zeros(len(q), dtype=np.int64)
     steps = 0
-    workers = max(1, min(int(workers), len(tasks), os.cpu_count() or 1))
     where = {t[2][7]: (t[0], t[1]) for t in tasks}
     jobs = [t[2] for t in tasks]
-    if workers == 1:
-        results = map(_task, jobs)
-        pool = None
-    else:
-        pool = ProcessPoolExecutor(max_workers=workers)
-        results = pool.map(_task, jobs, chunksize=max(1, len(jobs) // (8 * workers)))
-    try:
-        for done, (key, h, u, s) in enumerate(results, 1):
-            first, count = where[key]
-            hits[first:first + count] += h
-            undecided[first:first + count] += u
-            steps += s
-            if progress is not None:
-                progress(done, len(jobs))
-    finally:
-        if pool is not None:
-            pool.shutdown()
+    for done, (key, h, u, s) in enumerate(run_tasks(_task, jobs, workers, scheduler), 1):
+        first, count = where[key]
+        hits[first:first + count] += h
+        undecided[first:first + count] += u
+        steps += s
+        if progress is not None:
+            progress(done, len(jobs))
     low, high = wilson_interval(hits, n_paths)
     return MonteCarloResult(hits / n_paths, low, high, hits, undecided, n_paths, steps, time.perf_counter() - t0)
+
+
+def run_tasks(func, jobs: list, workers: int = 1, scheduler=None):
+    """Yield ``func(job)`` for every job, in order: in this process, on a local process pool
+    (``workers > 1``), or on a Dask distributed cluster (``scheduler``: an address such as
+    ``tcp://host:8786`` or a ``distributed.Client``; needs the ``cluster`` extra)."""
+    if scheduler is not None:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ValueError("a Dask scheduler needs the optional 'cluster' extra: pip install 'srhc-pde[cluster]'") from None
+        client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+        try:
+            futures = client.map(func, jobs, pure=False)
+            for fut in futures:
+                yield fut.result()
+        finally:
+            if client is not scheduler:
+                client.close()
+        return
+    workers = max(1, min(int(workers), len(jobs), os.cpu_count() or 1))
+    if workers == 1:
+        yield from map(func, jobs)
+        return
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        yield from pool.map(func, jobs, chunksize=max(1, len(jobs) // (8 * workers)))
+
+
+def _progress_bar(say, label: str):
+    """A progress callback that reports every 10 % of the tasks (and the elapsed time)."""
+    t0 = time.perf_counter()
+    last = [-1]
+
+    def report(done, total):
+        tenth = int(10 * done / total)
+        if tenth != last[0]:
+            last[0] = tenth
+            say(f"{label}: [{'#' * tenth}{'.' * (10 - tenth)}] {done}/{total} tasks, {time.perf_counter() - t0:.0f} s")
+
+    return report
 
 
 def _interior_states(grid, labels) -> tuple[np.ndarray, np.ndarray]:
@@ -392,7 +423,7 @@ def _interior_states(grid, labels) -> tuple[np.ndarray, np.ndarray]:
 
 
 def estimate_field_cost(domain, model, grid, labels, n_paths: int, dt: float = 0.01, workers: int = 1,
-                        sample: int = 200, seed: int = 0) -> dict:
+                        sample: int = 200, seed: int = 0, scheduler=None) -> dict:
     """Projected cost of the Monte Carlo field method on ``grid``, measured on a random subset.
 
     Runs ``n_paths`` paths from ``sample`` random interior nodes, measures the mean path length
@@ -406,7 +437,7 @@ def estimate_field_cost(domain, model, grid, labels, n_paths: int, dt: float = 0
     _, states = _interior_states(grid, labels)
     rng = np.random.default_rng(seed)
     pick = states[rng.choice(len(states), size=min(sample, len(states)), replace=False)]
-    r = hit_probability_mc(domain, model, pick, n_paths, dt=dt, seed=seed, workers=workers)
+    r = hit_probability_mc(domain, model, pick, n_paths, dt=dt, seed=seed, workers=workers, scheduler=scheduler)
     steps_per_path = r.steps / (len(pick) * n_paths)
     rate = r.steps / r.wall_s
     return {"nodes": int(len(states)), "sample": int(len(pick)), "steps_per_path": float(steps_per_path),
@@ -415,7 +446,7 @@ def estimate_field_cost(domain, model, grid, labels, n_paths: int, dt: float = 0
 
 
 def montecarlo_field(domain, model, grid, n_paths: int = 500, dt: float = 0.01, seed: int = 0, workers: int = 1,
-                     progress=None):
+                     progress=None, scheduler=None):
     """The original offline method: g at every interior node by Monte Carlo (``n_paths`` each).
 
     Returns a :class:`~srhc_pde.field.Field` like the PDE backend (ω* from the noisy g by the
@@ -429,11 +460,11 @@ def montecarlo_field(domain, model, grid, n_paths: int = 500, dt: float = 0.01, 
     labels = classify_nodes(grid, domain)
     flat, states = _interior_states(grid, labels)
     est = estimate_field_cost(domain, model, grid, labels, n_paths, dt, workers, sample=min(100, len(states)),
-                              seed=seed + 1)
+                              seed=seed + 1, scheduler=scheduler)
     say(f"Monte Carlo field: {len(states):,} nodes x {n_paths} paths; projected {est['projected_s']:.0f} s "
         f"({est['steps_per_path']:.0f} steps per path at {est['path_steps_per_s'] / 1e6:.1f} M path-steps/s)")
-    r = hit_probability_mc(domain, model, states, n_paths, dt=dt, seed=seed, workers=workers,
-                           progress=(lambda d, n: say(f"  {d}/{n} tasks")) if progress else None)
+    r = hit_probability_mc(domain, model, states, n_paths, dt=dt, seed=seed, workers=workers, scheduler=scheduler,
+                           progress=_progress_bar(say, "Monte Carlo field") if progress else None)
     g = np.zeros(grid.size)
     g[np.repeat(labels.ravel(), grid.n_theta) == 2] = 1.0
     g[flat] = r.p

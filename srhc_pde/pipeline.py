@@ -82,7 +82,8 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
         Linear solver, a name from :data:`srhc_pde.solve.SOLVERS`.
     method : str
         ``"pde"`` (this package's solve) or ``"montecarlo"``: the original offline procedure, g at
-        every node by Monte Carlo (options ``n_paths`` (default 500), ``dt``, ``seed``, ``workers``);
+        every node by Monte Carlo (options ``n_paths`` (default 500), ``dt``, ``seed``, ``workers``,
+        ``scheduler`` for a Dask cluster);
         expensive by nature, it reports its projected run time through ``progress`` first.
     progress : callable, optional
         Called with a short message at each stage (the CLI prints them).
@@ -105,7 +106,8 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
     if method == "montecarlo":
         from .montecarlo import montecarlo_field
 
-        mc_opts = {k: solver_options.pop(k) for k in ("n_paths", "dt", "seed", "workers") if k in solver_options}
+        mc_opts = {k: solver_options.pop(k) for k in ("n_paths", "dt", "seed", "workers", "scheduler")
+                   if k in solver_options}
         if solver_options:
             raise ValueError(f"options {sorted(solver_options)} do not apply to method='montecarlo'")
         field = montecarlo_field(domain, model, make_grid(domain, h, n_theta), progress=progress, **mc_opts)

@@ -96,7 +96,8 @@ def _lines(path, series, xlabel, title, ylabel="RMS error in g vs Monte Carlo"):
     plt.close(fig)
 
 
-def build_report(out_dir, quick: bool = False, workers: int = 2, progress=None, root: Path | None = None) -> dict:
+def build_report(out_dir, quick: bool = False, workers: int = 2, progress=None, root: Path | None = None,
+                 scheduler=None) -> dict:
     """Compute and write the report; returns the JSON document.
 
     Parameters
@@ -107,6 +108,8 @@ def build_report(out_dir, quick: bool = False, workers: int = 2, progress=None, 
         Fewer convergence and cost cases (minutes instead of tens of minutes).
     workers : int
         Processes for the Monte Carlo cost study.
+    scheduler : str or distributed.Client, optional
+        Run the Monte Carlo on a Dask cluster instead.
     """
     from .montecarlo import estimate_field_cost, hit_probability_mc
     from .pipeline import DEFAULT_H, DEFAULT_N_THETA, DEFAULT_SCHEME, make_grid, solve_field
@@ -177,10 +180,11 @@ def build_report(out_dir, quick: bool = False, workers: int = 2, progress=None, 
     mc_pts = []
     for k, n_paths in enumerate(path_counts):
         # the Monte Carlo field's error at its own nodes: n_paths runs from each reference state
-        r = hit_probability_mc(domains[name], model, ref["states"][far], n_paths, seed=1000 + k, workers=workers)
+        r = hit_probability_mc(domains[name], model, ref["states"][far], n_paths, seed=1000 + k, workers=workers,
+                               scheduler=scheduler)
         rms = float(np.sqrt(np.mean((r.p - ref["p"][far]) ** 2)))
         cost = estimate_field_cost(domains[name], model, grid, labels, n_paths, workers=workers,
-                                   sample=40 if quick else 200, seed=2000 + k)
+                                   sample=40 if quick else 200, seed=2000 + k, scheduler=scheduler)
         mc_pts.append({"n_paths": n_paths, "rms_far": rms, **cost})
     same_grid_pde = next((p for p in pde_pts if p["h"] == DEFAULT_H and p["n_theta"] == DEFAULT_N_THETA), None)
     if same_grid_pde is None:

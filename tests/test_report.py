@@ -1,0 +1,27 @@
+"""`srhc-pde validate --quick` end to end: the files exist and the JSON has what the report shows."""
+
+import json
+
+from srhc_pde.cli import main
+
+
+def test_validate_quick(tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert main(["validate", "--quick", "-o", str(out)]) == 0
+    doc = json.loads((out / "report.json").read_text())
+    md = (out / "report.md").read_text()
+    for name in ("straight", "left", "right"):
+        a = doc["pde_vs_mc"][name]
+        assert {"rms_far", "max_far", "max_near", "inside99", "states", "unknowns", "solve_s"} <= set(a)
+        assert a["states"] >= 50 and a["mc_paths"] >= 20000
+        assert f"| {name} |" in md
+        assert (out / f"figure4_{name}.png").stat().st_size > 0
+    c = doc["convergence"]["straight"]
+    assert len(c["rms_vs_h"]) == len(c["h"]) >= 2 and "order_h" in c and "order_dtheta" in c
+    hl = doc["accuracy_per_cost"]["headline"]
+    assert {"cost_ratio", "mc500_rms", "pde_rms", "mc500_projected_s", "pde_wall_s"} <= set(hl)
+    assert any(p["n_paths"] == 500 for p in doc["accuracy_per_cost"]["montecarlo"])
+    assert f"{hl['cost_ratio']:,.0f}x" in md
+    for png in ("pde_vs_mc.png", "convergence_h.png", "convergence_theta.png", "accuracy_per_cost.png"):
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+    assert "headline" in capsys.readouterr().out
