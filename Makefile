@@ -27,6 +27,7 @@ test-all: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python validation/bench_solve.py
 	$(BIN)/python validation/bench_controller.py
+	$(BIN)/python validation/bench_montecarlo.py
 
 meshes: $(STAMP)
 	$(BIN)/python meshes/make_meshes.py

@@ -232,9 +232,10 @@ def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool =
     py += q[:, 1:2]
     center, radius = np.asarray(domain.goal.center, float), domain.goal.radius
     reach = speed * dt * K * (1 + 1e-9) + 1e-9
-    risky = clearance_map(domain)(q[:, :2]) <= reach
+    clearance = clearance_map(domain)(q[:, :2])
     if goal:
-        risky |= np.hypot(q[:, 0] - center[0], q[:, 1] - center[1]) - radius <= reach
+        clearance = np.minimum(clearance, np.hypot(q[:, 0] - center[0], q[:, 1] - center[1]) - radius)
+    risky = clearance <= reach
     taken = np.full(n, K)
     result = np.full(n, -1, dtype=np.int8)
     idx = np.flatnonzero(risky)
@@ -242,24 +243,30 @@ def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool =
         edges = domain.region.edges
         sx = np.column_stack([q[idx, 0], px[idx]])
         sy = np.column_stack([q[idx, 1], py[idx]])
+        # a path cannot meet the boundary during its first `safe` steps (it moves speed·dt per step)
+        safe = np.floor(np.maximum(clearance[idx], 0.0) / (speed[idx] * dt * (1 + 1e-9))).astype(np.int64)
         pending = np.arange(len(idx))
         for k in range(K):
             if len(pending) == 0:
                 break
-            a = np.column_stack([sx[pending, k], sy[pending, k]])
-            b = np.column_stack([sx[pending, k + 1], sy[pending, k + 1]])
+            check = pending[safe[pending] <= k]
+            if len(check) == 0:
+                continue
+            a = np.column_stack([sx[check, k], sy[check, k]])
+            b = np.column_stack([sx[check, k + 1], sy[check, k + 1]])
             t_wall = segment_crossing(a, b, edges)
             if goal:
                 t_goal = circle_entry(a, b, center, radius)
                 hit = np.isfinite(t_goal) & (t_goal <= t_wall)
             else:
-                hit = np.zeros(len(pending), dtype=bool)
+                hit = np.zeros(len(check), dtype=bool)
             gone = np.isfinite(t_wall) & ~hit
             done = hit | gone
-            result[idx[pending[hit]]] = 1
-            result[idx[pending[gone]]] = 0
-            taken[idx[pending[done]]] = k + 1
-            pending = pending[~done]
+            result[idx[check[hit]]] = 1
+            result[idx[check[gone]]] = 0
+            taken[idx[check[done]]] = k + 1
+            if done.any():
+                pending = np.setdiff1d(pending, check[done], assume_unique=True)
     return np.column_stack([px[:, -1], py[:, -1], last]), result, taken
 
 
