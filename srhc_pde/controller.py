@@ -13,6 +13,7 @@ pose resumes control (reaching the final goal is the only state that stays stopp
 
 from __future__ import annotations
 
+import array
 import math
 from dataclasses import dataclass
 
@@ -21,6 +22,7 @@ import numpy as np
 from .commands import STOP, RobotProfile
 from .field import Field
 from .geometry import Pose
+from .grid import INTERIOR
 
 __all__ = ["Command", "Leg", "SwitchingController"]
 
@@ -67,10 +69,16 @@ class _FastField:
 
     def __init__(self, field: Field):
         gr = field.grid
+        self.field = field
         self.h, self.i0, self.j0 = gr.h, gr.i0, gr.j0
         self.nx, self.ny, self.nt = gr.nx, gr.ny, gr.n_theta
         self.dth = gr.dtheta
-        self.omega = np.ascontiguousarray(field.omega_nodes, dtype=np.float64).ravel().tolist()
+        # a typed array (4 bytes a node) indexes as fast as a list and keeps memory small
+        self.omega = array.array("f", np.ascontiguousarray(field.omega_nodes, dtype=np.float32).ravel().tobytes())
+        # cells with a wall or goal corner: evaluated boundary-aware by Field.omega, as in simulation
+        interior = field.labels == INTERIOR
+        edge = ~(interior[:-1, :-1] & interior[1:, :-1] & interior[:-1, 1:] & interior[1:, 1:])
+        self.edge_cells = array.array("b", edge.astype(np.int8).ravel().tobytes())
         d = field.domain
         self.loops = [[(float(a), float(b)) for a, b in loop] for loop in d.region.loops]
         self.cx, self.cy = d.goal.center
@@ -103,6 +111,8 @@ class _FastField:
         i = min(max(int(math.floor(fx)), 0), self.nx - 2)
         j = min(max(int(math.floor(fy)), 0), self.ny - 2)
         k = int(ft) % self.nt
+        if self.edge_cells[i * (self.ny - 1) + j]:
+            return float(self.field.omega(np.array([[x, y, th]]))[0])
         tx = min(max(fx - i, 0.0), 1.0)
         ty = min(max(fy - j, 0.0), 1.0)
         tt = ft - int(ft)

@@ -93,7 +93,7 @@ def test_step_maps_world_to_leg_frame(coarse_fields, profile):
     w = pose.to_world(q_local)[0]
     cmd = c.step(w[0], w[1], w[2], 0.0)
     expect = f.omega(q_local)[0]
-    assert cmd.omega == pytest.approx(expect, abs=1e-9)
+    assert cmd.omega == pytest.approx(expect, rel=1e-6, abs=1e-9)  # the controller keeps ω* in float32
     assert cmd.name == profile.names[profile.quantize_one(expect)]
     assert cmd.rate == profile.commands[cmd.index].rate and cmd.speed == profile.commands[cmd.index].speed
 
