@@ -191,6 +191,30 @@ def cmd_mission(args) -> int:
     return 0
 
 
+# -- export -----------------------------------------------------------------------------------
+def add_export(p):
+    p.add_argument("mission", help="mission TOML file")
+    p.add_argument("-o", "--output", required=True, help="bundle file to write (.npz)")
+    p.add_argument("--cache", default=None, help="field cache directory")
+
+
+def cmd_export(args) -> int:
+    from .bundle import write_bundle
+    from .mission import load_mission, mission_legs
+    from .pipeline import _version
+
+    out = Path(args.output)
+    if not out.parent.is_dir():
+        raise SrhcError(f"{out}: output directory {out.parent} does not exist")
+    mission = load_mission(args.mission)
+    t0 = time.perf_counter()
+    legs = mission_legs(mission, cache_dir=args.cache, progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"))
+    write_bundle(out, legs, mission.profile, mission.model, mission.start, mission.feedback_hz, mission.name,
+                 _version())
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB, {len(legs)} legs)")
+    return 0
+
+
 # -- validate ---------------------------------------------------------------------------------
 def add_validate(p):
     p.add_argument("--quick", action="store_true", help="fewer convergence and cost cases (what CI runs)")
@@ -222,6 +246,7 @@ COMMANDS = {
     "export-vtk": (add_export_vtk, cmd_export_vtk, "export a field for ParaView"),
     "plot": (add_plot, cmd_plot, "plot g and omega* at three headings"),
     "mission": (add_mission, cmd_mission, "solve, simulate and evaluate a mission (figures and summary)"),
+    "export": (add_export, cmd_export, "export a mission's controller bundle for the robot runtime"),
     "validate": (add_validate, cmd_validate, "build the validation report (PDE vs Monte Carlo, convergence, cost)"),
 }
 

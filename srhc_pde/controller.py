@@ -13,7 +13,6 @@ pose resumes control (reaching the final goal is the only state that stays stopp
 
 from __future__ import annotations
 
-import array
 import math
 from dataclasses import dataclass
 
@@ -73,12 +72,16 @@ class _FastField:
         self.h, self.i0, self.j0 = gr.h, gr.i0, gr.j0
         self.nx, self.ny, self.nt = gr.nx, gr.ny, gr.n_theta
         self.dth = gr.dtheta
-        # a typed array (4 bytes a node) indexes as fast as a list and keeps memory small
-        self.omega = array.array("f", np.ascontiguousarray(field.omega_nodes, dtype=np.float32).ravel().tobytes())
+        # node values stay in a compact numpy array (float16 from a bundle, else float32);
+        # ndarray.item returns a Python float without creating numpy scalars
+        dtype = np.float16 if field.omega_nodes.dtype == np.float16 else np.float32
+        self._omega_nodes = np.ascontiguousarray(field.omega_nodes, dtype=dtype).ravel()
+        self.omega = self._omega_nodes.item
         # cells with a wall or goal corner: evaluated boundary-aware by Field.omega, as in simulation
         interior = field.labels == INTERIOR
         edge = ~(interior[:-1, :-1] & interior[1:, :-1] & interior[:-1, 1:] & interior[1:, 1:])
-        self.edge_cells = array.array("b", edge.astype(np.int8).ravel().tobytes())
+        self._edge = np.ascontiguousarray(edge.ravel().astype(np.int8))
+        self.edge_cells = self._edge.item
         d = field.domain
         self.loops = [[(float(a), float(b)) for a, b in loop] for loop in d.region.loops]
         self.cx, self.cy = d.goal.center
@@ -111,7 +114,7 @@ class _FastField:
         i = min(max(int(math.floor(fx)), 0), self.nx - 2)
         j = min(max(int(math.floor(fy)), 0), self.ny - 2)
         k = int(ft) % self.nt
-        if self.edge_cells[i * (self.ny - 1) + j]:
+        if self.edge_cells(i * (self.ny - 1) + j):
             return float(self.field.omega(np.array([[x, y, th]]))[0])
         tx = min(max(fx - i, 0.0), 1.0)
         ty = min(max(fy - j, 0.0), 1.0)
@@ -123,7 +126,7 @@ class _FastField:
         for di, wx in ((0, 1.0 - tx), (1, tx)):
             for dj, wy in ((0, 1.0 - ty), (1, ty)):
                 base = ((i + di) * ny + (j + dj)) * nt
-                out += wx * wy * ((1.0 - tt) * w[base + k] + tt * w[base + k1])
+                out += wx * wy * ((1.0 - tt) * w(base + k) + tt * w(base + k1))
         return out
 
 
