@@ -1,0 +1,69 @@
+"""``srhc-robot``: run an exported controller bundle on the robot.
+
+    srhc-robot --bundle BUNDLE --pose udp://HOST:PORT --commands udp://HOST:PORT [--log FILE]
+
+Exit codes: 0 when the mission completed (or the input ended, or a signal stopped it, after
+sending Stop), 2 for bad arguments, an unreadable bundle or an unusable transport.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+__all__ = ["main"]
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="srhc-robot", description="run an srhc-pde controller bundle on the robot")
+    p.add_argument("--bundle", required=True, help="controller bundle from `srhc-pde export`")
+    p.add_argument("--pose", required=True, help="pose source: udp://HOST:PORT, stdin or replay:FILE[?speed=S]")
+    p.add_argument("--commands", required=True,
+                   help="command sink: udp://HOST:PORT, stdout, radio+udp://HOST:PORT or serial:DEVICE[?baud=&dest=]")
+    p.add_argument("--log", default=None, help="CSV log of every step (appended, flushed per line)")
+    p.add_argument("--timeout", type=float, default=1.0, help="stale-pose watchdog, s (default 1)")
+    p.add_argument("--run-ms", type=int, default=500, help="run time of each command on the robot, ms (default 500)")
+    p.add_argument("--max-speed", type=float, default=None,
+                   help="fastest plausible motion for the jump check, mm/s (default 2x the profile's fastest command)")
+    p.add_argument("--max-wall", type=float, default=None, help="stop after this many seconds")
+    return p
+
+
+def main(argv=None) -> int:
+    t_start = time.perf_counter()
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    from srhc_pde.bundle import BundleError, load_bundle
+
+    from .loop import ControlLoop
+    from .transports import TransportError, open_command_sink, open_pose_source
+
+    try:
+        bundle = load_bundle(args.bundle)
+        source = open_pose_source(args.pose)
+        sink = open_command_sink(args.commands)
+    except (BundleError, TransportError, ValueError, OSError) as exc:
+        print(f"srhc-robot: error: {exc}", file=sys.stderr)
+        return 2
+    controller = bundle.controller()
+    max_speed = args.max_speed if args.max_speed is not None else 2.0 * float(max(bundle.profile.speeds))
+    loop = ControlLoop(controller, source, sink, log_path=args.log, timeout_s=args.timeout, max_speed=max_speed,
+                       run_ms=args.run_ms)
+    print(f"srhc-robot: {bundle.manifest.get('mission')!r}, {len(bundle.legs)} legs, ready in "
+          f"{time.perf_counter() - t_start:.2f} s; poses from {args.pose}, commands to {args.commands}",
+          file=sys.stderr, flush=True)
+    reason = loop.run(max_wall_s=args.max_wall)
+    source.close()
+    sink.close()
+    c = loop.counts
+    print(f"srhc-robot: {reason}; {c['poses']} poses, {c['malformed']} malformed, {c['stops']} stops, "
+          f"{c['stale']} stale, {c['jumps']} jumps, leg {controller.leg}, done {controller.done}",
+          file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

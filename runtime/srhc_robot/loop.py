@@ -1,0 +1,182 @@
+"""The control loop: pose in, controller step, command out, with watchdogs and a crash-proof log.
+
+Safety rules (each Stop is sent at once and logged with its reason):
+- no valid pose for ``timeout_s`` (default 1 s): Stop, repeated every ``timeout_s`` while stale;
+- a malformed datagram: counted, logged, ignored (no command);
+- a non-finite pose, a pose outside the current domain, time going backwards: Stop (the
+  controller's own rules);
+- a pose that jumped farther than the robot can move (``max_speed`` × Δt + ``jump_slack`` mm):
+  Stop; the new pose becomes the reference, so one motion-capture glitch costs one Stop;
+- SIGINT / SIGTERM, end of input, or any internal error: Stop is sent before the loop returns.
+Every command carries a short run time (``run_ms``), so the robot idles by itself if this
+program dies. The CSV log is line-buffered and flushed per line, so it survives a crash.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+from srhc_pde.commands import STOP
+from srhc_pde.controller import Command
+
+from .transports import parse_pose
+
+__all__ = ["ControlLoop", "LOG_COLUMNS"]
+
+LOG_COLUMNS = ["wall_s", "t", "x", "y", "theta", "leg", "omega", "command", "left", "right", "reason", "latency_us"]
+
+
+class ControlLoop:
+    """Run a controller between a pose source and a command sink.
+
+    Parameters
+    ----------
+    controller : SwitchingController
+    source, sink
+        From :func:`~srhc_robot.transports.open_pose_source` / ``open_command_sink``.
+    log_path : str, optional
+        CSV log of every step.
+    timeout_s : float
+        Stale-pose watchdog.
+    max_speed : float
+        Fastest the robot can move (mm/s), for the jump check.
+    run_ms : int
+        Run time of each command on the robot.
+    """
+
+    def __init__(self, controller, source, sink, log_path=None, timeout_s: float = 1.0, max_speed: float = 40.0,
+                 jump_slack: float = 10.0, run_ms: int = 500):
+        self.controller, self.source, self.sink = controller, source, sink
+        self.timeout_s, self.max_speed, self.jump_slack, self.run_ms = timeout_s, max_speed, jump_slack, run_ms
+        self.log = open(log_path, "a", buffering=1) if log_path else None
+        if self.log is not None and self.log.tell() == 0:
+            self.log.write(",".join(LOG_COLUMNS) + "\n")
+        self.counts = {"poses": 0, "malformed": 0, "stops": 0, "stale": 0, "jumps": 0, "superseded": 0}
+        self.latencies_ns: list[int] = []
+        self.last_pose = None
+        self.last_valid_wall = None
+        self.stop_requested = None
+
+    # -- output -------------------------------------------------------------------------------
+    def _stop_command(self, reason: str) -> Command:
+        prof = self.controller.profile
+        return Command(STOP, prof.stop_gains, math.nan, 0.0, 0.0, self.controller.leg, self.controller.done, reason, -1)
+
+    def _emit(self, t, pose, cmd: Command, recv_ns=None):
+        try:
+            self.sink.send(t, cmd, self.run_ms)
+        except OSError as exc:
+            cmd = Command(cmd.name, cmd.gains, cmd.omega, cmd.rate, cmd.speed, cmd.leg, cmd.done,
+                          f"{cmd.reason}; send failed: {exc}".strip("; "), cmd.index)
+        latency = (time.perf_counter_ns() - recv_ns) if recv_ns is not None else None
+        if latency is not None:
+            self.latencies_ns.append(latency)
+        if cmd.name == STOP:
+            self.counts["stops"] += 1
+        if self.log is not None:
+            x, y, th = pose if pose is not None else (math.nan, math.nan, math.nan)
+            row = [f"{time.time():.6f}", f"{t:.6f}", f"{x:.3f}", f"{y:.3f}", f"{th:.5f}", str(cmd.leg),
+                   f"{cmd.omega:.5f}", cmd.name, str(cmd.gains[0]), str(cmd.gains[1]),
+                   '"' + cmd.reason.replace('"', "'") + '"', "" if latency is None else f"{latency / 1e3:.1f}"]
+            self.log.write(",".join(row) + "\n")
+            self.log.flush()
+
+    def _log_event(self, reason: str):
+        if self.log is not None:
+            self.log.write(f"{time.time():.6f},,,,,,,event,,,\"{reason}\",\n")
+            self.log.flush()
+
+    # -- one pose -----------------------------------------------------------------------------
+    def handle(self, lines, recv_ns: int):
+        """Process the pose lines that arrived together: malformed ones are counted and logged,
+        older valid ones are superseded by the newest, which is stepped. Returns the command sent
+        (None when no line was a pose)."""
+        pose = None
+        for line in lines:
+            try:
+                parsed = parse_pose(line)
+            except ValueError as exc:
+                self.counts["malformed"] += 1
+                self._log_event(f"malformed pose datagram ignored ({exc}): {line.strip()[:60]!r}")
+                continue
+            if pose is not None:
+                self.counts["superseded"] += 1
+            pose = parsed
+        if pose is None:
+            return None
+        t, x, y, th = pose
+        self.counts["poses"] += 1
+        finite = all(math.isfinite(v) for v in (t, x, y, th))
+        if finite and self.last_pose is not None:
+            t0, x0, y0 = self.last_pose
+            dt = t - t0
+            if dt > 0 and math.hypot(x - x0, y - y0) > self.max_speed * dt + self.jump_slack:
+                self.counts["jumps"] += 1
+                self.last_pose = (t, x, y)
+                self.last_valid_wall = time.monotonic()
+                cmd = self._stop_command(f"pose jumped {math.hypot(x - x0, y - y0):.0f} mm in {dt:.2f} s, faster "
+                                         f"than the robot can move ({self.max_speed:g} mm/s)")
+                self._emit(t, (x, y, th), cmd, recv_ns)
+                return cmd
+        try:
+            cmd = self.controller.step(x, y, th, t)
+        except Exception as exc:  # the controller does not raise, but the loop must never die
+            cmd = self._stop_command(f"internal error: {type(exc).__name__}: {exc}")
+        if finite and cmd.reason == "" or cmd.done:
+            self.last_pose = (t, x, y)
+            self.last_valid_wall = time.monotonic()
+        self._emit(t if math.isfinite(t) else 0.0, (x, y, th), cmd, recv_ns)
+        return cmd
+
+    # -- the loop -----------------------------------------------------------------------------
+    def _on_signal(self, signum, frame):
+        self.stop_requested = signal.Signals(signum).name
+
+    def run(self, max_wall_s: float | None = None) -> str:
+        """Run until the mission is done, the input ends, a signal arrives or ``max_wall_s`` passes.
+        Returns why it ended; a Stop has been sent in every case."""
+        previous = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                previous[sig] = signal.signal(sig, self._on_signal)
+            except ValueError:  # not the main thread: signals stay with the caller
+                pass
+        start = time.monotonic()
+        self.last_valid_wall = start
+        reason = "stopped"
+        last_stale_stop = None
+        try:
+            while True:
+                if self.stop_requested:
+                    reason = f"signal {self.stop_requested}"
+                    break
+                now = time.monotonic()
+                if max_wall_s is not None and now - start > max_wall_s:
+                    reason = "time limit"
+                    break
+                wait = max(0.01, min(0.25, self.timeout_s - (now - self.last_valid_wall)))
+                got = self.source.receive(wait)
+                if got is None:
+                    if getattr(self.source, "exhausted", False):
+                        reason = "end of pose input"
+                        break
+                    now = time.monotonic()
+                    stale_for = now - self.last_valid_wall
+                    if stale_for > self.timeout_s and (last_stale_stop is None or now - last_stale_stop >= self.timeout_s):
+                        self.counts["stale"] += 1
+                        last_stale_stop = now
+                        self._emit(0.0, None, self._stop_command(f"stale pose: none for {stale_for:.1f} s"))
+                    continue
+                cmd = self.handle(*got)
+                if cmd is not None and cmd.done:
+                    reason = "mission complete"
+                    break
+        finally:
+            self._emit(0.0, None, self._stop_command(f"loop ended: {reason}"))
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            if self.log is not None:
+                self.log.close()
+        return reason

@@ -1,0 +1,172 @@
+"""The robot runtime: bundles, radio packets, the control loop over loopback UDP."""
+
+import json
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from srhc_pde.bundle import BundleError, load_bundle
+from srhc_pde.cli import main as pde_main
+from srhc_robot.radio import parse_xbee_tx_frame, thrust_payload, xbee_tx_frame
+
+from conftest import MESHES, ROOT
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    """The wall course at a coarse resolution (2 mm, 32 headings), exported."""
+    d = tmp_path_factory.mktemp("bundle")
+    mission = (MESHES / "wall_course.toml").read_text().replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')
+    mission = mission.replace('domain = "', f'domain = "{MESHES}/') + "\n[resolution]\nh = 2.0\nn_theta = 32\n"
+    mpath = d / "wc.toml"
+    mpath.write_text(mission)
+    out = d / "wc.npz"
+    assert pde_main(["export", str(mpath), "-o", str(out), "--cache", str(d / "cache")]) == 0
+    return out
+
+
+def test_bundle_round_trip_and_refusals(bundle, tmp_path):
+    b = load_bundle(bundle)
+    assert len(b.legs) == 5 and b.feedback_hz == 3.0 and b.profile.names[2] == "Straight"
+    assert len(b.manifest["fields"]) == 3  # straight stored once for its three legs
+    c = b.controller()
+    assert c.step(0.0, 0.0, 0.0, 0.0).name in b.profile.names
+    data = bundle.read_bytes()
+    (tmp_path / "trunc.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(BundleError, match="trunc.npz"):
+        load_bundle(tmp_path / "trunc.npz")
+    with np.load(bundle) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["field0_omega"] = arrays["field0_omega"].copy()
+    arrays["field0_omega"].flat[1000] += 1
+    np.savez(tmp_path / "tampered.npz", **arrays)
+    with pytest.raises(BundleError, match="checksum"):
+        load_bundle(tmp_path / "tampered.npz")
+    np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
+    with pytest.raises(BundleError, match="not a srhc-pde bundle"):
+        load_bundle(tmp_path / "foreign.npz")
+
+
+def test_radio_packets():
+    p = thrust_payload(80, 40, 500)
+    assert p == bytes([0, 0x81]) + np.array([80, 500, 40, 500, 0], "<i2").tobytes()
+    frame = xbee_tx_frame(p, dest=0x2052)
+    assert frame[0] == 0x7E and parse_xbee_tx_frame(frame) == (0x2052, p)
+    with pytest.raises(ValueError, match="checksum"):
+        parse_xbee_tx_frame(frame[:-1] + bytes([frame[-1] ^ 1]))
+
+
+def test_runtime_imports_without_heavy_packages():
+    code = textwrap.dedent("""
+        import sys
+        class Block:
+            def find_spec(self, name, path=None, target=None):
+                if name.split('.')[0] in ('scipy', 'pyamg', 'meshio', 'matplotlib', 'serial'):
+                    raise ImportError('blocked: ' + name)
+        sys.meta_path.insert(0, Block())
+        import srhc_robot, srhc_robot.cli, srhc_robot.loop, srhc_robot.transports
+        from srhc_pde.bundle import load_bundle
+        print('ok')
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def _free_port():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_loopback_mission_reaches_final_goal(bundle, tmp_path):
+    """A simulated robot process sends poses at 3 Hz (of simulated time, 10x faster in wall time)
+    and applies the commands it gets back; the runtime drives it to the last goal."""
+    p_pose, p_cmd = _free_port(), _free_port()
+    log = tmp_path / "run.csv"
+    robot = subprocess.Popen([sys.executable, "-m", "srhc_robot.cli", "--bundle", str(bundle), "--pose",
+                              f"udp://127.0.0.1:{p_pose}", "--commands", f"udp://127.0.0.1:{p_cmd}", "--log", str(log),
+                              "--max-wall", "60"], stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    time.sleep(1.0)
+    sim = subprocess.run([sys.executable, "-m", "srhc_robot.simrobot", "--bundle", str(bundle), "--send",
+                          f"udp://127.0.0.1:{p_pose}", "--listen", f"udp://127.0.0.1:{p_cmd}", "--speedup", "10",
+                          "--seed", "3", "--result", str(tmp_path / "sim.json")], capture_output=True, text=True,
+                         timeout=120, cwd=ROOT)
+    err = robot.communicate(timeout=60)[1]
+    assert robot.returncode == 0, err
+    assert "mission complete" in err, err
+    end = json.loads((tmp_path / "sim.json").read_text())
+    assert np.hypot(end["x"] - 830.0, end["y"] - 230.0) <= 20.0 + 8.0, end  # within a step of the final goal
+    rows = log.read_text().splitlines()
+    assert rows[0].startswith("wall_s,t,x,y,theta,leg,omega,command")
+    assert any(",4," in r for r in rows) and rows[-1].split(",")[7] == "Stop"
+
+
+def test_faults_end_in_stop(bundle, tmp_path):
+    """Garbage, NaN, a jump and silence each give Stop (or are ignored), and valid poses resume control."""
+    p_pose, p_cmd = _free_port(), _free_port()
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", p_cmd))
+    rx.settimeout(3.0)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    log = tmp_path / "faults.csv"
+    robot = subprocess.Popen([sys.executable, "-m", "srhc_robot.cli", "--bundle", str(bundle), "--pose",
+                              f"udp://127.0.0.1:{p_pose}", "--commands", f"udp://127.0.0.1:{p_cmd}", "--log", str(log),
+                              "--timeout", "0.5", "--max-wall", "30"], stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    time.sleep(1.0)
+
+    def drain():
+        rx.setblocking(False)
+        try:
+            while True:
+                rx.recvfrom(256)
+        except BlockingIOError:
+            pass
+        rx.settimeout(3.0)
+
+    def ask(line):
+        """Send a pose and return the command answering it (matched by the echoed pose time)."""
+        drain()
+        tx.sendto(line.encode(), ("127.0.0.1", p_pose))
+        t = f"{float(line.split(',')[0]):.6f}"
+        while True:
+            r = rx.recvfrom(256)[0].decode().split(",")
+            if r[0] == t:
+                return r[1]
+
+    assert ask("0.0,0.0,0.0,0.0") != "Stop"
+    drain()
+    tx.sendto(b"this is not a pose", ("127.0.0.1", p_pose))
+    tx.sendto(b"1,2,3", ("127.0.0.1", p_pose))
+    assert ask("0.5,nan,0.0,0.0") == "Stop"
+    assert ask("1.0,3.0,0.0,0.0") != "Stop"
+    assert ask("1.5,150.0,0.0,0.0") == "Stop"  # 147 mm in 0.5 s: a jump
+    assert ask("2.0,151.0,0.0,0.0") != "Stop"
+    drain()
+    r = rx.recvfrom(256)[0].decode().split(",")  # silence: the stale-pose watchdog answers alone
+    assert r[1] == "Stop" and r[0] == "0.000000"
+    assert ask("2.5,-100.0,0.0,0.0") == "Stop"  # outside the domain
+    assert ask("3.0,152.0,0.0,0.0") == "Stop"  # time ok, pose back: still a jump from -100
+    assert ask("3.5,153.0,0.0,0.0") != "Stop"
+    drain()
+    robot.terminate()
+    err = robot.communicate(timeout=10)[1]
+    assert robot.returncode == 0, err
+    assert "signal SIGTERM" in err
+    assert rx.recvfrom(256)[0].decode().split(",")[1] == "Stop"  # Stop sent before exit
+    text = log.read_text()
+    for needle in ("malformed pose datagram", "not finite", "jumped", "stale pose", "loop ended: signal SIGTERM"):
+        assert needle in text, needle
+
+
+def test_bad_arguments_exit_2(tmp_path, capsys):
+    from srhc_robot.cli import main
+
+    assert main(["--bundle", str(tmp_path / "none.npz"), "--pose", "stdin", "--commands", "stdout"]) == 2
+    assert "bundle not found" in capsys.readouterr().err
