@@ -28,6 +28,7 @@ bench: $(STAMP)
 	$(BIN)/python validation/bench_solve.py
 	$(BIN)/python validation/bench_controller.py
 	$(BIN)/python validation/bench_montecarlo.py
+	$(BIN)/python validation/bench_runtime.py
 
 meshes: $(STAMP)
 	$(BIN)/python meshes/make_meshes.py

@@ -81,6 +81,8 @@ class _FastField:
         interior = field.labels == INTERIOR
         edge = ~(interior[:-1, :-1] & interior[1:, :-1] & interior[:-1, 1:] & interior[1:, 1:])
         self._edge = np.ascontiguousarray(edge.ravel().astype(np.int8))
+        sigma = field.meta.get("model", {}).get("sigma")
+        self._near = field.omega_near_boundary if isinstance(sigma, (int, float)) else field.omega
         self.edge_cells = self._edge.item
         d = field.domain
         self.loops = [[(float(a), float(b)) for a, b in loop] for loop in d.region.loops]
@@ -115,7 +117,8 @@ class _FastField:
         j = min(max(int(math.floor(fy)), 0), self.ny - 2)
         k = int(ft) % self.nt
         if self.edge_cells(i * (self.ny - 1) + j):
-            return float(self.field.omega(np.array([[x, y, th]]))[0])
+            # the caller has checked the state is inside D and outside the goal
+            return float(self._near(np.array([[x, y, th]]))[0])
         tx = min(max(fx - i, 0.0), 1.0)
         ty = min(max(fy - j, 0.0), 1.0)
         tt = ft - int(ft)

@@ -182,15 +182,17 @@ class Field:
             edge = inside & ~in_goal & np.all(np.isfinite(q), axis=1)
             edge[edge] = needs_lookahead(self, q[edge])
             if edge.any():
-                dth = self.grid.dtheta
-                qe = q[edge]
-                up = lookahead(self, self.g, qe + [0.0, 0.0, dth], self.goal_value)
-                dn = lookahead(self, self.g, qe - [0.0, 0.0, dth], self.goal_value)
-                out[edge] = omega_from_pair(up, dn, sigma**2, dth)
+                out[edge] = self.omega_near_boundary(q[edge])
         out[~inside] = np.nan
         out[in_goal] = 0.0
         out[~np.all(np.isfinite(q), axis=1)] = np.nan
         return out
+
+    def omega_near_boundary(self, q: np.ndarray) -> np.ndarray:
+        """ω* from the boundary-aware g at θ ± Δθ (constant σ), for states inside D near walls or the goal."""
+        dth = self.grid.dtheta
+        both = lookahead(self, self.g, np.vstack([q + [0.0, 0.0, dth], q - [0.0, 0.0, dth]]), self.goal_value)
+        return omega_from_pair(both[: len(q)], both[len(q):], self.meta["model"]["sigma"] ** 2, dth)
 
     # -- files ------------------------------------------------------------------------------
     def save(self, path) -> Path:

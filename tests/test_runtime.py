@@ -170,3 +170,25 @@ def test_bad_arguments_exit_2(tmp_path, capsys):
 
     assert main(["--bundle", str(tmp_path / "none.npz"), "--pose", "stdin", "--commands", "stdout"]) == 2
     assert "bundle not found" in capsys.readouterr().err
+
+
+def test_replay_to_stdout_and_radio(bundle, tmp_path, capsys):
+    """Replay a pose log as fast as possible; commands on stdout echo each pose time; the run ends
+    with Stop when the log ends."""
+    from srhc_robot.cli import main
+
+    log = tmp_path / "poses.csv"
+    log.write_text("t,x,y,theta\n" + "".join(f"{0.33 * i:.2f},{6.0 * i:.1f},0.0,0.0\n" for i in range(20)))
+    assert main(["--bundle", str(bundle), "--pose", f"replay:{log}?speed=0", "--commands", "stdout"]) == 0
+    out = [line.split(",") for line in capsys.readouterr().out.splitlines()]
+    assert len(out) == 21 and [o[0] for o in out[:20]] == [f"{0.33 * i:.6f}" for i in range(20)]
+    assert all(o[1] == "Straight" or o[1].endswith("clockwise") for o in out[:20]) and out[-1][1] == "Stop"
+    # the radio sink writes the SET_THRUST_CLOSED_LOOP packet
+    port = _free_port()
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", port))
+    rx.settimeout(5)
+    assert main(["--bundle", str(bundle), "--pose", f"replay:{log}?speed=0", "--commands",
+                 f"radio+udp://127.0.0.1:{port}", "--run-ms", "400"]) == 0
+    pkt = rx.recvfrom(64)[0]
+    assert pkt[:2] == bytes([0, 0x81]) and np.frombuffer(pkt[2:], "<i2")[1] == 400

@@ -157,7 +157,12 @@ class ControlLoop:
                     reason = "time limit"
                     break
                 wait = max(0.01, min(0.25, self.timeout_s - (now - self.last_valid_wall)))
-                got = self.source.receive(wait)
+                try:
+                    got = self.source.receive(wait)
+                except OSError as exc:  # a transport hiccup is logged, never fatal
+                    self._log_event(f"pose source error: {exc}")
+                    time.sleep(0.01)
+                    got = None
                 if got is None:
                     if getattr(self.source, "exhausted", False):
                         reason = "end of pose input"

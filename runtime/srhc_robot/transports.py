@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import queue
+import select
 import socket
 import sys
 import threading
@@ -65,26 +66,23 @@ class UdpPoseSource:
         except OSError as exc:
             raise TransportError(f"udp://{host}:{port}: cannot bind ({exc.strerror or exc})") from None
         self.address = self.sock.getsockname()
+        self.sock.setblocking(False)
         self.superseded = 0
         self.exhausted = False
 
     def receive(self, timeout: float):
         """``(lines, receive_ns)`` with the datagrams that arrived (newest last), or None on timeout."""
-        self.sock.settimeout(max(timeout, 1e-3))
-        try:
-            data, _ = self.sock.recvfrom(2048)
-        except socket.timeout:
+        ready, _, _ = select.select([self.sock], [], [], max(timeout, 1e-3))
+        if not ready:
             return None
         recv_ns = time.perf_counter_ns()
-        lines = [data]
-        self.sock.setblocking(False)
-        try:
-            while True:
-                data, _ = self.sock.recvfrom(2048)
-                lines.append(data)
-        except (BlockingIOError, OSError):
-            pass
-        return [d.decode("ascii", "replace") for d in lines], recv_ns
+        lines = []
+        while True:  # everything queued, without blocking (the socket is non-blocking)
+            try:
+                lines.append(self.sock.recv(2048).decode("ascii", "replace"))
+            except (BlockingIOError, InterruptedError):
+                break
+        return (lines, recv_ns) if lines else None
 
     def close(self):
         self.sock.close()
