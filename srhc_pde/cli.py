@@ -22,9 +22,17 @@ def _eprint(msg: str) -> None:
 
 
 def _model(args):
+    from .commands import profile_model
     from .model import DubinsModel
 
-    return DubinsModel(v=args.v, sigma=args.sigma)
+    v, sigma = args.v, args.sigma
+    if getattr(args, "profile", None):
+        found = profile_model(args.profile)
+        if found is None:
+            raise SrhcError(f"{args.profile}: the profile has no [model] table (v, sigma)")
+        v = found[0] if v is None else v
+        sigma = found[1] if sigma is None else sigma
+    return DubinsModel(v=20.0 if v is None else v, sigma=0.25 if sigma is None else sigma)
 
 
 def _stats_table(stats: dict) -> str:
@@ -47,8 +55,9 @@ def add_solve(p):
     p.add_argument("--scheme", default=None, help="discretization scheme (default: the project's)")
     p.add_argument("--solver", default="auto", help="linear solver: auto, direct, rs, air, sa")
     p.add_argument("--tol", type=float, default=1e-10, help="true relative residual to reach")
-    p.add_argument("--v", type=float, default=20.0, help="forward speed, mm/s")
-    p.add_argument("--sigma", type=float, default=0.25, help="heading noise, rad/sqrt(s)")
+    p.add_argument("--v", type=float, default=None, help="forward speed, mm/s (default 20, or the profile's)")
+    p.add_argument("--sigma", type=float, default=None, help="heading noise, rad/sqrt(s) (default 0.25, or the profile's)")
+    p.add_argument("--profile", default=None, help="take v and sigma from a robot profile's [model] (srhc-pde identify)")
     p.add_argument("--method", default="pde", help="pde, or montecarlo (the original method: g at every node by sampling)")
     p.add_argument("--n-paths", type=int, default=500, help="paths per node for --method montecarlo")
     p.add_argument("--workers", type=int, default=2, help="processes for --method montecarlo")
@@ -215,6 +224,58 @@ def cmd_export(args) -> int:
     return 0
 
 
+# -- identify ---------------------------------------------------------------------------------
+def add_identify(p):
+    p.add_argument("logs", nargs="+", help="open-loop log CSV files (run,t,x,y,theta,command)")
+    p.add_argument("-o", "--output", required=True, help="robot profile TOML to write")
+    p.add_argument("--profile", default=None, help="base profile whose commands' ranges and gains are kept "
+                   "(default meshes/profiles/octoroach.toml)")
+    p.add_argument("--json", default=None, help="write the estimates and intervals as JSON")
+    p.add_argument("--figure", default=None, help="write the observed vs simulated paths figure (PNG)")
+    p.add_argument("--units", default="mm", help="position units in the logs: mm or m")
+    p.add_argument("--angles", default="rad", help="heading units in the logs: rad or deg")
+    p.add_argument("--gap", type=float, default=1.0, help="split runs at sampling gaps longer than this (s)")
+
+
+def cmd_identify(args) -> int:
+    import json
+
+    from .commands import load_profile
+    from .identify import identify, read_logs, write_profile
+
+    for path in (args.output, args.json, args.figure):
+        if path and not Path(path).parent.is_dir():
+            raise SrhcError(f"{path}: output directory {Path(path).parent} does not exist")
+    runs = read_logs(args.logs, units=args.units, angles=args.angles)
+    res = identify(runs, gap_s=args.gap)
+    base = load_profile(args.profile or Path(__file__).resolve().parents[1] / "meshes" / "profiles" / "octoroach.toml")
+    updated = write_profile(args.output, base, res)
+    print(f"{len(runs)} runs, labels {', '.join(res.runs['labels'])}")
+    print(f"  v     = {res.v:8.3f} mm/s     95 % CI [{res.v_ci[0]:.3f}, {res.v_ci[1]:.3f}]  (from {res.runs['speed_from']!r})")
+    print(f"  sigma = {res.sigma:8.4f} rad/sqrt(s) 95 % CI [{res.sigma_ci[0]:.4f}, {res.sigma_ci[1]:.4f}]")
+    print(f"  {'label':<26} {'rate rad/s':>10} {'95 % CI':>20} {'speed mm/s':>10} {'95 % CI':>18} runs")
+    for lab, c in res.commands.items():
+        print(f"  {lab:<26} {c['rate']:10.4f} [{c['rate_ci'][0]:8.4f}, {c['rate_ci'][1]:8.4f}] {c['speed']:10.3f} "
+              f"[{c['speed_ci'][0]:7.3f}, {c['speed_ci'][1]:7.3f}] {c['runs']:4d}")
+    print(f"wrote {args.output} (updated commands: {', '.join(updated) or 'none'})")
+    if args.json:
+        text = json.dumps(res.to_json(), indent=1)
+        atomic_write_text(Path(args.json), text)
+        print(f"wrote {args.json}")
+    if args.figure:
+        from .plots import plot_identification
+
+        plot_identification(runs, res, args.figure)
+        print(f"wrote {args.figure}")
+    return 0
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    from .field import atomic_write
+
+    atomic_write(path, lambda tmp: tmp.write_text(text))
+
+
 # -- validate ---------------------------------------------------------------------------------
 def add_validate(p):
     p.add_argument("--quick", action="store_true", help="fewer convergence and cost cases (what CI runs)")
@@ -246,6 +307,7 @@ COMMANDS = {
     "export-vtk": (add_export_vtk, cmd_export_vtk, "export a field for ParaView"),
     "plot": (add_plot, cmd_plot, "plot g and omega* at three headings"),
     "mission": (add_mission, cmd_mission, "solve, simulate and evaluate a mission (figures and summary)"),
+    "identify": (add_identify, cmd_identify, "identify v, sigma and command rates from open-loop logs"),
     "export": (add_export, cmd_export, "export a mission's controller bundle for the robot runtime"),
     "validate": (add_validate, cmd_validate, "build the validation report (PDE vs Monte Carlo, convergence, cost)"),
 }

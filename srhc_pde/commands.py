@@ -31,7 +31,7 @@ import numpy as np
 
 from .errors import SrhcError
 
-__all__ = ["ProfileError", "CommandSpec", "RobotProfile", "load_profile", "STOP"]
+__all__ = ["ProfileError", "CommandSpec", "RobotProfile", "load_profile", "profile_model", "STOP"]
 
 STOP = "Stop"
 
@@ -198,3 +198,20 @@ def load_profile(path) -> RobotProfile:
     if "commands" not in data:
         raise ProfileError(f"{path}: no [[commands]] tables")
     return RobotProfile.from_description(data, source=str(path))
+
+
+def profile_model(path) -> tuple[float, float] | None:
+    """``(v mm/s, sigma rad/√s)`` from a profile's optional ``[model]`` table (written by
+    ``srhc-pde identify``), or None when it has none."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ProfileError(f"{path}: cannot read the robot profile ({exc})") from None
+    m = data.get("model")
+    if m is None:
+        return None
+    try:
+        return float(m["v"]), float(m["sigma"])
+    except (KeyError, TypeError, ValueError):
+        raise ProfileError(f"{path}: [model] needs numbers v (mm/s) and sigma (rad/sqrt(s))") from None

@@ -11,7 +11,7 @@ A mission file is TOML (paths relative to it; headings in degrees)::
     x = 0.0                        # mm
     y = 0.0
     theta_deg = 0.0
-    [model]
+    [model]                        # optional: default the profile's [model], else 20 mm/s, 0.25
     v = 20.0                       # mm/s
     sigma = 0.25                   # rad/√s
     [resolution]                   # optional; default: the domain's default resolution
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .commands import RobotProfile, load_profile
+from .commands import RobotProfile, load_profile, profile_model
 from .domain import Domain, load_domain, read_boundary_mesh
 from .errors import SrhcError
 from .geometry import Pose, Region
@@ -168,11 +168,14 @@ def load_mission(path) -> Mission:
         raise MissionError(f"{path}: [start] must be a table with x, y (mm) and theta_deg")
     start = (_number(start_t, "x", f"{path} [start]", 0.0), _number(start_t, "y", f"{path} [start]", 0.0),
              math.radians(_number(start_t, "theta_deg", f"{path} [start]", 0.0)))
-    m = data.get("model", {})
-    model = DubinsModel(_number(m, "v", f"{path} [model]", 20.0), _number(m, "sigma", f"{path} [model]", 0.25))
     if "profile" not in data:
         raise MissionError(f"{path}: missing 'profile = FILE' (a robot profile TOML)")
     profile = load_profile(base / str(data["profile"]))
+    # the model: the mission's [model], else the profile's (from `srhc-pde identify`), else the paper's
+    identified = profile_model(base / str(data["profile"])) or (20.0, 0.25)
+    m = data.get("model", {})
+    model = DubinsModel(_number(m, "v", f"{path} [model]", identified[0]),
+                        _number(m, "sigma", f"{path} [model]", identified[1]))
     feedback_hz = _number(data, "feedback_hz", str(path), 3.0)
     if feedback_hz <= 0:
         raise MissionError(f"{path}: feedback_hz must be > 0, got {feedback_hz:g}")

@@ -486,3 +486,49 @@ def montecarlo_field(domain, model, grid, n_paths: int = 500, dt: float = 0.01, 
              "max_half_width": float(np.max(r.high - r.low) / 2)}
     meta = {"model": model.describe(), "scheme": "montecarlo", "stats": stats, "method": "montecarlo"}
     return Field(domain, grid, g, omega_from_g(g, sigma2, grid.dtheta), labels, meta)
+
+
+def simulate_open_loop(q0, rate: float, speed: float, model, duration: float, rng, dt: float = 0.01,
+                       sample_dt: float | None = None):
+    """Paths in free space (no walls) under one constant command: the open-loop runs the model is
+    identified from, and the simulated robot's motion between pose updates.
+
+    Parameters
+    ----------
+    q0 : (3,) or (m, 3)
+        Start states (mm, mm, rad).
+    rate, speed
+        The command's achieved angular rate (rad/s) and speed (mm/s).
+    model : DubinsModel
+        Supplies σ.
+    duration, dt : float
+        Simulated time and Euler–Maruyama step (s).
+    sample_dt : float, optional
+        Record the states every ``sample_dt`` (a multiple of dt); default: only the end.
+
+    Returns
+    -------
+    t : (k,) array and q : (m, k, 3) array
+        Sample times and states (the start included when sampling).
+    """
+    from .domain import Domain, GoalDisc
+    from .geometry import Region
+
+    q = np.asarray(q0, float).reshape(-1, 3).copy()
+    reach = abs(speed) * duration + 100.0
+    lo, hi = q[:, :2].min(axis=0) - reach, q[:, :2].max(axis=0) + reach
+    free = Domain("free", Region(np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])),
+                  GoalDisc((hi[0] - 10.0, hi[1] - 10.0), 1.0))
+    n_steps = int(round(duration / dt))
+    every = n_steps if sample_dt is None else max(1, int(round(sample_dt / dt)))
+    omega, spd = np.full(len(q), rate), np.full(len(q), speed)
+    times, states = ([0.0], [q.copy()]) if sample_dt is not None else ([], [])
+    done = 0
+    while done < n_steps:
+        K = min(every, n_steps - done)
+        q, _, _ = advance(q, omega, spd, model, K, dt, rng, free, goal=False)
+        done += K
+        if sample_dt is not None or done == n_steps:
+            times.append(done * dt)
+            states.append(q.copy())
+    return np.array(times), np.stack(states, axis=1)

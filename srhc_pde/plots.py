@@ -8,7 +8,7 @@ import numpy as np
 
 from .field import Field, atomic_write
 
-__all__ = ["plot_field_slices", "plot_mission_run", "plot_mission_fan"]
+__all__ = ["plot_field_slices", "plot_mission_run", "plot_mission_fan", "plot_identification"]
 
 
 def _pyplot():
@@ -135,6 +135,41 @@ def plot_mission_fan(legs, waypoints, runs: list, success, path, title: str = ""
         m = np.isfinite(run["x"])
         ax.plot(run["x"][m], run["y"][m], "-", color="tab:blue" if ok else "tab:red", lw=0.6, alpha=0.5)
     ax.set_title(title or f"{len(runs)} simulated runs (blue: success, red: failure)")
+    path = Path(path)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return path
+
+
+def plot_identification(runs, res, path, seed: int = 0) -> Path:
+    """The paper's Figure 1: observed open-loop paths against simulated sample paths of the
+    identified model, one panel per command label, each path shifted to start at the origin
+    heading +x."""
+    from .model import DubinsModel
+    from .montecarlo import simulate_open_loop
+
+    plt = _pyplot()
+    labels = sorted({r.label for r in runs})
+    fig, axes = plt.subplots(1, len(labels), figsize=(4.5 * len(labels), 4.2), squeeze=False, constrained_layout=True)
+    rng = np.random.default_rng(seed)
+    model = DubinsModel(res.v, res.sigma)
+    for ax, lab in zip(axes[0], labels):
+        mine = [r for r in runs if r.label == lab]
+        dur = float(np.median([r.t[-1] - r.t[0] for r in mine]))
+        c = res.commands[lab]
+        t, q = simulate_open_loop(np.zeros((len(mine), 3)), c["rate"], c["speed"], model, dur, rng, sample_dt=0.1)
+        for k in range(len(mine)):
+            ax.plot(q[k, :, 0], q[k, :, 1], color="tab:orange", lw=0.8, alpha=0.7, label="simulated" if k == 0 else None)
+        for k, r in enumerate(mine):
+            ph = r.theta[0]
+            dx, dy = r.x - r.x[0], r.y - r.y[0]
+            ax.plot(np.cos(ph) * dx + np.sin(ph) * dy, -np.sin(ph) * dx + np.cos(ph) * dy, color="tab:blue", lw=0.8,
+                    alpha=0.7, label="observed" if k == 0 else None)
+        ax.set_aspect("equal")
+        ax.set_title(f"{lab}: rate {c['rate']:.3f} rad/s, {c['speed']:.1f} mm/s")
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.legend(fontsize=8)
     path = Path(path)
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)

@@ -3,7 +3,7 @@
 Sends its pose as ``t,x,y,theta`` datagrams at ``rate`` Hz of simulated time (``speedup`` times
 faster in wall time), receives ``t,name,left,right`` command datagrams and applies the latest
 command's achieved rate and speed (from the bundle's robot profile) to the stochastic Dubins
-car with the bundle's noise, integrated by :func:`srhc_pde.montecarlo.advance`. A command
+car with the bundle's noise (:func:`srhc_pde.montecarlo.simulate_open_loop`). A command
 older than its run time (``run_ms`` of simulated time) lapses to Stop, as on the robot.
 
     python -m srhc_robot.simrobot --bundle B --send udp://127.0.0.1:9000 --listen udp://127.0.0.1:9001
@@ -24,9 +24,7 @@ __all__ = ["main"]
 
 def main(argv=None) -> int:
     from srhc_pde.bundle import load_bundle
-    from srhc_pde.domain import Domain, GoalDisc
-    from srhc_pde.geometry import Region
-    from srhc_pde.montecarlo import advance
+    from srhc_pde.montecarlo import simulate_open_loop
 
     p = argparse.ArgumentParser(description="simulated robot over UDP")
     p.add_argument("--bundle", required=True)
@@ -50,10 +48,6 @@ def main(argv=None) -> int:
     inp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     inp.bind(addr(args.listen))
     inp.setblocking(False)
-    # no walls for the simulated robot itself: a box around the course, 200 mm wider on every side
-    pts = np.vstack([leg.pose.points_to_world(leg.field.domain.region.outer) for leg in b.legs])
-    (x0, y0), (x1, y1) = pts.min(axis=0) - 200.0, pts.max(axis=0) + 200.0
-    free = Domain("free", Region(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])), GoalDisc((x1 - 50, y1 - 50), 1.0))
     rng = np.random.default_rng(args.seed)
     q = np.array([b.start], float)
     t, dt, period = 0.0, 0.01, 1.0 / args.rate
@@ -81,8 +75,7 @@ def main(argv=None) -> int:
         else:
             started = True
             stops_after_go = 0
-            q, _, _ = advance(q, np.array([c.rate]), np.array([c.speed]), b.model, int(round(period / dt)), dt, rng,
-                              free, goal=False)
+            q = simulate_open_loop(q, c.rate, c.speed, b.model, period, rng, dt=dt)[1][:, -1]
         if started and stops_after_go >= 3:
             break
         t += period
