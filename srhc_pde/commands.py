@@ -23,13 +23,12 @@ Infinite ends always include ±inf (a saturated ω* maps to the extreme commands
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import SrhcError
+from .errors import SrhcError, read_toml
 
 __all__ = ["ProfileError", "CommandSpec", "RobotProfile", "load_profile", "profile_model", "STOP"]
 
@@ -189,12 +188,7 @@ def load_profile(path) -> RobotProfile:
         Missing or invalid file, missing keys, gaps or overlaps in the ω ranges (naming the commands).
     """
     path = Path(path)
-    if not path.is_file():
-        raise ProfileError(f"{path}: robot profile not found")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ProfileError(f"{path}: not a valid TOML file ({exc})") from None
+    data = read_toml(path, "robot profile", ProfileError)
     if "commands" not in data:
         raise ProfileError(f"{path}: no [[commands]] tables")
     return RobotProfile.from_description(data, source=str(path))
@@ -203,12 +197,7 @@ def load_profile(path) -> RobotProfile:
 def profile_model(path) -> tuple[float, float] | None:
     """``(v mm/s, sigma rad/√s)`` from a profile's optional ``[model]`` table (written by
     ``srhc-pde identify``), or None when it has none."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ProfileError(f"{path}: cannot read the robot profile ({exc})") from None
-    m = data.get("model")
+    m = read_toml(path, "robot profile", ProfileError).get("model")
     if m is None:
         return None
     try:

@@ -19,13 +19,12 @@ loops; the loop enclosing the largest area is the outer boundary, the others are
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .errors import DomainError
+from .errors import DomainError, read_toml
 from .geometry import Region, self_intersections, signed_area
 
 __all__ = ["GoalDisc", "Domain", "load_domain", "read_boundary_mesh"]
@@ -244,12 +243,7 @@ def load_domain(path) -> Domain:
         mesh problems, bad geometry, goal disc not inside the domain.
     """
     path = Path(path)
-    if not path.is_file():
-        raise DomainError(f"{path}: domain file not found")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise DomainError(f"{path}: not a valid TOML file ({exc})") from None
+    data = read_toml(path, "domain file", DomainError)
     name = data.get("name", path.stem)
     boundary = data.get("boundary")
     if not isinstance(boundary, dict):

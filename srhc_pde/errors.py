@@ -5,7 +5,7 @@ Every error the package raises for bad input subclasses :class:`SrhcError`
 Messages name the file or parameter, the bad value and what would be valid.
 """
 
-__all__ = ["SrhcError", "ModelError", "DomainError", "GridError", "FieldFileError", "SolverError"]
+__all__ = ["SrhcError", "ModelError", "DomainError", "GridError", "FieldFileError", "SolverError", "read_toml"]
 
 
 class SrhcError(ValueError):
@@ -30,3 +30,20 @@ class FieldFileError(SrhcError, OSError):
 
 class SolverError(SrhcError):
     """A linear solve that failed its own checks (residual, maximum principle)."""
+
+
+def read_toml(path, what: str, error: type) -> dict:
+    """Parse a TOML file, raising ``error`` with the file name if it is missing or not TOML.
+
+    ``what`` names the kind of file in the message ("domain file", "mission file", ...).
+    """
+    import tomllib
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: {what} not found")
+    try:
+        return tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: not a valid TOML file ({exc})") from None

@@ -35,7 +35,6 @@ import hashlib
 import json
 import math
 import os
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,7 +42,7 @@ import numpy as np
 
 from .commands import RobotProfile, load_profile, profile_model
 from .domain import Domain, load_domain, read_boundary_mesh
-from .errors import SrhcError
+from .errors import SrhcError, read_toml
 from .geometry import Pose, Region
 from .model import DubinsModel
 
@@ -156,12 +155,7 @@ def load_mission(path) -> Mission:
         With the file (and leg) named.
     """
     path = Path(path)
-    if not path.is_file():
-        raise MissionError(f"{path}: mission file not found")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise MissionError(f"{path}: not a valid TOML file ({exc})") from None
+    data = read_toml(path, "mission file", MissionError)
     base = path.parent
     start_t = data.get("start", {})
     if not isinstance(start_t, dict):

@@ -17,27 +17,18 @@ def sg_rate(sigma, omega, dth, direction):
     return D if P == 0 else D * P / math.expm1(P)
 
 
-def slow_upwind(grid, labels, speed, sigma, omega, goal_value):
-    """Loop over nodes; write each row Σ r_j (p_j − p_i) = 0 from the formulas."""
+def dense_system(grid, labels, jumps_of, goal_value=lambda q: 1.0):
+    """Loop over the interior nodes; write each row Σ r_j (p_j − p_i) = 0 from ``jumps_of(i, j, k)``,
+    which returns ``(jumps, exit_rate, exit_value)`` with jumps ``[((i, j, k), rate), ...]``."""
     nx, ny, nt = grid.shape
     unknowns = [(i, j, k) for i in range(nx) for j in range(ny) for k in range(nt) if labels[i, j] == INTERIOR]
     index = {node: n for n, node in enumerate(unknowns)}
     A = np.zeros((len(unknowns), len(unknowns)))
     b = np.zeros(len(unknowns))
-    dth = 2 * math.pi / nt
     for row, (i, j, k) in enumerate(unknowns):
-        th = 2 * math.pi * k / nt
-        c, s = math.cos(th), math.sin(th)
-        c = 0.0 if abs(c) < 1e-12 else c
-        s = 0.0 if abs(s) < 1e-12 else s
-        q = (grid.x[i], grid.y[j], th)
-        v, sg, om = speed(q), sigma(q), omega(q)
-        jumps = [
-            ((i + (1 if c >= 0 else -1), j, k), v * abs(c) / grid.h),
-            ((i, j + (1 if s >= 0 else -1), k), v * abs(s) / grid.h),
-            ((i, j, (k + 1) % nt), sg_rate(sg, om, dth, +1)),
-            ((i, j, (k - 1) % nt), sg_rate(sg, om, dth, -1)),
-        ]
+        jumps, exit_rate, exit_val = jumps_of(i, j, k)
+        A[row, row] += exit_rate
+        b[row] += exit_rate * exit_val
         for (a, bb, kk), rate in jumps:
             A[row, row] += rate
             if labels[a, bb] == INTERIOR:
@@ -45,6 +36,29 @@ def slow_upwind(grid, labels, speed, sigma, omega, goal_value):
             elif labels[a, bb] == GOAL:
                 b[row] += rate * goal_value((grid.x[a], grid.y[bb], 2 * math.pi * kk / nt))
     return A, b
+
+
+def _trig(k, nt):
+    th = 2 * math.pi * k / nt
+    c, s = math.cos(th), math.sin(th)
+    return th, (0.0 if abs(c) < 1e-12 else c), (0.0 if abs(s) < 1e-12 else s)
+
+
+def slow_upwind(grid, labels, speed, sigma, omega, goal_value):
+    """The axis-split upwind rates, written out node by node."""
+    nt = grid.n_theta
+    dth = 2 * math.pi / nt
+
+    def jumps_of(i, j, k):
+        th, c, s = _trig(k, nt)
+        q = (grid.x[i], grid.y[j], th)
+        v, sg, om = speed(q), sigma(q), omega(q)
+        return [((i + (1 if c >= 0 else -1), j, k), v * abs(c) / grid.h),
+                ((i, j + (1 if s >= 0 else -1), k), v * abs(s) / grid.h),
+                ((i, j, (k + 1) % nt), sg_rate(sg, om, dth, +1)),
+                ((i, j, (k - 1) % nt), sg_rate(sg, om, dth, -1))], 0.0, 0.0
+
+    return dense_system(grid, labels, jumps_of, goal_value)
 
 
 def test_fast_assembly_matches_slow_reference(domains):
@@ -210,31 +224,17 @@ def _slow_transport(grid, labels, domain, i, j, k, th, c, s, cells, speed):
 
 
 def slow_aligned(grid, labels, domain, cells, speed, sigma, omega):
-    """Loop over nodes: land ``cells`` lattice lines ahead, exits and bracket crossings written out."""
-    nx, ny, nt = grid.shape
-    unknowns = [(i, j, k) for i in range(nx) for j in range(ny) for k in range(nt) if labels[i, j] == INTERIOR]
-    index = {node: n for n, node in enumerate(unknowns)}
-    A = np.zeros((len(unknowns), len(unknowns)))
-    b = np.zeros(len(unknowns))
+    """The aligned scheme's rates, written out node by node (goal value 1)."""
+    nt = grid.n_theta
     dth = 2 * math.pi / nt
-    for row, (i, j, k) in enumerate(unknowns):
-        th = 2 * math.pi * k / nt
-        c, s = math.cos(th), math.sin(th)
-        c = 0.0 if abs(c) < 1e-12 else c
-        s = 0.0 if abs(s) < 1e-12 else s
-        jumps = [((i, j, (k + 1) % nt), sg_rate(sigma, omega, dth, +1)),
-                 ((i, j, (k - 1) % nt), sg_rate(sigma, omega, dth, -1))]
+
+    def jumps_of(i, j, k):
+        th, c, s = _trig(k, nt)
         more, exit_rate, exit_val = _slow_transport(grid, labels, domain, i, j, k, th, c, s, cells, speed)
-        jumps += more
-        A[row, row] += exit_rate
-        b[row] += exit_rate * exit_val
-        for (a_, b_, kk), r in jumps:
-            A[row, row] += r
-            if labels[a_, b_] == INTERIOR:
-                A[row, index[(a_, b_, kk)]] -= r
-            elif labels[a_, b_] == GOAL:
-                b[row] += r
-    return A, b
+        return [((i, j, (k + 1) % nt), sg_rate(sigma, omega, dth, +1)),
+                ((i, j, (k - 1) % nt), sg_rate(sigma, omega, dth, -1))] + more, exit_rate, exit_val
+
+    return dense_system(grid, labels, jumps_of)
 
 
 @pytest.mark.parametrize("cells", [1, 3])
