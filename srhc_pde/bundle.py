@@ -15,6 +15,8 @@ imports this module). Contents:
     evaluation near walls.
 ``field<i>_labels``
     node classes, int8.
+``field<i>_policy``
+    only for ``max_success`` missions: the best command index per node, int8.
 ``checksum``
     SHA-256 over the manifest and every array, as bytes.
 
@@ -77,7 +79,7 @@ def write_bundle(path, legs, profile: RobotProfile, model: DubinsModel, start, f
     """Write a bundle for ``legs`` (sequence of :class:`~srhc_pde.controller.Leg`). Atomic."""
     fields, index, leg_entries = [], {}, []
     for leg in legs:
-        key = id(leg.field)
+        key = id(leg.field)  # chained best-policy fields differ per leg; plain fields are shared
         if key not in index:
             index[key] = len(fields)
             fields.append(leg.field)
@@ -88,6 +90,8 @@ def write_bundle(path, legs, profile: RobotProfile, model: DubinsModel, start, f
         arrays[f"field{i}_omega"] = np.clip(f.omega_nodes, -6e4, 6e4).astype(np.float16)
         arrays[f"field{i}_g"] = np.round(np.clip(f.g, 0, 1) * 65535).astype(np.uint16)
         arrays[f"field{i}_labels"] = f.labels.astype(np.int8)
+        if f.policy is not None:
+            arrays[f"field{i}_policy"] = f.policy.astype(np.int8)
         field_entries.append({"domain": f.domain.describe(), "grid": f.grid.describe(),
                               "scheme": f.meta.get("scheme"), "model": f.meta.get("model")})
     manifest = {"format": FORMAT, "version": VERSION, "package_version": package_version, "mission": mission_name,
@@ -147,10 +151,11 @@ def load_bundle(path) -> Bundle:
             g = (arrays.pop(f"field{i}_g") * np.float32(1 / 65535)).astype(np.float16)
             om = arrays.pop(f"field{i}_omega")
             labels = arrays.pop(f"field{i}_labels")
+            policy = arrays.pop(f"field{i}_policy", None)
             if g.shape != grid.shape or om.shape != grid.shape or labels.shape != grid.shape[:2]:
                 raise BundleError(f"{path}: field {i} arrays do not match its grid {grid.shape}")
             meta = {"model": fe.get("model") or m["model"], "scheme": fe.get("scheme"), "method": "bundle"}
-            fields.append(Field(Domain.from_description(fe["domain"]), grid, g, om, labels, meta))
+            fields.append(Field(Domain.from_description(fe["domain"]), grid, g, om, labels, meta, policy))
         legs = [Leg(fields[le["field"]], Pose(*le["pose"]), le.get("name", "")) for le in m["legs"]]
     except BundleError:
         raise

@@ -182,6 +182,7 @@ def add_mission(p):
     p.add_argument("--workers", type=int, default=2, help="processes for the Monte Carlo runs")
     p.add_argument("--cache", default=None, help="field cache directory (default $SRHC_PDE_CACHE or ~/.cache/srhc_pde)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for the Monte Carlo runs")
+    p.add_argument("--mode", default=None, help="controller: omega (quantized omega*) or max_success (default: the mission's)")
 
 
 def cmd_mission(args) -> int:
@@ -191,6 +192,14 @@ def cmd_mission(args) -> int:
     if args.runs < 1:
         raise SrhcError(f"--runs must be >= 1, got {args.runs}")
     mission = load_mission(args.mission)
+    if args.mode is not None:
+        import dataclasses
+
+        from .mission import MODES, MissionError
+
+        if args.mode not in MODES:
+            raise MissionError(f"unknown mode {args.mode!r}; valid modes: {', '.join(MODES)}")
+        mission = dataclasses.replace(mission, mode=args.mode)
     t0 = time.perf_counter()
     summary = evaluate_mission(mission, args.output, runs=args.runs, continuous_runs=args.continuous_runs,
                                seed=args.seed, workers=args.workers, cache_dir=args.cache, scheduler=args.scheduler,

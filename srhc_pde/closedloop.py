@@ -25,12 +25,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .controller import Leg
 from .field import Field
 from .grid import INTERIOR
 from .montecarlo import advance, run_tasks, wilson_interval
 
-__all__ = ["closed_loop_field", "mission_success_fields", "CommandFeedback", "simulate_mission", "MissionRuns",
-           "node_commands"]
+__all__ = ["closed_loop_field", "mission_success_fields", "chained_goal", "CommandFeedback", "simulate_mission",
+           "MissionRuns", "node_commands"]
 
 
 def node_commands(field: Field, profile) -> np.ndarray:
@@ -58,7 +59,7 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
     from .solve import make_solver
 
     grid, labels = field.grid, field.labels
-    cmd = node_commands(field, profile) if commands is None else np.asarray(commands)
+    cmd = node_commands(field, profile) if commands is None else np.asarray(commands, dtype=np.int64)
     flat = cmd.ravel()
     unknowns = np.flatnonzero(np.repeat(labels.ravel(), grid.n_theta) == INTERIOR)
     c = flat[unknowns]
@@ -91,15 +92,19 @@ def mission_success_fields(legs, profile, model, **solver_options) -> list[Field
     from leg i], with leg i's goal data taken from ``out[i + 1]``."""
     out: list[Field | None] = [None] * len(legs)
     for i in range(len(legs) - 1, -1, -1):
-        if i == len(legs) - 1:
-            goal = 1.0
-        else:
-            nxt, to_next = out[i + 1], _to_next(legs[i], legs[i + 1])
-
-            def goal(q, nxt=nxt, to_next=to_next):
-                return nxt.probability(to_next(q))
+        goal = 1.0 if i == len(legs) - 1 else chained_goal(legs[i], Leg(out[i + 1], legs[i + 1].pose))
         out[i] = closed_loop_field(legs[i].field, profile, model, goal_value=goal, **solver_options)
     return out
+
+
+def chained_goal(leg, next_leg):
+    """Goal data of ``leg``: ``next_leg``'s field (probability) at the same world states."""
+    to_next = _to_next(leg, next_leg)
+
+    def goal(q):
+        return next_leg.field.probability(to_next(q))
+
+    return goal
 
 
 class CommandFeedback:

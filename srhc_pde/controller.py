@@ -4,7 +4,9 @@ numpy and the standard library only: the same code runs in simulation, in valida
 the robot. A :class:`Leg` is a solved field in its local frame plus an SE(2) placement in the
 world. On each pose the controller maps the world pose into the current leg's frame,
 interpolates ω*, quantizes it with the robot profile, and switches to the next leg when the
-pose is inside the current goal disc. After the last goal it returns Stop with ``done``.
+pose is inside the current goal disc. After the last goal it returns Stop with ``done``. Legs
+whose field carries a best policy (``mode="max_success"``) take that policy's command instead
+of quantizing ω*.
 
 It never raises in the control loop and never runs blind: a non-finite pose, a pose outside
 the current leg's domain, or time going backwards give Stop with a ``reason``; the next valid
@@ -83,6 +85,7 @@ class _FastField:
         self._edge = np.ascontiguousarray(edge.ravel().astype(np.int8))
         sigma = field.meta.get("model", {}).get("sigma")
         self._near = field.omega_near_boundary if isinstance(sigma, (int, float)) else field.omega
+        self.has_policy = field.policy is not None
         self.edge_cells = self._edge.item
         d = field.domain
         self.loops = [[(float(a), float(b)) for a, b in loop] for loop in d.region.loops]
@@ -204,8 +207,12 @@ class SwitchingController:
             self.leg += 1
         if not fast.inside(xl, yl):
             return self._stop(f"pose ({x:.1f}, {y:.1f}) mm is outside the domain of leg {self.leg}")
-        omega = fast.omega_at(xl, yl, tl)
-        idx = self.profile.quantize_one(omega)
+        if fast.has_policy:  # max-success mode: the best policy's command, never blended
+            idx = int(fast.field.command(np.array([[xl, yl, tl]]))[0])
+            omega = self.profile.commands[idx].rate if idx >= 0 else math.nan
+        else:
+            omega = fast.omega_at(xl, yl, tl)
+            idx = self.profile.quantize_one(omega)
         if idx < 0:
             return self._stop("omega* is not finite here")
         c = self.profile.commands[idx]
@@ -213,11 +220,18 @@ class SwitchingController:
 
     def command_indices(self, leg: int, q_local: np.ndarray) -> np.ndarray:
         """Vectorized: profile command index at local states ``(n, 3)`` of ``leg`` (-1 outside D)."""
-        return self.profile.quantize(self.legs[leg].field.omega(q_local))
+        f = self.legs[leg].field
+        if f.policy is not None:
+            return f.command(q_local)
+        return self.profile.quantize(f.omega(q_local))
 
     @classmethod
-    def from_mission(cls, mission, cache_dir=None, progress=None) -> "SwitchingController":
-        """Build the controller of a mission, solving its fields or loading them from the cache."""
+    def from_mission(cls, mission, cache_dir=None, progress=None, mode: str | None = None) -> "SwitchingController":
+        """Build the controller of a mission, solving its fields or loading them from the cache.
+
+        ``mode`` (default: the mission's): ``"omega"``, the quantized ω*, or ``"max_success"``, the
+        best policy over the profile's commands (chained over the legs, :mod:`srhc_pde.policy`).
+        """
         from .mission import mission_legs
 
-        return cls(mission_legs(mission, cache_dir=cache_dir, progress=progress), mission.profile)
+        return cls(mission_legs(mission, cache_dir=cache_dir, progress=progress, mode=mode), mission.profile)

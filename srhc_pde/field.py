@@ -98,6 +98,9 @@ class Field:
         Node classes (``WALL``, ``INTERIOR``, ``GOAL``).
     meta : dict
         ``model``, ``scheme``, ``stats`` and other provenance.
+    policy : (nx, ny, nθ) int8, optional
+        A command index per node (-1 off the interior), for best-policy fields
+        (:func:`srhc_pde.policy.best_policy`).
     """
 
     domain: Domain
@@ -106,6 +109,7 @@ class Field:
     omega_nodes: np.ndarray
     labels: np.ndarray
     meta: dict = field(default_factory=dict)
+    policy: np.ndarray | None = None
 
     @property
     def stats(self) -> dict:
@@ -188,6 +192,34 @@ class Field:
         out[~np.all(np.isfinite(q), axis=1)] = np.nan
         return out
 
+    def command(self, q) -> np.ndarray:
+        """Best-policy fields: the command index at states ``q`` ``(n, 3)`` → ``(n,)``, -1 outside D.
+
+        The command is the one of the best node of the state's cell: of the (up to) eight corner
+        nodes (four positions × the two bracketing headings) that are interior, the one with the
+        largest value. Commands are never blended, so the result is always in the finite set.
+        """
+        if self.policy is None:
+            raise ValueError("this field has no policy (see srhc_pde.policy.best_policy)")
+        q = self._states(q)
+        gr = self.grid
+        qq = np.where(np.isfinite(q), q, 0.0)
+        fx, fy = qq[:, 0] / gr.h - gr.i0, qq[:, 1] / gr.h - gr.j0
+        i = np.clip(np.floor(fx).astype(np.int64), 0, gr.nx - 2)
+        j = np.clip(np.floor(fy).astype(np.int64), 0, gr.ny - 2)
+        k = np.floor(np.mod(qq[:, 2], 2 * np.pi) / gr.dtheta).astype(np.int64) % gr.n_theta
+        best_v = np.full(len(q), -np.inf)
+        best_c = np.full(len(q), -1, dtype=np.int64)
+        for di in (0, 1):
+            for dj in (0, 1):
+                for kk in (k, (k + 1) % gr.n_theta):
+                    c = self.policy[i + di, j + dj, kk]
+                    v = np.where(c >= 0, self.g[i + di, j + dj, kk], -np.inf)
+                    better = v > best_v
+                    best_v, best_c = np.where(better, v, best_v), np.where(better, c, best_c)
+        best_c[~(self.domain.contains(q[:, :2]) & np.all(np.isfinite(q), axis=1))] = -1
+        return best_c
+
     def omega_near_boundary(self, q: np.ndarray) -> np.ndarray:
         """ω* from the boundary-aware g at θ ± Δθ (constant σ), for states inside D near walls or the goal."""
         dth = self.grid.dtheta
@@ -204,18 +236,22 @@ class Field:
             format_version=FORMAT_VERSION,
             domain=self.domain.describe(),
             grid=self.grid.describe(),
-            checksum=_checksum(self.g, self.omega_nodes, self.labels),
+            checksum=_checksum(self.g, self.omega_nodes, self.labels, *self._policy_arrays()),
         )
         payload = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
+        extra = {"policy": self.policy} if self.policy is not None else {}
 
         def write(tmp):
-            np.savez_compressed(tmp, g=self.g, omega=self.omega_nodes, labels=self.labels, meta=payload)
+            np.savez_compressed(tmp, g=self.g, omega=self.omega_nodes, labels=self.labels, meta=payload, **extra)
 
         try:
             atomic_write(path, write)
         except OSError as exc:
             raise FieldFileError(f"{path}: cannot write field file ({exc.strerror or exc})") from None
         return path
+
+    def _policy_arrays(self):
+        return () if self.policy is None else (self.policy,)
 
     @classmethod
     def load(cls, path) -> "Field":
@@ -235,6 +271,7 @@ class Field:
                 if missing:
                     raise FieldFileError(f"{path}: not a srhc-pde field file (missing {', '.join(sorted(missing))})")
                 g, om, labels = z["g"], z["omega"], z["labels"]
+                policy = z["policy"] if "policy" in z.files else None
                 meta = json.loads(bytes(z["meta"]).decode("utf-8"))
         except FieldFileError:
             raise
@@ -246,7 +283,7 @@ class Field:
             raise FieldFileError(
                 f"{path}: field format version {meta.get('format_version')!r}; this version reads {FORMAT_VERSION}"
             )
-        if meta.get("checksum") != _checksum(g, om, labels):
+        if meta.get("checksum") != _checksum(g, om, labels, *(() if policy is None else (policy,))):
             raise FieldFileError(f"{path}: checksum mismatch: the file is corrupted")
         try:
             grid = Grid(**meta["grid"])
@@ -255,9 +292,11 @@ class Field:
             raise FieldFileError(f"{path}: bad field metadata ({exc})") from None
         if g.shape != grid.shape or om.shape != grid.shape or labels.shape != grid.shape[:2]:
             raise FieldFileError(f"{path}: array shapes {g.shape} do not match the grid {grid.shape}")
+        if policy is not None and policy.shape != grid.shape:
+            raise FieldFileError(f"{path}: policy shape {policy.shape} does not match the grid {grid.shape}")
         for key in ("format", "format_version", "domain", "grid", "checksum"):
             meta.pop(key)
-        return cls(domain, grid, g, om, labels, meta)
+        return cls(domain, grid, g, om, labels, meta, policy)
 
     def export_vtk(self, path) -> Path:
         """Write the field as a VTK unstructured grid (``.vtu``) for ParaView.
@@ -282,9 +321,10 @@ class Field:
              nid[:-1, :-1, 1:], nid[1:, :-1, 1:], nid[1:, 1:, 1:], nid[:-1, 1:, 1:]], axis=-1
         ).reshape(-1, 8)
         lab = np.broadcast_to(self.labels[:, :, None], gr.shape)
-        mesh = meshio.Mesh(pts, [("hexahedron", hexes)],
-                           point_data={"g": wrap(self.g), "omega": wrap(self.omega_nodes),
-                                       "label": wrap(lab).astype(np.int32)})
+        data = {"g": wrap(self.g), "omega": wrap(self.omega_nodes), "label": wrap(lab).astype(np.int32)}
+        if self.policy is not None:
+            data["command"] = wrap(self.policy).astype(np.int32)
+        mesh = meshio.Mesh(pts, [("hexahedron", hexes)], point_data=data)
         path = Path(path)
         suffix = path.suffix or ".vtu"
         try:

@@ -48,7 +48,7 @@ from .model import DubinsModel
 
 __all__ = ["MissionError", "MissionLeg", "Mission", "load_mission", "mission_legs", "check_mission", "MODES"]
 
-MODES = ("omega",)
+MODES = ("omega", "max_success")
 
 
 class MissionError(SrhcError):
@@ -241,10 +241,18 @@ def cached_field(domain: Domain, model: DubinsModel, h=None, n_theta=None, cache
     return field
 
 
-def mission_legs(mission: Mission, cache_dir=None, progress=None):
-    """The controller legs of a mission (fields solved or loaded from the cache), one per leg."""
+def mission_legs(mission: Mission, cache_dir=None, progress=None, mode: str | None = None):
+    """The controller legs of a mission (fields solved or loaded from the cache), one per leg.
+
+    With ``mode="max_success"`` (default: the mission's mode) each leg's field also carries the
+    best policy over the profile's commands, chained backwards from the last leg (leg i's goal
+    data are leg i+1's optimal success probability).
+    """
     from .controller import Leg
 
+    mode = mission.mode if mode is None else mode
+    if mode not in MODES:
+        raise MissionError(f"unknown mode {mode!r}; valid modes: {', '.join(MODES)}")
     h, n_theta = mission.resolution
     fields: dict[str, object] = {}
     legs = []
@@ -253,4 +261,16 @@ def mission_legs(mission: Mission, cache_dir=None, progress=None):
         if key not in fields:
             fields[key] = cached_field(leg.domain, mission.model, h, n_theta, cache_dir, progress)
         legs.append(Leg(fields[key], leg.pose, f"{i}:{leg.domain.name}"))
+    if mode == "max_success":
+        from .closedloop import chained_goal
+        from .policy import best_policy
+
+        out = [None] * len(legs)
+        for i in range(len(legs) - 1, -1, -1):
+            goal = 1.0 if i == len(legs) - 1 else chained_goal(legs[i], out[i + 1])
+            if progress:
+                progress(f"best policy for leg {i} ({legs[i].field.domain.name})")
+            pf = best_policy(legs[i].field, mission.profile, mission.model, goal_value=goal)
+            out[i] = Leg(pf, legs[i].pose, legs[i].name)
+        legs = out
     return legs

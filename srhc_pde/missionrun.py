@@ -69,16 +69,21 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     t0 = time.perf_counter()
     legs = mission_legs(mission, cache_dir=cache_dir, progress=say)
     ctrl = SwitchingController(legs, mission.profile)
+    if mission.mode == "max_success":  # the PDE numbers below are then p* itself
+        say("max-success mode: the legs carry their best policies")
     hold = 1.0 / mission.feedback_hz
     starts = _leg_starts(mission, legs)
 
     say("closed-loop success probability (PDE), per leg and chained")
     per_leg = []
     for i, leg in enumerate(legs):
-        p = closed_loop_field(leg.field, mission.profile, mission.model)
+        p = closed_loop_field(leg.field, mission.profile, mission.model, commands=leg.field.policy)
         per_leg.append(float(p.probability(starts[i][None])[0]))
-    chained = mission_success_fields(legs, mission.profile, mission.model)
-    p_mission = float(chained[0].probability(np.array([starts[0]]))[0])
+    if legs[0].field.policy is not None:  # the chained best-policy fields are p* already
+        p_mission = float(legs[0].field.probability(np.array([starts[0]]))[0])
+    else:
+        chained = mission_success_fields(legs, mission.profile, mission.model)
+        p_mission = float(chained[0].probability(np.array([starts[0]]))[0])
 
     say(f"Monte Carlo: {runs} runs at {mission.feedback_hz:g} Hz feedback")
     mc_sampled = simulate_mission(ctrl, legs, mission.model, mission.start, runs, hold_s=hold, seed=seed,
@@ -99,6 +104,7 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
 
     summary = {
         "mission": mission.name,
+        "mode": mission.mode,
         "source": mission.source,
         "profile": mission.profile.name,
         "model": mission.model.describe(),

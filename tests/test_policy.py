@@ -1,0 +1,99 @@
+"""Best policy over the robot's commands: policy iteration and the max-success controller."""
+
+import numpy as np
+import pytest
+
+from srhc_pde import Field
+from srhc_pde.closedloop import closed_loop_field
+from srhc_pde.commands import CommandSpec, RobotProfile, load_profile
+from srhc_pde.controller import Leg, SwitchingController
+from srhc_pde.geometry import Pose
+from srhc_pde.montecarlo import hit_probability_mc
+from srhc_pde.policy import best_policy
+
+from conftest import MESHES
+
+
+@pytest.fixture(scope="module")
+def slow():
+    return load_profile(MESHES / "profiles" / "octoroach_slow.toml")
+
+
+@pytest.fixture(scope="module")
+def best(medium_fields, slow, model):
+    return {n: best_policy(medium_fields[n], slow, model) for n in ("left", "right")}
+
+
+def test_converges_monotonically(best):
+    for pf in best.values():
+        it = pf.meta["policy_iteration"]
+        assert it["converged"] and it["iterations"] <= 10
+        assert it["min_value_increase"] > -1e-8  # values never decrease (up to solver tolerance)
+        changed = [h["changed"] for h in it["history"]]
+        assert changed[-1] == 0 and changed[0] > 0
+
+
+def test_dominates_fixed_policies(best, medium_fields, slow, model):
+    f = medium_fields["left"]
+    p_star = best["left"].g
+    omega_q = closed_loop_field(f, slow, model).g
+    straight = closed_loop_field(f, slow, model, commands=np.full(f.grid.shape, slow.names.index("Straight"))).g
+    assert np.all(p_star >= omega_q - 1e-7) and np.all(p_star >= straight - 1e-7)
+    assert (p_star - omega_q).max() > 0.05  # with slow turns the best policy is much better somewhere
+
+
+def test_single_command_reduces_to_the_linear_solve(coarse_fields, model):
+    only = RobotProfile("one", (CommandSpec("Go", -np.inf, np.inf, True, True, (1, 1), 0.1, 15.0),))
+    f = coarse_fields["straight"]
+    pf = best_policy(f, only, model)
+    lin = closed_loop_field(f, only, model, commands=np.zeros(f.grid.shape, int))
+    assert pf.meta["policy_iteration"]["iterations"] == 1
+    assert np.allclose(pf.g, lin.g, atol=1e-8)
+
+
+def test_mirror_symmetry_of_the_policy(best, slow):
+    """right(x, y, θ) = left(x, −y, −θ), with clockwise and counter-clockwise swapped."""
+    swap = np.array([int(np.flatnonzero(np.isclose(slow.rates, -r) & np.isclose(slow.speeds, v))[0])
+                     for r, v in zip(slow.rates, slow.speeds)])
+    L, R = best["left"], best["right"]
+    gr = L.grid
+    mirrored_j = (-(gr.y) / gr.h - R.grid.j0).round().astype(int)
+    k_m = (-np.arange(gr.n_theta)) % gr.n_theta
+    right_as_left = R.policy[:, mirrored_j][:, :, k_m]
+    inside = L.policy >= 0
+    mapped = np.where(right_as_left >= 0, swap[np.maximum(right_as_left, 0)], -1)
+    decided = inside & (np.abs(L.g - R.g[:, mirrored_j][:, :, k_m]) < 1e-6)
+    agree = (mapped == L.policy)[decided & (L.g > 1e-3)]
+    assert agree.mean() > 0.99, agree.mean()  # ties between commands may break either way
+
+
+def test_save_load_and_controller_mode(best, slow, tmp_path):
+    pf = best["left"]
+    back = Field.load(pf.save(tmp_path / "p.npz"))
+    assert np.array_equal(back.policy, pf.policy)
+    ctrl = SwitchingController([Leg(back, Pose(0.0, 0.0, 0.0))], slow)
+    q = np.array([[10.0, 0.0, 0.2], [60.0, 20.0, 1.2], [120.0, 100.0, 1.7]])
+    idx = ctrl.command_indices(0, q)
+    for qi, ii in zip(q, idx):
+        ctrl.reset()
+        cmd = ctrl.step(*qi, 0.0)
+        assert cmd.index == ii and cmd.name in slow.names
+
+
+def test_monte_carlo_of_the_max_success_controller_agrees(best, medium_fields, slow, model):
+    """The max-success controller in continuous closed loop: Monte Carlo vs p* within the 99.9 %
+    interval plus the scheme's own error (bounded here by 0.05, the closed-loop scheme's known
+    discretization error at h = 2 mm for bang-bang command fields)."""
+    pf = best["left"]
+    q = np.array([[0.0, 0.0, 0.0], [40.0, -20.0, 0.5], [100.0, 60.0, 1.5]])
+
+    class Policy:
+        def __call__(self, qq):
+            c = pf.command(qq)
+            c = np.where(c < 0, slow.neutral, c)
+            return slow.rates[c], slow.speeds[c]
+
+    mc = hit_probability_mc(pf.domain, model, q, 1500, feedback=Policy(), seed=9, workers=2)
+    low, high = mc.interval(0.999)
+    p = pf.probability(q)
+    assert np.all((p >= low - 0.05) & (p <= high + 0.05)), (p, mc.p)

@@ -1,0 +1,79 @@
+"""Best policy over the commands: policy iteration per canonical leg and the wall course.
+
+For each profile (default and slow-turning) and canonical leg at the default resolution:
+policy-iteration count and time, p* and the quantized-ω* success from the leg's start, and
+p* against continuous-feedback Monte Carlo of the max-success controller at the start states
+(``--runs`` each). Then the wall course at 3 Hz by Monte Carlo for both controllers. Prints a
+table and writes ``validation/results/policy_check.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "validation"))
+
+from bench_solve import _commit, machine  # noqa: E402
+
+
+class PolicyFeedback:
+    def __init__(self, field, profile):
+        self.field, self.profile = field, profile
+
+    def __call__(self, q):
+        c = self.field.command(q)
+        c = np.where(c < 0, self.profile.neutral, c)
+        return self.profile.rates[c], self.profile.speeds[c]
+
+
+def main(runs: int = 4000) -> int:
+    import srhc_pde
+    from srhc_pde.closedloop import closed_loop_field, simulate_mission
+    from srhc_pde.commands import load_profile
+    from srhc_pde.controller import SwitchingController
+    from srhc_pde.mission import load_mission, mission_legs
+    from srhc_pde.montecarlo import hit_probability_mc
+    from srhc_pde.policy import best_policy
+
+    model = srhc_pde.DubinsModel()
+    out = {"benchmark": "policy_check", "commit": _commit(), "machine": machine(), "legs": [], "wall_course": []}
+    q0 = np.array([[0.0, 0.0, 0.0], [10.0, 10.0, 0.3], [10.0, -10.0, -0.3]])
+    for prof_name in ("octoroach", "octoroach_slow"):
+        prof = load_profile(ROOT / "meshes" / "profiles" / f"{prof_name}.toml")
+        for name in ("straight", "left", "right"):
+            f = srhc_pde.solve_field(srhc_pde.load_domain(ROOT / "meshes" / f"{name}.toml"), model)
+            t0 = time.perf_counter()
+            pf = best_policy(f, prof, model)
+            wall = time.perf_counter() - t0
+            pq = closed_loop_field(f, prof, model).probability(q0)
+            mc = hit_probability_mc(pf.domain, model, q0, runs, feedback=PolicyFeedback(pf, prof), seed=3, workers=2)
+            row = {"profile": prof_name, "leg": name, "iterations": pf.meta["policy_iteration"]["iterations"],
+                   "changed": [h["changed"] for h in pf.meta["policy_iteration"]["history"]], "wall_s": wall,
+                   "p_star": pf.probability(q0).tolist(), "p_omega_quantized": pq.tolist(), "mc_max_success": mc.p.tolist(),
+                   "max_abs_diff": float(np.abs(pf.probability(q0) - mc.p).max())}
+            out["legs"].append(row)
+            print(f"{prof_name:<15} {name:<9} PI {row['iterations']:2d} its {wall:5.1f} s | p* {row['p_star'][0]:.4f} "
+                  f"| omega-quantized {row['p_omega_quantized'][0]:.4f} | MC max-success {row['mc_max_success'][0]:.4f} "
+                  f"| max |p* - MC| {row['max_abs_diff']:.4f}", flush=True)
+        mission = dataclasses.replace(load_mission(ROOT / "meshes" / "wall_course.toml"), profile=prof)
+        for mode in ("omega", "max_success"):
+            legs = mission_legs(dataclasses.replace(mission, mode=mode))
+            ctrl = SwitchingController(legs, prof)
+            r = simulate_mission(ctrl, legs, model, mission.start, 1000, hold_s=1 / 3, seed=11, workers=2)
+            out["wall_course"].append({"profile": prof_name, "mode": mode, "success_3hz": r.p, "ci95": [r.low, r.high]})
+            print(f"wall course, {prof_name}, {mode}: 3 Hz success {r.p:.3f} [{r.low:.3f}, {r.high:.3f}]", flush=True)
+    path = ROOT / "validation" / "results" / "policy_check.json"
+    path.write_text(json.dumps(out, indent=1))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
