@@ -8,7 +8,6 @@ pose enters the current goal disc. numpy and the standard library only.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 

@@ -188,7 +188,6 @@ def build_report(out_dir, quick: bool = False, workers: int = 2, progress=None, 
         mc_pts.append({"n_paths": n_paths, "rms_far": rms, **cost})
     same_grid_pde = next((p for p in pde_pts if p["h"] == DEFAULT_H and p["n_theta"] == DEFAULT_N_THETA), None)
     if same_grid_pde is None:
-        t0 = time.perf_counter()
         f = fields[name]
         same_grid_pde = {"h": DEFAULT_H, "n_theta": DEFAULT_N_THETA, "unknowns": f.stats["unknowns"],
                          "wall_s": acc[name]["solve_s"], "rms_far": acc[name]["rms_far"]}

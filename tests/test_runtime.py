@@ -94,7 +94,7 @@ def test_loopback_mission_reaches_final_goal(bundle, tmp_path):
                               f"udp://127.0.0.1:{p_pose}", "--commands", f"udp://127.0.0.1:{p_cmd}", "--log", str(log),
                               "--max-wall", "60"], stderr=subprocess.PIPE, text=True, cwd=ROOT)
     time.sleep(1.0)
-    sim = subprocess.run([sys.executable, "-m", "srhc_robot.simrobot", "--bundle", str(bundle), "--send",
+    subprocess.run([sys.executable, "-m", "srhc_robot.simrobot", "--bundle", str(bundle), "--send",
                           f"udp://127.0.0.1:{p_pose}", "--listen", f"udp://127.0.0.1:{p_cmd}", "--speedup", "10",
                           "--seed", "3", "--result", str(tmp_path / "sim.json")], capture_output=True, text=True,
                          timeout=120, cwd=ROOT)
