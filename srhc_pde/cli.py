@@ -167,7 +167,9 @@ def cmd_plot(args) -> int:
     out = Path(args.output)
     if not out.parent.is_dir():
         raise SrhcError(f"{out}: output directory {out.parent} does not exist")
-    plot_field_slices(Field.load(args.field), out)
+    field = Field.load(args.field)
+    names = field.meta.get("command_names")
+    plot_field_slices(field, out, commands=names)
     print(f"wrote {out}")
     return 0
 

@@ -29,7 +29,8 @@ def _outline(ax, domain):
     ax.plot(cx + domain.goal.radius * np.cos(t), cy + domain.goal.radius * np.sin(t), "w--", lw=1)
 
 
-def plot_field_slices(field: Field, path, headings_deg=(0.0, 90.0, -90.0), omega: bool = True) -> Path:
+def plot_field_slices(field: Field, path, headings_deg=(0.0, 90.0, -90.0), omega: bool = True,
+                      commands: list | None = None) -> Path:
     """g (and ω*) on (x, y) slices at fixed headings, the layout of the paper's Figure 4.
 
     Parameters
@@ -40,7 +41,9 @@ def plot_field_slices(field: Field, path, headings_deg=(0.0, 90.0, -90.0), omega
     headings_deg : sequence of float
         Headings of the slices, degrees.
     omega : bool
-        Add a second row with ω* (rad/s).
+        Add a second row with ω* (rad/s), or for a best-policy field the optimal command map.
+    commands : list of str, optional
+        Command names for the map's legend (default: indices).
     """
     plt = _pyplot()
     gr = field.grid
@@ -59,7 +62,20 @@ def plot_field_slices(field: Field, path, headings_deg=(0.0, 90.0, -90.0), omega
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         fig.colorbar(im, ax=ax, shrink=0.8)
-        if omega:
+        if omega and field.policy is not None:  # best-policy field: the optimal command map
+            cmd = field.command(q).reshape(X.shape).astype(float)
+            cmd[cmd < 0] = np.nan
+            names = commands or [str(i) for i in range(int(np.nanmax(cmd)) + 1)]
+            ax = axes[1, col]
+            im = ax.pcolormesh(X, Y, np.ma.masked_invalid(cmd), vmin=-0.5, vmax=len(names) - 0.5,
+                               cmap=plt.get_cmap("coolwarm", len(names)), shading="auto")
+            _outline(ax, field.domain)
+            ax.set_title(f"optimal command at θ = {hd:g}°")
+            ax.set_aspect("equal")
+            ax.set_xlabel("x (mm)")
+            cb = fig.colorbar(im, ax=ax, shrink=0.8, ticks=range(len(names)))
+            cb.ax.set_yticklabels(names, fontsize=7)
+        elif omega:
             w = field.omega(q).reshape(X.shape)
             lim = max(0.2, float(np.nanpercentile(np.abs(w), 95)) if np.isfinite(w).any() else 0.2)
             ax = axes[1, col]

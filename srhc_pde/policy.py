@@ -97,6 +97,7 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
     g = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)
     rate = np.where(full_policy >= 0, profile.rates[np.maximum(full_policy, 0)], 0.0)
     meta = {"model": model.describe(), "scheme": scheme, "method": "max-success", "profile": profile.name,
+            "command_names": profile.names,
             "stats": {**stats, "assembly_s": 0.0}, "goal_value": float(goal_value) if not callable(goal_value) else None,
             "policy_iteration": {"iterations": len(history), "converged": history[-1]["changed"] == 0,
                                  "history": history, "min_value_increase": min_increase,

@@ -97,3 +97,11 @@ def test_monte_carlo_of_the_max_success_controller_agrees(best, medium_fields, s
     low, high = mc.interval(0.999)
     p = pf.probability(q)
     assert np.all((p >= low - 0.05) & (p <= high + 0.05)), (p, mc.p)
+
+
+def test_command_map_figure(best, tmp_path):
+    from srhc_pde.cli import main
+
+    path = best["left"].save(tmp_path / "p.npz")
+    assert main(["plot", str(path), "-o", str(tmp_path / "map.png")]) == 0
+    assert (tmp_path / "map.png").read_bytes()[:4] == b"\x89PNG"
