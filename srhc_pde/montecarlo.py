@@ -221,15 +221,18 @@ def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool =
     theta = np.empty((n, K))
     theta[:, 0] = q[:, 2]
     theta[:, 1:] = q[:, 2:3] + incr[:, :-1]
-    ds = (speed * dt)[:, None]
-    px = np.cos(theta)
-    px *= ds
-    np.cumsum(px, axis=1, out=px)
-    px += q[:, 0:1]
-    py = np.sin(theta, out=theta)
-    py *= ds
-    np.cumsum(py, axis=1, out=py)
-    py += q[:, 1:2]
+    # the moves within a block in float32 (SIMD trigonometry is ~20x faster; over a block of a few
+    # mm its rounding, ~1e-6 mm, is far below anything the model resolves), added to float64 starts
+    ds = (speed * dt).astype(np.float32)[:, None]
+    th32 = theta.astype(np.float32)
+    step = np.cos(th32)
+    step *= ds
+    np.cumsum(step, axis=1, out=step)
+    px = q[:, 0:1] + step
+    step = np.sin(th32, out=th32)
+    step *= ds
+    np.cumsum(step, axis=1, out=step)
+    py = q[:, 1:2] + step
     center, radius = np.asarray(domain.goal.center, float), domain.goal.radius
     reach = speed * dt * K * (1 + 1e-9) + 1e-9
     clearance = clearance_map(domain)(q[:, :2])
