@@ -7,7 +7,6 @@ goal), 32 768 paths each, dt = 0.01 s. Prints a table and writes
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -16,7 +15,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import _commit, machine  # noqa: E402
+from bench_solve import save_result  # noqa: E402
 
 
 def main() -> int:
@@ -34,10 +33,8 @@ def main() -> int:
         print(f"workers {workers}: {r.steps:,} path-steps in {r.wall_s:.2f} s = {r.steps / r.wall_s / 1e6:.1f} M/s",
               flush=True)
     print(f"speed-up with 2 workers: {rows[1]['path_steps_per_s'] / rows[0]['path_steps_per_s']:.2f}x")
-    out = {"benchmark": "bench_montecarlo", "commit": _commit(), "machine": machine(), "rows": rows}
-    path = ROOT / "validation" / "results" / "bench_montecarlo.json"
-    path.write_text(json.dumps(out, indent=1))
-    print(f"wrote {path}")
+    out = {"rows": rows}
+    save_result("bench_montecarlo", out)
     return 0
 
 

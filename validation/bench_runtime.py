@@ -10,7 +10,6 @@ writes ``validation/results/bench_runtime.json``.
 
 from __future__ import annotations
 
-import json
 import socket
 import subprocess
 import sys
@@ -23,7 +22,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import _commit, machine  # noqa: E402
+from bench_solve import save_result  # noqa: E402
 
 
 def _port():
@@ -78,7 +77,7 @@ def main() -> int:
         if f[-1].strip():
             lat.append(float(f[-1]))
     lat = np.array(lat)
-    res = {"benchmark": "bench_runtime", "commit": _commit(), "machine": machine(), "poses": sent,
+    res = {"poses": sent,
            "latency_median_us": float(np.median(lat)), "latency_p99_us": float(np.percentile(lat, 99)),
            "latency_max_us": float(lat.max()), "startup_s": startup, "peak_rss_mb": hwm_kb / 1024,
            "bundle_mb": bundle.stat().st_size / 1e6}
@@ -87,9 +86,7 @@ def main() -> int:
           f"p99 {res['latency_p99_us']:.1f} µs, max {res['latency_max_us']:.0f} µs")
     print(f"  start-up {res['startup_s']:.2f} s, peak resident memory {res['peak_rss_mb']:.1f} MB, "
           f"bundle {res['bundle_mb']:.1f} MB")
-    path = ROOT / "validation" / "results" / "bench_runtime.json"
-    path.write_text(json.dumps(res, indent=1))
-    print(f"wrote {path}")
+    save_result("bench_runtime", res)
     return 0
 
 

@@ -70,6 +70,18 @@ def _commit() -> str:
         return "unknown"
 
 
+def save_result(name: str, doc: dict) -> Path:
+    """Write ``doc`` (with the commit and machine added) to ``validation/results/<name>.json``."""
+    doc = {"benchmark": name, "commit": _commit(), "machine": machine(), **doc}
+    path = RESULTS / f"{name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(doc, indent=1))
+    os.replace(tmp, path)
+    print(f"wrote {path}")
+    return path
+
+
 def machine() -> dict:
     return {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
             "processor": platform.processor() or platform.machine()}

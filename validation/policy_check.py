@@ -10,7 +10,6 @@ table and writes ``validation/results/policy_check.json``.
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import _commit, machine  # noqa: E402
+from bench_solve import save_result  # noqa: E402
 
 
 class PolicyFeedback:
@@ -43,7 +42,7 @@ def main(runs: int = 4000) -> int:
     from srhc_pde.policy import best_policy
 
     model = srhc_pde.DubinsModel()
-    out = {"benchmark": "policy_check", "commit": _commit(), "machine": machine(), "legs": [], "wall_course": []}
+    out = {"legs": [], "wall_course": []}
     q0 = np.array([[0.0, 0.0, 0.0], [10.0, 10.0, 0.3], [10.0, -10.0, -0.3]])
     for prof_name in ("octoroach", "octoroach_slow"):
         prof = load_profile(ROOT / "meshes" / "profiles" / f"{prof_name}.toml")
@@ -69,9 +68,7 @@ def main(runs: int = 4000) -> int:
             r = simulate_mission(ctrl, legs, model, mission.start, 1000, hold_s=1 / 3, seed=11, workers=2)
             out["wall_course"].append({"profile": prof_name, "mode": mode, "success_3hz": r.p, "ci95": [r.low, r.high]})
             print(f"wall course, {prof_name}, {mode}: 3 Hz success {r.p:.3f} [{r.low:.3f}, {r.high:.3f}]", flush=True)
-    path = ROOT / "validation" / "results" / "policy_check.json"
-    path.write_text(json.dumps(out, indent=1))
-    print(f"wrote {path}")
+    save_result("policy_check", out)
     return 0
 
 
