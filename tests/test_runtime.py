@@ -13,6 +13,7 @@ import pytest
 from srhc_pde.bundle import BundleError, load_bundle
 from srhc_pde.cli import main as pde_main
 from srhc_robot.radio import parse_xbee_tx_frame, thrust_payload, xbee_tx_frame
+from srhc_robot.simrobot import free_udp_port
 
 from conftest import MESHES, ROOT
 
@@ -77,18 +78,10 @@ def test_runtime_imports_without_heavy_packages():
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
 
 
-def _free_port():
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def test_loopback_mission_reaches_final_goal(bundle, tmp_path):
     """A simulated robot process sends poses at 3 Hz (of simulated time, 10x faster in wall time)
     and applies the commands it gets back; the runtime drives it to the last goal."""
-    p_pose, p_cmd = _free_port(), _free_port()
+    p_pose, p_cmd = free_udp_port(), free_udp_port()
     log = tmp_path / "run.csv"
     robot = subprocess.Popen([sys.executable, "-m", "srhc_robot.cli", "--bundle", str(bundle), "--pose",
                               f"udp://127.0.0.1:{p_pose}", "--commands", f"udp://127.0.0.1:{p_cmd}", "--log", str(log),
@@ -110,7 +103,7 @@ def test_loopback_mission_reaches_final_goal(bundle, tmp_path):
 
 def test_faults_end_in_stop(bundle, tmp_path):
     """Garbage, NaN, a jump and silence each give Stop (or are ignored), and valid poses resume control."""
-    p_pose, p_cmd = _free_port(), _free_port()
+    p_pose, p_cmd = free_udp_port(), free_udp_port()
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", p_cmd))
     rx.settimeout(3.0)
@@ -184,7 +177,7 @@ def test_replay_to_stdout_and_radio(bundle, tmp_path, capsys):
     assert len(out) == 21 and [o[0] for o in out[:20]] == [f"{0.33 * i:.6f}" for i in range(20)]
     assert all(o[1] == "Straight" or o[1].endswith("clockwise") for o in out[:20]) and out[-1][1] == "Stop"
     # the radio sink writes the SET_THRUST_CLOSED_LOOP packet
-    port = _free_port()
+    port = free_udp_port()
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", port))
     rx.settimeout(5)

@@ -25,18 +25,11 @@ sys.path.insert(0, str(ROOT / "validation"))
 from bench_solve import save_result  # noqa: E402
 
 
-def _port():
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
-
-
 def main() -> int:
     from srhc_pde.closedloop import simulate_mission
     from srhc_pde.controller import SwitchingController
     from srhc_pde.mission import load_mission
+    from srhc_robot.simrobot import free_udp_port
 
     tmp = Path(tempfile.mkdtemp())
     bundle = tmp / "wall_course.npz"
@@ -45,7 +38,7 @@ def main() -> int:
     mission = load_mission(ROOT / "meshes" / "wall_course.toml")
     ctrl = SwitchingController.from_mission(mission)
     runs = simulate_mission(ctrl, ctrl.legs, mission.model, mission.start, 20, record=20, seed=5).trajectories
-    p_pose, p_cmd = _port(), _port()
+    p_pose, p_cmd = free_udp_port(), free_udp_port()
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", p_cmd))
     rx.settimeout(2.0)

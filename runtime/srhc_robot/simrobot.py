@@ -19,7 +19,16 @@ import time
 
 import numpy as np
 
-__all__ = ["main"]
+__all__ = ["main", "free_udp_port"]
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port on ``host`` that is free now (for loopback tests and benchmarks)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((host, 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
 
 
 def main(argv=None) -> int:
