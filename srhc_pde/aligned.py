@@ -4,19 +4,27 @@ A monotone Markov-chain discretization of  s (cos θ, sin θ)·∇p + ω ∂θ p
 removes the two dominant errors of axis-split upwinding, cross-wind numerical diffusion and the
 staircase boundary.
 
-*Transport.* From node (x_i, y_j) with heading θ_k the chain jumps along the direction of
-motion to the point L where the ray meets the m-th lattice line ahead (x = x_i ± m·h when
-|cos θ| ≥ |sin θ|, else y = y_j ± m·h; m = 3 by default, chosen by measurement), at distance
-δ = m·h / max(|cos θ|, |sin θ|) and rate s/δ. The value at L is the linear interpolation between
-the two lattice nodes on that line that bracket it (weights 1 − t and t). Headings along an axis
-or a diagonal land exactly on nodes. The interpolation adds a cross-wind variance of at most
-h²/4 per jump, i.e. a numerical cross-wind diffusion of at most s·h/(8m) per unit time, against
-up to s·h/(2√2) for the axis split; the price is an along-wind diffusion s·δ/2, which moves
-the robot's arrival time but not its path, and matters less.
+*Transport.* From node (x_i, y_j) with heading θ_k, moving at speed s and turning at ω (the
+closed-loop command's achieved rate; ω = 0 for the uncontrolled g), the chain jumps along the
+arc of the motion to its end point L on the m-th lattice line ahead (x = x_i ± m·h when the
+chord direction φ = θ + ωτ/2 has |cos φ| ≥ |sin φ|, else y = y_j ± m·h; m = 3 by default, chosen
+by measurement), at chord length δ = m·h / max(|cos φ|, |sin φ|), arriving with heading θ + ωτ
+after the arc's time τ (rate 1/τ; for ω = 0 the arc is the straight ray and τ = δ/s). The value
+at L is the linear interpolation between the two lattice nodes on that line that bracket it
+(weights 1 − t and t) and, when turning, between the two headings that bracket θ + ωτ. Headings
+along an axis or a diagonal land exactly on nodes. The interpolation adds a cross-wind variance
+of at most h²/4 per jump, i.e. a numerical cross-wind diffusion of at most s·h/(8m) per unit
+time, against up to s·h/(2√2) for the axis split; the price is an along-wind diffusion s·δ/2,
+which moves the robot's arrival time but not its path, and matters less. Carrying the turn on
+the arc (rather than as a separate θ-drift) keeps position and heading moving together: with a
+θ-drift of its own the chain's heading and position advance at independent random times, and
+through a sharp turn that timing jitter becomes lateral spread (measured: the closed-loop
+errors against Monte Carlo halved where the controller turns hard; validation/README.md).
 
 *Cut cells.* Where the ray leaves D or enters the goal disc before reaching L (found exactly by
 segment crossing against the polygon edges and the goal circle), the jump goes to that exit
-point instead: distance d < δ, rate s/d, value 0 on a wall and the goal data on the goal. Where
+point instead: a fraction u < 1 of the chord, rate 1/(uτ), value 0 on a wall and the goal data
+on the goal. Where
 L is inside but its downstream bracketing node is beyond the boundary (the motion heads for that
 wall or the goal, so the boundary value is the right one there), L's value interpolates between
 the interior node and the point where the boundary crosses the bracket. Where the *upstream*
@@ -24,12 +32,12 @@ bracket is beyond a boundary the heading points away from it and its boundary va
 wrong: the jump lands one lattice line nearer (down to the first line, where for walls along
 lattice lines this cannot happen; elsewhere the interior node's value is taken).
 
-*Consistency.* Every jump is a convex combination of targets whose mean displacement is exactly
-the motion over the jump: rate × mean displacement = s (cos θ, sin θ), so the chain's drift is
-exact and its extra (numerical) covariance is O(h) per unit time and mostly along the motion. All
-weights are non-negative: an M-matrix, the discrete maximum principle, and an exact exit
-probability of the chain. θ-terms are those of the upwind scheme (central diffusion,
-Scharfetter–Gummel drift).
+*Consistency.* Every jump is a convex combination of targets whose mean displacement is
+the motion over the jump: rate × mean displacement = s·sinc(ωτ/2)(cos φ, sin φ) and ω for the
+heading, within O(h) of the drift, so the chain is consistent; its extra (numerical) covariance
+is O(h) per unit time and mostly along the motion. All weights are non-negative: an M-matrix,
+the discrete maximum principle, and an exact exit probability of the chain. The noise enters as
+central θ-diffusion (rate σ²/(2Δθ²) to each neighbouring heading).
 """
 
 from __future__ import annotations
@@ -54,6 +62,28 @@ def _boundary_hit(p0, p1, domain):
     return t, kind
 
 
+def _arc(theta, omega, speed, m: int, h: float, iterations: int = 6):
+    """The arc of constant turn rate from heading ``theta`` that ends on the ``m``-th lattice line.
+
+    Moving at ``speed`` and turning at ``omega`` for a time τ, the robot's displacement is the
+    chord s·τ·sinc(ωτ/2) in direction φ = θ + ωτ/2. The landing line is the m-th line of the
+    major axis of φ, at chord length δ = m·h / max(|cos φ|, |sin φ|); τ solves that equation by
+    fixed-point iteration (the map is a contraction with factor ≈ |ω|τ/2). Returns φ, δ, the
+    time τ consistent with that chord, and the heading change ωτ at landing.
+    """
+    def big(a):
+        return np.maximum(np.abs(np.cos(a)), np.abs(np.sin(a)))
+
+    tau = m * h / (speed * big(theta))
+    for _ in range(iterations):
+        half = 0.5 * omega * tau
+        tau = m * h / (big(theta + half) * speed * np.sinc(half / np.pi))
+    half = 0.5 * omega * tau
+    phi = theta + half
+    delta = m * h / big(phi)
+    return phi, delta, delta / (speed * np.sinc(half / np.pi)), 2.0 * half
+
+
 def aligned_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, speed, sigma, omega,
                     domain=None, cells: int = 3) -> Stencil:
     """Rates of the direction-aligned cut-cell scheme (see the module docstring).
@@ -67,65 +97,95 @@ def aligned_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spe
         raise ValueError("the aligned scheme needs the domain (exact boundary crossings)")
     n = len(unknowns)
     speed = np.broadcast_to(np.asarray(speed, float), (n,))
+    omega = np.broadcast_to(np.asarray(omega, float), (n,))
+    if np.any(speed <= 0):
+        raise ValueError("the aligned scheme needs a positive speed at every node")
+    w = 4 if np.any(omega) else 2  # transport columns (arcs land between two headings)
     k = unknowns % grid.n_theta
-    targets = np.empty((n, 4), dtype=np.int64)
-    rates = np.empty((n, 4))
-    targets[:, 2] = unknowns + (k + 1) % grid.n_theta - k
-    targets[:, 3] = unknowns + (k - 1) % grid.n_theta - k
-    rates[:, 2], rates[:, 3] = theta_rates(sigma, omega, grid.dtheta)
+    targets = np.empty((n, w + 2), dtype=np.int64)
+    rates = np.empty((n, w + 2))
+    targets[:, w] = unknowns + (k + 1) % grid.n_theta - k
+    targets[:, w + 1] = unknowns + (k - 1) % grid.n_theta - k
+    # the turn rate is carried by the arc jumps: only the noise moves θ on its own
+    rates[:, w], rates[:, w + 1] = theta_rates(sigma, 0.0, grid.dtheta)
     exit_rates = np.zeros((n, 1))
     exit_states = np.zeros((n, 1, 3))
     exit_kinds = np.full((n, 1), WALL, dtype=np.int8)
-    T, R, er, es, ek, bad = _transport_rows(grid, labels, unknowns, speed, domain, int(cells), last=cells == 1)
-    targets[:, :2], rates[:, :2] = T, R
-    exit_rates[:, 0], exit_states[:, 0], exit_kinds[:, 0] = er, es, ek
-    rows = np.flatnonzero(bad)
-    for m in range(int(cells) - 1, 0, -1):
-        if len(rows) == 0:
-            break
-        T, R, er, es, ek, bad = _transport_rows(grid, labels, unknowns[rows], speed[rows], domain, m, last=m == 1)
-        targets[rows, :2], rates[rows, :2] = T, R
+    rows = np.arange(n)
+    for m in range(int(cells), 0, -1):
+        T, R, er, es, ek, bad = _transport_rows(grid, labels, unknowns[rows], speed[rows], omega[rows], domain, m,
+                                                last=m == 1)
+        targets[rows, :w], rates[rows, :w] = T, R
         exit_rates[rows, 0], exit_states[rows, 0], exit_kinds[rows, 0] = er, es, ek
         rows = rows[bad]
+        if len(rows) == 0:
+            break
     return Stencil(targets, rates, exit_rates, exit_states, exit_kinds)
 
 
-def _transport_rows(grid: Grid, labels, unknowns, speed, domain, m: int, last: bool):
-    """Transport jumps landing ``m`` lattice lines ahead for the given unknowns.
+def _landing(phi, m: int, ny: int, nt: int):
+    """Where rays in directions ``phi`` meet the m-th lattice line of their major axis.
 
-    Returns targets (n, 2), rates (n, 2), exit rate (n,), exit state (n, 3), exit kind (n,), and
-    the mask of rows with an upstream-side boundary bracket (resolved here only when ``last``).
+    Returns cos φ and sin φ (round-off zeros cleaned), the flat offsets of the two bracketing
+    nodes on the landing line (A upstream, B downstream, laterally; B = A where the ray lands on
+    A) and the landing point's fraction of the way from A to B.
+    """
+    cos_p, sin_p = np.cos(phi), np.sin(phi)
+    cos_p[np.abs(cos_p) < 1e-12] = 0.0
+    sin_p[np.abs(sin_p) < 1e-12] = 0.0
+    ac, as_ = np.abs(cos_p), np.abs(sin_p)
+    xmajor = ac >= as_
+    cross = m * np.minimum(ac, as_) / np.maximum(ac, as_)  # cross-wind offset, in cells
+    whole = np.floor(cross + 1e-12).astype(np.int64)
+    tt = np.clip(cross - whole, 0.0, 1.0)
+    sx = np.where(cos_p >= 0, 1, -1)
+    sy = np.where(sin_p >= 0, 1, -1)
+    major = np.where(xmajor, sx * ny * nt, sy * nt) * m
+    minor = np.where(xmajor, sy * nt, sx * ny * nt)
+    dA = major + whole * minor
+    return cos_p, sin_p, dA, dA + np.where(tt > 0, minor, 0), tt
+
+
+def _heading_weights(f, rows):
+    """Weights of the two headings bracketing the landing heading (one column when not turning)."""
+    return np.ones((len(rows), 1)) if f is None else np.column_stack([1 - f[rows], f[rows]])
+
+
+def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, last: bool):
+    """Arc jumps landing ``m`` lattice lines ahead for the given unknowns.
+
+    Returns targets (n, 4) — the two bracketing nodes on the landing line (A upstream, B
+    downstream, laterally), each at the two headings bracketing the landing heading —, rates
+    (n, 4), exit rate (n,), exit state (n, 3), exit kind (n,), and the mask of rows with an
+    upstream-side boundary bracket (resolved here only when ``last``).
     """
     nt, ny, h = grid.n_theta, grid.ny, grid.h
     n = len(unknowns)
     ij, k = np.divmod(unknowns, nt)
     i, j = np.divmod(ij, ny)
-    cos_t, sin_t = np.cos(grid.theta), np.sin(grid.theta)
-    cos_t[np.abs(cos_t) < 1e-12] = 0.0
-    sin_t[np.abs(sin_t) < 1e-12] = 0.0
-    ac, as_ = np.abs(cos_t), np.abs(sin_t)
-    xmajor_t = ac >= as_
-    big_t = np.maximum(ac, as_)
-    cross = m * np.minimum(ac, as_) / big_t  # cross-wind offset of the landing point, in cells
-    whole = np.floor(cross + 1e-12).astype(np.int64)
-    t_t = np.clip(cross - whole, 0.0, 1.0)
-    sx_t = np.where(cos_t >= 0, 1, -1)
-    sy_t = np.where(sin_t >= 0, 1, -1)
-    # flat offsets of the bracketing nodes on the landing line: A upstream, B downstream (laterally)
-    major = np.where(xmajor_t, sx_t * ny * nt, sy_t * nt) * m
-    minor = np.where(xmajor_t, sy_t * nt, sx_t * ny * nt)
-    dA_t = major + whole * minor
-    # B only matters when the landing point is strictly between the nodes; where it lands on A,
-    # B = A keeps the stencil on the grid
-    dB_t = dA_t + np.where(t_t > 0, minor, 0)
-    delta_t = m * h / big_t
-
-    tt, delta = t_t[k], delta_t[k]
-    rate = speed / delta
-    A = unknowns + dA_t[k]
-    B = unknowns + dB_t[k]
-    targets = np.column_stack([A, B])
-    rates = np.column_stack([rate * (1 - tt), rate * tt])
+    theta = grid.theta[k]
+    if np.any(omega):
+        phi, delta, tau, turn = _arc(theta, omega, speed, m, h)
+        cos_p, sin_p, dA, dB, tt = _landing(phi, m, ny, nt)
+        # the landing heading θ + ωτ, between headings k + a and k + a + 1 (fraction f)
+        shift = turn / grid.dtheta
+        a = np.floor(shift + 1e-12).astype(np.int64)
+        f = np.clip(shift - a, 0.0, 1.0)
+        k1 = (k + a) % nt
+        dk1, dk2 = k1 - k, (k1 + 1) % nt - k
+    else:  # straight rays: per-heading tables, gathered
+        cos_p, sin_p, dA, dB, tt = (v[k] for v in _landing(grid.theta, m, ny, nt))
+        delta = m * h / np.maximum(np.abs(cos_p), np.abs(sin_p))
+        tau, turn = delta / speed, np.zeros(n)
+        f = None
+    A, B = unknowns + dA, unknowns + dB
+    rate = 1.0 / tau
+    if f is None:  # columns A, B
+        targets, rates = np.column_stack([A, B]), rate[:, None] * np.column_stack([1 - tt, tt])
+    else:  # columns A and B, each at the two bracketing headings
+        targets = np.column_stack([A + dk1, A + dk2, B + dk1, B + dk2])
+        rates = rate[:, None] * np.column_stack([(1 - tt) * (1 - f), (1 - tt) * f, tt * (1 - f), tt * f])
+    w = targets.shape[1] // 2
     exit_rate = np.zeros(n)
     exit_state = np.zeros((n, 3))
     exit_kind = np.full(n, WALL, dtype=np.int8)
@@ -141,8 +201,7 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, domain, m: int, last: b
     sel = np.flatnonzero(np.isin(ij, planar[near_planar]))
     if len(sel) == 0:
         return targets, rates, exit_rate, exit_state, exit_kind, bad
-    th = grid.theta[k[sel]]
-    e = np.column_stack([np.cos(th), np.sin(th)])
+    e = np.column_stack([cos_p[sel], sin_p[sel]])
     p0 = np.column_stack([grid.x[i[sel]], grid.y[j[sel]]])
     land = p0 + delta[sel, None] * e
     t_ray, kind_ray = _boundary_hit(p0, land, domain)
@@ -151,12 +210,12 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, domain, m: int, last: b
     t_ray[on_edge], kind_ray[on_edge] = 1.0, WALL
     exits = t_ray <= 1.0
     ex = sel[exits]
-    d = np.maximum(t_ray[exits] * delta[ex], 1e-9 * h)
+    frac = np.maximum(t_ray[exits], 1e-9 * h / delta[ex])  # of the chord (and, to O(ωτ)², of the time)
     rates[ex] = 0.0
     targets[ex] = unknowns[ex, None]  # unused (rate 0); the landing may be off the grid
-    exit_rate[ex] = speed[ex] / d
-    exit_state[ex, :2] = p0[exits] + d[:, None] * e[exits]
-    exit_state[ex, 2] = th[exits]
+    exit_rate[ex] = rate[ex] / frac
+    exit_state[ex, :2] = p0[exits] + (frac * delta[ex])[:, None] * e[exits]
+    exit_state[ex, 2] = np.mod(theta[ex] + frac * turn[ex], 2 * np.pi)
     exit_kind[ex] = kind_ray[exits]
 
     # landing inside, but one bracketing node beyond the boundary
@@ -175,19 +234,20 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, domain, m: int, last: b
         pos = tt[down] * h  # distance of L from A along the landing line
         lam = pos / np.maximum(pos + t_c * (h - pos), 1e-12)
         idx = down[ok]
-        rates[idx, 0] = rate[idx] * (1 - lam[ok])
-        rates[idx, 1] = 0.0
-        targets[idx, 1] = A[idx]
-        exit_rate[idx] = rate[idx] * lam[ok]
+        lam = lam[ok]
+        rates[idx, :w] = (rate[idx] * (1 - lam))[:, None] * _heading_weights(f, idx)
+        rates[idx, w:] = 0.0
+        targets[idx, w:] = targets[idx, :w]
+        exit_rate[idx] = rate[idx] * lam
         exit_state[idx, :2] = L[ok] + t_c[ok, None] * (nxy[ok] - L[ok])
-        exit_state[idx, 2] = grid.theta[k[idx]]
+        exit_state[idx, 2] = np.mod(theta[idx] + turn[idx], 2 * np.pi)
         exit_kind[idx] = kind_c[ok]
     # upstream side (A beyond): the heading points away from that boundary; land nearer instead
     up = rest[~a_in & b_in]
     if last:
-        rates[up, 1] = rate[up]
-        rates[up, 0] = 0.0
-        targets[up, 0] = B[up]
+        rates[up, w:] = rate[up][:, None] * _heading_weights(f, up)
+        rates[up, :w] = 0.0
+        targets[up, :w] = targets[up, w:]
     else:
         bad[up] = True
     return targets, rates, exit_rate, exit_state, exit_kind, bad

@@ -181,33 +181,59 @@ def _ray_event(p, q, domain):
     return best, kind
 
 
-def _slow_transport(grid, labels, domain, i, j, k, th, c, s, cells, speed):
-    """One node's transport jump landing ``cells`` lines ahead; retried nearer when the upstream
-    bracket is beyond a boundary (at one line: all weight on the interior bracket)."""
-    h = grid.h
+def _slow_arc(th, omega, speed, cells, h):
+    """The arc ending on the ``cells``-th line: (φ, chord δ, time τ, turn), by the same fixed point."""
+    def big(a):
+        return max(abs(math.cos(a)), abs(math.sin(a)))
+
+    def sinc(a):
+        return 1.0 if a == 0 else math.sin(a) / a
+
+    tau = cells * h / (speed * big(th))
+    for _ in range(6 if omega != 0 else 0):
+        tau = cells * h / (big(th + 0.5 * omega * tau) * speed * sinc(0.5 * omega * tau))
+    half = 0.5 * omega * tau
+    delta = cells * h / big(th + half)
+    return th + half, delta, delta / (speed * sinc(half)), 2 * half
+
+
+def _slow_transport(grid, labels, domain, i, j, k, cells, speed, omega):
+    """One node's arc jump landing ``cells`` lines ahead, at the two headings bracketing the landing
+    heading; retried nearer when the upstream bracket is beyond a boundary (at one line: all weight
+    on the interior bracket)."""
+    h, nt = grid.h, grid.n_theta
+    th0 = 2 * math.pi * k / nt
+    th, delta, tau, turn = _slow_arc(th0, omega, speed, cells, h)
+    c, s = math.cos(th), math.sin(th)
+    c, s = (0.0 if abs(c) < 1e-12 else c), (0.0 if abs(s) < 1e-12 else s)
     x, y = grid.x[i], grid.y[j]
     sx, sy = (1 if c >= 0 else -1), (1 if s >= 0 else -1)
     if abs(c) >= abs(s):
-        delta = cells * h / abs(c)
         off = cells * abs(s) / abs(c)
         w = math.floor(off + 1e-12)
         na, nb = (i + cells * sx, j + w * sy), (i + cells * sx, j + (w + 1) * sy)
     else:
-        delta = cells * h / abs(s)
         off = cells * abs(c) / abs(s)
         w = math.floor(off + 1e-12)
         na, nb = (i + w * sx, j + cells * sy), (i + (w + 1) * sx, j + cells * sy)
     t = min(max(off - w, 0.0), 1.0)
     if t == 0:
         nb = na  # lands on a node: the second bracket node is not used
-    rate = speed / delta
-    land = (x + delta * math.cos(th), y + delta * math.sin(th))
+    shift = turn / (2 * math.pi / nt)
+    a = math.floor(shift + 1e-12)
+    f = min(max(shift - a, 0.0), 1.0)
+    ks = ((k + a) % nt, (k + a + 1) % nt)
+    rate = 1.0 / tau
+    land = (x + delta * c, y + delta * s)
     t_ev, kind = _ray_event((x, y), land, domain)
     if t_ev > 1 and not domain.contains(np.array([land]))[0]:
         t_ev, kind = 1.0, "wall"
     if t_ev <= 1:
-        dist = max(t_ev * delta, 1e-9 * h)
-        return [], speed / dist, (1.0 if kind == "goal" else 0.0)
+        return [], rate / max(t_ev, 1e-9 * h / delta), (1.0 if kind == "goal" else 0.0)
+
+    def at(node, weight):
+        return [((node[0], node[1], ks[0]), weight * (1 - f)), ((node[0], node[1], ks[1]), weight * f)]
+
     ina, inb = labels[na] == INTERIOR, labels[nb] == INTERIOR
     if ina and not inb:
         o_xy = (grid.x[nb[0]], grid.y[nb[1]])
@@ -215,36 +241,37 @@ def _slow_transport(grid, labels, domain, i, j, k, th, c, s, cells, speed):
         if math.isfinite(tc):
             pos = t * h
             lam = pos / (pos + tc * (h - pos))
-            return [((na[0], na[1], k), rate * (1 - lam))], rate * lam, (1.0 if kc == "goal" else 0.0)
+            return at(na, rate * (1 - lam)), rate * lam, (1.0 if kc == "goal" else 0.0)
     if inb and not ina:
         if cells > 1:
-            return _slow_transport(grid, labels, domain, i, j, k, th, c, s, cells - 1, speed)
-        return [((nb[0], nb[1], k), rate)], 0.0, 0.0
-    return [((na[0], na[1], k), rate * (1 - t)), ((nb[0], nb[1], k), rate * t)], 0.0, 0.0
+            return _slow_transport(grid, labels, domain, i, j, k, cells - 1, speed, omega)
+        return at(nb, rate), 0.0, 0.0
+    return at(na, rate * (1 - t)) + at(nb, rate * t), 0.0, 0.0
 
 
 def slow_aligned(grid, labels, domain, cells, speed, sigma, omega):
-    """The aligned scheme's rates, written out node by node (goal value 1)."""
+    """The aligned scheme's rates, written out node by node (goal value 1): arcs carry the turn
+    rate, θ moves on its own only by the noise."""
     nt = grid.n_theta
     dth = 2 * math.pi / nt
+    D = 0.5 * sigma**2 / dth**2
 
     def jumps_of(i, j, k):
-        th, c, s = _trig(k, nt)
-        more, exit_rate, exit_val = _slow_transport(grid, labels, domain, i, j, k, th, c, s, cells, speed)
-        return [((i, j, (k + 1) % nt), sg_rate(sigma, omega, dth, +1)),
-                ((i, j, (k - 1) % nt), sg_rate(sigma, omega, dth, -1))] + more, exit_rate, exit_val
+        more, exit_rate, exit_val = _slow_transport(grid, labels, domain, i, j, k, cells, speed, omega)
+        return [((i, j, (k + 1) % nt), D), ((i, j, (k - 1) % nt), D)] + more, exit_rate, exit_val
 
     return dense_system(grid, labels, jumps_of)
 
 
+@pytest.mark.parametrize("omega", [0.2, -0.6])
 @pytest.mark.parametrize("cells", [1, 3])
 @pytest.mark.parametrize("name", ["left", "straight"])
-def test_aligned_matches_slow_reference(domains, name, cells):
+def test_aligned_matches_slow_reference(domains, name, cells, omega):
     d = domains[name]
     grid = make_grid(d, h=10.0, n_theta=8)
     labels = classify_nodes(grid, d)
     scheme = "aligned" if cells == 3 else f"aligned{cells}"
-    sysm = build_system(grid, labels, 20.0, 0.25, 0.2, scheme=scheme, domain=d)
-    A_ref, b_ref = slow_aligned(grid, labels, d, cells, 20.0, 0.25, 0.2)
+    sysm = build_system(grid, labels, 20.0, 0.25, omega, scheme=scheme, domain=d)
+    A_ref, b_ref = slow_aligned(grid, labels, d, cells, 20.0, 0.25, omega)
     assert np.allclose(sysm.A.toarray(), A_ref, rtol=1e-12, atol=1e-10)
     assert np.allclose(sysm.b, b_ref, rtol=1e-12, atol=1e-10)
