@@ -151,6 +151,19 @@ def _heading_weights(f, rows):
     return np.ones((len(rows), 1)) if f is None else np.column_stack([1 - f[rows], f[rows]])
 
 
+def _jump_geometry(theta, omega, speed, m: int, grid: Grid, turning: bool):
+    """Per heading (or per row): cos φ, sin φ, bracket offsets A and B, fraction t, chord δ, time τ
+    and heading change of the jump landing on the m-th line (straight rays when not turning)."""
+    if turning:
+        phi, delta, tau, turn = _arc(theta, omega, speed, m, grid.h)
+        cos_p, sin_p, dA, dB, tt = _landing(phi, m, grid.ny, grid.n_theta)
+    else:
+        cos_p, sin_p, dA, dB, tt = _landing(theta, m, grid.ny, grid.n_theta)
+        delta = m * grid.h / np.maximum(np.abs(cos_p), np.abs(sin_p))
+        tau, turn = delta / speed, np.zeros(np.shape(theta))
+    return cos_p, sin_p, dA, dB, tt, delta, tau, turn
+
+
 def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, last: bool):
     """Arc jumps landing ``m`` lattice lines ahead for the given unknowns.
 
@@ -164,19 +177,19 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     ij, k = np.divmod(unknowns, nt)
     i, j = np.divmod(ij, ny)
     theta = grid.theta[k]
-    if np.any(omega):
-        phi, delta, tau, turn = _arc(theta, omega, speed, m, h)
-        cos_p, sin_p, dA, dB, tt = _landing(phi, m, ny, nt)
-        # the landing heading θ + ωτ, between headings k + a and k + a + 1 (fraction f)
+    turning = bool(np.any(omega))
+    if n and speed.min() == speed.max() and omega.min() == omega.max():  # one arc per heading: tables
+        geo = [v[k] for v in _jump_geometry(grid.theta, omega[0], speed[0], m, grid, turning)]
+    else:
+        geo = _jump_geometry(theta, omega, speed, m, grid, turning)
+    cos_p, sin_p, dA, dB, tt, delta, tau, turn = geo
+    if turning:  # the landing heading θ + ωτ, between headings k + a and k + a + 1 (fraction f)
         shift = turn / grid.dtheta
         a = np.floor(shift + 1e-12).astype(np.int64)
         f = np.clip(shift - a, 0.0, 1.0)
         k1 = (k + a) % nt
         dk1, dk2 = k1 - k, (k1 + 1) % nt - k
-    else:  # straight rays: per-heading tables, gathered
-        cos_p, sin_p, dA, dB, tt = (v[k] for v in _landing(grid.theta, m, ny, nt))
-        delta = m * h / np.maximum(np.abs(cos_p), np.abs(sin_p))
-        tau, turn = delta / speed, np.zeros(n)
+    else:
         f = None
     A, B = unknowns + dA, unknowns + dB
     rate = 1.0 / tau

@@ -11,22 +11,132 @@ Each command's generator is discretized by the same monotone scheme as g (rows
 chain, solved by policy iteration: evaluate the current policy (one linear solve, warm-started),
 then let every node take the command whose generator row is largest at the current p (keeping
 its command on ties). Values never decrease between iterations (up to solver tolerance) and the
-iteration stops when the policy stops changing. It starts from the quantized ω* policy.
+iteration stops when the policy stops changing. It starts from the best policy of the grid with
+twice the spacing and half the headings (that one from the quantized ω* policy).
+
+A row of the scheme depends only on its own node's coefficients, so every command's system is
+assembled once (per heading resolution of the angular multigrid) and a policy's system is a row
+gather from them (:class:`PolicySystems`): no assembly per iteration.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
+import scipy.sparse as sp
 
 from .field import Field
 
-__all__ = ["best_policy"]
+__all__ = ["best_policy", "PolicySystems"]
+
+
+class PolicySystems:
+    """The systems of a policy over the commands, by row selection (no assembly per policy).
+
+    Every row of the monotone scheme depends only on its own node's coefficients, so the system
+    of a policy (command index per unknown) is, row by row, the system of that row's command.
+    Each command's system is assembled once per heading resolution and kept stacked; a policy's
+    system is a CSR row gather. ``system(n_theta)`` and ``quadrant_ordering(n_theta)`` make this a
+    ``family`` for the angular multigrid solver, coarse levels taking the policy injected to
+    ``n_theta`` headings as :class:`~srhc_pde.operator.Discretization` does with coefficient arrays.
+    """
+
+    def __init__(self, grid, labels, profile, sigma, goal_value=1.0, scheme: str = "aligned", domain=None):
+        from .operator import Discretization
+
+        self.grid, self.n_theta = grid, grid.n_theta
+        self._commands = [Discretization(grid, labels, profile.speeds[c], sigma, omega=profile.rates[c],
+                                         goal_value=goal_value, scheme=scheme, domain=domain)
+                          for c in range(len(profile.commands))]
+        self._stacked: dict[int, tuple] = {}
+        self._orderings: dict[int, tuple] = {}
+        self._current: dict[int, object] = {}
+        self.policy = None
+
+    def stacked(self, n_theta: int):
+        """``(V, B, system)``: every command's matrix stacked by rows ``(C·n, n)``, right-hand sides
+        ``(C, n)``, and one command's LinearSystem (unknowns and Dirichlet values are shared)."""
+        if n_theta not in self._stacked:
+            systems = [d.system(n_theta) for d in self._commands]
+            V = sp.vstack([s.A for s in systems], format="csr")
+            B = np.stack([s.b for s in systems])
+            self._stacked[n_theta] = (V, B, systems[0])
+            for d in self._commands:  # the stack holds them now
+                d._systems.pop(n_theta, None)
+        return self._stacked[n_theta]
+
+    def set_policy(self, policy: np.ndarray) -> None:
+        """Command index per unknown of the full-resolution system."""
+        self.policy = np.asarray(policy, dtype=np.int64)
+        self._current = {}
+
+    def gains(self, p: np.ndarray) -> np.ndarray:
+        """Every command's generator row at ``p``: ``(n, C)`` of ``b_c − A_c p``."""
+        V, B, _ = self.stacked(self.n_theta)
+        return (B - (V @ p).reshape(B.shape)).T
+
+    def system(self, n_theta: int | None = None):
+        """The current policy's LinearSystem at ``n_theta`` headings (default: the grid's)."""
+        from .operator import LinearSystem
+
+        nt = self.n_theta if n_theta is None else int(n_theta)
+        if nt not in self._current:
+            V, B, one = self.stacked(nt)
+            pi = self._policy_at(nt)
+            n = len(pi)
+            self._current[nt] = LinearSystem(V[pi * n + np.arange(n)], B[pi, np.arange(n)], one.unknowns,
+                                             one.node_values)
+        return self._current[nt]
+
+    def _policy_at(self, nt: int) -> np.ndarray:
+        return self.policy.reshape(-1, self.n_theta)[:, :: self.n_theta // nt].ravel()
+
+    def quadrant_ordering(self, n_theta: int | None = None):
+        """:func:`~srhc_pde.operator.quadrant_ordering` at ``n_theta`` (computed once)."""
+        from .operator import quadrant_ordering
+
+        nt = self.n_theta if n_theta is None else int(n_theta)
+        if nt not in self._orderings:
+            grid = dataclasses.replace(self.grid, n_theta=nt)
+            self._orderings[nt] = quadrant_ordering(grid, self.stacked(nt)[2].unknowns)
+        return self._orderings[nt]
+
+
+def _coarse_start(field: Field, profile, model, goal_value, progress, solver_options):
+    """Initial policy from the best policy on the grid with twice the spacing and half the headings
+    (itself started from the quantized ω*: a second, coarser level saved no iterations there).
+
+    Returns the command of the coarse field at every node (:meth:`Field.command`), the quantized
+    ω* where that is undefined; the coarse p* at every node (flat, the first solve's initial
+    guess); and the coarse level's iteration record in a list. ``(None, None, [])`` when the grid
+    is too coarse (under 32 headings, or a goal under two coarse cells)."""
+    from .closedloop import node_commands
+    from .errors import SrhcError
+    from .pipeline import solve_field
+
+    grid = field.grid
+    if grid.n_theta % 2 or grid.n_theta // 2 < 16:
+        return None, None, []
+    try:
+        coarse = solve_field(field.domain, model, h=2 * grid.h, n_theta=grid.n_theta // 2,
+                             scheme=field.meta.get("scheme", "aligned"))
+    except SrhcError:  # e.g. the goal would be under two coarse cells
+        return None, None, []
+    pc = best_policy(coarse, profile, model, goal_value, progress=progress, coarse_start=False, **solver_options)
+    i, j, k = np.meshgrid(np.arange(grid.nx), np.arange(grid.ny), np.arange(grid.n_theta), indexing="ij")
+    q = np.column_stack([grid.x[i.ravel()], grid.y[j.ravel()], grid.theta[k.ravel()]])
+    c = pc.command(q).reshape(grid.shape)
+    values = pc.probability(q)
+    pim = pc.meta["policy_iteration"]
+    levels = [{"h": coarse.grid.h, "n_theta": coarse.grid.n_theta, "iterations": pim["iterations"],
+               "changed": [r["changed"] for r in pim["history"]], "wall_s": pim["wall_s"]}]
+    return np.where(c >= 0, c, node_commands(field, profile)), values, levels
 
 
 def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20, initial=None,
-                progress=None, **solver_options) -> Field:
+                progress=None, coarse_start: bool = True, **solver_options) -> Field:
     """Policy iteration for the success-maximizing command field on one leg.
 
     Parameters
@@ -40,7 +150,11 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
         Goal data (chaining: the next leg's p*).
     max_iter : int
     initial : (nx, ny, nθ) int array, optional
-        Starting policy (default: the quantized ω*).
+        Starting policy (default: see ``coarse_start``).
+    coarse_start : bool
+        Start from the best policy on the grid with twice the spacing and half the headings
+        (measured: 8 instead of 11 iterations on the fine grid, each the expensive kind), instead
+        of from the quantized ω*. The coarse iterations are in ``meta["policy_iteration"]["levels"]``.
 
     Returns
     -------
@@ -50,40 +164,41 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
         nodes that changed command at each, and the values' monotonicity check.
     """
     from .closedloop import node_commands
-    from .operator import Discretization
     from .solve import make_solver
 
     say = progress or (lambda m: None)
     grid, labels = field.grid, field.labels
     scheme = field.meta.get("scheme", "aligned")
     sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
-    n_cmd = len(profile.commands)
-    # each command's generator rows, assembled once
+    family = PolicySystems(grid, labels, profile, sigma, goal_value, scheme, field.domain)
+    unknowns = family.stacked(grid.n_theta)[2].unknowns
     t0 = time.perf_counter()
-    per_command = [Discretization(grid, labels, profile.speeds[c], sigma, omega=profile.rates[c],
-                                  goal_value=goal_value, scheme=scheme, domain=field.domain).system()
-                   for c in range(n_cmd)]
-    unknowns = per_command[0].unknowns
+    levels, guess = [], None
+    if initial is None and coarse_start:
+        initial, guess, levels = _coarse_start(field, profile, model, goal_value, progress, solver_options)
+        if initial is not None:
+            say(f"fine grid (h = {grid.h:g} mm, n_theta = {grid.n_theta}) from the coarse best policy")
     policy = node_commands(field, profile) if initial is None else np.asarray(initial)
-    pi = policy.ravel()[unknowns].copy()
+    pi = policy.ravel()[unknowns].astype(np.int64)
     pi[pi < 0] = profile.neutral
+    rows = np.arange(len(pi))
     p = None
+    x0 = None if guess is None else guess[unknowns]
     history = []
     min_increase = np.inf
     for it in range(1, max_iter + 1):
-        family = Discretization(grid, labels, profile.speeds[pi], sigma, omega=profile.rates[pi],
-                                goal_value=goal_value, scheme=scheme, domain=field.domain)
+        family.set_policy(pi)
         system = family.system()
-        p_new, stats = make_solver(**solver_options)(system.A, system.b, x0=p, family=family)
+        p_new, stats = make_solver(**solver_options)(system.A, system.b, x0=x0 if p is None else p, family=family)
         if p is not None:
             min_increase = min(min_increase, float((p_new - p).min()))
         p = p_new
         # improvement: the command with the largest generator row (b_c − A_c p) at every node
-        gains = np.stack([s.b - s.A @ p for s in per_command], axis=1)
+        gains = family.gains(p)
         best = gains.argmax(axis=1)
-        current = gains[np.arange(len(pi)), pi]
+        current = gains[rows, pi]
         tol = 1e-9 * np.maximum(1.0, np.abs(gains).max(axis=1))
-        improve = gains[np.arange(len(pi)), best] > current + tol
+        improve = gains[rows, best] > current + tol
         changed = int(improve.sum())
         history.append({"iteration": it, "changed": changed, "solver_iterations": stats["iterations"],
                         "residual": stats["residual"]})
@@ -100,6 +215,6 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
             "command_names": profile.names,
             "stats": {**stats, "assembly_s": 0.0}, "goal_value": float(goal_value) if not callable(goal_value) else None,
             "policy_iteration": {"iterations": len(history), "converged": history[-1]["changed"] == 0,
-                                 "history": history, "min_value_increase": min_increase,
+                                 "history": history, "min_value_increase": min_increase, "levels": levels,
                                  "wall_s": time.perf_counter() - t0}}
     return Field(field.domain, grid, g, rate, labels, meta, policy=full_policy)

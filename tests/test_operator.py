@@ -251,13 +251,16 @@ def _slow_transport(grid, labels, domain, i, j, k, cells, speed, omega):
 
 def slow_aligned(grid, labels, domain, cells, speed, sigma, omega):
     """The aligned scheme's rates, written out node by node (goal value 1): arcs carry the turn
-    rate, θ moves on its own only by the noise."""
+    rate, θ moves on its own only by the noise. ``speed`` and ``omega`` are numbers or both
+    functions of the state (x, y, θ)."""
     nt = grid.n_theta
     dth = 2 * math.pi / nt
     D = 0.5 * sigma**2 / dth**2
 
     def jumps_of(i, j, k):
-        more, exit_rate, exit_val = _slow_transport(grid, labels, domain, i, j, k, cells, speed, omega)
+        q = (grid.x[i], grid.y[j], dth * k)
+        v, om = (speed(q), omega(q)) if callable(speed) else (speed, omega)
+        more, exit_rate, exit_val = _slow_transport(grid, labels, domain, i, j, k, cells, v, om)
         return [((i, j, (k + 1) % nt), D), ((i, j, (k - 1) % nt), D)] + more, exit_rate, exit_val
 
     return dense_system(grid, labels, jumps_of)
@@ -273,5 +276,26 @@ def test_aligned_matches_slow_reference(domains, name, cells, omega):
     scheme = "aligned" if cells == 3 else f"aligned{cells}"
     sysm = build_system(grid, labels, 20.0, 0.25, omega, scheme=scheme, domain=d)
     A_ref, b_ref = slow_aligned(grid, labels, d, cells, 20.0, 0.25, omega)
+    assert np.allclose(sysm.A.toarray(), A_ref, rtol=1e-12, atol=1e-10)
+    assert np.allclose(sysm.b, b_ref, rtol=1e-12, atol=1e-10)
+
+
+def test_aligned_varying_coefficients_match_slow_reference(domains):
+    """Per-node speed and turn rate (a closed-loop policy) take the per-row arc path."""
+    d = domains["right"]
+    grid = make_grid(d, h=10.0, n_theta=8)
+    labels = classify_nodes(grid, d)
+
+    def speed(q):
+        return 12.0 + 8.0 * (np.cos(q[2]) > 0)
+
+    def omega(q):
+        return np.where(np.asarray(q[1]) > -40.0, -0.6, 0.2) * (np.sin(q[2]) >= 0)
+
+    def vec(fun):
+        return lambda Q: np.array([fun(tuple(r)) for r in Q], dtype=float)
+
+    sysm = build_system(grid, labels, vec(speed), 0.25, vec(omega), scheme="aligned", domain=d)
+    A_ref, b_ref = slow_aligned(grid, labels, d, 3, lambda q: float(speed(q)), 0.25, lambda q: float(omega(q)))
     assert np.allclose(sysm.A.toarray(), A_ref, rtol=1e-12, atol=1e-10)
     assert np.allclose(sysm.b, b_ref, rtol=1e-12, atol=1e-10)
