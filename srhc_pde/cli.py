@@ -185,6 +185,9 @@ def add_mission(p):
     p.add_argument("--cache", default=None, help="field cache directory (default $SRHC_PDE_CACHE or ~/.cache/srhc_pde)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for the Monte Carlo runs")
     p.add_argument("--mode", default=None, help="controller: omega (quantized omega*) or max_success (default: the mission's)")
+    p.add_argument("--compare", nargs="*", default=None, metavar="PROFILE",
+                   help="also compare p*, the quantized omega* and the max-success controllers per leg and for the "
+                        "mission, for the mission's profile and each PROFILE TOML given (comparison.md, .json)")
 
 
 def cmd_mission(args) -> int:
@@ -202,12 +205,32 @@ def cmd_mission(args) -> int:
         if args.mode not in MODES:
             raise MissionError(f"unknown mode {args.mode!r}; valid modes: {', '.join(MODES)}")
         mission = dataclasses.replace(mission, mode=args.mode)
+    compare = None
+    if args.compare is not None:  # read the profiles first: a bad one fails before any work
+        from .commands import load_profile
+
+        compare = [load_profile(p) for p in args.compare]
     t0 = time.perf_counter()
     summary = evaluate_mission(mission, args.output, runs=args.runs, continuous_runs=args.continuous_runs,
                                seed=args.seed, workers=args.workers, cache_dir=args.cache, scheduler=args.scheduler,
                                progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"))
     print(summary_markdown(summary))
     print(f"wrote {args.output}/summary.md, summary.json, figure5.png, fan.png, fan_pure_pursuit.png")
+    if compare is not None:
+        import json
+
+        from .comparison import compare_controllers, comparison_markdown
+        from .field import atomic_write
+
+        doc = compare_controllers(mission, compare, runs=args.runs, seed=args.seed, workers=args.workers,
+                                  cache_dir=args.cache, scheduler=args.scheduler,
+                                  progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"))
+        md = f"# Controllers compared on mission {mission.name}\n\n" + comparison_markdown(doc)
+        out = Path(args.output)
+        atomic_write(out / "comparison.json", lambda tmp: tmp.write_text(json.dumps(doc, indent=1)))
+        atomic_write(out / "comparison.md", lambda tmp: tmp.write_text(md))
+        print(md)
+        print(f"wrote {out}/comparison.md, comparison.json")
     return 0
 
 

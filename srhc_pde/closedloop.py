@@ -108,15 +108,19 @@ def chained_goal(leg, next_leg):
 
 
 class CommandFeedback:
-    """Picklable feedback for :func:`~srhc_pde.montecarlo.hit_probability_mc`: the quantized ω* of a
-    field (or a fixed policy) → the command's achieved (rate, speed)."""
+    """Picklable feedback for :func:`~srhc_pde.montecarlo.hit_probability_mc`: the command of a field
+    at the state → its achieved (rate, speed). The command is the quantized ω* of an ω* field, or
+    :meth:`Field.command` of a best-policy field; the profile's neutral command where undefined."""
 
     def __init__(self, field: Field, profile):
         self.field, self.rates, self.speeds = field, profile.rates, profile.speeds
         self.profile = profile
 
     def __call__(self, q):
-        idx = self.profile.quantize(self.field.omega(q))
+        if self.field.policy is not None:
+            idx = self.field.command(q)
+        else:
+            idx = self.profile.quantize(self.field.omega(q))
         idx = np.where(idx < 0, self.profile.neutral, idx)
         return self.rates[idx], self.speeds[idx]
 

@@ -104,7 +104,7 @@ def _on_line(field, values, q, use_x, goal_value):
         t_c, goal_c = _first_event(L[live[down]], node_xy, dom)
         found = np.isfinite(t_c)
         pos = frac[down] * h
-        lam = np.where(found, pos / np.maximum(pos + t_c * (h - pos), 1e-12), frac[down])
+        lam = np.where(found, pos / np.maximum(pos + np.where(found, t_c, 0.0) * (h - pos), 1e-12), frac[down])
         if goal_value is None:
             bval = np.where(goal_c, v_other[down], 0.0)
         else:

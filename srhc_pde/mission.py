@@ -46,7 +46,8 @@ from .errors import SrhcError, read_toml
 from .geometry import Pose, Region
 from .model import DubinsModel
 
-__all__ = ["MissionError", "MissionLeg", "Mission", "load_mission", "mission_legs", "check_mission", "MODES"]
+__all__ = ["MissionError", "MissionLeg", "Mission", "load_mission", "mission_legs", "check_mission", "MODES",
+           "best_policy_legs", "cached_field", "leg_starts"]
 
 MODES = ("omega", "max_success")
 
@@ -87,6 +88,17 @@ class Mission:
     def waypoints(self) -> np.ndarray:
         """Start position and every goal centre, world frame, ``(n_legs + 1, 2)``."""
         return np.vstack([np.array(self.start[:2])] + [leg.goal_world() for leg in self.legs])
+
+
+def leg_starts(mission: Mission, legs) -> list[np.ndarray]:
+    """Local start state of each leg: the previous waypoint, heading along the leg's frame (the
+    mission's start heading for leg 0)."""
+    wps = mission.waypoints
+    out = []
+    for i, leg in enumerate(legs):
+        theta = mission.start[2] if i == 0 else leg.pose.phi
+        out.append(leg.pose.to_local(np.array([[wps[i][0], wps[i][1], theta]]))[0])
+    return out
 
 
 def _disc_inside(domain: Domain, center_local, radius: float) -> tuple[bool, float]:
@@ -218,27 +230,70 @@ def field_cache_key(domain: Domain, model: DubinsModel, h, n_theta, scheme: str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def cached_field(domain: Domain, model: DubinsModel, h=None, n_theta=None, cache_dir=None, progress=None):
-    """Load the field from the cache or solve and store it."""
+def _cached(path: Path, make, progress=None, what: str = "field"):
+    """The field stored at ``path``, else ``make()`` stored there (a damaged entry is remade)."""
     from .errors import FieldFileError
     from .field import Field
-    from .pipeline import DEFAULT_SCHEME, solve_field
 
-    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    key = field_cache_key(domain, model, h, n_theta, DEFAULT_SCHEME)
-    path = cache / f"{domain.name}-{key}.npz"
     if path.is_file():
         try:
             field = Field.load(path)
             if progress:
-                progress(f"{domain.name}: field from cache {path}")
+                progress(f"{what} from cache {path}")
             return field
         except FieldFileError:
-            pass  # a damaged cache entry is solved again and replaced
-    field = solve_field(domain, model, h, n_theta, progress=progress)
-    cache.mkdir(parents=True, exist_ok=True)
+            pass
+    field = make()
+    path.parent.mkdir(parents=True, exist_ok=True)
     field.save(path)
     return field
+
+
+def cached_field(domain: Domain, model: DubinsModel, h=None, n_theta=None, cache_dir=None, progress=None):
+    """Load the field from the cache or solve and store it."""
+    from .pipeline import DEFAULT_SCHEME, solve_field
+
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    key = field_cache_key(domain, model, h, n_theta, DEFAULT_SCHEME)
+    return _cached(cache / f"{domain.name}-{key}.npz",
+                   lambda: solve_field(domain, model, h, n_theta, progress=progress), progress, domain.name)
+
+
+def best_policy_legs(legs, profile: RobotProfile, model: DubinsModel, cache_dir=None, progress=None,
+                     chained: bool = True):
+    """Best-policy fields for controller legs (cached), last leg first.
+
+    With ``chained`` (a mission's max-success controller) leg i's goal data are leg i+1's optimal
+    success probability, so ``out[i]`` is the best probability of finishing the mission from leg
+    i; otherwise every leg has goal value 1 (the best probability of finishing that leg alone).
+    The cache key covers the leg's field, the profile, the model and, when chained, every later
+    leg's domain and placement.
+    """
+    from .closedloop import chained_goal
+    from .controller import Leg
+    from .policy import best_policy
+
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    out = [None] * len(legs)
+    for i in range(len(legs) - 1, -1, -1):
+        last = i == len(legs) - 1 or not chained
+        goal = 1.0 if last else chained_goal(legs[i], out[i + 1])
+        field = legs[i].field
+        tail = [] if last else [[leg.field.domain.digest(), leg.field.grid.describe(), leg.pose.x, leg.pose.y,
+                                 leg.pose.phi] for leg in legs[i:]]
+        blob = json.dumps([field.domain.digest(), field.grid.describe(), field.meta.get("scheme"), model.describe(),
+                           profile.describe(), tail], sort_keys=True, default=float)
+        key = hashlib.sha256(blob.encode()).hexdigest()[:16]
+        name = field.domain.name
+
+        def make(field=field, goal=goal, i=i, name=name):
+            if progress:
+                progress(f"best policy for leg {i} ({name}, profile {profile.name})")
+            return best_policy(field, profile, model, goal_value=goal)
+
+        pf = _cached(cache / f"best-{name}-{key}.npz", make, progress, f"leg {i} best policy")
+        out[i] = Leg(pf, legs[i].pose, legs[i].name)
+    return out
 
 
 def mission_legs(mission: Mission, cache_dir=None, progress=None, mode: str | None = None):
@@ -246,7 +301,7 @@ def mission_legs(mission: Mission, cache_dir=None, progress=None, mode: str | No
 
     With ``mode="max_success"`` (default: the mission's mode) each leg's field also carries the
     best policy over the profile's commands, chained backwards from the last leg (leg i's goal
-    data are leg i+1's optimal success probability).
+    data are leg i+1's optimal success probability; :func:`best_policy_legs`).
     """
     from .controller import Leg
 
@@ -262,15 +317,5 @@ def mission_legs(mission: Mission, cache_dir=None, progress=None, mode: str | No
             fields[key] = cached_field(leg.domain, mission.model, h, n_theta, cache_dir, progress)
         legs.append(Leg(fields[key], leg.pose, f"{i}:{leg.domain.name}"))
     if mode == "max_success":
-        from .closedloop import chained_goal
-        from .policy import best_policy
-
-        out = [None] * len(legs)
-        for i in range(len(legs) - 1, -1, -1):
-            goal = 1.0 if i == len(legs) - 1 else chained_goal(legs[i], out[i + 1])
-            if progress:
-                progress(f"best policy for leg {i} ({legs[i].field.domain.name})")
-            pf = best_policy(legs[i].field, mission.profile, mission.model, goal_value=goal)
-            out[i] = Leg(pf, legs[i].pose, legs[i].name)
-        legs = out
+        legs = best_policy_legs(legs, mission.profile, mission.model, cache_dir, progress)
     return legs

@@ -18,20 +18,10 @@ import numpy as np
 from .closedloop import closed_loop_field, mission_success_fields, simulate_mission
 from .controller import SwitchingController
 from .field import atomic_write
-from .mission import Mission, mission_legs
+from .mission import Mission, leg_starts, mission_legs
 from .purepursuit import PurePursuitController
 
 __all__ = ["evaluate_mission", "summary_markdown"]
-
-
-def _leg_starts(mission: Mission, legs) -> list[np.ndarray]:
-    """Local start state of each leg: the previous waypoint, heading along the leg's frame."""
-    wps = mission.waypoints
-    out = []
-    for i, leg in enumerate(legs):
-        theta = mission.start[2] if i == 0 else leg.pose.phi
-        out.append(leg.pose.to_local(np.array([[wps[i][0], wps[i][1], theta]]))[0])
-    return out
 
 
 def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_runs: int | None = None,
@@ -72,7 +62,7 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     if mission.mode == "max_success":  # the PDE numbers below are then p* itself
         say("max-success mode: the legs carry their best policies")
     hold = 1.0 / mission.feedback_hz
-    starts = _leg_starts(mission, legs)
+    starts = leg_starts(mission, legs)
 
     say("closed-loop success probability (PDE), per leg and chained")
     per_leg = []

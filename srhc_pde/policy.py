@@ -108,10 +108,12 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver_opt
     """Initial policy from the best policy on the grid with twice the spacing and half the headings
     (itself started from the quantized ω*: a second, coarser level saved no iterations there).
 
-    Returns the command of the coarse field at every node (:meth:`Field.command`), the quantized
-    ω* where that is undefined; the coarse p* at every node (flat, the first solve's initial
-    guess); and the coarse level's iteration record in a list. ``(None, None, [])`` when the grid
-    is too coarse (under 32 headings, or a goal under two coarse cells)."""
+    Returns the command of the nearest coarse node at every node (measured: 7 instead of 8 fine
+    iterations on the left leg against :meth:`Field.command`'s best-corner rule, which is used
+    where the nearest coarse node is not interior), the quantized ω* where both are undefined;
+    the coarse p* at every node (flat, the first solve's initial guess); and the coarse level's
+    iteration record in a list. ``(None, None, [])`` when the grid is too coarse (under 32
+    headings, or a goal under two coarse cells)."""
     from .closedloop import node_commands
     from .errors import SrhcError
     from .pipeline import solve_field
@@ -127,7 +129,16 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver_opt
     pc = best_policy(coarse, profile, model, goal_value, progress=progress, coarse_start=False, **solver_options)
     i, j, k = np.meshgrid(np.arange(grid.nx), np.arange(grid.ny), np.arange(grid.n_theta), indexing="ij")
     q = np.column_stack([grid.x[i.ravel()], grid.y[j.ravel()], grid.theta[k.ravel()]])
-    c = pc.command(q).reshape(grid.shape)
+    # the nearest coarse node's command (exact where the nodes coincide); the coarse field's
+    # command rule where that node is not interior
+    cg = pc.grid
+    ii = np.clip(np.rint(q[:, 0] / cg.h - cg.i0).astype(np.int64), 0, cg.nx - 1)
+    jj = np.clip(np.rint(q[:, 1] / cg.h - cg.j0).astype(np.int64), 0, cg.ny - 1)
+    kk = np.rint(q[:, 2] / cg.dtheta).astype(np.int64) % cg.n_theta
+    c = pc.policy[ii, jj, kk].astype(np.int64)
+    off = c < 0
+    c[off] = pc.command(q[off])
+    c = c.reshape(grid.shape)
     values = pc.probability(q)
     pim = pc.meta["policy_iteration"]
     levels = [{"h": coarse.grid.h, "n_theta": coarse.grid.n_theta, "iterations": pim["iterations"],
@@ -153,7 +164,7 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
         Starting policy (default: see ``coarse_start``).
     coarse_start : bool
         Start from the best policy on the grid with twice the spacing and half the headings
-        (measured: 8 instead of 11 iterations on the fine grid, each the expensive kind), instead
+        (measured: 7 instead of 11 iterations on the fine grid of the left leg, each the expensive kind), instead
         of from the quantized ω*. The coarse iterations are in ``meta["policy_iteration"]["levels"]``.
 
     Returns

@@ -8,7 +8,8 @@ Sections: (1) PDE vs Monte Carlo at the reference states of each canonical domai
 convergence, error against h and against nθ with fitted orders; (3) accuracy per cost, the PDE
 at several resolutions against the original Monte Carlo field method at several path counts,
 with the headline cost ratio on the same grid; (4) the paper's Figure 4; (5) the solver
-benchmark table. ``quick`` runs the same code on fewer cases (what CI runs).
+benchmark table; (6) the controllers on the wall course (p*, quantized ω*, max-success) for the
+default and the slow-turning profile. ``quick`` runs the same code on fewer cases (what CI runs).
 """
 
 from __future__ import annotations
@@ -94,6 +95,25 @@ def _lines(path, series, xlabel, title, ylabel="RMS error in g vs Monte Carlo"):
     ax.legend(fontsize=8)
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
+
+
+def _controllers(root: Path, quick: bool, workers: int, say, scheduler) -> dict:
+    """The controller comparison (:func:`~srhc_pde.comparison.compare_controllers`) on the wall
+    course for the default and the slow-turning profile; ``quick`` at h = 2 mm, nθ = 32."""
+    import dataclasses
+
+    from .commands import load_profile
+    from .comparison import compare_controllers
+    from .mission import load_mission
+
+    mission = load_mission(root / "meshes" / "wall_course.toml")
+    if quick:
+        mission = dataclasses.replace(mission, resolution=(2.0, 32))
+    slow = load_profile(root / "meshes" / "profiles" / "octoroach_slow.toml")
+    doc = compare_controllers(mission, [slow], runs=300 if quick else 2000, seed=7, workers=workers, progress=say,
+                              scheduler=scheduler)
+    h, nt = mission.resolution
+    return doc | {"mission": mission.name, "resolution": {"h": h, "n_theta": nt}}
 
 
 def build_report(out_dir, quick: bool = False, workers: int = 2, progress=None, root: Path | None = None,
@@ -214,6 +234,10 @@ def build_report(out_dir, quick: bool = False, workers: int = 2, progress=None, 
     # 5. solver benchmark table
     bench_path = root / "validation" / "results" / "bench_solve.json"
     doc["benchmark"] = json.loads(bench_path.read_text()) if bench_path.is_file() else None
+
+    # 6. controllers on the wall course, default and slow-turning profiles
+    say("controllers on the wall course: p*, quantized omega*, max-success")
+    doc["controllers"] = _controllers(root, quick, workers, say, scheduler)
     doc["wall_s"] = time.perf_counter() - t_start
     text = json.dumps(doc, indent=1, default=float)
     atomic_write(out / "report.json", lambda tmp: tmp.write_text(text))
@@ -278,4 +302,14 @@ def _markdown(doc: dict) -> str:
                      f"{r.get('max_far', float('nan')):.4f} |")
     else:
         L.append("No benchmark results found (run `make bench`).")
+    c = doc.get("controllers")
+    if c:
+        from .comparison import comparison_markdown
+
+        res = c["resolution"]
+        where = ("the default resolution" if res["h"] is None else f"h = {res['h']:g} mm, n_theta = {res['n_theta']}")
+        L += ["", f"## 6. Controllers on the {c['mission']} mission", "",
+              f"At {where}: the best success probability the robot's commands allow (p*), against the quantized "
+              "omega* controller and the max-success controller, for the default profile and the slow-turning one.",
+              "", comparison_markdown(c, heading="###")]
     return "\n".join(L) + "\n"

@@ -11,6 +11,16 @@ ROOT = Path(__file__).resolve().parents[1]
 MESHES = ROOT / "meshes"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def field_cache(tmp_path_factory):
+    """Fields the tests solve through missions are cached in a temporary directory, never in ~/.cache."""
+    mp = pytest.MonkeyPatch()
+    path = tmp_path_factory.mktemp("field_cache")
+    mp.setenv("SRHC_PDE_CACHE", str(path))
+    yield path
+    mp.undo()
+
+
 @pytest.fixture(scope="session")
 def model():
     return srhc_pde.DubinsModel(v=20.0, sigma=0.25)

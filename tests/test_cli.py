@@ -96,3 +96,46 @@ def test_failed_solve_leaves_no_file(tmp_path, capsys, monkeypatch):
     _bad(tmp_path, capsys, ["solve", str(MESHES / "straight.toml"), "--h", "5", "--n-theta", "16",
                             "-o", str(tmp_path / "o.npz")], "No space left")
     assert not any(p.name.startswith(".o.npz") for p in tmp_path.iterdir())
+
+
+def _one_leg_mission(tmp_path):
+    path = tmp_path / "one.toml"
+    path.write_text(f'''name = "one"
+profile = "{MESHES}/profiles/octoroach_slow.toml"
+[start]
+x = 0.0
+y = 0.0
+theta_deg = 0.0
+[resolution]
+h = 4.0
+n_theta = 16
+[[legs]]
+domain = "{MESHES}/straight.toml"
+heading_deg = 0.0
+''')
+    return path
+
+
+def test_mission_with_controller_comparison(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "m"
+    argv = ["mission", str(_one_leg_mission(tmp_path)), "-o", str(out), "--runs", "100", "--workers", "1",
+            "--cache", str(tmp_path / "cache"), "--compare", str(MESHES / "profiles" / "octoroach.toml")]
+    assert main(argv) == 0
+    doc = json.loads((out / "comparison.json").read_text())
+    assert [p["profile"] for p in doc["profiles"]] == ["octoroach-slow", "octoroach"]
+    for p in doc["profiles"]:
+        (leg,) = p["legs"]
+        assert leg["p_star"] >= leg["omega_pde"] - 1e-7
+        assert p["mission"]["p_star"] == leg["p_star"]  # one leg: the mission is that leg
+    assert "| **mission** |" in (out / "comparison.md").read_text()
+    assert "p* (optimal, PDE)" in capsys.readouterr().out
+
+
+def test_mission_compare_bad_profile(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 'x'\n[[commands]]\nname = 'Go'\n")
+    argv = ["mission", str(_one_leg_mission(tmp_path)), "-o", str(tmp_path / "m"), "--runs", "10", "--workers", "1",
+            "--cache", str(tmp_path / "cache"), "--compare", str(bad)]
+    _bad(tmp_path, capsys, argv, "bad.toml")

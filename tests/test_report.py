@@ -3,6 +3,7 @@
 import json
 
 from srhc_pde.cli import main
+from srhc_pde.comparison import COLUMNS
 
 
 def test_validate_quick(tmp_path, capsys):
@@ -25,3 +26,16 @@ def test_validate_quick(tmp_path, capsys):
     for png in ("pde_vs_mc.png", "convergence_h.png", "convergence_theta.png", "accuracy_per_cost.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
     assert "headline" in capsys.readouterr().out
+    # 6. controllers on the wall course, both profiles
+    ctl = doc["controllers"]
+    assert [p["profile"] for p in ctl["profiles"]] == ["octoroach", "octoroach-slow"]
+    assert "## 6. Controllers on the wall_course mission" in md
+    for p in ctl["profiles"]:
+        assert len(p["legs"]) == 5 and f"Profile `{p['profile']}`" in md
+        for row in p["legs"] + [p["mission"]]:
+            assert {key for key, _ in COLUMNS} <= set(row)
+            # the optimum dominates the quantized-omega* policy on the same grid (same chain)
+            assert row["p_star"] >= row["omega_pde"] - 1e-7
+            for key, _ in COLUMNS[2:]:
+                lo, hi = row[key]["ci95"]
+                assert 0.0 <= lo <= row[key]["p"] <= hi <= 1.0

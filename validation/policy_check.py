@@ -22,19 +22,9 @@ sys.path.insert(0, str(ROOT / "validation"))
 from bench_solve import save_result  # noqa: E402
 
 
-class PolicyFeedback:
-    def __init__(self, field, profile):
-        self.field, self.profile = field, profile
-
-    def __call__(self, q):
-        c = self.field.command(q)
-        c = np.where(c < 0, self.profile.neutral, c)
-        return self.profile.rates[c], self.profile.speeds[c]
-
-
 def main(runs: int = 4000) -> int:
     import srhc_pde
-    from srhc_pde.closedloop import closed_loop_field, simulate_mission
+    from srhc_pde.closedloop import CommandFeedback, closed_loop_field, simulate_mission
     from srhc_pde.commands import load_profile
     from srhc_pde.controller import SwitchingController
     from srhc_pde.mission import load_mission, mission_legs
@@ -52,7 +42,7 @@ def main(runs: int = 4000) -> int:
             pf = best_policy(f, prof, model)
             wall = time.perf_counter() - t0
             pq = closed_loop_field(f, prof, model).probability(q0)
-            mc = hit_probability_mc(pf.domain, model, q0, runs, feedback=PolicyFeedback(pf, prof), seed=3, workers=2)
+            mc = hit_probability_mc(pf.domain, model, q0, runs, feedback=CommandFeedback(pf, prof), seed=3, workers=2)
             row = {"profile": prof_name, "leg": name, "iterations": pf.meta["policy_iteration"]["iterations"],
                    "changed": [h["changed"] for h in pf.meta["policy_iteration"]["history"]], "wall_s": wall,
                    "p_star": pf.probability(q0).tolist(), "p_omega_quantized": pq.tolist(), "mc_max_success": mc.p.tolist(),

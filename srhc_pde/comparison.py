@@ -1,0 +1,127 @@
+"""The controllers side by side on a mission: what the robot's commands allow, and how close ω* comes.
+
+For each robot profile (the mission's, and any others given) :func:`compare_controllers`
+reports, per leg (that leg alone, from its start state) and for the whole mission (legs chained):
+
+- ``p_star``: the optimal success probability over the profile's commands (policy iteration,
+  :func:`~srhc_pde.policy.best_policy`);
+- ``omega_pde``: the quantized ω* controller's success probability by the closed-loop PDE;
+- ``omega_mc_sampled`` / ``omega_mc_continuous``: the same controller by Monte Carlo, feedback
+  at the mission's rate and continuous;
+- ``best_mc_sampled`` / ``best_mc_continuous``: the max-success controller by Monte Carlo.
+
+p* and ``best_mc_continuous`` estimate the same number (the grid policy approximates the optimal
+feedback); ``omega_pde`` and ``omega_mc_continuous`` likewise. Fields are cached as in
+:func:`~srhc_pde.mission.mission_legs`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .closedloop import CommandFeedback, closed_loop_field, mission_success_fields, simulate_mission
+from .controller import SwitchingController
+from .mission import Mission, best_policy_legs, leg_starts, mission_legs
+from .montecarlo import hit_probability_mc
+
+__all__ = ["compare_controllers", "comparison_markdown", "COLUMNS"]
+
+#: Row keys of the comparison, with the table headings.
+COLUMNS = (("p_star", "p* (optimal, PDE)"), ("omega_pde", "ω* quantized, PDE"),
+           ("omega_mc_sampled", "ω* quantized, MC {hz} Hz"), ("omega_mc_continuous", "ω* quantized, MC continuous"),
+           ("best_mc_sampled", "max-success, MC {hz} Hz"), ("best_mc_continuous", "max-success, MC continuous"))
+
+
+def _mc(result, i=0) -> dict:
+    return {"p": float(result.p[i]) if np.ndim(result.p) else float(result.p),
+            "ci95": [float(np.atleast_1d(result.low)[i]), float(np.atleast_1d(result.high)[i])]}
+
+
+def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: int = 0, workers: int = 1,
+                        cache_dir=None, progress=None, scheduler=None) -> dict:
+    """Compare the controllers on ``mission`` for its profile and each of ``profiles``.
+
+    Parameters
+    ----------
+    mission : Mission
+    profiles : sequence of RobotProfile
+        Further profiles (the mission's own comes first; duplicates by name are skipped).
+    runs : int
+        Monte Carlo runs per controller, feedback mode and leg (and for the mission).
+    seed, workers, cache_dir, progress, scheduler
+        As for :func:`~srhc_pde.missionrun.evaluate_mission`.
+
+    Returns
+    -------
+    dict
+        ``{"runs", "feedback_hz", "profiles": [{"profile", "legs": [row, ...], "mission": row}]}``
+        with the row keys of :data:`COLUMNS` (Monte Carlo entries ``{"p", "ci95"}``).
+    """
+    say = progress or (lambda m: None)
+    hold = 1.0 / mission.feedback_hz
+    seen, todo = set(), []
+    for prof in (mission.profile, *profiles):
+        if prof.name not in seen:
+            seen.add(prof.name)
+            todo.append(prof)
+    out = {"runs": int(runs), "feedback_hz": mission.feedback_hz, "profiles": []}
+    for k, prof in enumerate(todo):
+        m = dataclasses.replace(mission, profile=prof)
+        model = m.model
+        base = mission_legs(m, cache_dir=cache_dir, progress=say, mode="omega")
+        say(f"profile {prof.name}: best policies, each leg alone and chained over the mission")
+        alone = best_policy_legs(base, prof, model, cache_dir, say, chained=False)
+        chained = best_policy_legs(base, prof, model, cache_dir, say, chained=True)
+        starts = leg_starts(m, base)
+        rows = []
+        for i, leg in enumerate(base):
+            q = starts[i][None]
+            dom = leg.field.domain
+            say(f"profile {prof.name}: leg {i} ({dom.name}), closed loop by PDE and Monte Carlo")
+            row = {"index": i, "domain": dom.name, "p_star": float(alone[i].field.probability(q)[0]),
+                   "omega_pde": float(closed_loop_field(leg.field, prof, model).probability(q)[0])}
+            for key, fld in (("omega", leg.field), ("best", alone[i].field)):
+                fb = CommandFeedback(fld, prof)
+                for mode, h in (("sampled", hold), ("continuous", None)):
+                    r = hit_probability_mc(dom, model, q, runs, feedback=fb, hold_s=h, seed=seed + 100 * k + 10 * i,
+                                           workers=workers, scheduler=scheduler)
+                    row[f"{key}_mc_{mode}"] = _mc(r)
+            rows.append(row)
+        say(f"profile {prof.name}: the whole mission")
+        q0 = starts[0][None]
+        mission_row = {"p_star": float(chained[0].field.probability(q0)[0]),
+                       "omega_pde": float(mission_success_fields(base, prof, model)[0].probability(q0)[0])}
+        for key, legs in (("omega", base), ("best", chained)):
+            ctrl = SwitchingController(legs, prof)
+            for mode, h in (("sampled", hold), ("continuous", None)):
+                r = simulate_mission(ctrl, legs, model, mission.start, runs, hold_s=h, seed=seed + 100 * k + 99,
+                                     workers=workers, scheduler=scheduler)
+                mission_row[f"{key}_mc_{mode}"] = {"p": r.p, "ci95": [r.low, r.high]}
+        out["profiles"].append({"profile": prof.name, "notes": prof.notes, "legs": rows, "mission": mission_row})
+    return out
+
+
+def comparison_markdown(doc: dict, heading: str = "##") -> str:
+    """The comparison as Markdown tables, one per profile."""
+    hz = f"{doc['feedback_hz']:g}"
+
+    def cell(v):
+        if isinstance(v, dict):
+            return f"{v['p']:.3f} [{v['ci95'][0]:.3f}, {v['ci95'][1]:.3f}]"
+        return f"{v:.4f}"
+
+    L = []
+    for p in doc["profiles"]:
+        L += [f"{heading} Profile `{p['profile']}`", "", p["notes"], "",
+              "| leg | " + " | ".join(title.format(hz=hz) for _, title in COLUMNS) + " |",
+              "|---|" + "---|" * len(COLUMNS)]
+        for r in p["legs"]:
+            L.append(f"| {r['index']} {r['domain']} | " + " | ".join(cell(r[key]) for key, _ in COLUMNS) + " |")
+        L.append("| **mission** | " + " | ".join(cell(p["mission"][key]) for key, _ in COLUMNS) + " |")
+        L.append("")
+    L += [f"Legs alone from their start states, the mission chained. Monte Carlo: {doc['runs']} runs per entry, "
+          "95 % Wilson intervals. p* and the max-success controller's continuous-feedback Monte Carlo estimate the "
+          "same number, as do the quantized-omega* PDE and its continuous-feedback Monte Carlo.", ""]
+    return "\n".join(L)
