@@ -34,13 +34,18 @@ COLUMNS = (("p_star", "p* (optimal, PDE)"), ("omega_pde", "ω* quantized, PDE"),
            ("best_mc_sampled", "max-success, MC {hz} Hz"), ("best_mc_continuous", "max-success, MC continuous"))
 
 
-def _mc(result, i=0) -> dict:
-    return {"p": float(result.p[i]) if np.ndim(result.p) else float(result.p),
-            "ci95": [float(np.atleast_1d(result.low)[i]), float(np.atleast_1d(result.high)[i])]}
+def _mc_leg(result) -> dict:
+    return {"p": float(result.p[0]), "ci95": [float(result.low[0]), float(result.high[0])],
+            "undecided": int(result.undecided[0])}
+
+
+def _mc_mission(runs) -> dict:
+    undecided = int(np.sum(~runs.success & np.isnan(runs.time_s)))
+    return {"p": runs.p, "ci95": [runs.low, runs.high], "undecided": undecided}
 
 
 def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: int = 0, workers: int = 1,
-                        cache_dir=None, progress=None, scheduler=None) -> dict:
+                        cache_dir=None, progress=None, scheduler=None, t_max: float | None = None) -> dict:
     """Compare the controllers on ``mission`` for its profile and each of ``profiles``.
 
     Parameters
@@ -52,12 +57,16 @@ def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: i
         Monte Carlo runs per controller, feedback mode and leg (and for the mission).
     seed, workers, cache_dir, progress, scheduler
         As for :func:`~srhc_pde.missionrun.evaluate_mission`.
+    t_max : float, optional
+        Monte Carlo horizon for the whole mission, s (default that of
+        :func:`~srhc_pde.closedloop.simulate_mission`); runs still going then count as failures
+        and are reported as ``undecided`` (a controller that circles without reaching the goal).
 
     Returns
     -------
     dict
         ``{"runs", "feedback_hz", "profiles": [{"profile", "legs": [row, ...], "mission": row}]}``
-        with the row keys of :data:`COLUMNS` (Monte Carlo entries ``{"p", "ci95"}``).
+        with the row keys of :data:`COLUMNS` (Monte Carlo entries ``{"p", "ci95", "undecided"}``).
     """
     say = progress or (lambda m: None)
     hold = 1.0 / mission.feedback_hz
@@ -66,7 +75,7 @@ def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: i
         if prof.name not in seen:
             seen.add(prof.name)
             todo.append(prof)
-    out = {"runs": int(runs), "feedback_hz": mission.feedback_hz, "profiles": []}
+    out = {"runs": int(runs), "feedback_hz": mission.feedback_hz, "t_max": t_max, "profiles": []}
     for k, prof in enumerate(todo):
         m = dataclasses.replace(mission, profile=prof)
         model = m.model
@@ -87,7 +96,7 @@ def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: i
                 for mode, h in (("sampled", hold), ("continuous", None)):
                     r = hit_probability_mc(dom, model, q, runs, feedback=fb, hold_s=h, seed=seed + 100 * k + 10 * i,
                                            workers=workers, scheduler=scheduler)
-                    row[f"{key}_mc_{mode}"] = _mc(r)
+                    row[f"{key}_mc_{mode}"] = _mc_leg(r)
             rows.append(row)
         say(f"profile {prof.name}: the whole mission")
         q0 = starts[0][None]
@@ -97,8 +106,8 @@ def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: i
             ctrl = SwitchingController(legs, prof)
             for mode, h in (("sampled", hold), ("continuous", None)):
                 r = simulate_mission(ctrl, legs, model, mission.start, runs, hold_s=h, seed=seed + 100 * k + 99,
-                                     workers=workers, scheduler=scheduler)
-                mission_row[f"{key}_mc_{mode}"] = {"p": r.p, "ci95": [r.low, r.high]}
+                                     workers=workers, scheduler=scheduler, t_max=t_max, chunk=250)
+                mission_row[f"{key}_mc_{mode}"] = _mc_mission(r)
         out["profiles"].append({"profile": prof.name, "notes": prof.notes, "legs": rows, "mission": mission_row})
     return out
 
@@ -109,7 +118,8 @@ def comparison_markdown(doc: dict, heading: str = "##") -> str:
 
     def cell(v):
         if isinstance(v, dict):
-            return f"{v['p']:.3f} [{v['ci95'][0]:.3f}, {v['ci95'][1]:.3f}]"
+            und = f" ({v['undecided']} undecided)" if v.get("undecided") else ""
+            return f"{v['p']:.3f} [{v['ci95'][0]:.3f}, {v['ci95'][1]:.3f}]{und}"
         return f"{v:.4f}"
 
     L = []
@@ -121,7 +131,8 @@ def comparison_markdown(doc: dict, heading: str = "##") -> str:
             L.append(f"| {r['index']} {r['domain']} | " + " | ".join(cell(r[key]) for key, _ in COLUMNS) + " |")
         L.append("| **mission** | " + " | ".join(cell(p["mission"][key]) for key, _ in COLUMNS) + " |")
         L.append("")
+    horizon = "the default horizon" if doc.get("t_max") is None else f"a {doc['t_max']:g} s horizon"
     L += [f"Legs alone from their start states, the mission chained. Monte Carlo: {doc['runs']} runs per entry, "
-          "95 % Wilson intervals. p* and the max-success controller's continuous-feedback Monte Carlo estimate the "
+          f"95 % Wilson intervals, {horizon} (runs still going then are failures, counted as undecided). p* and the max-success controller's continuous-feedback Monte Carlo estimate the "
           "same number, as do the quantized-omega* PDE and its continuous-feedback Monte Carlo.", ""]
     return "\n".join(L)

@@ -110,8 +110,10 @@ def _controllers(root: Path, quick: bool, workers: int, say, scheduler) -> dict:
     if quick:
         mission = dataclasses.replace(mission, resolution=(2.0, 32))
     slow = load_profile(root / "meshes" / "profiles" / "octoroach_slow.toml")
+    # quick: a 200 s horizon (2.4x the course at the slowest command's speed) keeps runs that circle
+    # from holding the simulation for the default ten times that
     doc = compare_controllers(mission, [slow], runs=300 if quick else 2000, seed=7, workers=workers, progress=say,
-                              scheduler=scheduler)
+                              scheduler=scheduler, t_max=200.0 if quick else None)
     h, nt = mission.resolution
     return doc | {"mission": mission.name, "resolution": {"h": h, "n_theta": nt}}
 
