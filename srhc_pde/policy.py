@@ -44,12 +44,8 @@ class PolicySystems:
     """
 
     def __init__(self, grid, labels, profile, sigma, goal_value=1.0, scheme: str = "aligned", domain=None):
-        from .operator import Discretization
-
-        self.grid, self.n_theta = grid, grid.n_theta
-        self._commands = [Discretization(grid, labels, profile.speeds[c], sigma, omega=profile.rates[c],
-                                         goal_value=goal_value, scheme=scheme, domain=domain)
-                          for c in range(len(profile.commands))]
+        self.grid, self.n_theta, self.labels, self.profile = grid, grid.n_theta, labels, profile
+        self.sigma, self.goal_value, self.scheme, self.domain = sigma, goal_value, scheme, domain
         self._stacked: dict[int, tuple] = {}
         self._orderings: dict[int, tuple] = {}
         self._current: dict[int, object] = {}
@@ -58,13 +54,15 @@ class PolicySystems:
     def stacked(self, n_theta: int):
         """``(V, B, system)``: every command's matrix stacked by rows ``(C·n, n)``, right-hand sides
         ``(C, n)``, and one command's LinearSystem (unknowns and Dirichlet values are shared)."""
+        from .operator import build_system
+
         if n_theta not in self._stacked:
-            systems = [d.system(n_theta) for d in self._commands]
-            V = sp.vstack([s.A for s in systems], format="csr")
-            B = np.stack([s.b for s in systems])
-            self._stacked[n_theta] = (V, B, systems[0])
-            for d in self._commands:  # the stack holds them now
-                d._systems.pop(n_theta, None)
+            grid = dataclasses.replace(self.grid, n_theta=int(n_theta))
+            prof = self.profile
+            systems = [build_system(grid, self.labels, prof.speeds[c], self.sigma, prof.rates[c], self.goal_value,
+                                    self.scheme, self.domain) for c in range(len(prof.commands))]
+            self._stacked[n_theta] = (sp.vstack([s.A for s in systems], format="csr"),
+                                      np.stack([s.b for s in systems]), systems[0])
         return self._stacked[n_theta]
 
     def set_policy(self, policy: np.ndarray) -> None:

@@ -9,7 +9,8 @@ from srhc_pde.commands import CommandSpec, RobotProfile, load_profile
 from srhc_pde.controller import Leg, SwitchingController
 from srhc_pde.geometry import Pose
 from srhc_pde.montecarlo import hit_probability_mc
-from srhc_pde.policy import best_policy
+from srhc_pde.operator import Discretization
+from srhc_pde.policy import PolicySystems, best_policy
 
 from conftest import MESHES
 
@@ -105,3 +106,19 @@ def test_command_map_figure(best, tmp_path):
     path = best["left"].save(tmp_path / "p.npz")
     assert main(["plot", str(path), "-o", str(tmp_path / "map.png")]) == 0
     assert (tmp_path / "map.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_policy_systems_match_assembly_with_per_node_coefficients(coarse_fields, slow, model, rng):
+    """Row gathers from the commands' systems = the system assembled with the policy's per-node
+    speeds and turn rates, entry by entry, at the fine and a coarse heading level."""
+    f = coarse_fields["right"]
+    fam = PolicySystems(f.grid, f.labels, slow, model.sigma, goal_value=0.7, domain=f.domain)
+    n = len(fam.stacked(f.grid.n_theta)[2].unknowns)
+    pi = rng.integers(0, len(slow.commands), n)
+    fam.set_policy(pi)
+    ref = Discretization(f.grid, f.labels, slow.speeds[pi], model.sigma, omega=slow.rates[pi], goal_value=0.7,
+                         scheme="aligned", domain=f.domain)
+    for nt in (f.grid.n_theta, f.grid.n_theta // 2):
+        got, want = fam.system(nt), ref.system(nt)
+        assert np.array_equal(got.unknowns, want.unknowns)
+        assert abs(got.A - want.A).max() < 1e-12 and np.allclose(got.b, want.b, rtol=0, atol=1e-12)
