@@ -65,7 +65,8 @@ def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: i
     Returns
     -------
     dict
-        ``{"runs", "feedback_hz", "profiles": [{"profile", "legs": [row, ...], "mission": row}]}``
+        ``{"runs", "feedback_hz", "t_max", "profiles": [{"profile", "notes", "legs": [row, ...],
+        "mission": row}]}``
         with the row keys of :data:`COLUMNS` (Monte Carlo entries ``{"p", "ci95", "undecided"}``).
     """
     say = progress or (lambda m: None)
@@ -84,13 +85,16 @@ def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: i
         alone = best_policy_legs(base, prof, model, cache_dir, say, chained=False)
         chained = best_policy_legs(base, prof, model, cache_dir, say, chained=True)
         starts = leg_starts(m, base)
+        closed: dict = {}  # quantized-omega* closed loop per leg field (legs may share one)
         rows = []
         for i, leg in enumerate(base):
             q = starts[i][None]
             dom = leg.field.domain
             say(f"profile {prof.name}: leg {i} ({dom.name}), closed loop by PDE and Monte Carlo")
+            if id(leg.field) not in closed:
+                closed[id(leg.field)] = closed_loop_field(leg.field, prof, model)
             row = {"index": i, "domain": dom.name, "p_star": float(alone[i].field.probability(q)[0]),
-                   "omega_pde": float(closed_loop_field(leg.field, prof, model).probability(q)[0])}
+                   "omega_pde": float(closed[id(leg.field)].probability(q)[0])}
             for key, fld in (("omega", leg.field), ("best", alone[i].field)):
                 fb = CommandFeedback(fld, prof)
                 for mode, h in (("sampled", hold), ("continuous", None)):
