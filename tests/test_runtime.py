@@ -13,7 +13,7 @@ import pytest
 from srhc_pde.bundle import BundleError, load_bundle
 from srhc_pde.cli import main as pde_main
 from srhc_robot.radio import parse_xbee_tx_frame, thrust_payload, xbee_tx_frame
-from srhc_robot.simrobot import free_udp_port
+from srhc_robot.simrobot import free_udp_port, udp_receiver
 
 from conftest import MESHES, ROOT
 
@@ -104,9 +104,7 @@ def test_loopback_mission_reaches_final_goal(bundle, tmp_path):
 def test_faults_end_in_stop(bundle, tmp_path):
     """Garbage, NaN, a jump and silence each give Stop (or are ignored), and valid poses resume control."""
     p_pose, p_cmd = free_udp_port(), free_udp_port()
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", p_cmd))
-    rx.settimeout(3.0)
+    rx = udp_receiver(p_cmd, 3.0)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     log = tmp_path / "faults.csv"
     robot = subprocess.Popen([sys.executable, "-m", "srhc_robot.cli", "--bundle", str(bundle), "--pose",
@@ -178,9 +176,7 @@ def test_replay_to_stdout_and_radio(bundle, tmp_path, capsys):
     assert all(o[1] == "Straight" or o[1].endswith("clockwise") for o in out[:20]) and out[-1][1] == "Stop"
     # the radio sink writes the SET_THRUST_CLOSED_LOOP packet
     port = free_udp_port()
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", port))
-    rx.settimeout(5)
+    rx = udp_receiver(port, 5)
     assert main(["--bundle", str(bundle), "--pose", f"replay:{log}?speed=0", "--commands",
                  f"radio+udp://127.0.0.1:{port}", "--run-ms", "400"]) == 0
     pkt = rx.recvfrom(64)[0]

@@ -29,7 +29,7 @@ def main() -> int:
     from srhc_pde.closedloop import simulate_mission
     from srhc_pde.controller import SwitchingController
     from srhc_pde.mission import load_mission
-    from srhc_robot.simrobot import free_udp_port
+    from srhc_robot.simrobot import free_udp_port, udp_receiver
 
     tmp = Path(tempfile.mkdtemp())
     bundle = tmp / "wall_course.npz"
@@ -39,9 +39,7 @@ def main() -> int:
     ctrl = SwitchingController.from_mission(mission)
     runs = simulate_mission(ctrl, ctrl.legs, mission.model, mission.start, 20, record=20, seed=5).trajectories
     p_pose, p_cmd = free_udp_port(), free_udp_port()
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", p_cmd))
-    rx.settimeout(2.0)
+    rx = udp_receiver(p_cmd, 2.0)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     log = tmp / "run.csv"
     t0 = time.perf_counter()

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-__all__ = ["main", "free_udp_port"]
+__all__ = ["main", "free_udp_port", "udp_receiver"]
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -29,6 +29,14 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
     port = s.getsockname()[1]
     s.close()
     return port
+
+
+def udp_receiver(port: int, timeout: float, host: str = "127.0.0.1") -> socket.socket:
+    """A UDP socket bound to ``host:port`` with a receive timeout (the command side of a loopback run)."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind((host, port))
+    rx.settimeout(timeout)
+    return rx
 
 
 def main(argv=None) -> int:
