@@ -37,7 +37,11 @@ the motion over the jump: rate × mean displacement = s·sinc(ωτ/2)(cos φ, si
 heading, within O(h) of the drift, so the chain is consistent; its extra (numerical) covariance
 is O(h) per unit time and mostly along the motion. All weights are non-negative: an M-matrix,
 the discrete maximum principle, and an exact exit probability of the chain. The noise enters as
-central θ-diffusion (rate σ²/(2Δθ²) to each neighbouring heading).
+central θ-diffusion, rate σ²/(2Δθ²) to each neighbouring heading, less half the heading variance
+per unit time the landing's interpolation between two headings already adds (f(1 − f)Δθ² per
+jump at fraction f; clipped at zero, which at nθ = 64 happens only below h ≈ 0.3 mm), so that
+the chain's heading variance is σ² per unit time rather than up to 30 % more (measured: that
+excess alone cost the closed loop up to 0.01 of success probability near walls).
 """
 
 from __future__ import annotations
@@ -111,15 +115,20 @@ def aligned_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spe
     exit_rates = np.zeros((n, 1))
     exit_states = np.zeros((n, 1, 3))
     exit_kinds = np.full((n, 1), WALL, dtype=np.int8)
+    spread = np.zeros(n)
     rows = np.arange(n)
     for m in range(int(cells), 0, -1):
-        T, R, er, es, ek, bad = _transport_rows(grid, labels, unknowns[rows], speed[rows], omega[rows], domain, m,
-                                                last=m == 1)
+        T, R, er, es, ek, sp, bad = _transport_rows(grid, labels, unknowns[rows], speed[rows], omega[rows], domain,
+                                                    m, turning=w == 4, last=m == 1)
         targets[rows, :w], rates[rows, :w] = T, R
         exit_rates[rows, 0], exit_states[rows, 0], exit_kinds[rows, 0] = er, es, ek
+        spread[rows] = sp
         rows = rows[bad]
         if len(rows) == 0:
             break
+    # the landing's heading interpolation already spreads θ: take that variance off the diffusion
+    rates[:, w] = np.maximum(rates[:, w] - 0.5 * spread, 0.0)
+    rates[:, w + 1] = np.maximum(rates[:, w + 1] - 0.5 * spread, 0.0)
     return Stencil(targets, rates, exit_rates, exit_states, exit_kinds)
 
 
@@ -151,6 +160,11 @@ def _heading_weights(f, rows):
     return np.ones((len(rows), 1)) if f is None else np.column_stack([1 - f[rows], f[rows]])
 
 
+def _heading_spread(rates, f):
+    """Variance per unit time, in units of Δθ², of the landing's interpolation between headings."""
+    return np.zeros(len(rates)) if f is None else rates.sum(axis=1) * f * (1 - f)
+
+
 def _jump_geometry(theta, omega, speed, m: int, grid: Grid, turning: bool):
     """Per heading (or per row): cos φ, sin φ, bracket offsets A and B, fraction t, chord δ, time τ
     and heading change of the jump landing on the m-th line (straight rays when not turning)."""
@@ -164,20 +178,20 @@ def _jump_geometry(theta, omega, speed, m: int, grid: Grid, turning: bool):
     return cos_p, sin_p, dA, dB, tt, delta, tau, turn
 
 
-def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, last: bool):
+def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, turning: bool, last: bool):
     """Arc jumps landing ``m`` lattice lines ahead for the given unknowns.
 
     Returns targets (n, 4) — the two bracketing nodes on the landing line (A upstream, B
-    downstream, laterally), each at the two headings bracketing the landing heading —, rates
-    (n, 4), exit rate (n,), exit state (n, 3), exit kind (n,), and the mask of rows with an
-    upstream-side boundary bracket (resolved here only when ``last``).
+    downstream, laterally), each at the two headings bracketing the landing heading; (n, 2)
+    when not ``turning`` —, rates, exit rate (n,), exit state (n, 3), exit kind (n,), the
+    variance per unit time, in units of Δθ², that the heading interpolation adds (n,), and the
+    mask of rows with an upstream-side boundary bracket (resolved here only when ``last``).
     """
     nt, ny, h = grid.n_theta, grid.ny, grid.h
     n = len(unknowns)
     ij, k = np.divmod(unknowns, nt)
     i, j = np.divmod(ij, ny)
     theta = grid.theta[k]
-    turning = bool(np.any(omega))
     if n and speed.min() == speed.max() and omega.min() == omega.max():  # one arc per heading: tables
         geo = [v[k] for v in _jump_geometry(grid.theta, omega[0], speed[0], m, grid, turning)]
     else:
@@ -213,7 +227,7 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
         np.hypot(px - cx, py - cy) - domain.goal.radius <= reach)
     sel = np.flatnonzero(np.isin(ij, planar[near_planar]))
     if len(sel) == 0:
-        return targets, rates, exit_rate, exit_state, exit_kind, bad
+        return targets, rates, exit_rate, exit_state, exit_kind, _heading_spread(rates, f), bad
     e = np.column_stack([cos_p[sel], sin_p[sel]])
     p0 = np.column_stack([grid.x[i[sel]], grid.y[j[sel]]])
     land = p0 + delta[sel, None] * e
@@ -263,7 +277,7 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
         targets[up, :w] = targets[up, w:]
     else:
         bad[up] = True
-    return targets, rates, exit_rate, exit_state, exit_kind, bad
+    return targets, rates, exit_rate, exit_state, exit_kind, _heading_spread(rates, f), bad
 
 
 def _node_xy(grid: Grid, flat: np.ndarray) -> np.ndarray:

@@ -229,7 +229,7 @@ def _slow_transport(grid, labels, domain, i, j, k, cells, speed, omega):
     if t_ev > 1 and not domain.contains(np.array([land]))[0]:
         t_ev, kind = 1.0, "wall"
     if t_ev <= 1:
-        return [], rate / max(t_ev, 1e-9 * h / delta), (1.0 if kind == "goal" else 0.0)
+        return [], rate / max(t_ev, 1e-9 * h / delta), (1.0 if kind == "goal" else 0.0), f
 
     def at(node, weight):
         return [((node[0], node[1], ks[0]), weight * (1 - f)), ((node[0], node[1], ks[1]), weight * f)]
@@ -241,18 +241,19 @@ def _slow_transport(grid, labels, domain, i, j, k, cells, speed, omega):
         if math.isfinite(tc):
             pos = t * h
             lam = pos / (pos + tc * (h - pos))
-            return at(na, rate * (1 - lam)), rate * lam, (1.0 if kc == "goal" else 0.0)
+            return at(na, rate * (1 - lam)), rate * lam, (1.0 if kc == "goal" else 0.0), f
     if inb and not ina:
         if cells > 1:
             return _slow_transport(grid, labels, domain, i, j, k, cells - 1, speed, omega)
-        return at(nb, rate), 0.0, 0.0
-    return at(na, rate * (1 - t)) + at(nb, rate * t), 0.0, 0.0
+        return at(nb, rate), 0.0, 0.0, f
+    return at(na, rate * (1 - t)) + at(nb, rate * t), 0.0, 0.0, f
 
 
 def slow_aligned(grid, labels, domain, cells, speed, sigma, omega):
     """The aligned scheme's rates, written out node by node (goal value 1): arcs carry the turn
-    rate, θ moves on its own only by the noise. ``speed`` and ``omega`` are numbers or both
-    functions of the state (x, y, θ)."""
+    rate, θ moves on its own only by the noise, whose diffusion rate gives up the heading variance
+    f(1 − f)Δθ² per jump of the landing's interpolation between headings. ``speed`` and ``omega``
+    are numbers or both functions of the state (x, y, θ)."""
     nt = grid.n_theta
     dth = 2 * math.pi / nt
     D = 0.5 * sigma**2 / dth**2
@@ -260,8 +261,9 @@ def slow_aligned(grid, labels, domain, cells, speed, sigma, omega):
     def jumps_of(i, j, k):
         q = (grid.x[i], grid.y[j], dth * k)
         v, om = (speed(q), omega(q)) if callable(speed) else (speed, omega)
-        more, exit_rate, exit_val = _slow_transport(grid, labels, domain, i, j, k, cells, v, om)
-        return [((i, j, (k + 1) % nt), D), ((i, j, (k - 1) % nt), D)] + more, exit_rate, exit_val
+        more, exit_rate, exit_val, f = _slow_transport(grid, labels, domain, i, j, k, cells, v, om)
+        Dk = max(D - 0.5 * f * (1 - f) * sum(w for _, w in more), 0.0)
+        return [((i, j, (k + 1) % nt), Dk), ((i, j, (k - 1) % nt), Dk)] + more, exit_rate, exit_val
 
     return dense_system(grid, labels, jumps_of)
 
