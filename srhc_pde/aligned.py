@@ -157,12 +157,12 @@ def _landing(phi, m: int, ny: int, nt: int):
 
 def _heading_weights(f, rows):
     """Weights of the two headings bracketing the landing heading (one column when not turning)."""
-    return np.ones((len(rows), 1)) if f is None else np.column_stack([1 - f[rows], f[rows]])
+    return np.ones((len(rows), 1)) if f is None else np.stack([1 - f[rows], f[rows]], axis=1)
 
 
 def _heading_spread(rates, f):
     """Variance per unit time, in units of Δθ², of the landing's interpolation between headings."""
-    return np.zeros(len(rates)) if f is None else rates.sum(axis=1) * f * (1 - f)
+    return np.zeros(len(rates)) if f is None else (rates @ np.ones(rates.shape[1])) * f * (1 - f)
 
 
 def _jump_geometry(theta, omega, speed, m: int, grid: Grid, turning: bool):
@@ -208,10 +208,10 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     A, B = unknowns + dA, unknowns + dB
     rate = 1.0 / tau
     if f is None:  # columns A, B
-        targets, rates = np.column_stack([A, B]), rate[:, None] * np.column_stack([1 - tt, tt])
+        targets, rates = np.stack([A, B], axis=1), rate[:, None] * np.stack([1 - tt, tt], axis=1)
     else:  # columns A and B, each at the two bracketing headings
-        targets = np.column_stack([A + dk1, A + dk2, B + dk1, B + dk2])
-        rates = rate[:, None] * np.column_stack([(1 - tt) * (1 - f), (1 - tt) * f, tt * (1 - f), tt * f])
+        targets = np.stack([A + dk1, A + dk2, B + dk1, B + dk2], axis=1)
+        rates = rate[:, None] * np.stack([(1 - tt) * (1 - f), (1 - tt) * f, tt * (1 - f), tt * f], axis=1)
     w = targets.shape[1] // 2
     exit_rate = np.zeros(n)
     exit_state = np.zeros((n, 3))
@@ -228,8 +228,8 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     sel = np.flatnonzero(np.isin(ij, planar[near_planar]))
     if len(sel) == 0:
         return targets, rates, exit_rate, exit_state, exit_kind, _heading_spread(rates, f), bad
-    e = np.column_stack([cos_p[sel], sin_p[sel]])
-    p0 = np.column_stack([grid.x[i[sel]], grid.y[j[sel]]])
+    e = np.stack([cos_p[sel], sin_p[sel]], axis=1)
+    p0 = np.stack([grid.x[i[sel]], grid.y[j[sel]]], axis=1)
     land = p0 + delta[sel, None] * e
     t_ray, kind_ray = _boundary_hit(p0, land, domain)
     # a landing point on the boundary to round-off is an exit there
@@ -282,4 +282,4 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
 
 def _node_xy(grid: Grid, flat: np.ndarray) -> np.ndarray:
     ij = flat // grid.n_theta
-    return np.column_stack([grid.x[ij // grid.ny], grid.y[ij % grid.ny]])
+    return np.stack([grid.x[ij // grid.ny], grid.y[ij % grid.ny]], axis=1)
