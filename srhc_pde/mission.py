@@ -224,9 +224,14 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("SRHC_PDE_CACHE", Path.home() / ".cache" / "srhc_pde"))
 
 
+# Bump when a scheme's discrete equations change: cached fields of another revision are not reused.
+# 2: the aligned scheme's θ-diffusion gives up the heading spread of its arc landings.
+SCHEME_REVISION = 2
+
+
 def field_cache_key(domain: Domain, model: DubinsModel, h, n_theta, scheme: str) -> str:
-    """Cache key of a field: geometry, model, resolution and scheme."""
-    blob = json.dumps([domain.digest(), model.describe(), h, n_theta, scheme], sort_keys=True)
+    """Cache key of a field: geometry, model, resolution, scheme and :data:`SCHEME_REVISION`."""
+    blob = json.dumps([domain.digest(), model.describe(), h, n_theta, scheme, SCHEME_REVISION], sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -266,8 +271,8 @@ def best_policy_legs(legs, profile: RobotProfile, model: DubinsModel, cache_dir=
     With ``chained`` (a mission's max-success controller) leg i's goal data are leg i+1's optimal
     success probability, so ``out[i]`` is the best probability of finishing the mission from leg
     i; otherwise every leg has goal value 1 (the best probability of finishing that leg alone).
-    The cache key covers the leg's field, the profile, the model and, when chained, every later
-    leg's domain and placement.
+    The cache key covers the leg's field, the profile, the model, :data:`SCHEME_REVISION` and,
+    when chained, every later leg's domain and placement.
     """
     from .closedloop import chained_goal
     from .controller import Leg
@@ -282,7 +287,7 @@ def best_policy_legs(legs, profile: RobotProfile, model: DubinsModel, cache_dir=
         tail = [] if last else [[leg.field.domain.digest(), leg.field.grid.describe(), leg.pose.x, leg.pose.y,
                                  leg.pose.phi] for leg in legs[i:]]
         blob = json.dumps([field.domain.digest(), field.grid.describe(), field.meta.get("scheme"), model.describe(),
-                           profile.describe(), tail], sort_keys=True, default=float)
+                           profile.describe(), tail, SCHEME_REVISION], sort_keys=True, default=float)
         key = hashlib.sha256(blob.encode()).hexdigest()[:16]
         name = field.domain.name
 

@@ -220,3 +220,14 @@ def test_mission_bad_files(tmp_path):
     p.write_text(f'name = "m"\nprofile = "{PROFILE}"\nmode = "magic"\n' + _leg("straight.toml", heading_deg=0))
     with pytest.raises(MissionError, match="valid modes"):
         load_mission(p)
+
+
+def test_field_cache_is_keyed_by_scheme_revision(tmp_path, monkeypatch, domains, model):
+    import srhc_pde.mission as mission
+
+    first = mission.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
+    again = mission.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
+    assert np.array_equal(first.g, again.g) and len(list(tmp_path.glob("*.npz"))) == 1
+    monkeypatch.setattr(mission, "SCHEME_REVISION", mission.SCHEME_REVISION + 1)
+    mission.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("*.npz"))) == 2  # solved again, not loaded from the old revision

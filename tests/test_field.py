@@ -40,7 +40,7 @@ def test_evaluation_rules(coarse_fields, domains, rng):
         f.probability(np.zeros((4, 2)))
 
 
-def test_interpolation_exact_at_nodes_and_linear_between(coarse_fields):
+def test_interpolation_exact_at_nodes_linear_in_space_cubic_in_theta(coarse_fields):
     f = coarse_fields["straight"]
     gr = f.grid
     i, j, k = 20, 12, 5
@@ -48,6 +48,15 @@ def test_interpolation_exact_at_nodes_and_linear_between(coarse_fields):
     assert f.probability(node)[0] == pytest.approx(f.g[i, j, k], abs=1e-14)
     mid = np.array([[gr.x[i] + 0.25 * gr.h, gr.y[j], gr.theta[k]]])
     assert f.probability(mid)[0] == pytest.approx(0.75 * f.g[i, j, k] + 0.25 * f.g[i + 1, j, k], abs=1e-14)
+    # between headings: the Lagrange polynomial through headings k-1 ... k+2, written out
+    t = 0.3
+    between = np.array([[gr.x[i], gr.y[j], gr.theta[k] + t * gr.dtheta]])
+    ks = [k - 1, k, k + 1, k + 2]
+    lagrange = sum(f.g[i, j, kk] * np.prod([(t - (m - k)) / ((kk - k) - (m - k)) for m in ks if m != kk]) for kk in ks)
+    assert f.probability(between)[0] == pytest.approx(lagrange, abs=1e-14)
+    # and ω* stays linear in θ (the controller's interpolation)
+    w = f.omega_nodes
+    assert f.omega(between)[0] == pytest.approx((1 - t) * w[i, j, k] + t * w[i, j, k + 1], abs=1e-12)
 
 
 def test_mirror_symmetry(medium_fields, domains, rng):
@@ -91,9 +100,11 @@ def test_state_dependent_sigma(model):
 @pytest.mark.parametrize("scheme,low,high", [("upwind", 0.6, 1.6), ("aligned", 0.8, 2.5)])
 def test_observed_convergence_order(model, scheme, low, high):
     """Self-convergence under joint refinement of h and Δθ: successive differences shrink at the
-    scheme's order (upwind ≈ 1; aligned at least 1, observed ≈ 1.9 on this pre-asymptotic range)."""
+    scheme's order (upwind ≈ 1; aligned at least 1, observed ≈ 1.9 on this pre-asymptotic range).
+    The states are nodes of all three grids, so no interpolation enters."""
     d = _short_straight(20.0)
-    q = np.array([[0.0, 0.0, 0.0], [20.0, 10.0, 0.2], [50.0, -10.0, 0.1], [70.0, 15.0, -0.4], [10.0, -20.0, 0.5]])
+    s = np.pi / 6
+    q = np.array([[0.0, 0.0, 0.0], [18.0, 12.0, -s], [48.0, -12.0, s], [72.0, 18.0, -s], [12.0, -24.0, s]])
     levels = [(6.0, 12), (3.0, 24), (1.5, 48)]
     g = [srhc_pde.solve_field(d, model, h=h, n_theta=n, scheme=scheme).probability(q) for h, n in levels]
     d1, d2 = np.linalg.norm(g[0] - g[1]), np.linalg.norm(g[1] - g[2])
