@@ -39,7 +39,7 @@ is O(h) per unit time and mostly along the motion. All weights are non-negative:
 the discrete maximum principle, and an exact exit probability of the chain. The noise enters as
 central θ-diffusion, rate σ²/(2Δθ²) to each neighbouring heading, less half the heading variance
 per unit time the landing's interpolation between two headings already adds (f(1 − f)Δθ² per
-jump at fraction f; clipped at zero, which at nθ = 64 happens only below h ≈ 0.3 mm), so that
+jump at fraction f; clipped at zero, which at nθ = 64 happens only below h ≈ 0.25 mm), so that
 the chain's heading variance is σ² per unit time rather than up to 30 % more (measured: that
 excess alone cost the closed loop up to 0.01 of success probability near walls).
 """
