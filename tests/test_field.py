@@ -100,7 +100,7 @@ def test_state_dependent_sigma(model):
 @pytest.mark.parametrize("scheme,low,high", [("upwind", 0.6, 1.6), ("aligned", 0.8, 2.5)])
 def test_observed_convergence_order(model, scheme, low, high):
     """Self-convergence under joint refinement of h and Δθ: successive differences shrink at the
-    scheme's order (upwind ≈ 1; aligned at least 1, observed ≈ 1.9 on this pre-asymptotic range).
+    scheme's order (upwind ≈ 1; aligned at least 1, observed ≈ 2.0 on this pre-asymptotic range).
     The states are nodes of all three grids, so no interpolation enters."""
     d = _short_straight(20.0)
     s = np.pi / 6
