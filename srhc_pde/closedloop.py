@@ -13,8 +13,9 @@ command boundary.
 
 *Monte Carlo.* :func:`simulate_mission` runs the mission with a policy in the loop (commands
 held between pose updates at the feedback rate, or updated every step), switching legs when
-a pose update finds the robot inside the current goal disc; success = reaching the final goal
-without crossing the current leg's walls.
+a pose update finds the robot inside the current goal disc (:func:`switch_legs`, the rule of
+:meth:`~srhc_pde.controller.SwitchingController.step`); success = reaching the final goal
+without crossing the current leg's walls, and a run outside its current leg's domain has failed.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from .grid import INTERIOR
 from .montecarlo import advance, run_tasks, wilson_interval
 
 __all__ = ["closed_loop_field", "mission_success_fields", "chained_goal", "CommandFeedback", "simulate_mission",
-           "MissionRuns", "node_commands"]
+           "MissionRuns", "node_commands", "switch_legs"]
 
 
 def node_commands(field: Field, profile) -> np.ndarray:
@@ -135,12 +136,12 @@ class MissionRuns:
     legs_done : (n,) int
         Legs completed by each run.
     time_s : (n,) float
-        Time of success or failure (NaN if undecided at the horizon).
+        Time of success or failure (NaN if undecided at the horizon: see :attr:`undecided`).
     p, low, high : float
         Success rate and its Wilson 95 % interval.
     trajectories : list
-        For the first ``record`` runs: dicts with arrays ``t``, ``x``, ``y``, ``theta`` (world),
-        ``leg`` and ``command``.
+        For the first ``record`` runs: dicts with arrays ``t``, ``x``, ``y``, ``theta`` (world;
+        NaN after the run ended), ``leg`` and ``command``, at every pose update.
     """
 
     success: np.ndarray
@@ -151,6 +152,45 @@ class MissionRuns:
     high: float
     trajectories: list
     wall_s: float
+
+    @property
+    def undecided(self) -> int:
+        """Runs still going at the horizon (neither at the final goal nor out of a domain); they
+        count as failures in ``p``."""
+        return int(np.sum(~self.success & np.isnan(self.time_s)))
+
+
+def switch_legs(legs, leg: np.ndarray, q: np.ndarray, runs: np.ndarray) -> np.ndarray:
+    """A pose update's leg switches, in place, as :meth:`SwitchingController.step` does them.
+
+    Every run in ``runs`` that is inside its current leg's goal moves to the next leg (its state
+    mapped into that leg's frame), and again while it is inside the new leg's goal; a run inside
+    the final goal stays on the last leg. ``leg (n,)`` and local states ``q (n, 3)`` are updated.
+
+    Returns
+    -------
+    (len(runs),) bool
+        The runs that are inside the final goal (the mission is done).
+    """
+    n_legs = len(legs)
+    runs = np.asarray(runs, dtype=np.int64)
+    done = np.zeros(len(runs), dtype=bool)
+    pending = np.arange(len(runs))
+    for _ in range(n_legs):
+        r = runs[pending]
+        inside = legs_in_goal(legs, leg[r], q[r])
+        pending, r = pending[inside], r[inside]
+        if len(r) == 0:
+            break
+        last = leg[r] == n_legs - 1
+        done[pending[last]] = True
+        pending, r = pending[~last], r[~last]
+        from_leg = leg[r]  # the groups are taken before any run moves, so no run moves twice
+        for li in np.unique(from_leg):
+            m = r[from_leg == li]
+            q[m] = _to_next(legs[li], legs[li + 1])(q[m])
+            leg[m] = li + 1
+    return done
 
 
 def _run_chunk(args):
@@ -172,19 +212,10 @@ def _run_chunk(args):
     while step < n_steps and np.any(status < 0):
         running = np.flatnonzero(status < 0)
         # pose update: switch legs while inside the current goal, then choose commands
-        for _ in range(n_legs):
-            r = running[legs_in_goal(legs, leg[running], q[running])]
-            if len(r) == 0:
-                break
-            last = leg[r] == n_legs - 1
-            status[r[last]] = 1
-            t_end[r[last]] = step * dt
-            move = r[~last]
-            for li in np.unique(leg[move]):
-                m = move[leg[move] == li]
-                q[m] = _to_next(legs[li], legs[li + 1])(q[m])
-                leg[m] = li + 1
-            running = np.flatnonzero(status < 0)
+        done = switch_legs(legs, leg, q, running)
+        status[running[done]] = 1
+        t_end[running[done]] = step * dt
+        running = running[~done]
         for li in np.unique(leg[running]):
             m = running[leg[running] == li]
             c = policy.command_indices(int(li), q[m])
@@ -197,11 +228,13 @@ def _run_chunk(args):
             traj["leg"].append(leg[:rec].copy())
             traj["command"].append(np.where(status[:rec] < 0, cmd[:rec], -1))
         K = min(hold, n_steps - step)
+        # one draw for every run of the chunk: run i's heading noise is row i whatever the others do
+        noise = rng.standard_normal((n, K), dtype=np.float32)
         for li in np.unique(leg[running]):
             m = running[leg[running] == li]
             final = li == n_legs - 1
             q[m], res, taken = advance(q[m], rates[cmd[m]], speeds[cmd[m]], model, K, dt, rng, legs[li].field.domain,
-                                       goal=bool(final))
+                                       goal=bool(final), noise=noise[m])
             status[m[res == 0]] = 0
             status[m[res == 1]] = 1
             ended = res >= 0

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
 from .closedloop import CommandFeedback, closed_loop_field, mission_success_fields, simulate_mission
 from .controller import SwitchingController
 from .mission import Mission, best_policy_legs, leg_starts, mission_legs
@@ -40,8 +38,7 @@ def _mc_leg(result) -> dict:
 
 
 def _mc_mission(runs) -> dict:
-    undecided = int(np.sum(~runs.success & np.isnan(runs.time_s)))
-    return {"p": runs.p, "ci95": [runs.low, runs.high], "undecided": undecided}
+    return {"p": runs.p, "ci95": [runs.low, runs.high], "undecided": runs.undecided}
 
 
 def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: int = 0, workers: int = 1,

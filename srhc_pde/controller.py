@@ -74,9 +74,10 @@ class _FastField:
         self.h, self.i0, self.j0 = gr.h, gr.i0, gr.j0
         self.nx, self.ny, self.nt = gr.nx, gr.ny, gr.n_theta
         self.dth = gr.dtheta
-        # node values stay in a compact numpy array (float16 from a bundle, else float32);
+        # node values in the field's own dtype (float16 from a bundle), so that this scalar path
+        # and the vectorized Field.omega (Monte Carlo of the mission) give the same ω*;
         # ndarray.item returns a Python float without creating numpy scalars
-        dtype = np.float16 if field.omega_nodes.dtype == np.float16 else np.float32
+        dtype = np.float16 if field.omega_nodes.dtype == np.float16 else np.float64
         self._omega_nodes = np.ascontiguousarray(field.omega_nodes, dtype=dtype).ravel()
         self.omega = self._omega_nodes.item
         # cells with a wall or goal corner: evaluated boundary-aware by Field.omega, as in simulation
@@ -129,10 +130,13 @@ class _FastField:
         w = self.omega
         nt, ny = self.nt, self.ny
         out = 0.0
+        # the same operations in the same order as Field._interp: the same ω* to the last bit
         for di, wx in ((0, 1.0 - tx), (1, tx)):
             for dj, wy in ((0, 1.0 - ty), (1, ty)):
                 base = ((i + di) * ny + (j + dj)) * nt
-                out += wx * wy * ((1.0 - tt) * w(base + k) + tt * w(base + k1))
+                wxy = wx * wy
+                out += wxy * (1.0 - tt) * w(base + k)
+                out += wxy * tt * w(base + k1)
         return out
 
 

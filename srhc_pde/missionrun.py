@@ -92,6 +92,10 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     def leg_rates(r):
         return [float(np.mean(r.legs_done > i)) for i in range(n_legs)]
 
+    def mc(r, n):
+        return {"runs": n, "success": r.p, "ci95": [r.low, r.high], "undecided": r.undecided,
+                "legs_completed": leg_rates(r)}
+
     summary = {
         "mission": mission.name,
         "mode": mission.mode,
@@ -103,12 +107,9 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
                   "grid": leg.field.grid.describe(), "scheme": leg.field.meta.get("scheme"),
                   "pde_success": per_leg[i]} for i, leg in enumerate(legs)],
         "pde_mission_success": p_mission,
-        "srhc_sampled": {"runs": runs, "success": mc_sampled.p, "ci95": [mc_sampled.low, mc_sampled.high],
-                         "legs_completed": leg_rates(mc_sampled)},
-        "srhc_continuous": {"runs": n_cont, "success": mc_cont.p, "ci95": [mc_cont.low, mc_cont.high],
-                            "legs_completed": leg_rates(mc_cont)},
-        "pure_pursuit_sampled": {"runs": runs, "success": mc_pp.p, "ci95": [mc_pp.low, mc_pp.high],
-                                 "legs_completed": leg_rates(mc_pp)},
+        "srhc_sampled": mc(mc_sampled, runs),
+        "srhc_continuous": mc(mc_cont, n_cont),
+        "pure_pursuit_sampled": mc(mc_pp, runs),
         "seed": seed,
         "wall_s": None,
     }
@@ -136,19 +137,25 @@ def summary_markdown(s: dict) -> str:
     def ci(d):
         return f"{d['success']:.3f} [{d['ci95'][0]:.3f}, {d['ci95'][1]:.3f}] ({d['runs']} runs)"
 
+    def und(d):
+        return str(d.get("undecided", 0))
+
     lines = [f"# Mission {s['mission']}", "",
              f"Profile `{s['profile']}`, model v = {s['model']['v']:g} mm/s, sigma = {s['model']['sigma']}, "
              f"feedback {s['feedback_hz']:g} Hz.", "",
-             "| controller | success (95 % CI) | legs completed (fraction of runs) |", "|---|---|---|",
+             "| controller | success (95 % CI) | undecided at the horizon | legs completed (fraction of runs) |",
+             "|---|---|---|---|",
              f"| SRHC, {s['feedback_hz']:g} Hz feedback (Monte Carlo) | {ci(s['srhc_sampled'])} | "
-             + ", ".join(f"{v:.3f}" for v in s["srhc_sampled"]["legs_completed"]) + " |",
-             f"| SRHC, continuous feedback (Monte Carlo) | {ci(s['srhc_continuous'])} | "
+             f"{und(s['srhc_sampled'])} | " + ", ".join(f"{v:.3f}" for v in s["srhc_sampled"]["legs_completed"]) + " |",
+             f"| SRHC, continuous feedback (Monte Carlo) | {ci(s['srhc_continuous'])} | {und(s['srhc_continuous'])} | "
              + ", ".join(f"{v:.3f}" for v in s["srhc_continuous"]["legs_completed"]) + " |",
-             f"| SRHC, continuous feedback (closed-loop PDE, chained) | {s['pde_mission_success']:.3f} | |",
+             f"| SRHC, continuous feedback (closed-loop PDE, chained) | {s['pde_mission_success']:.3f} | | |",
              f"| pure pursuit, {s['feedback_hz']:g} Hz (Monte Carlo) | {ci(s['pure_pursuit_sampled'])} | "
+             f"{und(s['pure_pursuit_sampled'])} | "
              + ", ".join(f"{v:.3f}" for v in s["pure_pursuit_sampled"]["legs_completed"]) + " |",
              "", "| leg | domain | closed-loop PDE success from its start |", "|---|---|---|"]
     lines += [f"| {leg['index']} | {leg['domain']} | {leg['pde_success']:.4f} |" for leg in s["legs"]]
-    lines += ["", "Figures: `figure5.png` (one run: path, motor gains, x, y, theta), `fan.png` and "
+    lines += ["", "Undecided runs are still inside a leg's domain at the Monte Carlo horizon; they count as "
+              "failures in the success rate.", "", "Figures: `figure5.png` (one run: path, motor gains, x, y, theta), `fan.png` and "
               "`fan_pure_pursuit.png` (50 runs each).", ""]
     return "\n".join(lines)

@@ -158,8 +158,9 @@ class ClearanceMap:
     """A conservative lower bound of the distance to the walls, looked up on a raster.
 
     Cell values are the exact distance at the cell centre minus half the cell diagonal, so for
-    any point in the cell the true distance is at least the value; points outside the raster
-    read 0. Replaces an exact distance computation (cost ∝ number of edges) by one lookup.
+    any point in the cell the true distance is at least the value; cells whose centre is outside
+    the region, and points outside the raster, read 0 (so a positive value also proves the point
+    is inside). Replaces an exact distance computation (cost ∝ number of edges) by one lookup.
     """
 
     def __init__(self, region, cell: float = 2.0):
@@ -170,7 +171,9 @@ class ClearanceMap:
         cx = x0 + (np.arange(self.nx) + 0.5) * cell
         cy = y0 + (np.arange(self.ny) + 0.5) * cell
         X, Y = np.meshgrid(cx, cy, indexing="ij")
-        d = region.distance_to_boundary(np.column_stack([X.ravel(), Y.ravel()])) - cell / np.sqrt(2.0)
+        centres = np.column_stack([X.ravel(), Y.ravel()])
+        d = region.distance_to_boundary(centres) - cell / np.sqrt(2.0)
+        d[~region.contains(centres)] = 0.0
         self.values = np.maximum(d, 0.0).reshape(self.nx, self.ny)
 
     def __call__(self, p: np.ndarray) -> np.ndarray:
@@ -191,12 +194,16 @@ def clearance_map(domain) -> ClearanceMap:
     return cm
 
 
-def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool = True):
+def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool = True, noise=None):
     """Advance states ``q (n, 3)`` by ``K`` Euler–Maruyama steps with fixed ω and speed per path.
 
-    Paths that cannot reach a wall or the goal within the block (their distance exceeds
-    K·speed·dt) take all steps at once; the others are checked step by step with exact segment
-    crossings against the walls and, when ``goal`` is true, the goal circle.
+    A state that starts outside D has left it: it ends at once (result 0 after 0 steps). Paths
+    that cannot reach a wall or the goal within the block (their distance exceeds K·speed·dt)
+    take all steps at once; the others are checked step by step with exact segment crossings
+    against the walls and, when ``goal`` is true, the goal circle.
+
+    ``noise`` (n, K) float32, optional, replaces the standard normals drawn from ``rng`` (so that
+    callers can give every path its own row of one draw).
 
     Returns
     -------
@@ -213,7 +220,9 @@ def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool =
     sig_col = sig if np.ndim(sig) == 0 else sig[:, None]
     # heading increments of the K steps (the last one gives the heading after the block); the
     # normals are drawn in float32 (their resolution, 6e-8, is far below the noise they model)
-    incr = rng.standard_normal((n, K), dtype=np.float32).astype(np.float64)
+    if noise is None:
+        noise = rng.standard_normal((n, K), dtype=np.float32)
+    incr = np.asarray(noise, dtype=np.float32).astype(np.float64)
     incr *= sig_col * sqdt
     incr += (omega * dt)[:, None]
     np.cumsum(incr, axis=1, out=incr)
@@ -243,11 +252,18 @@ def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool =
     result = np.full(n, -1, dtype=np.int8)
     idx = np.flatnonzero(risky)
     if len(idx):
+        # a clearance above the reach proves a start inside D; the risky ones are checked exactly
+        outside = ~domain.region.contains(q[idx, :2])
+        result[idx[outside]] = 0
+        taken[idx[outside]] = 0
+        idx = idx[~outside]
+        clearance_idx = clearance[idx]
+    if len(idx):
         edges = domain.region.edges
         sx = np.column_stack([q[idx, 0], px[idx]])
         sy = np.column_stack([q[idx, 1], py[idx]])
         # a path cannot meet the boundary during its first `safe` steps (it moves speed·dt per step)
-        safe = np.floor(np.maximum(clearance[idx], 0.0) / (speed[idx] * dt * (1 + 1e-9))).astype(np.int64)
+        safe = np.floor(np.maximum(clearance_idx, 0.0) / (speed[idx] * dt * (1 + 1e-9))).astype(np.int64)
         pending = np.arange(len(idx))
         for k in range(K):
             if len(pending) == 0:

@@ -92,16 +92,24 @@ def plot_field_slices(field: Field, path, headings_deg=(0.0, 90.0, -90.0), omega
 
 
 def _course(ax, legs, waypoints):
+    """Domains, goal discs and waypoints; the axes keep to the course's extent (runs that wander
+    beyond it are cut at its edge, not allowed to zoom the figure out)."""
+    lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
     for leg in legs:
         dom = leg.field.domain
         for loop in dom.region.loops:
             w = leg.pose.points_to_world(np.vstack([loop, loop[:1]]))
             ax.plot(w[:, 0], w[:, 1], "k-", lw=1.0, alpha=0.6)
+            lo, hi = np.minimum(lo, w.min(axis=0)), np.maximum(hi, w.max(axis=0))
         cx, cy = leg.goal_world()
         t = np.linspace(0, 2 * np.pi, 60)
         r = dom.goal.radius
         ax.plot(cx + r * np.cos(t), cy + r * np.sin(t), "r:", lw=0.8)
     ax.plot(waypoints[:, 0], waypoints[:, 1], "r*", ms=9, label="waypoints")
+    pad = 0.03 * float(np.max(hi - lo))
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_autoscale_on(False)
     ax.set_aspect("equal")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
