@@ -1,11 +1,15 @@
 """srhc_pde: stochastic receding horizon control with PDE-computed fields.
 
-The public API: load a domain, choose a model, solve the field, evaluate or save it::
+The public API: load a domain, choose a model, solve the field, evaluate or save it; load a
+mission and fly its controller::
 
     import srhc_pde
-    domain = srhc_pde.load_domain("meshes/straight.toml")
+    domain = srhc_pde.load_domain("straight")          # a built-in name or a TOML file
     field = srhc_pde.solve_field(domain, srhc_pde.DubinsModel(v=20.0, sigma=0.25))
     field.probability([[0.0, 0.0, 0.0]]), field.omega([[0.0, 0.0, 0.0]])
+    mission = srhc_pde.load_mission("wall_course")
+    controller = srhc_pde.SwitchingController.from_mission(mission)
+    controller.step(0.0, 0.0, 0.0, t=0.0)
 """
 
 from importlib import import_module as _import_module
@@ -23,6 +27,17 @@ from .model import DubinsModel
 _LAZY = {
     "solve_field": "pipeline",
     "default_resolution": "pipeline",
+    "load_mission": "mission",
+    "Mission": "mission",
+    "load_profile": "commands",
+    "RobotProfile": "commands",
+    "SwitchingController": "controller",
+    "Leg": "legs",
+    "hit_probability_mc": "montecarlo",
+    "simulate_mission": "closedloop",
+    "closed_loop_field": "closedloop",
+    "best_policy": "policy",
+    "load_bundle": "bundle",
 }
 
 
@@ -50,6 +65,17 @@ __all__ = [
     "Region",
     "solve_field",
     "default_resolution",
+    "load_mission",
+    "Mission",
+    "load_profile",
+    "RobotProfile",
+    "SwitchingController",
+    "Leg",
+    "hit_probability_mc",
+    "simulate_mission",
+    "closed_loop_field",
+    "best_policy",
+    "load_bundle",
     "SrhcError",
     "DomainError",
     "FieldFileError",

@@ -33,7 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from .commands import RobotProfile
-from .controller import Leg, SwitchingController
+from .controller import SwitchingController
+from .legs import Leg
 from .domain import Domain
 from .errors import SrhcError
 from .field import Field, atomic_write

@@ -243,7 +243,8 @@ def add_export(p):
 
 def cmd_export(args) -> int:
     from .bundle import write_bundle
-    from .mission import load_mission, mission_legs
+    from .mission import load_mission
+    from .provision import mission_legs
     from .pipeline import _version
 
     out = Path(args.output)

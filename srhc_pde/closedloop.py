@@ -26,18 +26,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import Leg
+from .feedback import node_commands
 from .field import Field
 from .grid import INTERIOR
+from .legs import Leg, chained_goal, to_next_frame
 from .montecarlo import advance, run_tasks, wilson_interval
 
-__all__ = ["closed_loop_field", "mission_success_fields", "chained_goal", "CommandFeedback", "simulate_mission",
-           "MissionRuns", "node_commands", "switch_legs"]
-
-
-def node_commands(field: Field, profile) -> np.ndarray:
-    """Command index at every node ``(nx, ny, nθ)`` from ω* at the node (-1 where undefined)."""
-    return profile.quantize(field.omega_nodes)
+__all__ = ["closed_loop_field", "mission_success_fields", "simulate_mission", "MissionRuns", "switch_legs",
+           "legs_in_goal"]
 
 
 def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np.ndarray | None = None,
@@ -81,13 +77,6 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
     return Field(field.domain, grid, full, rate, labels, meta)
 
 
-def _to_next(leg_from, leg_to):
-    """Map local states of ``leg_from`` to local states of ``leg_to`` (through the world frame)."""
-    def f(q):
-        return leg_to.pose.to_local(leg_from.pose.to_world(q))
-    return f
-
-
 def mission_success_fields(legs, profile, model, **solver_options) -> list[Field]:
     """Chained closed-loop success fields, last leg first solved: ``out[i]`` is P[finish the mission
     from leg i], with leg i's goal data taken from ``out[i + 1]``."""
@@ -96,34 +85,6 @@ def mission_success_fields(legs, profile, model, **solver_options) -> list[Field
         goal = 1.0 if i == len(legs) - 1 else chained_goal(legs[i], Leg(out[i + 1], legs[i + 1].pose))
         out[i] = closed_loop_field(legs[i].field, profile, model, goal_value=goal, **solver_options)
     return out
-
-
-def chained_goal(leg, next_leg):
-    """Goal data of ``leg``: ``next_leg``'s field (probability) at the same world states."""
-    to_next = _to_next(leg, next_leg)
-
-    def goal(q):
-        return next_leg.field.probability(to_next(q))
-
-    return goal
-
-
-class CommandFeedback:
-    """Picklable feedback for :func:`~srhc_pde.montecarlo.hit_probability_mc`: the command of a field
-    at the state → its achieved (rate, speed). The command is the quantized ω* of an ω* field, or
-    :meth:`Field.command` of a best-policy field; the profile's neutral command where undefined."""
-
-    def __init__(self, field: Field, profile):
-        self.field, self.rates, self.speeds = field, profile.rates, profile.speeds
-        self.profile = profile
-
-    def __call__(self, q):
-        if self.field.policy is not None:
-            idx = self.field.command(q)
-        else:
-            idx = self.profile.quantize(self.field.omega(q))
-        idx = np.where(idx < 0, self.profile.neutral, idx)
-        return self.rates[idx], self.speeds[idx]
 
 
 @dataclass(frozen=True)
@@ -188,7 +149,7 @@ def switch_legs(legs, leg: np.ndarray, q: np.ndarray, runs: np.ndarray) -> np.nd
         from_leg = leg[r]  # the groups are taken before any run moves, so no run moves twice
         for li in np.unique(from_leg):
             m = r[from_leg == li]
-            q[m] = _to_next(legs[li], legs[li + 1])(q[m])
+            q[m] = to_next_frame(legs[li], legs[li + 1])(q[m])
             leg[m] = li + 1
     return done
 

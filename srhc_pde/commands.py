@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SrhcError, read_toml
+from .resources import hint, locate
 
 __all__ = ["ProfileError", "CommandSpec", "RobotProfile", "load_profile", "profile_model", "STOP"]
 
@@ -180,15 +181,16 @@ class RobotProfile:
 
 
 def load_profile(path) -> RobotProfile:
-    """Read a robot profile TOML file (see the module docstring).
+    """Read a robot profile TOML file (see the module docstring), or a built-in profile by name
+    (``"octoroach"``, ``"octoroach_slow"``).
 
     Raises
     ------
     ProfileError
         Missing or invalid file, missing keys, gaps or overlaps in the ω ranges (naming the commands).
     """
-    path = Path(path)
-    data = read_toml(path, "robot profile", ProfileError)
+    path = locate(path, "profile")
+    data = read_toml(path, "robot profile", ProfileError, hint("profile"))
     if "commands" not in data:
         raise ProfileError(f"{path}: no [[commands]] tables")
     return RobotProfile.from_description(data, source=str(path))
@@ -197,7 +199,7 @@ def load_profile(path) -> RobotProfile:
 def profile_model(path) -> tuple[float, float] | None:
     """``(v mm/s, sigma rad/√s)`` from a profile's optional ``[model]`` table (written by
     ``srhc-pde identify``), or None when it has none."""
-    m = read_toml(path, "robot profile", ProfileError).get("model")
+    m = read_toml(locate(path, "profile"), "robot profile", ProfileError, hint("profile")).get("model")
     if m is None:
         return None
     try:

@@ -12,16 +12,18 @@ reports, per leg (that leg alone, from its start state) and for the whole missio
 
 p* and ``best_mc_continuous`` estimate the same number (the grid policy approximates the optimal
 feedback); ``omega_pde`` and ``omega_mc_continuous`` likewise. Fields are cached as in
-:func:`~srhc_pde.mission.mission_legs`.
+:func:`~srhc_pde.provision.mission_legs`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 
-from .closedloop import CommandFeedback, closed_loop_field, mission_success_fields, simulate_mission
+from .closedloop import closed_loop_field, mission_success_fields, simulate_mission
+from .feedback import CommandFeedback
 from .controller import SwitchingController
-from .mission import Mission, best_policy_legs, leg_starts, mission_legs
+from .mission import Mission, leg_starts
+from .provision import best_policy_legs, mission_legs
 from .montecarlo import hit_probability_mc
 
 __all__ = ["compare_controllers", "comparison_markdown", "COLUMNS"]

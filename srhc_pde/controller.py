@@ -21,11 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .commands import STOP, RobotProfile
+from .feedback import command_indices
 from .field import Field
-from .geometry import Pose
 from .grid import INTERIOR
 
-__all__ = ["Command", "Leg", "SwitchingController"]
+__all__ = ["Command", "SwitchingController"]
 
 TWO_PI = 2.0 * math.pi
 
@@ -140,26 +140,12 @@ class _FastField:
         return out
 
 
-@dataclass(frozen=True)
-class Leg:
-    """A solved field placed in the world by ``pose`` (its local origin and heading)."""
-
-    field: Field
-    pose: Pose
-    name: str = ""
-
-    def goal_world(self) -> tuple[float, float]:
-        """The goal centre in world coordinates (mm)."""
-        p = self.pose.points_to_world(np.array([self.field.domain.goal.center]))[0]
-        return float(p[0]), float(p[1])
-
-
 class SwitchingController:
     """Switch between leg controllers as the robot enters each goal disc.
 
     Parameters
     ----------
-    legs : sequence of Leg
+    legs : sequence of :class:`~srhc_pde.legs.Leg`
     profile : RobotProfile
     """
 
@@ -211,23 +197,25 @@ class SwitchingController:
             self.leg += 1
         if not fast.inside(xl, yl):
             return self._stop(f"pose ({x:.1f}, {y:.1f}) mm is outside the domain of leg {self.leg}")
-        if fast.has_policy:  # max-success mode: the best policy's command, never blended
-            idx = int(fast.field.command(np.array([[xl, yl, tl]]))[0])
-            omega = self.profile.commands[idx].rate if idx >= 0 else math.nan
-        else:
-            omega = fast.omega_at(xl, yl, tl)
-            idx = self.profile.quantize_one(omega)
+        omega, idx = self._command(self.leg, xl, yl, tl)
         if idx < 0:
             return self._stop("omega* is not finite here")
         c = self.profile.commands[idx]
         return Command(c.name, c.gains, omega, c.rate, c.speed, self.leg, False, "", idx)
 
+    def _command(self, leg: int, xl: float, yl: float, tl: float) -> tuple[float, int]:
+        """``(requested ω, command index)`` at a local state of ``leg`` inside D, outside its goal."""
+        fast = self._fast[leg]
+        if fast.has_policy:  # max-success mode: the best policy's command, never blended
+            idx = int(fast.field.command(np.array([[xl, yl, tl]]))[0])
+            return (self.profile.commands[idx].rate if idx >= 0 else math.nan), idx
+        omega = fast.omega_at(xl, yl, tl)
+        return omega, self.profile.quantize_one(omega)
+
     def command_indices(self, leg: int, q_local: np.ndarray) -> np.ndarray:
-        """Vectorized: profile command index at local states ``(n, 3)`` of ``leg`` (-1 outside D)."""
-        f = self.legs[leg].field
-        if f.policy is not None:
-            return f.command(q_local)
-        return self.profile.quantize(f.omega(q_local))
+        """Vectorized :meth:`step` for states of one leg: command index at local states ``(n, 3)``
+        (-1 outside D); the same commands as :meth:`step` gives one pose at a time."""
+        return command_indices(self.legs[leg].field, self.profile, q_local)
 
     @classmethod
     def from_mission(cls, mission, cache_dir=None, progress=None, mode: str | None = None) -> "SwitchingController":
@@ -236,6 +224,6 @@ class SwitchingController:
         ``mode`` (default: the mission's): ``"omega"``, the quantized ω*, or ``"max_success"``, the
         best policy over the profile's commands (chained over the legs, :mod:`srhc_pde.policy`).
         """
-        from .mission import mission_legs
+        from .provision import mission_legs
 
         return cls(mission_legs(mission, cache_dir=cache_dir, progress=progress, mode=mode), mission.profile)

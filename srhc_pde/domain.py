@@ -26,6 +26,7 @@ import numpy as np
 
 from .errors import DomainError, read_toml
 from .geometry import Region, self_intersections, signed_area
+from .resources import hint, locate
 
 __all__ = ["GoalDisc", "Domain", "load_domain", "read_boundary_mesh"]
 
@@ -230,7 +231,8 @@ def load_domain(path) -> Domain:
     Parameters
     ----------
     path : str or Path
-        The TOML file (see the module docstring for the format).
+        The TOML file (see the module docstring for the format), or the name of a built-in
+        domain (``"straight"``, ``"left"``, ``"right"``; :mod:`srhc_pde.resources`).
 
     Returns
     -------
@@ -242,8 +244,8 @@ def load_domain(path) -> Domain:
         With the file name and the problem: missing or unreadable file, missing keys,
         mesh problems, bad geometry, goal disc not inside the domain.
     """
-    path = Path(path)
-    data = read_toml(path, "domain file", DomainError)
+    path = locate(path, "domain")
+    data = read_toml(path, "domain file", DomainError, hint("domain"))
     name = data.get("name", path.stem)
     boundary = data.get("boundary")
     if not isinstance(boundary, dict):

@@ -32,17 +32,18 @@ class SolverError(SrhcError):
     """A linear solve that failed its own checks (residual, maximum principle)."""
 
 
-def read_toml(path, what: str, error: type) -> dict:
+def read_toml(path, what: str, error: type, hint: str = "") -> dict:
     """Parse a TOML file, raising ``error`` with the file name if it is missing or not TOML.
 
-    ``what`` names the kind of file in the message ("domain file", "mission file", ...).
+    ``what`` names the kind of file in the message ("domain file", "mission file", ...);
+    ``hint`` is appended to the not-found message (e.g. the built-in names).
     """
     import tomllib
     from pathlib import Path
 
     path = Path(path)
     if not path.is_file():
-        raise error(f"{path}: {what} not found")
+        raise error(f"{path}: {what} not found{hint}")
     try:
         return tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

@@ -31,10 +31,7 @@ start point for leg 0) and its own goal disc; each domain inside the workspace w
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,9 +42,9 @@ from .domain import Domain, load_domain, read_boundary_mesh
 from .errors import SrhcError, read_toml
 from .geometry import Pose, Region
 from .model import DubinsModel
+from .resources import hint, locate
 
-__all__ = ["MissionError", "MissionLeg", "Mission", "load_mission", "mission_legs", "check_mission", "MODES",
-           "best_policy_legs", "cached_field", "leg_starts"]
+__all__ = ["MissionError", "MissionLeg", "Mission", "load_mission", "check_mission", "MODES", "leg_starts"]
 
 MODES = ("omega", "max_success")
 
@@ -158,16 +155,24 @@ def _number(table: dict, key: str, where: str, default=None) -> float:
     return value
 
 
+def _relative(base: Path, value, kind: str) -> Path:
+    """A file named in a mission: relative to the mission file, else a built-in ``kind`` by name."""
+    p = base / str(value)
+    return p if p.exists() else locate(str(value), kind)
+
+
 def load_mission(path) -> Mission:
-    """Read and check a mission file.
+    """Read and check a mission file (or the built-in ``"wall_course"``). Files it names are
+    relative to it; a name that is no such file may be a built-in (``profile = "octoroach"``,
+    ``domain = "straight"``).
 
     Raises
     ------
     MissionError, DomainError, ProfileError
         With the file (and leg) named.
     """
-    path = Path(path)
-    data = read_toml(path, "mission file", MissionError)
+    path = locate(path, "mission")
+    data = read_toml(path, "mission file", MissionError, hint("mission"))
     base = path.parent
     start_t = data.get("start", {})
     if not isinstance(start_t, dict):
@@ -176,9 +181,10 @@ def load_mission(path) -> Mission:
              math.radians(_number(start_t, "theta_deg", f"{path} [start]", 0.0)))
     if "profile" not in data:
         raise MissionError(f"{path}: missing 'profile = FILE' (a robot profile TOML)")
-    profile = load_profile(base / str(data["profile"]))
+    profile_path = _relative(base, data["profile"], "profile")
+    profile = load_profile(profile_path)
     # the model: the mission's [model], else the profile's (from `srhc-pde identify`), else the paper's
-    identified = profile_model(base / str(data["profile"])) or (20.0, 0.25)
+    identified = profile_model(profile_path) or (20.0, 0.25)
     m = data.get("model", {})
     model = DubinsModel(_number(m, "v", f"{path} [model]", identified[0]),
                         _number(m, "sigma", f"{path} [model]", identified[1]))
@@ -200,7 +206,7 @@ def load_mission(path) -> Mission:
         where = f"{path}: leg {i}"
         if "domain" not in lt:
             raise MissionError(f"{where}: missing 'domain = FILE'")
-        domain = load_domain(base / str(lt["domain"]))
+        domain = load_domain(_relative(base, lt["domain"], "domain"))
         if ("pose" in lt) == ("heading_deg" in lt):
             raise MissionError(f"{where}: give exactly one of 'pose = [x, y, phi_deg]' or 'heading_deg' (chained)")
         if "pose" in lt:
@@ -210,117 +216,10 @@ def load_mission(path) -> Mission:
             pose = Pose(float(pose_v[0]), float(pose_v[1]), math.radians(float(pose_v[2])))
         else:
             pose = Pose(float(origin[0]), float(origin[1]), math.radians(_number(lt, "heading_deg", where)))
-        leg = MissionLeg(domain, pose, str(base / str(lt["domain"])))
+        leg = MissionLeg(domain, pose, domain.source)
         legs.append(leg)
         origin = leg.goal_world()
     mission = Mission(str(data.get("name", path.stem)), start, model, profile, tuple(legs), feedback_hz,
                       resolution, workspace, mode, str(path))
     check_mission(mission)
     return mission
-
-
-def default_cache_dir() -> Path:
-    """``$SRHC_PDE_CACHE``, else ``~/.cache/srhc_pde``."""
-    return Path(os.environ.get("SRHC_PDE_CACHE", Path.home() / ".cache" / "srhc_pde"))
-
-
-# Bump when a scheme's discrete equations change: cached fields of another revision are not reused.
-# 2: the aligned scheme's θ-diffusion gives up the heading spread of its arc landings.
-SCHEME_REVISION = 2
-
-
-def field_cache_key(domain: Domain, model: DubinsModel, h, n_theta, scheme: str) -> str:
-    """Cache key of a field: geometry, model, resolution, scheme and :data:`SCHEME_REVISION`."""
-    blob = json.dumps([domain.digest(), model.describe(), h, n_theta, scheme, SCHEME_REVISION], sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-def _cached(path: Path, make, progress=None, what: str = "field"):
-    """The field stored at ``path``, else ``make()`` stored there (a damaged entry is remade)."""
-    from .errors import FieldFileError
-    from .field import Field
-
-    if path.is_file():
-        try:
-            field = Field.load(path)
-            if progress:
-                progress(f"{what} from cache {path}")
-            return field
-        except FieldFileError:
-            pass
-    field = make()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    field.save(path)
-    return field
-
-
-def cached_field(domain: Domain, model: DubinsModel, h=None, n_theta=None, cache_dir=None, progress=None):
-    """Load the field from the cache or solve and store it."""
-    from .pipeline import DEFAULT_SCHEME, solve_field
-
-    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    key = field_cache_key(domain, model, h, n_theta, DEFAULT_SCHEME)
-    return _cached(cache / f"{domain.name}-{key}.npz",
-                   lambda: solve_field(domain, model, h, n_theta, progress=progress), progress, domain.name)
-
-
-def best_policy_legs(legs, profile: RobotProfile, model: DubinsModel, cache_dir=None, progress=None,
-                     chained: bool = True):
-    """Best-policy fields for controller legs (cached), last leg first.
-
-    With ``chained`` (a mission's max-success controller) leg i's goal data are leg i+1's optimal
-    success probability, so ``out[i]`` is the best probability of finishing the mission from leg
-    i; otherwise every leg has goal value 1 (the best probability of finishing that leg alone).
-    The cache key covers the leg's field, the profile, the model, :data:`SCHEME_REVISION` and,
-    when chained, every later leg's domain and placement.
-    """
-    from .closedloop import chained_goal
-    from .controller import Leg
-    from .policy import best_policy
-
-    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    out = [None] * len(legs)
-    for i in range(len(legs) - 1, -1, -1):
-        last = i == len(legs) - 1 or not chained
-        goal = 1.0 if last else chained_goal(legs[i], out[i + 1])
-        field = legs[i].field
-        tail = [] if last else [[leg.field.domain.digest(), leg.field.grid.describe(), leg.pose.x, leg.pose.y,
-                                 leg.pose.phi] for leg in legs[i:]]
-        blob = json.dumps([field.domain.digest(), field.grid.describe(), field.meta.get("scheme"), model.describe(),
-                           profile.describe(), tail, SCHEME_REVISION], sort_keys=True, default=float)
-        key = hashlib.sha256(blob.encode()).hexdigest()[:16]
-        name = field.domain.name
-
-        def make(field=field, goal=goal, i=i, name=name):
-            if progress:
-                progress(f"best policy for leg {i} ({name}, profile {profile.name})")
-            return best_policy(field, profile, model, goal_value=goal)
-
-        pf = _cached(cache / f"best-{name}-{key}.npz", make, progress, f"leg {i} best policy")
-        out[i] = Leg(pf, legs[i].pose, legs[i].name)
-    return out
-
-
-def mission_legs(mission: Mission, cache_dir=None, progress=None, mode: str | None = None):
-    """The controller legs of a mission (fields solved or loaded from the cache), one per leg.
-
-    With ``mode="max_success"`` (default: the mission's mode) each leg's field also carries the
-    best policy over the profile's commands, chained backwards from the last leg (leg i's goal
-    data are leg i+1's optimal success probability; :func:`best_policy_legs`).
-    """
-    from .controller import Leg
-
-    mode = mission.mode if mode is None else mode
-    if mode not in MODES:
-        raise MissionError(f"unknown mode {mode!r}; valid modes: {', '.join(MODES)}")
-    h, n_theta = mission.resolution
-    fields: dict[str, object] = {}
-    legs = []
-    for i, leg in enumerate(mission.legs):
-        key = leg.domain.digest()
-        if key not in fields:
-            fields[key] = cached_field(leg.domain, mission.model, h, n_theta, cache_dir, progress)
-        legs.append(Leg(fields[key], leg.pose, f"{i}:{leg.domain.name}"))
-    if mode == "max_success":
-        legs = best_policy_legs(legs, mission.profile, mission.model, cache_dir, progress)
-    return legs

@@ -18,7 +18,8 @@ import numpy as np
 from .closedloop import closed_loop_field, mission_success_fields, simulate_mission
 from .controller import SwitchingController
 from .field import atomic_write
-from .mission import Mission, leg_starts, mission_legs
+from .mission import Mission, leg_starts
+from .provision import mission_legs
 from .purepursuit import PurePursuitController
 
 __all__ = ["evaluate_mission", "summary_markdown"]
@@ -42,7 +43,7 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     scheduler : str or distributed.Client, optional
         Run the Monte Carlo on a Dask cluster instead of local processes.
     cache_dir : path, optional
-        Field cache (default: :func:`srhc_pde.mission.default_cache_dir`).
+        Field cache (default: :func:`srhc_pde.cache.default_cache_dir`).
     progress : callable, optional
         Called with one-line messages.
 

@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from .grid import GOAL, INTERIOR, Grid
 from .stencil import Stencil, theta_rates
 
-__all__ = ["LinearSystem", "Discretization", "SCHEMES", "assemble", "build_system", "upwind_stencil", "sweep_orderings",
+__all__ = ["LinearSystem", "Discretization", "SCHEMES", "SCHEME_REVISION", "assemble", "build_system", "upwind_stencil", "sweep_orderings",
            "quadrant_ordering"]
 
 GoalValue = Union[float, Callable[[np.ndarray], np.ndarray]]
@@ -115,6 +115,10 @@ def _aligned(cells):
 
 #: ``aligned`` lands three lattice lines ahead (chosen by measurement against Monte Carlo:
 #: see validation/README.md); ``aligned1`` and ``aligned2`` are kept for comparison.
+# Bump when a scheme's discrete equations change: cached fields of another revision are not reused.
+# 2: the aligned scheme's θ-diffusion gives up the heading spread of its arc landings.
+SCHEME_REVISION = 2
+
 SCHEMES: dict[str, Callable[..., Stencil]] = {"upwind": upwind_stencil, "aligned": _aligned(3),
                                               "aligned1": _aligned(1), "aligned2": _aligned(2)}
 

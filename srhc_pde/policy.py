@@ -112,7 +112,7 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver_opt
     the coarse p* at every node (flat, the first solve's initial guess); and the coarse level's
     iteration record in a list. ``(None, None, [])`` when the grid is too coarse (under 32
     headings, or a goal under two coarse cells)."""
-    from .closedloop import node_commands
+    from .feedback import node_commands
     from .errors import SrhcError
     from .pipeline import solve_field
 
@@ -172,7 +172,7 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
         command's achieved rate; ``meta["policy_iteration"]`` has the iterations, the number of
         nodes that changed command at each, and the values' monotonicity check.
     """
-    from .closedloop import node_commands
+    from .feedback import node_commands
     from .solve import make_solver
 
     say = progress or (lambda m: None)

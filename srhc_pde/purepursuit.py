@@ -8,7 +8,6 @@ pose enters the current goal disc. numpy and the standard library only.
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from .controller import SwitchingController
@@ -21,8 +20,8 @@ class PurePursuitController(SwitchingController):
 
     Parameters
     ----------
-    legs : sequence of Leg
-        Only the domains, goals and placements are used (the fields are ignored).
+    legs : sequence of :class:`~srhc_pde.legs.Leg`
+        Only the domains, goals and placements are used (ω* is never evaluated).
     profile : RobotProfile
     v : float
         Nominal speed (mm/s) in ω = 2 v sin α / L.
@@ -38,18 +37,12 @@ class PurePursuitController(SwitchingController):
         alpha = np.arctan2(dy, dx) - q[:, 2]
         return 2.0 * self.v * np.sin(alpha) / np.maximum(np.hypot(dx, dy), 1e-9)
 
+    def _command(self, leg: int, xl: float, yl: float, tl: float) -> tuple[float, int]:
+        omega = float(self._omega_local(leg, np.array([[xl, yl, tl]]))[0])
+        return omega, self.profile.quantize_one(omega)
+
     def command_indices(self, leg: int, q_local: np.ndarray) -> np.ndarray:
         q = np.asarray(q_local, float).reshape(-1, 3)
         idx = self.profile.quantize(self._omega_local(leg, q))
         idx[~self.legs[leg].field.domain.contains(q[:, :2])] = -1
         return idx
-
-    def step(self, x, y, theta, t):
-        """As :meth:`SwitchingController.step`, with the pure-pursuit ω instead of ω*."""
-        cmd = super().step(x, y, theta, t)
-        if cmd.index < 0:
-            return cmd
-        xl, yl, tl = self._local(cmd.leg, float(x), float(y), float(theta))
-        omega = float(self._omega_local(cmd.leg, np.array([[xl, yl, tl]]))[0])
-        c = self.profile.commands[self.profile.quantize_one(omega)]
-        return type(cmd)(c.name, c.gains, omega, c.rate, c.speed, cmd.leg, False, "", self.profile.quantize_one(omega))

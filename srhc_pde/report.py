@@ -21,23 +21,21 @@ from pathlib import Path
 import numpy as np
 
 from .domain import load_domain
+from .errors import SrhcError
 from .field import atomic_write
 from .model import DubinsModel
+from .resources import reference_path
 
 __all__ = ["build_report", "load_reference", "DOMAINS"]
 
 DOMAINS = ("straight", "left", "right")
 
 
-def _root() -> Path:
-    return Path(__file__).resolve().parents[1]
-
-
-def load_reference(name: str, root: Path | None = None) -> dict:
-    """The committed Monte Carlo reference of a canonical domain, as arrays."""
-    path = (root or _root()) / "validation" / "reference" / f"mc_{name}.json"
+def load_reference(name: str) -> dict:
+    """The committed Monte Carlo reference of a canonical domain (shipped with the package), as arrays."""
+    path = reference_path(name)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: Monte Carlo reference missing; run validation/make_mc_reference.py")
+        raise SrhcError(f"{path}: Monte Carlo reference missing; run validation/make_mc_reference.py")
     ref = json.loads(path.read_text())
     for k in ("states", "p", "low", "high", "near_wall"):
         ref[k] = np.array(ref[k])
@@ -97,7 +95,7 @@ def _lines(path, series, xlabel, title, ylabel="RMS error in g vs Monte Carlo"):
     plt.close(fig)
 
 
-def _controllers(root: Path, quick: bool, workers: int, say, scheduler) -> dict:
+def _controllers(quick: bool, workers: int, say, scheduler) -> dict:
     """The controller comparison (:func:`~srhc_pde.comparison.compare_controllers`) on the wall
     course for the default and the slow-turning profile; ``quick`` at h = 2 mm, nθ = 32."""
     import dataclasses
@@ -106,10 +104,10 @@ def _controllers(root: Path, quick: bool, workers: int, say, scheduler) -> dict:
     from .comparison import compare_controllers
     from .mission import load_mission
 
-    mission = load_mission(root / "meshes" / "wall_course.toml")
+    mission = load_mission("wall_course")
     if quick:
         mission = dataclasses.replace(mission, resolution=(2.0, 32))
-    slow = load_profile(root / "meshes" / "profiles" / "octoroach_slow.toml")
+    slow = load_profile("octoroach_slow")
     # quick: a 200 s horizon (2.4x the course at the slowest command's speed) keeps runs that circle
     # from holding the simulation for the default ten times that
     doc = compare_controllers(mission, [slow], runs=300 if quick else 2000, seed=7, workers=workers, progress=say,
@@ -118,8 +116,8 @@ def _controllers(root: Path, quick: bool, workers: int, say, scheduler) -> dict:
     return doc | {"mission": mission.name, "resolution": {"h": h, "n_theta": nt}}
 
 
-def build_report(out_dir, quick: bool = False, workers: int = 2, progress=None, root: Path | None = None,
-                 scheduler=None) -> dict:
+def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, scheduler=None,
+                 benchmark=None) -> dict:
     """Compute and write the report; returns the JSON document.
 
     Parameters
@@ -132,6 +130,8 @@ def build_report(out_dir, quick: bool = False, workers: int = 2, progress=None, 
         Processes for the Monte Carlo cost study.
     scheduler : str or distributed.Client, optional
         Run the Monte Carlo on a Dask cluster instead.
+    benchmark : path, optional
+        A ``bench_solve.json`` (``validation/bench_solve.py``) to show as section 5.
     """
     from .montecarlo import estimate_field_cost, hit_probability_mc
     from .pipeline import DEFAULT_H, DEFAULT_N_THETA, DEFAULT_SCHEME, make_grid, solve_field
@@ -139,15 +139,14 @@ def build_report(out_dir, quick: bool = False, workers: int = 2, progress=None, 
     from .grid import classify_nodes
 
     say = progress or (lambda m: None)
-    root = root or _root()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     model = DubinsModel()
     t_start = time.perf_counter()
     doc: dict = {"quick": quick, "model": model.describe(), "default": {"h": DEFAULT_H, "n_theta": DEFAULT_N_THETA,
                                                                        "scheme": DEFAULT_SCHEME}}
-    domains = {n: load_domain(root / "meshes" / f"{n}.toml") for n in DOMAINS}
-    refs = {n: load_reference(n, root) for n in DOMAINS}
+    domains = {n: load_domain(n) for n in DOMAINS}
+    refs = {n: load_reference(n) for n in DOMAINS}
 
     # 1. PDE vs Monte Carlo at the default resolution
     say("PDE vs Monte Carlo at the default resolution")
@@ -234,12 +233,16 @@ def build_report(out_dir, quick: bool = False, workers: int = 2, progress=None, 
         plot_field_slices(fields[n], out / f"figure4_{n}.png")
 
     # 5. solver benchmark table
-    bench_path = root / "validation" / "results" / "bench_solve.json"
-    doc["benchmark"] = json.loads(bench_path.read_text()) if bench_path.is_file() else None
+    doc["benchmark"] = None
+    if benchmark is not None:
+        try:
+            doc["benchmark"] = json.loads(Path(benchmark).read_text())
+        except (OSError, ValueError) as exc:
+            raise SrhcError(f"{benchmark}: not a readable benchmark JSON ({exc})") from None
 
     # 6. controllers on the wall course, default and slow-turning profiles
     say("controllers on the wall course: p*, quantized omega*, max-success")
-    doc["controllers"] = _controllers(root, quick, workers, say, scheduler)
+    doc["controllers"] = _controllers(quick, workers, say, scheduler)
     doc["wall_s"] = time.perf_counter() - t_start
     text = json.dumps(doc, indent=1, default=float)
     atomic_write(out / "report.json", lambda tmp: tmp.write_text(text))
@@ -303,7 +306,8 @@ def _markdown(doc: dict) -> str:
                      f"{r['total_s']:.2f} | {r['iterations']} | {r.get('rms_far', float('nan')):.4f} | "
                      f"{r.get('max_far', float('nan')):.4f} |")
     else:
-        L.append("No benchmark results found (run `make bench`).")
+        L.append("No solver benchmark given (`srhc-pde validate --benchmark validation/results/bench_solve.json`, "
+                 "written by `make bench`).")
     c = doc.get("controllers")
     if c:
         from .comparison import comparison_markdown

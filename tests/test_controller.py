@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from srhc_pde.commands import ProfileError, load_profile
-from srhc_pde.controller import Leg, SwitchingController
+from srhc_pde.controller import SwitchingController
+from srhc_pde.legs import Leg
 from srhc_pde.geometry import Pose
 from srhc_pde.mission import MissionError, load_mission
 
@@ -137,7 +138,8 @@ def test_controller_imports_without_heavy_packages():
                     raise ImportError('blocked: ' + name)
         sys.meta_path.insert(0, Block())
         import numpy as np
-        from srhc_pde.controller import SwitchingController, Leg
+        from srhc_pde.controller import SwitchingController
+        from srhc_pde.legs import Leg
         from srhc_pde.commands import load_profile
         from srhc_pde.field import Field
         from srhc_pde.purepursuit import PurePursuitController
@@ -222,12 +224,22 @@ def test_mission_bad_files(tmp_path):
         load_mission(p)
 
 
-def test_field_cache_is_keyed_by_scheme_revision(tmp_path, monkeypatch, domains, model):
-    import srhc_pde.mission as mission
+def test_field_cache_is_keyed_by_scheme_revision_and_resolved_grid(tmp_path, monkeypatch, domains, model):
+    from srhc_pde import cache, operator, pipeline
 
-    first = mission.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
-    again = mission.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
+    first = cache.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
+    again = cache.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
     assert np.array_equal(first.g, again.g) and len(list(tmp_path.glob("*.npz"))) == 1
-    monkeypatch.setattr(mission, "SCHEME_REVISION", mission.SCHEME_REVISION + 1)
-    mission.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
+    assert again.meta["scheme_revision"] == operator.SCHEME_REVISION and again.meta["cache_key"] in str(
+        list(tmp_path.glob("*.npz"))[0])
+    monkeypatch.setattr(operator, "SCHEME_REVISION", operator.SCHEME_REVISION + 1)
+    cache.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
     assert len(list(tmp_path.glob("*.npz"))) == 2  # solved again, not loaded from the old revision
+    # a mission without [resolution] (h, n_theta None) keys on the default it resolves to
+    monkeypatch.setattr(pipeline, "DEFAULT_H", 5.0)
+    monkeypatch.setattr(pipeline, "DEFAULT_N_THETA", 8)
+    a = cache.cached_field(domains["straight"], model, cache_dir=tmp_path)
+    monkeypatch.setattr(pipeline, "DEFAULT_H", 4.0)
+    b = cache.cached_field(domains["straight"], model, cache_dir=tmp_path)
+    assert (a.grid.h, b.grid.h) == (5.0, 4.0) and a.meta["cache_key"] != b.meta["cache_key"]
+    assert len(list(tmp_path.glob("*.npz"))) == 4

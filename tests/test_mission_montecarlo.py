@@ -7,7 +7,8 @@ import pytest
 
 from srhc_pde.closedloop import simulate_mission, switch_legs
 from srhc_pde.commands import load_profile
-from srhc_pde.controller import Leg, SwitchingController
+from srhc_pde.controller import SwitchingController
+from srhc_pde.legs import Leg
 from srhc_pde.geometry import Pose
 from srhc_pde.montecarlo import advance
 

@@ -6,7 +6,8 @@ import pytest
 from srhc_pde import Field
 from srhc_pde.closedloop import closed_loop_field
 from srhc_pde.commands import CommandSpec, RobotProfile, load_profile
-from srhc_pde.controller import Leg, SwitchingController
+from srhc_pde.controller import SwitchingController
+from srhc_pde.legs import Leg
 from srhc_pde.geometry import Pose
 from srhc_pde.montecarlo import hit_probability_mc
 from srhc_pde.operator import Discretization

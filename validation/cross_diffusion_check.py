@@ -59,7 +59,7 @@ def lateral_mc(domain, model, feedback, q0, runs: int, diffusion: float, rng, dt
 
 def main(argv=None) -> int:
     import srhc_pde
-    from srhc_pde.closedloop import CommandFeedback
+    from srhc_pde.feedback import CommandFeedback
     from srhc_pde.commands import load_profile
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -1,0 +1,1 @@
+"""Robot profiles shipped as package data (srhc_pde.resources)."""

@@ -1,0 +1,68 @@
+"""The field cache: solved fields and best-policy fields on disk, keyed by everything they depend on.
+
+Entries live in ``$SRHC_PDE_CACHE`` (default ``~/.cache/srhc_pde``) as ordinary field files.
+A key hashes the domain's geometry, the model, the *resolved* grid (so a change of the default
+resolution never reuses an old field), the scheme and :data:`~srhc_pde.operator.SCHEME_REVISION`;
+the field's metadata records the key's inputs. A damaged entry is solved again and replaced.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from .errors import FieldFileError
+from .field import Field
+
+__all__ = ["default_cache_dir", "field_cache_key", "cached", "cached_field"]
+
+
+def default_cache_dir() -> Path:
+    """``$SRHC_PDE_CACHE``, else ``~/.cache/srhc_pde``."""
+    return Path(os.environ.get("SRHC_PDE_CACHE", Path.home() / ".cache" / "srhc_pde"))
+
+
+def _key(parts) -> str:
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=float).encode()).hexdigest()[:16]
+
+
+def field_cache_key(domain, model, grid, scheme: str) -> str:
+    """Cache key of a field: geometry, model, the resolved grid, scheme and scheme revision."""
+    from .operator import SCHEME_REVISION
+
+    return _key([domain.digest(), model.describe(), grid.describe(), scheme, SCHEME_REVISION])
+
+
+def cached(path: Path, make, progress=None, what: str = "field") -> Field:
+    """The field stored at ``path``, else ``make()`` stored there (a damaged entry is remade)."""
+    if path.is_file():
+        try:
+            field = Field.load(path)
+            if progress:
+                progress(f"{what} from cache {path}")
+            return field
+        except FieldFileError:
+            pass
+    field = make()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    field.save(path)
+    return field
+
+
+def cached_field(domain, model, h=None, n_theta=None, cache_dir=None, progress=None) -> Field:
+    """The field of ``domain`` at the given (or default) resolution, from the cache or solved and stored."""
+    from .operator import SCHEME_REVISION
+    from .pipeline import DEFAULT_SCHEME, make_grid, solve_field
+
+    grid = make_grid(domain, h, n_theta)
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    key = field_cache_key(domain, model, grid, DEFAULT_SCHEME)
+
+    def make():
+        field = solve_field(domain, model, grid.h, grid.n_theta, progress=progress)
+        field.meta.update(cache_key=key, scheme_revision=SCHEME_REVISION)
+        return field
+
+    return cached(cache / f"{domain.name}-{key}.npz", make, progress, domain.name)

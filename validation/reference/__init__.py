@@ -1,0 +1,1 @@
+"""The committed Monte Carlo reference, shipped as package data (srhc_pde.resources)."""
