@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/srhc-pde mission meshes/wall_course.toml -o $(OUT)
+	$(BIN)/srhc-pde mission wall_course -o $(OUT) --workers 2
 	@echo "demo results in $(OUT)/ (summary.md, figure5.png, fan.png)"
 
 test: $(STAMP)

@@ -18,7 +18,14 @@ from importlib import metadata as _metadata
 # numpy-only modules load eagerly; the robot runtime imports the package without scipy,
 # pyamg, meshio or matplotlib, so names from heavier modules load on first use.
 from .domain import Domain, GoalDisc, load_domain
-from .errors import DomainError, FieldFileError, GridError, ModelError, SolverError, SrhcError
+from .errors import (
+    DomainError,
+    FieldFileError,
+    GridError,
+    ModelError,
+    SolverError,
+    SrhcError,
+)
 from .field import Field
 from .geometry import Pose, Region
 from .grid import Grid

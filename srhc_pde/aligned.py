@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import ArgumentError
 from .geometry import circle_entry, segment_crossing
 from .grid import GOAL, INTERIOR, WALL, Grid
 from .stencil import Stencil, theta_rates
@@ -98,12 +99,12 @@ def aligned_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spe
     nearer instead, down to one line; if even that fails they take the interior node's value.
     """
     if domain is None:
-        raise ValueError("the aligned scheme needs the domain (exact boundary crossings)")
+        raise ArgumentError("the aligned scheme needs the domain (exact boundary crossings)")
     n = len(unknowns)
     speed = np.broadcast_to(np.asarray(speed, float), (n,))
     omega = np.broadcast_to(np.asarray(omega, float), (n,))
     if np.any(speed <= 0):
-        raise ValueError("the aligned scheme needs a positive speed at every node")
+        raise ArgumentError("the aligned scheme needs a positive speed at every node")
     w = 4 if np.any(omega) else 2  # transport columns (arcs land between two headings)
     k = unknowns % grid.n_theta
     targets = np.empty((n, w + 2), dtype=np.int64)

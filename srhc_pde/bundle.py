@@ -25,7 +25,6 @@ Fields shared by several legs (the wall course uses Straight three times) are st
 
 from __future__ import annotations
 
-import hashlib
 import json
 import zipfile
 from pathlib import Path
@@ -34,12 +33,13 @@ import numpy as np
 
 from .commands import RobotProfile
 from .controller import SwitchingController
-from .legs import Leg
 from .domain import Domain
 from .errors import SrhcError
-from .field import Field, atomic_write
+from .field import Field
+from .files import array_digest, atomic_write
 from .geometry import Pose
 from .grid import Grid
+from .legs import Leg
 from .model import DubinsModel
 
 __all__ = ["BundleError", "Bundle", "write_bundle", "load_bundle", "FORMAT"]
@@ -62,17 +62,6 @@ class Bundle:
     def controller(self) -> SwitchingController:
         """A fresh controller over the bundle's legs."""
         return SwitchingController(self.legs, self.profile)
-
-
-def _digest(manifest_bytes: bytes, arrays: dict) -> bytes:
-    h = hashlib.sha256(manifest_bytes)
-    for name in sorted(arrays):
-        a = np.ascontiguousarray(arrays[name])
-        h.update(name.encode())
-        h.update(str(a.dtype).encode())
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    return h.digest()
 
 
 def write_bundle(path, legs, profile: RobotProfile, model: DubinsModel, start, feedback_hz: float,
@@ -100,7 +89,7 @@ def write_bundle(path, legs, profile: RobotProfile, model: DubinsModel, start, f
                 "profile": profile.describe(), "legs": leg_entries, "fields": field_entries}
     mbytes = json.dumps(manifest).encode("utf-8")
     arrays["manifest"] = np.frombuffer(mbytes, dtype=np.uint8)
-    digest = _digest(mbytes, {k: v for k, v in arrays.items() if k != "manifest"})
+    digest = array_digest(mbytes, {k: v for k, v in arrays.items() if k != "manifest"})
     arrays["checksum"] = np.frombuffer(digest, dtype=np.uint8)
     path = Path(path)
     try:
@@ -133,7 +122,7 @@ def load_bundle(path) -> Bundle:
         raise BundleError(f"{path}: not a readable bundle ({type(exc).__name__}: {exc})") from None
     mbytes = arrays.pop("manifest").tobytes()
     stored = arrays.pop("checksum").tobytes()
-    if _digest(mbytes, arrays) != stored:
+    if array_digest(mbytes, arrays) != stored:
         raise BundleError(f"{path}: checksum mismatch: the bundle is corrupted or was modified")
     try:
         m = json.loads(mbytes.decode("utf-8"))

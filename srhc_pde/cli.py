@@ -1,12 +1,19 @@
 """The ``srhc-pde`` command line.
 
 Each subcommand has an ``add_*`` function for its arguments and a handler; ``main(argv)``
-returns the exit code. Input errors print one line on stderr and exit with code 2.
+returns the exit code: 0 done; 2 bad input (one line on stderr naming the problem, no partial
+output file); 1 an internal error (a bug: a short message, the traceback with ``--debug``);
+130 interrupted. Output to a closed pipe (``srhc-pde ... | head``) ends quietly.
+
+``-o/--output`` names a file for commands that write one file (solve, plot, export-vtk,
+export, identify) and a directory for those that write several (mission, validate).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -16,18 +23,52 @@ from .errors import SrhcError
 
 __all__ = ["main"]
 
+DESCRIPTION = ("Stochastic receding horizon control of a noisy Dubins-car robot: solve a leg's success-probability "
+               "field g and the feedback omega* by PDE, evaluate and export missions, identify the robot, validate.")
+
+#: Monte Carlo processes by default, as in the library (``--workers 2`` on a 2-core machine).
+DEFAULT_WORKERS = 1
+DOMAIN_HELP = "domain TOML file, or a built-in domain: straight, left, right"
+PROFILE_HELP = "robot profile TOML file, or a built-in profile: octoroach, octoroach_slow"
+MISSION_HELP = "mission TOML file, or the built-in mission wall_course"
+CACHE_HELP = "field cache directory (default $SRHC_PDE_CACHE, else ~/.cache/srhc_pde)"
+
 
 def _eprint(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def _progress():
+    t0 = time.perf_counter()
+    return lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}")
+
+
+def _output_file(path) -> Path:
+    out = Path(path)
+    if not out.parent.is_dir():
+        raise SrhcError(f"{out}: output directory {out.parent} does not exist")
+    return out
+
+
+def _write_text(path: Path, text: str) -> None:
+    from .files import atomic_write
+
+    atomic_write(path, lambda tmp: tmp.write_text(text))
+
+
+def _add_workers(p, what: str):
+    p.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help=f"local processes for {what}")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help=f"run {what} on this Dask cluster instead (the 'cluster' extra; same seeds, same results)")
+
+
 def _model(args):
-    from .commands import profile_model
+    from .commands import load_profile
     from .model import DubinsModel
 
     v, sigma = args.v, args.sigma
-    if getattr(args, "profile", None):
-        found = profile_model(args.profile)
+    if args.profile:
+        found = load_profile(args.profile).model
         if found is None:
             raise SrhcError(f"{args.profile}: the profile has no [model] table (v, sigma)")
         v = found[0] if v is None else v
@@ -49,39 +90,42 @@ def _stats_table(stats: dict) -> str:
 
 # -- solve ------------------------------------------------------------------------------------
 def add_solve(p):
-    p.add_argument("domain", help="domain TOML file")
-    p.add_argument("--h", type=float, default=None, help="grid spacing in mm (default: per domain)")
-    p.add_argument("--n-theta", type=int, default=None, help="number of headings")
-    p.add_argument("--scheme", default=None, help="discretization scheme (default: the project's)")
-    p.add_argument("--solver", default="auto", help="linear solver: auto, direct, rs, air, sa")
+    from .operator import SCHEMES
+    from .pipeline import DEFAULT_H, DEFAULT_N_THETA, DEFAULT_SCHEME
+    from .solve import SOLVERS
+
+    p.add_argument("domain", help=DOMAIN_HELP)
+    p.add_argument("--h", type=float, default=DEFAULT_H, help="grid spacing, mm")
+    p.add_argument("--n-theta", type=int, default=DEFAULT_N_THETA, help="number of headings")
+    p.add_argument("--scheme", default=DEFAULT_SCHEME, choices=sorted(SCHEMES), help="discretization scheme")
+    p.add_argument("--solver", default="auto", choices=SOLVERS,
+                   help="linear solver (auto: direct up to 20 000 unknowns, else angular multigrid)")
     p.add_argument("--tol", type=float, default=1e-10, help="true relative residual to reach")
     p.add_argument("--v", type=float, default=None, help="forward speed, mm/s (default 20, or the profile's)")
-    p.add_argument("--sigma", type=float, default=None, help="heading noise, rad/sqrt(s) (default 0.25, or the profile's)")
-    p.add_argument("--profile", default=None, help="take v and sigma from a robot profile's [model] (srhc-pde identify)")
-    p.add_argument("--method", default="pde", help="pde, or montecarlo (the original method: g at every node by sampling)")
+    p.add_argument("--sigma", type=float, default=None, help="heading noise, rad/sqrt(s) (default 0.25, or the "
+                   "profile's)")
+    p.add_argument("--profile", default=None, help="take v and sigma from this profile's [model] (srhc-pde "
+                   "identify): " + PROFILE_HELP)
+    p.add_argument("--method", default="pde", choices=("pde", "montecarlo"),
+                   help="pde, or montecarlo: the original method, g at every node by sampling")
     p.add_argument("--n-paths", type=int, default=500, help="paths per node for --method montecarlo")
-    p.add_argument("--workers", type=int, default=2, help="processes for --method montecarlo")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address for --method montecarlo")
-    p.add_argument("-o", "--output", required=True, help="field file to write (.npz)")
+    p.add_argument("--seed", type=int, default=0, help="random seed for --method montecarlo")
+    _add_workers(p, "--method montecarlo")
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="field file to write (.npz)")
 
 
 def cmd_solve(args) -> int:
     from .domain import load_domain
     from .pipeline import solve_field
 
-    out = Path(args.output)
-    if not out.parent.is_dir():
-        raise SrhcError(f"{out}: output directory {out.parent} does not exist")
+    out = _output_file(args.output)
     domain = load_domain(args.domain)
     if args.method == "montecarlo":
-        opts = {"n_paths": args.n_paths, "workers": args.workers, "scheduler": args.scheduler}
+        opts = {"n_paths": args.n_paths, "seed": args.seed, "workers": args.workers, "scheduler": args.scheduler}
     else:
-        opts = {"solver": args.solver, "tol": args.tol}
-        if args.scheme is not None:
-            opts["scheme"] = args.scheme
-    t0 = time.perf_counter()
-    field = solve_field(domain, _model(args), args.h, args.n_theta, method=args.method,
-                        progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"), **opts)
+        opts = {"solver": args.solver, "tol": args.tol, "scheme": args.scheme}
+    field = solve_field(domain, _model(args), args.h, args.n_theta, method=args.method, progress=_progress(),
+                        **opts)
     field.save(out)
     gr = field.grid
     print(f"{domain.name}: h = {gr.h:g} mm, n_theta = {gr.n_theta}, {field.meta['method']} "
@@ -92,9 +136,11 @@ def cmd_solve(args) -> int:
 
 # -- check ------------------------------------------------------------------------------------
 def add_check(p):
-    p.add_argument("domain", help="domain TOML file")
-    p.add_argument("--h", type=float, default=None, help="grid spacing in mm to check against")
-    p.add_argument("--n-theta", type=int, default=None, help="number of headings")
+    from .pipeline import DEFAULT_H, DEFAULT_N_THETA
+
+    p.add_argument("domain", help=DOMAIN_HELP)
+    p.add_argument("--h", type=float, default=DEFAULT_H, help="grid spacing to check against, mm")
+    p.add_argument("--n-theta", type=int, default=DEFAULT_N_THETA, help="number of headings")
 
 
 def cmd_check(args) -> int:
@@ -106,7 +152,7 @@ def cmd_check(args) -> int:
     grid = make_grid(domain, args.h, args.n_theta)
     labels = classify_nodes(grid, domain)
     r = domain.region
-    print(f"{args.domain}: domain {domain.name!r} is valid")
+    print(f"{domain.source}: domain {domain.name!r} is valid")
     print(f"  outer boundary   {len(r.outer)} vertices, {len(r.holes)} hole(s), area {r.area:g} mm^2")
     print(f"  goal             center {domain.goal.center}, radius {domain.goal.radius:g} mm")
     print(f"  grid             h = {grid.h:g} mm, n_theta = {grid.n_theta}, {grid.nx} x {grid.ny} nodes")
@@ -125,7 +171,7 @@ def cmd_info(args) -> int:
 
     f = Field.load(args.field)
     gr = f.grid
-    print(f"{args.field}: field of domain {f.domain.name!r} (geometry {f.domain.digest()})")
+    print(f"{args.field}: {f.kind.value} field of domain {f.domain.name!r} (geometry {f.domain.digest()})")
     print(f"  model            {f.meta.get('model')}")
     print(f"  scheme           {f.meta.get('scheme')}  method {f.meta.get('method')}")
     print(f"  grid             h = {gr.h:g} mm, n_theta = {gr.n_theta}, {gr.nx} x {gr.ny} x {gr.n_theta}")
@@ -138,17 +184,15 @@ def cmd_info(args) -> int:
 # -- export-vtk -------------------------------------------------------------------------------
 def add_export_vtk(p):
     p.add_argument("field", help="field file (.npz)")
-    p.add_argument("output", help="VTK file to write (.vtu or .vtk)")
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="VTK file to write (.vtu or .vtk)")
 
 
 def cmd_export_vtk(args) -> int:
     from .field import Field
 
-    out = Path(args.output)
+    out = _output_file(args.output)
     if out.suffix not in (".vtu", ".vtk"):
         raise SrhcError(f"{out}: VTK output must end in .vtu or .vtk")
-    if not out.parent.is_dir():
-        raise SrhcError(f"{out}: output directory {out.parent} does not exist")
     Field.load(args.field).export_vtk(out)
     print(f"wrote {out}")
     return 0
@@ -157,40 +201,43 @@ def cmd_export_vtk(args) -> int:
 # -- plot -------------------------------------------------------------------------------------
 def add_plot(p):
     p.add_argument("field", help="field file (.npz)")
-    p.add_argument("-o", "--output", required=True, help="PNG file to write")
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="PNG file to write")
 
 
 def cmd_plot(args) -> int:
     from .field import Field
     from .plots import plot_field_slices
 
-    out = Path(args.output)
-    if not out.parent.is_dir():
-        raise SrhcError(f"{out}: output directory {out.parent} does not exist")
+    out = _output_file(args.output)
     field = Field.load(args.field)
-    names = field.meta.get("command_names")
-    plot_field_slices(field, out, commands=names)
+    plot_field_slices(field, out, commands=field.meta.get("command_names"))
     print(f"wrote {out}")
     return 0
 
 
 # -- mission ----------------------------------------------------------------------------------
 def add_mission(p):
-    p.add_argument("mission", help="mission TOML file")
-    p.add_argument("-o", "--output", default="mission_out", help="output directory (default mission_out)")
-    p.add_argument("--runs", type=int, default=1000, help="Monte Carlo runs per controller (default 1000)")
-    p.add_argument("--continuous-runs", type=int, default=None, help="runs with continuous feedback (default --runs)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=2, help="processes for the Monte Carlo runs")
-    p.add_argument("--cache", default=None, help="field cache directory (default $SRHC_PDE_CACHE or ~/.cache/srhc_pde)")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for the Monte Carlo runs")
-    p.add_argument("--mode", default=None, help="controller: omega (quantized omega*) or max_success (default: the mission's)")
+    from .mission import MODES
+
+    p.add_argument("mission", help=MISSION_HELP)
+    p.add_argument("-o", "--output", default="mission_out", metavar="DIR", help="output directory")
+    p.add_argument("--runs", type=int, default=1000, help="Monte Carlo runs per controller")
+    p.add_argument("--continuous-runs", type=int, default=None, help="runs with continuous feedback (default: --runs)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="Monte Carlo seed (results for a seed do not depend on --workers or --scheduler)")
+    _add_workers(p, "the Monte Carlo runs")
+    p.add_argument("--cache", default=None, help=CACHE_HELP)
+    p.add_argument("--mode", default=None, choices=MODES,
+                   help="controller: omega (quantized omega*) or max_success (default: the mission's)")
     p.add_argument("--compare", nargs="*", default=None, metavar="PROFILE",
                    help="also compare p*, the quantized omega* and the max-success controllers per leg and for the "
-                        "mission, for the mission's profile and each PROFILE TOML given (comparison.md, .json)")
+                        "mission, for the mission's profile and each PROFILE given (comparison.md, .json)")
 
 
 def cmd_mission(args) -> int:
+    import dataclasses
+
+    from .commands import load_profile
     from .mission import load_mission
     from .missionrun import evaluate_mission, summary_markdown
 
@@ -198,37 +245,24 @@ def cmd_mission(args) -> int:
         raise SrhcError(f"--runs must be >= 1, got {args.runs}")
     mission = load_mission(args.mission)
     if args.mode is not None:
-        import dataclasses
-
-        from .mission import MODES, MissionError
-
-        if args.mode not in MODES:
-            raise MissionError(f"unknown mode {args.mode!r}; valid modes: {', '.join(MODES)}")
         mission = dataclasses.replace(mission, mode=args.mode)
-    compare = None
-    if args.compare is not None:  # read the profiles first: a bad one fails before any work
-        from .commands import load_profile
-
-        compare = [load_profile(p) for p in args.compare]
-    t0 = time.perf_counter()
+    # read the profiles first: a bad one fails before any work
+    compare = None if args.compare is None else [load_profile(p) for p in args.compare]
+    say = _progress()
     summary = evaluate_mission(mission, args.output, runs=args.runs, continuous_runs=args.continuous_runs,
                                seed=args.seed, workers=args.workers, cache_dir=args.cache, scheduler=args.scheduler,
-                               progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"))
+                               progress=say)
     print(summary_markdown(summary))
     print(f"wrote {args.output}/summary.md, summary.json, figure5.png, fan.png, fan_pure_pursuit.png")
     if compare is not None:
-        import json
-
         from .comparison import compare_controllers, comparison_markdown
-        from .field import atomic_write
 
         doc = compare_controllers(mission, compare, runs=args.runs, seed=args.seed, workers=args.workers,
-                                  cache_dir=args.cache, scheduler=args.scheduler,
-                                  progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"))
+                                  cache_dir=args.cache, scheduler=args.scheduler, progress=say)
         md = f"# Controllers compared on mission {mission.name}\n\n" + comparison_markdown(doc)
         out = Path(args.output)
-        atomic_write(out / "comparison.json", lambda tmp: tmp.write_text(json.dumps(doc, indent=1)))
-        atomic_write(out / "comparison.md", lambda tmp: tmp.write_text(md))
+        _write_text(out / "comparison.json", json.dumps(doc, indent=1))
+        _write_text(out / "comparison.md", md)
         print(md)
         print(f"wrote {out}/comparison.md, comparison.json")
     return 0
@@ -236,23 +270,20 @@ def cmd_mission(args) -> int:
 
 # -- export -----------------------------------------------------------------------------------
 def add_export(p):
-    p.add_argument("mission", help="mission TOML file")
-    p.add_argument("-o", "--output", required=True, help="bundle file to write (.npz)")
-    p.add_argument("--cache", default=None, help="field cache directory")
+    p.add_argument("mission", help=MISSION_HELP)
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="bundle file to write (.npz)")
+    p.add_argument("--cache", default=None, help=CACHE_HELP)
 
 
 def cmd_export(args) -> int:
     from .bundle import write_bundle
     from .mission import load_mission
-    from .provision import mission_legs
     from .pipeline import _version
+    from .provision import mission_legs
 
-    out = Path(args.output)
-    if not out.parent.is_dir():
-        raise SrhcError(f"{out}: output directory {out.parent} does not exist")
+    out = _output_file(args.output)
     mission = load_mission(args.mission)
-    t0 = time.perf_counter()
-    legs = mission_legs(mission, cache_dir=args.cache, progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"))
+    legs = mission_legs(mission, cache_dir=args.cache, progress=_progress())
     write_bundle(out, legs, mission.profile, mission.model, mission.start, mission.feedback_hz, mission.name,
                  _version())
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB, {len(legs)} legs)")
@@ -262,31 +293,30 @@ def cmd_export(args) -> int:
 # -- identify ---------------------------------------------------------------------------------
 def add_identify(p):
     p.add_argument("logs", nargs="+", help="open-loop log CSV files (run,t,x,y,theta,command)")
-    p.add_argument("-o", "--output", required=True, help="robot profile TOML to write")
-    p.add_argument("--profile", default=None, help="base profile whose commands' ranges and gains are kept "
-                   "(default meshes/profiles/octoroach.toml)")
-    p.add_argument("--json", default=None, help="write the estimates and intervals as JSON")
-    p.add_argument("--figure", default=None, help="write the observed vs simulated paths figure (PNG)")
-    p.add_argument("--units", default="mm", help="position units in the logs: mm or m")
-    p.add_argument("--angles", default="rad", help="heading units in the logs: rad or deg")
-    p.add_argument("--gap", type=float, default=1.0, help="split runs at sampling gaps longer than this (s)")
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="robot profile TOML to write")
+    p.add_argument("--profile", default="octoroach",
+                   help="base profile whose commands' ranges and gains are kept: " + PROFILE_HELP)
+    p.add_argument("--json", default=None, metavar="FILE", help="also write the estimates and intervals as JSON")
+    p.add_argument("--figure", default=None, metavar="FILE", help="also write observed vs simulated paths (PNG)")
+    p.add_argument("--units", default="mm", choices=("mm", "m"), help="position units in the logs")
+    p.add_argument("--angles", default="rad", choices=("rad", "deg"), help="heading units in the logs")
+    p.add_argument("--gap", type=float, default=1.0, help="split runs at sampling gaps longer than this, s")
 
 
 def cmd_identify(args) -> int:
-    import json
-
     from .commands import load_profile
     from .identify import identify, read_logs, write_profile
 
     for path in (args.output, args.json, args.figure):
-        if path and not Path(path).parent.is_dir():
-            raise SrhcError(f"{path}: output directory {Path(path).parent} does not exist")
+        if path:
+            _output_file(path)
+    base = load_profile(args.profile)
     runs = read_logs(args.logs, units=args.units, angles=args.angles)
     res = identify(runs, gap_s=args.gap)
-    base = load_profile(args.profile or Path(__file__).resolve().parents[1] / "meshes" / "profiles" / "octoroach.toml")
     updated = write_profile(args.output, base, res)
     print(f"{len(runs)} runs, labels {', '.join(res.runs['labels'])}")
-    print(f"  v     = {res.v:8.3f} mm/s     95 % CI [{res.v_ci[0]:.3f}, {res.v_ci[1]:.3f}]  (from {res.runs['speed_from']!r})")
+    print(f"  v     = {res.v:8.3f} mm/s     95 % CI [{res.v_ci[0]:.3f}, {res.v_ci[1]:.3f}]  "
+          f"(from {res.runs['speed_from']!r})")
     print(f"  sigma = {res.sigma:8.4f} rad/sqrt(s) 95 % CI [{res.sigma_ci[0]:.4f}, {res.sigma_ci[1]:.4f}]")
     print(f"  {'label':<26} {'rate rad/s':>10} {'95 % CI':>20} {'speed mm/s':>10} {'95 % CI':>18} runs")
     for lab, c in res.commands.items():
@@ -294,8 +324,7 @@ def cmd_identify(args) -> int:
               f"[{c['speed_ci'][0]:7.3f}, {c['speed_ci'][1]:7.3f}] {c['runs']:4d}")
     print(f"wrote {args.output} (updated commands: {', '.join(updated) or 'none'})")
     if args.json:
-        text = json.dumps(res.to_json(), indent=1)
-        atomic_write_text(Path(args.json), text)
+        _write_text(Path(args.json), json.dumps(res.to_json(), indent=1))
         print(f"wrote {args.json}")
     if args.figure:
         from .plots import plot_identification
@@ -305,26 +334,21 @@ def cmd_identify(args) -> int:
     return 0
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    from .field import atomic_write
-
-    atomic_write(path, lambda tmp: tmp.write_text(text))
-
-
 # -- validate ---------------------------------------------------------------------------------
 def add_validate(p):
-    p.add_argument("--quick", action="store_true", help="fewer convergence and cost cases (what CI runs)")
-    p.add_argument("-o", "--output", default="validation_report", help="output directory")
-    p.add_argument("--workers", type=int, default=2, help="processes for Monte Carlo")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) for the Monte Carlo")
+    p.add_argument("--quick", action="store_true", help="fewer convergence and cost cases (what the tests run)")
+    p.add_argument("-o", "--output", default="validation_report", metavar="DIR", help="output directory")
+    p.add_argument("--benchmark", default=None, metavar="FILE",
+                   help="a bench_solve.json to show as the solver benchmark section "
+                        "(validation/results/bench_solve.json in a checkout)")
+    _add_workers(p, "the Monte Carlo")
 
 
 def cmd_validate(args) -> int:
     from .report import build_report
 
-    t0 = time.perf_counter()
     doc = build_report(args.output, quick=args.quick, workers=args.workers, scheduler=args.scheduler,
-                       progress=lambda m: _eprint(f"[{time.perf_counter() - t0:6.1f} s] {m}"))
+                       benchmark=args.benchmark, progress=_progress())
     hl = doc["accuracy_per_cost"]["headline"]
     for n, a in doc["pde_vs_mc"].items():
         print(f"{n:<9} RMS {a['rms_far']:.4f}  max {a['max_far']:.4f}  near-wall max {a['max_near']:.4f}  "
@@ -349,31 +373,53 @@ COMMANDS = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="srhc-pde", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="srhc-pde", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"srhc-pde {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--debug", action="store_true", help="show the full traceback of an internal error")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (add, handler, help_) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_, description=help_)
+        p = sub.add_parser(name, help=help_, description=help_, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
         add(p)
         p.set_defaults(handler=handler)
     return parser
 
 
+def _quiet_stdout() -> None:
+    """After a closed pipe: whatever is still buffered for stdout goes nowhere, so exit stays quiet."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is not a file descriptor (captured in tests)
+        pass
+
+
 def main(argv=None) -> int:
-    """Run the CLI; returns the exit code (0 ok, 2 bad input or failed solve)."""
+    """Run the CLI; returns the exit code (see the module docstring)."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse already printed its usage line
         return int(exc.code or 0)
     try:
-        return args.handler(args)
-    except (SrhcError, OSError, ValueError) as exc:
+        code = args.handler(args)
+        sys.stdout.flush()
+        return code
+    except BrokenPipeError:
+        _quiet_stdout()
+        return 0
+    except (SrhcError, OSError) as exc:
         _eprint(f"srhc-pde {args.command}: error: {exc}")
         return 2
     except KeyboardInterrupt:
         _eprint(f"srhc-pde {args.command}: interrupted")
         return 130
+    except Exception as exc:  # a bug, not bad input
+        if args.debug:
+            import traceback
+
+            traceback.print_exc()
+        _eprint(f"srhc-pde {args.command}: internal error: {type(exc).__name__}: {exc}"
+                + ("" if args.debug else " (run with --debug for the traceback)"))
+        return 1
 
 
 if __name__ == "__main__":

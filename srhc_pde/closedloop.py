@@ -26,8 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import ArgumentError
 from .feedback import node_commands
-from .field import Field
+from .field import Field, FieldKind
 from .grid import INTERIOR
 from .legs import Leg, chained_goal, to_next_frame
 from .montecarlo import advance, run_tasks, wilson_interval
@@ -61,7 +62,7 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
     unknowns = np.flatnonzero(np.repeat(labels.ravel(), grid.n_theta) == INTERIOR)
     c = flat[unknowns]
     if np.any(c < 0):
-        raise ValueError("every interior node needs a command (ω* undefined somewhere)")
+        raise ArgumentError("every interior node needs a command (ω* undefined somewhere)")
     sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
     t0 = time.perf_counter()
     family = Discretization(grid, labels, profile.speeds[c], sigma, omega=profile.rates[c], goal_value=goal_value,
@@ -74,7 +75,7 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
     rate = np.where(cmd >= 0, profile.rates[np.maximum(cmd, 0)], 0.0)
     meta = {"model": model.describe(), "scheme": field.meta.get("scheme"), "stats": stats, "method": "closed-loop",
             "profile": profile.name, "goal_value": float(goal_value) if not callable(goal_value) else None}
-    return Field(field.domain, grid, full, rate, labels, meta)
+    return Field(field.domain, grid, full, rate, labels, meta, kind=FieldKind.CLOSED_LOOP)
 
 
 def mission_success_fields(legs, profile, model, **solver_options) -> list[Field]:
@@ -249,9 +250,9 @@ def simulate_mission(policy, legs, model, start, n_runs: int, dt: float = 0.01, 
         Keep the trajectories of the first ``record`` runs.
     """
     if int(n_runs) != n_runs or n_runs < 1:
-        raise ValueError(f"n_runs must be an integer >= 1, got {n_runs!r}")
+        raise ArgumentError(f"n_runs must be an integer >= 1, got {n_runs!r}")
     if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be finite and > 0 s, got {dt!r}")
+        raise ArgumentError(f"dt must be finite and > 0 s, got {dt!r}")
     if t_max is None:
         pts = [np.asarray(start[:2], float)] + [np.array(leg.goal_world()) for leg in legs]
         length = sum(float(np.hypot(*(b - a))) for a, b in zip(pts, pts[1:]))

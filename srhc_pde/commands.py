@@ -14,6 +14,9 @@ numpy and the standard library only (the robot runtime imports this). A profile 
     speed = 20.0             # forward speed it achieves, mm/s
     [stop]
     gains = [0, 0]
+    [model]                  # optional, written by `srhc-pde identify`
+    v = 20.0                 # mm/s
+    sigma = 0.25             # rad/√s
 
 The commands' ranges must tile the real line: sorted by ``omega_min``, each range starts where
 the previous one ends, and every boundary value belongs to exactly one of the two commands.
@@ -23,15 +26,14 @@ Infinite ends always include ±inf (a saturated ω* maps to the extreme commands
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from pathlib import Path
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import SrhcError, read_toml
 from .resources import hint, locate
 
-__all__ = ["ProfileError", "CommandSpec", "RobotProfile", "load_profile", "profile_model", "STOP"]
+__all__ = ["ProfileError", "CommandSpec", "RobotProfile", "load_profile", "STOP"]
 
 STOP = "Stop"
 
@@ -70,13 +72,18 @@ class CommandSpec:
 
 @dataclass(frozen=True)
 class RobotProfile:
-    """The command table of a robot; ``commands`` sorted by ω range."""
+    """The command table of a robot; ``commands`` sorted by ω range.
+
+    ``model`` is ``(v mm/s, sigma rad/√s)`` when the profile was identified from the robot's logs
+    (its ``[model]`` table), else None.
+    """
 
     name: str
     commands: tuple
     stop_gains: tuple = (0, 0)
     notes: str = ""
-    source: str = ""
+    source: str = field(default="", compare=False)
+    model: tuple | None = None
 
     def __post_init__(self):
         where = f"robot profile {self.name!r}" + (f" ({self.source})" if self.source else "")
@@ -114,6 +121,15 @@ class RobotProfile:
                                    "exactly one must include it")
         object.__setattr__(self, "commands", cmds)
         object.__setattr__(self, "stop_gains", tuple(int(g) for g in self.stop_gains))
+        if self.model is not None:
+            try:
+                v, sigma = (float(x) for x in self.model)
+            except (TypeError, ValueError):
+                raise ProfileError(f"{where}: [model] needs numbers v (mm/s) and sigma (rad/sqrt(s)), "
+                                   f"got {self.model!r}") from None
+            if not (math.isfinite(v) and v > 0 and math.isfinite(sigma) and sigma > 0):
+                raise ProfileError(f"{where}: [model] v and sigma must be finite and > 0, got v = {v}, sigma = {sigma}")
+            object.__setattr__(self, "model", (v, sigma))
 
     @property
     def names(self) -> list[str]:
@@ -157,10 +173,38 @@ class RobotProfile:
 
     def describe(self) -> dict:
         """JSON-able description (also the bundle's copy of the profile)."""
-        return {"name": self.name, "notes": self.notes, "stop_gains": list(self.stop_gains),
-                "commands": [{"name": c.name, "omega_min": c.omega_min, "omega_max": c.omega_max,
-                              "min_inclusive": c.min_inclusive, "max_inclusive": c.max_inclusive,
-                              "gains": list(c.gains), "rate": c.rate, "speed": c.speed} for c in self.commands]}
+        d = {"name": self.name, "notes": self.notes, "stop_gains": list(self.stop_gains),
+             "commands": [{"name": c.name, "omega_min": c.omega_min, "omega_max": c.omega_max,
+                           "min_inclusive": c.min_inclusive, "max_inclusive": c.max_inclusive,
+                           "gains": list(c.gains), "rate": c.rate, "speed": c.speed} for c in self.commands]}
+        if self.model is not None:
+            d["model"] = {"v": self.model[0], "sigma": self.model[1]}
+        return d
+
+    def to_toml(self, comments: dict | None = None) -> str:
+        """The profile as a TOML file that :func:`load_profile` reads back to an equal profile.
+
+        ``comments`` maps a command name, or ``"model"``, to a comment line written above it.
+        """
+        comments = comments or {}
+
+        def num(v):
+            return "inf" if v == math.inf else "-inf" if v == -math.inf else repr(float(v))
+
+        def note(key):
+            return [f"# {comments[key]}"] if key in comments else []
+
+        lines = [f"name = {_toml_str(self.name)}", f"notes = {_toml_str(self.notes)}", "", "[stop]",
+                 f"gains = [{self.stop_gains[0]}, {self.stop_gains[1]}]"]
+        if self.model is not None:
+            lines += ["", *note("model"), "[model]", f"v = {num(self.model[0])}  # mm/s",
+                      f"sigma = {num(self.model[1])}  # rad/sqrt(s)"]
+        for c in self.commands:
+            lines += ["", *note(c.name), "[[commands]]", f"name = {_toml_str(c.name)}",
+                      f"omega_min = {num(c.omega_min)}", f"omega_max = {num(c.omega_max)}",
+                      f"min_inclusive = {str(c.min_inclusive).lower()}", f"max_inclusive = {str(c.max_inclusive).lower()}",
+                      f"gains = [{c.gains[0]}, {c.gains[1]}]", f"rate = {num(c.rate)}", f"speed = {num(c.speed)}"]
+        return "\n".join(lines) + "\n"
 
     @classmethod
     def from_description(cls, d: dict, source: str = "") -> "RobotProfile":
@@ -177,7 +221,12 @@ class RobotProfile:
         except (TypeError, ValueError) as exc:
             raise ProfileError(f"{where}: bad command entry ({exc})") from None
         stop = d.get("stop_gains", d.get("stop", {}).get("gains", (0, 0)))
-        return cls(str(d.get("name", "profile")), cmds, tuple(stop), str(d.get("notes", "")), source)
+        m = d.get("model")
+        if m is not None:
+            if not isinstance(m, dict) or "v" not in m or "sigma" not in m:
+                raise ProfileError(f"{where}: [model] needs numbers v (mm/s) and sigma (rad/sqrt(s))")
+            m = (m["v"], m["sigma"])
+        return cls(str(d.get("name", "profile")), cmds, tuple(stop), str(d.get("notes", "")), source, m)
 
 
 def load_profile(path) -> RobotProfile:
@@ -196,13 +245,8 @@ def load_profile(path) -> RobotProfile:
     return RobotProfile.from_description(data, source=str(path))
 
 
-def profile_model(path) -> tuple[float, float] | None:
-    """``(v mm/s, sigma rad/√s)`` from a profile's optional ``[model]`` table (written by
-    ``srhc-pde identify``), or None when it has none."""
-    m = read_toml(locate(path, "profile"), "robot profile", ProfileError, hint("profile")).get("model")
-    if m is None:
-        return None
-    try:
-        return float(m["v"]), float(m["sigma"])
-    except (KeyError, TypeError, ValueError):
-        raise ProfileError(f"{path}: [model] needs numbers v (mm/s) and sigma (rad/sqrt(s))") from None
+def _toml_str(s: str) -> str:
+    """A TOML basic string (JSON's escaping is valid TOML)."""
+    import json
+
+    return json.dumps(str(s), ensure_ascii=False)

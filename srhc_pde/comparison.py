@@ -20,11 +20,11 @@ from __future__ import annotations
 import dataclasses
 
 from .closedloop import closed_loop_field, mission_success_fields, simulate_mission
-from .feedback import CommandFeedback
 from .controller import SwitchingController
+from .feedback import CommandFeedback
 from .mission import Mission, leg_starts
-from .provision import best_policy_legs, mission_legs
 from .montecarlo import hit_probability_mc
+from .provision import best_policy_legs, mission_legs
 
 __all__ = ["compare_controllers", "comparison_markdown", "COLUMNS"]
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .commands import STOP, RobotProfile
+from .errors import ArgumentError
 from .feedback import command_indices
 from .field import Field
 from .grid import INTERIOR
@@ -84,8 +85,7 @@ class _FastField:
         interior = field.labels == INTERIOR
         edge = ~(interior[:-1, :-1] & interior[1:, :-1] & interior[:-1, 1:] & interior[1:, 1:])
         self._edge = np.ascontiguousarray(edge.ravel().astype(np.int8))
-        sigma = field.meta.get("model", {}).get("sigma")
-        self._near = field.omega_near_boundary if isinstance(sigma, (int, float)) else field.omega
+        self._near = field.omega_near_boundary if field.constant_sigma is not None else field.omega
         self.has_policy = field.policy is not None
         self.edge_cells = self._edge.item
         d = field.domain
@@ -152,7 +152,7 @@ class SwitchingController:
     def __init__(self, legs, profile: RobotProfile):
         self.legs = tuple(legs)
         if not self.legs:
-            raise ValueError("a controller needs at least one leg")
+            raise ArgumentError("a controller needs at least one leg")
         self.profile = profile
         self._fast = [_FastField(leg.field) for leg in self.legs]
         self._trig = [(math.cos(leg.pose.phi), math.sin(leg.pose.phi)) for leg in self.legs]

@@ -180,13 +180,17 @@ def read_boundary_mesh(path) -> Region:
         Missing or unreadable file, no 2D cells (or line cells), or a boundary that is
         not a set of closed loops.
     """
+    import contextlib
+    import io
+
     import meshio
 
     path = Path(path)
     if not path.is_file():
         raise DomainError(f"{path}: mesh file not found")
     try:
-        mesh = meshio.read(path)
+        with contextlib.redirect_stdout(io.StringIO()):  # meshio's gmsh reader prints to stdout
+            mesh = meshio.read(path)
     except (Exception, SystemExit) as exc:  # meshio raises many types (even SystemExit) for unreadable files
         raise DomainError(f"{path}: meshio cannot read this mesh ({type(exc).__name__}: {exc})") from None
     pts = np.asarray(mesh.points, float)

@@ -2,14 +2,21 @@
 
 Every error the package raises for bad input subclasses :class:`SrhcError`
 (itself a :class:`ValueError`), so callers and the CLI can catch them in one place.
-Messages name the file or parameter, the bad value and what would be valid.
+Messages name the file or parameter, the bad value and what would be valid. Any other
+exception is a bug: the CLI reports it as one (exit 1; the traceback with ``--debug``).
 """
 
-__all__ = ["SrhcError", "ModelError", "DomainError", "GridError", "FieldFileError", "SolverError", "read_toml"]
+__all__ = ["SrhcError", "ArgumentError", "ModelError", "DomainError", "GridError", "FieldFileError", "SolverError",
+           "read_toml"]
 
 
 class SrhcError(ValueError):
     """Base class of the package's input and solver errors."""
+
+
+class ArgumentError(SrhcError):
+    """An argument the package cannot use: an unknown name, a count or step out of range, an
+    array of the wrong shape, an optional extra that is not installed."""
 
 
 class ModelError(SrhcError):

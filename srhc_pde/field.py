@@ -1,7 +1,9 @@
 """A solved field: g(x, y, θ) on the grid, the feedback ω* = σ² ∂θ log g, evaluation and files.
 
-Evaluation (:meth:`Field.probability`, :meth:`Field.omega`) is trilinear in (x, y, θ) on the
-node values, periodic in θ (any real θ is accepted). States outside D give g = 0 and
+Evaluation is bilinear in (x, y) on the node values and periodic in θ (any real θ is accepted):
+:meth:`Field.probability` interpolates g by 4-point Lagrange in θ, :meth:`Field.omega` ω*
+linearly in θ; within a cell of a wall or of the goal both look ahead along the heading
+(:mod:`srhc_pde.lookahead`). States outside D give g = 0 and
 ω = NaN (there is no control there: callers decide what to do); states in the goal disc give
 g = 1 and ω = 0.
 
@@ -13,18 +15,19 @@ with log g floored at ``log(G_FLOOR)`` (1e-250), so that ω* is finite everywher
 neighbour heading underflows to 0 the control saturates towards the other heading, and at
 nodes whose three headings all underflow (on walls, or cut off from the goal) ω* = 0.
 
-Files are ``.npz`` written without pickle: arrays ``g``, ``omega``, ``labels`` and ``meta`` (UTF-8
-JSON as bytes: format, package version, model, domain with its geometry hash, grid, scheme,
-solver statistics and a SHA-256 checksum of the arrays). Writes go to a temporary file that is
-renamed into place.
+A field's ``kind`` (:class:`FieldKind`) says what its values are: g, a closed-loop success
+probability, or a best success probability with its policy.
+
+Files are ``.npz`` written without pickle: arrays ``g``, ``omega``, ``labels`` (``policy`` for a
+best-policy field) and ``meta`` (UTF-8 JSON as bytes: format, package version, kind, model,
+domain with its geometry hash, grid, scheme, solver statistics and the checksum of
+:func:`srhc_pde.files.array_digest`). Writes go to a temporary file that is renamed into place.
 """
 
 from __future__ import annotations
 
-import hashlib
+import enum
 import json
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,15 +35,17 @@ from pathlib import Path
 import numpy as np
 
 from .domain import Domain
-from .errors import FieldFileError
+from .errors import ArgumentError, FieldFileError
+from .files import array_digest, atomic_write
 from .grid import Grid
 from .lookahead import lookahead, needs_lookahead
 
-__all__ = ["Field", "G_FLOOR", "omega_from_g", "atomic_write"]
+__all__ = ["Field", "FieldKind", "G_FLOOR", "omega_from_g"]
 
 G_FLOOR = 1e-250
 FORMAT = "srhc-pde-field"
-FORMAT_VERSION = 1
+#: 2: one checksum with bundles (array names, dtypes and shapes hashed too); the field's kind.
+FORMAT_VERSION = 2
 
 
 def omega_from_g(g: np.ndarray, sigma2: np.ndarray | float, dtheta: float) -> np.ndarray:
@@ -54,37 +59,24 @@ def omega_from_pair(g_up, g_down, sigma2, dtheta: float):
     return sigma2 * (np.log(np.maximum(g_up, G_FLOOR)) - np.log(np.maximum(g_down, G_FLOOR))) / (2 * dtheta)
 
 
-def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` for a temporary file beside ``path`` (same suffix), then rename it.
+class FieldKind(str, enum.Enum):
+    """What a field's values mean (and so what its ``omega_nodes`` hold)."""
 
-    Readers never see a half-written file, and a failed write leaves no file behind.
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def _checksum(*arrays) -> str:
-    h = hashlib.sha256()
-    for a in arrays:
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()
+    #: g, the probability of reaching the goal before the walls without control (PDE, Monte Carlo
+    #: or a bundle's copy); ``omega_nodes`` = ω* = σ² ∂θ log g.
+    HIT_PROBABILITY = "hit_probability"
+    #: p, the success probability of a fixed command policy (:func:`~srhc_pde.closedloop.closed_loop_field`);
+    #: ``omega_nodes`` = the commanded rate at each node.
+    CLOSED_LOOP = "closed_loop"
+    #: p*, the best success probability over the commands, and ``policy``
+    #: (:func:`~srhc_pde.policy.best_policy`); ``omega_nodes`` = the best command's rate.
+    BEST_POLICY = "best_policy"
 
 
 @dataclass(frozen=True)
 class Field:
-    """g and ω* on a grid, for one domain.
+    """Node values of a probability on a grid, for one domain: g and ω*, or a closed-loop p, or p*
+    and its policy (``kind``).
 
     Attributes
     ----------
@@ -99,8 +91,9 @@ class Field:
     meta : dict
         ``model``, ``scheme``, ``stats`` and other provenance.
     policy : (nx, ny, nθ) int8, optional
-        A command index per node (-1 off the interior), for best-policy fields
-        (:func:`srhc_pde.policy.best_policy`).
+        A command index per node (-1 off the interior): best-policy fields only.
+    kind : FieldKind
+        Default: ``BEST_POLICY`` with a policy, else ``HIT_PROBABILITY``.
     """
 
     domain: Domain
@@ -110,6 +103,22 @@ class Field:
     labels: np.ndarray
     meta: dict = field(default_factory=dict)
     policy: np.ndarray | None = None
+    kind: FieldKind | None = None
+
+    def __post_init__(self):
+        kind = self.kind
+        if kind is None:
+            kind = FieldKind.BEST_POLICY if self.policy is not None else FieldKind.HIT_PROBABILITY
+        kind = FieldKind(kind)
+        if (kind is FieldKind.BEST_POLICY) != (self.policy is not None):
+            raise ArgumentError(f"a {kind.value} field {'needs' if self.policy is None else 'has no'} policy")
+        object.__setattr__(self, "kind", kind)
+
+    @property
+    def constant_sigma(self) -> float | None:
+        """σ of the field's model when it is constant (rad/√s), None for a state-dependent σ."""
+        sigma = self.meta.get("model", {}).get("sigma")
+        return float(sigma) if isinstance(sigma, (int, float)) else None
 
     @property
     def stats(self) -> dict:
@@ -149,7 +158,7 @@ class Field:
         if q.ndim == 1 and q.shape == (3,):
             q = q[None, :]
         if q.ndim != 2 or q.shape[1] != 3:
-            raise ValueError(f"states must be an (n, 3) array of (x mm, y mm, theta rad), got shape {q.shape}")
+            raise ArgumentError(f"states must be an (n, 3) array of (x mm, y mm, theta rad), got shape {q.shape}")
         return q
 
     @property
@@ -187,14 +196,16 @@ class Field:
 
         Near walls and the goal (constant σ): σ² times the central difference in θ (step Δθ) of
         log of the boundary-aware g; elsewhere the trilinear interpolation of the node values.
+        Hit-probability fields only (the others command by their policy, :meth:`command`).
         """
+        if self.kind is not FieldKind.HIT_PROBABILITY:
+            raise ArgumentError(f"omega* is defined for hit-probability fields; this is a {self.kind.value} field")
         q = self._states(q)
         out = self._interp(self.omega_nodes, q)
         pts = q[:, :2]
         inside = self.domain.contains(pts)
         in_goal = inside & self.domain.goal.contains(pts)
-        sigma = self.meta.get("model", {}).get("sigma")
-        if isinstance(sigma, (int, float)):
+        if self.constant_sigma is not None:
             edge = inside & ~in_goal & np.all(np.isfinite(q), axis=1)
             edge[edge] = needs_lookahead(self, q[edge])
             if edge.any():
@@ -212,7 +223,7 @@ class Field:
         largest value. Commands are never blended, so the result is always in the finite set.
         """
         if self.policy is None:
-            raise ValueError("this field has no policy (see srhc_pde.policy.best_policy)")
+            raise ArgumentError("this field has no policy (see srhc_pde.policy.best_policy)")
         q = self._states(q)
         gr = self.grid
         qq = np.where(np.isfinite(q), q, 0.0)
@@ -236,7 +247,7 @@ class Field:
         """ω* from the boundary-aware g at θ ± Δθ (constant σ), for states inside D near walls or the goal."""
         dth = self.grid.dtheta
         both = lookahead(self, self.g, np.vstack([q + [0.0, 0.0, dth], q - [0.0, 0.0, dth]]), self.goal_value)
-        return omega_from_pair(both[: len(q)], both[len(q):], self.meta["model"]["sigma"] ** 2, dth)
+        return omega_from_pair(both[: len(q)], both[len(q):], self.constant_sigma ** 2, dth)
 
     # -- files ------------------------------------------------------------------------------
     def save(self, path) -> Path:
@@ -248,13 +259,13 @@ class Field:
             format_version=FORMAT_VERSION,
             domain=self.domain.describe(),
             grid=self.grid.describe(),
-            checksum=_checksum(self.g, self.omega_nodes, self.labels, *self._policy_arrays()),
+            kind=self.kind.value,
+            checksum=array_digest(b"", self._arrays()).hex(),
         )
         payload = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
-        extra = {"policy": self.policy} if self.policy is not None else {}
 
         def write(tmp):
-            np.savez_compressed(tmp, g=self.g, omega=self.omega_nodes, labels=self.labels, meta=payload, **extra)
+            np.savez_compressed(tmp, meta=payload, **self._arrays())
 
         try:
             atomic_write(path, write)
@@ -262,8 +273,12 @@ class Field:
             raise FieldFileError(f"{path}: cannot write field file ({exc.strerror or exc})") from None
         return path
 
-    def _policy_arrays(self):
-        return () if self.policy is None else (self.policy,)
+    def _arrays(self) -> dict:
+        """The arrays of the file, by their names in it."""
+        arrays = {"g": self.g, "omega": self.omega_nodes, "labels": self.labels}
+        if self.policy is not None:
+            arrays["policy"] = self.policy
+        return arrays
 
     @classmethod
     def load(cls, path) -> "Field":
@@ -295,20 +310,25 @@ class Field:
             raise FieldFileError(
                 f"{path}: field format version {meta.get('format_version')!r}; this version reads {FORMAT_VERSION}"
             )
-        if meta.get("checksum") != _checksum(g, om, labels, *(() if policy is None else (policy,))):
+        arrays = {"g": g, "omega": om, "labels": labels} | ({} if policy is None else {"policy": policy})
+        if meta.get("checksum") != array_digest(b"", arrays).hex():
             raise FieldFileError(f"{path}: checksum mismatch: the file is corrupted")
         try:
             grid = Grid(**meta["grid"])
             domain = Domain.from_description(meta["domain"])
+            kind = FieldKind(meta["kind"])
         except (KeyError, TypeError, ValueError) as exc:
             raise FieldFileError(f"{path}: bad field metadata ({exc})") from None
         if g.shape != grid.shape or om.shape != grid.shape or labels.shape != grid.shape[:2]:
             raise FieldFileError(f"{path}: array shapes {g.shape} do not match the grid {grid.shape}")
         if policy is not None and policy.shape != grid.shape:
             raise FieldFileError(f"{path}: policy shape {policy.shape} does not match the grid {grid.shape}")
-        for key in ("format", "format_version", "domain", "grid", "checksum"):
+        for key in ("format", "format_version", "domain", "grid", "checksum", "kind"):
             meta.pop(key)
-        return cls(domain, grid, g, om, labels, meta, policy)
+        try:
+            return cls(domain, grid, g, om, labels, meta, policy, kind)
+        except ArgumentError as exc:
+            raise FieldFileError(f"{path}: {exc}") from None
 
     def export_vtk(self, path) -> Path:
         """Write the field as a VTK unstructured grid (``.vtu``) for ParaView.

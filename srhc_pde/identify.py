@@ -228,33 +228,36 @@ def identify(runs: list[Run], gap_s: float = 1.0, bootstrap: int = 400, seed: in
                           {"count": len(runs), "labels": sorted(labels), "speed_from": straight})
 
 
-def write_profile(path, base, res: Identification) -> list[str]:
-    """Write ``base`` (a RobotProfile) with the identified rates and speeds of the labels that
-    match its command names, and a ``[model]`` table with v and σ. Returns the updated names."""
-    from .field import atomic_write
+def identified_profile(base, res: Identification):
+    """``base`` (a RobotProfile) with the identified rates and speeds of the labels that match its
+    command names and ``model = (v, σ)``; returns ``(profile, comments, updated names)``, the
+    comments giving each value's interval or saying it was kept from the base profile."""
+    import dataclasses
 
-    updated = []
-    lines = [f'name = "{base.name}-identified"',
-             f'notes = "identified from {res.runs["count"]} runs; v and sigma in [model]; labels {", ".join(res.runs["labels"])}"',
-             "", "[model]", f"v = {res.v!r}  # mm/s, 95 % CI [{res.v_ci[0]:.4g}, {res.v_ci[1]:.4g}]",
-             f"sigma = {res.sigma!r}  # rad/sqrt(s), 95 % CI [{res.sigma_ci[0]:.4g}, {res.sigma_ci[1]:.4g}]",
-             "", "[stop]", f"gains = [{base.stop_gains[0]}, {base.stop_gains[1]}]"]
-
-    def num(v):
-        return "inf" if v == math.inf else "-inf" if v == -math.inf else repr(float(v))
-
+    commands, comments, updated = [], {}, []
     for c in base.commands:
-        rate, speed, note = c.rate, c.speed, "# not identified: kept from the base profile"
         if c.name in res.commands:
             e = res.commands[c.name]
-            rate, speed = e["rate"], e["speed"]
-            note = (f"# identified: rate CI [{e['rate_ci'][0]:.4g}, {e['rate_ci'][1]:.4g}], "
-                    f"speed CI [{e['speed_ci'][0]:.4g}, {e['speed_ci'][1]:.4g}]")
+            c = dataclasses.replace(c, rate=float(e["rate"]), speed=float(e["speed"]))
+            comments[c.name] = (f"identified: rate CI [{e['rate_ci'][0]:.4g}, {e['rate_ci'][1]:.4g}] rad/s, "
+                                f"speed CI [{e['speed_ci'][0]:.4g}, {e['speed_ci'][1]:.4g}] mm/s")
             updated.append(c.name)
-        lines += ["", "[[commands]]", f'name = "{c.name}"', f"omega_min = {num(c.omega_min)}",
-                  f"omega_max = {num(c.omega_max)}", f"min_inclusive = {str(c.min_inclusive).lower()}",
-                  f"max_inclusive = {str(c.max_inclusive).lower()}", f"gains = [{c.gains[0]}, {c.gains[1]}]",
-                  note, f"rate = {rate!r}", f"speed = {speed!r}"]
-    text = "\n".join(lines) + "\n"
+        else:
+            comments[c.name] = "not identified: kept from the base profile"
+        commands.append(c)
+    comments["model"] = (f"identified: v 95 % CI [{res.v_ci[0]:.4g}, {res.v_ci[1]:.4g}] mm/s, "
+                         f"sigma 95 % CI [{res.sigma_ci[0]:.4g}, {res.sigma_ci[1]:.4g}] rad/sqrt(s)")
+    notes = f"identified from {res.runs['count']} runs; v and sigma in [model]; labels {', '.join(res.runs['labels'])}"
+    profile = dataclasses.replace(base, name=f"{base.name}-identified", commands=tuple(commands), notes=notes,
+                                  source="", model=(res.v, res.sigma))
+    return profile, comments, updated
+
+
+def write_profile(path, base, res: Identification) -> list[str]:
+    """Write :func:`identified_profile` of ``base`` to ``path`` (atomic). Returns the updated names."""
+    from .files import atomic_write
+
+    profile, comments, updated = identified_profile(base, res)
+    text = profile.to_toml(comments)
     atomic_write(Path(path), lambda tmp: tmp.write_text(text))
     return updated

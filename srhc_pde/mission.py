@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .commands import RobotProfile, load_profile, profile_model
+from .commands import RobotProfile, load_profile
 from .domain import Domain, load_domain, read_boundary_mesh
 from .errors import SrhcError, read_toml
 from .geometry import Pose, Region
@@ -181,10 +181,9 @@ def load_mission(path) -> Mission:
              math.radians(_number(start_t, "theta_deg", f"{path} [start]", 0.0)))
     if "profile" not in data:
         raise MissionError(f"{path}: missing 'profile = FILE' (a robot profile TOML)")
-    profile_path = _relative(base, data["profile"], "profile")
-    profile = load_profile(profile_path)
+    profile = load_profile(_relative(base, data["profile"], "profile"))
     # the model: the mission's [model], else the profile's (from `srhc-pde identify`), else the paper's
-    identified = profile_model(profile_path) or (20.0, 0.25)
+    identified = profile.model or (20.0, 0.25)
     m = data.get("model", {})
     model = DubinsModel(_number(m, "v", f"{path} [model]", identified[0]),
                         _number(m, "sigma", f"{path} [model]", identified[1]))

@@ -17,7 +17,7 @@ import numpy as np
 
 from .closedloop import closed_loop_field, mission_success_fields, simulate_mission
 from .controller import SwitchingController
-from .field import atomic_write
+from .files import atomic_write
 from .mission import Mission, leg_starts
 from .provision import mission_legs
 from .purepursuit import PurePursuitController

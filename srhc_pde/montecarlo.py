@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import ArgumentError
 from .geometry import circle_entry, segment_crossing
 
 __all__ = ["MonteCarloResult", "hit_probability_mc", "wilson_interval", "simulate_paths", "advance", "CHUNK"]
@@ -319,18 +320,18 @@ def _check_inputs(domain, q, n_paths, dt):
     if q.ndim == 1 and q.shape == (3,):
         q = q[None, :]
     if q.ndim != 2 or q.shape[1] != 3:
-        raise ValueError(f"start states must be an (m, 3) array of (x mm, y mm, theta rad), got shape {q.shape}")
+        raise ArgumentError(f"start states must be an (m, 3) array of (x mm, y mm, theta rad), got shape {q.shape}")
     if not np.all(np.isfinite(q)):
         row = int(np.flatnonzero(~np.all(np.isfinite(q), axis=1))[0])
-        raise ValueError(f"start state {row} is not finite: {q[row].tolist()}")
+        raise ArgumentError(f"start state {row} is not finite: {q[row].tolist()}")
     outside = ~domain.contains(q[:, :2])
     if outside.any():
         row = int(np.flatnonzero(outside)[0])
-        raise ValueError(f"start state {row} at ({q[row, 0]:g}, {q[row, 1]:g}) mm is outside domain {domain.name!r}")
+        raise ArgumentError(f"start state {row} at ({q[row, 0]:g}, {q[row, 1]:g}) mm is outside domain {domain.name!r}")
     if int(n_paths) != n_paths or n_paths < 1:
-        raise ValueError(f"n_paths must be an integer >= 1, got {n_paths!r}")
+        raise ArgumentError(f"n_paths must be an integer >= 1, got {n_paths!r}")
     if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be finite and > 0 s, got {dt!r}")
+        raise ArgumentError(f"dt must be finite and > 0 s, got {dt!r}")
     return q
 
 
@@ -407,7 +408,7 @@ def run_tasks(func, jobs: list, workers: int = 1, scheduler=None):
         try:
             from distributed import Client
         except ImportError:
-            raise ValueError("a Dask scheduler needs the optional 'cluster' extra: pip install 'srhc-pde[cluster]'") from None
+            raise ArgumentError("a Dask scheduler needs the optional 'cluster' extra: pip install 'srhc-pde[cluster]'") from None
         client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
         try:
             futures = client.map(func, jobs, pure=False)

@@ -34,6 +34,7 @@ from typing import Callable, Union
 import numpy as np
 import scipy.sparse as sp
 
+from .errors import ArgumentError, GridError
 from .grid import GOAL, INTERIOR, Grid
 from .stencil import Stencil, theta_rates
 
@@ -74,7 +75,7 @@ class LinearSystem:
 def _as_interior(value, n: int, what: str) -> np.ndarray:
     arr = np.broadcast_to(np.asarray(value, dtype=float), (n,))
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what} must be finite at every interior node")
+        raise ArgumentError(f"{what} must be finite at every interior node")
     return arr
 
 
@@ -129,7 +130,7 @@ def _goal_values(goal_value: GoalValue, states: np.ndarray) -> np.ndarray:
     else:
         v = np.full(len(states), float(goal_value))
     if not np.all(np.isfinite(v) & (v >= 0) & (v <= 1)):
-        raise ValueError("goal values must be probabilities in [0, 1]")
+        raise ArgumentError("goal values must be probabilities in [0, 1]")
     return v
 
 
@@ -161,7 +162,7 @@ def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Sten
 
     T, R = stencil.targets, stencil.rates
     if np.any(R < 0):
-        raise ValueError("a monotone scheme needs non-negative jump rates")
+        raise ArgumentError("a monotone scheme needs non-negative jump rates")
     col = index[T]
     interior = (col >= 0) & (R > 0)
     diag = R @ np.ones(R.shape[1])  # row sums (a matrix-vector product: 5x faster than sum(axis=1))
@@ -217,11 +218,11 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
         The domain the labels came from; schemes with exact boundary crossings need it.
     """
     if scheme not in SCHEMES:
-        raise ValueError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
+        raise ArgumentError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
     node_labels = np.repeat(labels.ravel(), grid.n_theta)
     unknowns = np.flatnonzero(node_labels == INTERIOR)
     if len(unknowns) == 0:
-        raise ValueError("the grid has no interior node: refine it")
+        raise GridError("the grid has no interior node: refine it")
     states = None
     coef = {}
     for what, value in (("speed", speed), ("sigma", sigma), ("omega", omega)):

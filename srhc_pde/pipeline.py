@@ -8,7 +8,7 @@ from importlib import metadata
 import numpy as np
 
 from .domain import Domain
-from .errors import GridError, SolverError
+from .errors import ArgumentError, GridError, SolverError
 from .field import Field, omega_from_g
 from .grid import Grid, classify_nodes
 from .model import DubinsModel
@@ -109,14 +109,14 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
         mc_opts = {k: solver_options.pop(k) for k in ("n_paths", "dt", "seed", "workers", "scheduler")
                    if k in solver_options}
         if solver_options:
-            raise ValueError(f"options {sorted(solver_options)} do not apply to method='montecarlo'")
+            raise ArgumentError(f"options {sorted(solver_options)} do not apply to method='montecarlo'")
         field = montecarlo_field(domain, model, make_grid(domain, h, n_theta), progress=progress, **mc_opts)
         field.meta["package_version"] = _version()
         return field
     if method != "pde":
-        raise ValueError(f"unknown method {method!r}; valid methods: pde, montecarlo")
+        raise ArgumentError(f"unknown method {method!r}; valid methods: pde, montecarlo")
     if scheme not in SCHEMES:
-        raise ValueError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
+        raise ArgumentError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
     slv = make_solver(solver, **solver_options)
     grid = make_grid(domain, h, n_theta)
     t0 = time.perf_counter()

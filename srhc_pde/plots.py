@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .field import Field, atomic_write
+from .field import Field
+from .files import atomic_write
 
 __all__ = ["plot_field_slices", "plot_mission_run", "plot_mission_fan", "plot_identification"]
 

@@ -112,8 +112,8 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver_opt
     the coarse p* at every node (flat, the first solve's initial guess); and the coarse level's
     iteration record in a list. ``(None, None, [])`` when the grid is too coarse (under 32
     headings, or a goal under two coarse cells)."""
-    from .feedback import node_commands
     from .errors import SrhcError
+    from .feedback import node_commands
     from .pipeline import solve_field
 
     grid = field.grid

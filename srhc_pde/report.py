@@ -22,7 +22,7 @@ import numpy as np
 
 from .domain import load_domain
 from .errors import SrhcError
-from .field import atomic_write
+from .files import atomic_write
 from .model import DubinsModel
 from .resources import reference_path
 
@@ -133,10 +133,16 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
     benchmark : path, optional
         A ``bench_solve.json`` (``validation/bench_solve.py``) to show as section 5.
     """
-    from .montecarlo import estimate_field_cost, hit_probability_mc
-    from .pipeline import DEFAULT_H, DEFAULT_N_THETA, DEFAULT_SCHEME, make_grid, solve_field
-    from .plots import plot_field_slices
     from .grid import classify_nodes
+    from .montecarlo import estimate_field_cost, hit_probability_mc
+    from .pipeline import (
+        DEFAULT_H,
+        DEFAULT_N_THETA,
+        DEFAULT_SCHEME,
+        make_grid,
+        solve_field,
+    )
+    from .plots import plot_field_slices
 
     say = progress or (lambda m: None)
     out = Path(out_dir)

@@ -12,6 +12,8 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+from .errors import ArgumentError
+
 __all__ = ["BUILTIN", "builtin_names", "builtin_path", "locate", "hint", "reference_path"]
 
 #: kind → (package, subfolder, names)
@@ -32,7 +34,7 @@ def _folder(package: str, sub: str) -> Path:
 def builtin_names(kind: str) -> tuple[str, ...]:
     """Names of the built-in files of ``kind`` (``"domain"``, ``"mission"`` or ``"profile"``)."""
     if kind not in BUILTIN:
-        raise ValueError(f"unknown kind of built-in file {kind!r}; valid kinds: {', '.join(BUILTIN)}")
+        raise ArgumentError(f"unknown kind of built-in file {kind!r}; valid kinds: {', '.join(BUILTIN)}")
     return BUILTIN[kind][2]
 
 
@@ -40,7 +42,7 @@ def builtin_path(kind: str, name: str) -> Path:
     """The installed file of built-in ``name`` of ``kind`` (a ``.toml``)."""
     package, sub, names = BUILTIN[kind]
     if name not in names:
-        raise ValueError(f"no built-in {kind} {name!r}; built-in {kind}s: {', '.join(names)}")
+        raise ArgumentError(f"no built-in {kind} {name!r}; built-in {kind}s: {', '.join(names)}")
     return _folder(package, sub) / f"{name}.toml"
 
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import SolverError
+from .errors import ArgumentError, SolverError
 
 __all__ = ["Solver", "make_solver", "SOLVERS"]
 
@@ -65,9 +65,9 @@ class Solver:
 
     def __post_init__(self):
         if self.name not in SOLVERS:
-            raise ValueError(f"unknown solver {self.name!r}; valid solvers: {', '.join(SOLVERS)}")
+            raise ArgumentError(f"unknown solver {self.name!r}; valid solvers: {', '.join(SOLVERS)}")
         if not (0 < self.tol < 1):
-            raise ValueError(f"solver tol must be in (0, 1), got {self.tol!r}")
+            raise ArgumentError(f"solver tol must be in (0, 1), got {self.tol!r}")
 
     coarsest: int = 16
     coarse_sweeps: int = 2
@@ -90,7 +90,7 @@ class Solver:
         name = self.resolved_name(A.shape[0], family)
         if name == "angular":
             if family is None:
-                raise ValueError("the angular solver needs the discretization family (use solve_field)")
+                raise ArgumentError("the angular solver needs the discretization family (use solve_field)")
             self.hierarchy = AngularMultigrid(A, family.n_theta, family, self.coarsest, self.coarse_sweeps)
         elif name == "sweep":
             self.hierarchy = SweepPreconditioner(A, family.orderings(family.n_theta) if family is not None else ())
@@ -101,7 +101,7 @@ class Solver:
         elif name == "sa":
             self.hierarchy = pyamg.smoothed_aggregation_solver(A, **{"symmetry": "nonsymmetric", **self.amg_options})
         else:
-            raise ValueError(f"solver {name!r} has no set-up")
+            raise ArgumentError(f"solver {name!r} has no set-up")
         return time.perf_counter() - t0
 
     def __call__(self, A, b, x0=None, reuse: bool = False, family=None):
@@ -170,4 +170,4 @@ def make_solver(name: str = "auto", **options) -> Solver:
     try:
         return Solver(name, **options)
     except TypeError as exc:
-        raise ValueError(f"bad solver option: {exc}") from None
+        raise ArgumentError(f"bad solver option: {exc}") from None

@@ -4,11 +4,10 @@ import json
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 import srhc_pde
 from srhc_pde.montecarlo import hit_probability_mc
-
-from conftest import ROOT
 
 
 def reference(name):

@@ -1,11 +1,10 @@
 """The CLI through main([...]): outputs, and one clear line plus exit 2 for every bad input."""
 
 import pytest
+from conftest import MESHES
 
 from srhc_pde import Field
 from srhc_pde.cli import main
-
-from conftest import MESHES
 
 
 def test_solve_info_export_plot(tmp_path, capsys):
@@ -17,7 +16,7 @@ def test_solve_info_export_plot(tmp_path, capsys):
     assert f.grid.h == 4.0 and f.grid.n_theta == 16 and f.meta["scheme"] == "aligned"
     assert main(["info", str(out)]) == 0
     assert "straight" in capsys.readouterr().out
-    assert main(["export-vtk", str(out), str(tmp_path / "s.vtu")]) == 0
+    assert main(["export-vtk", str(out), "-o", str(tmp_path / "s.vtu")]) == 0
     assert (tmp_path / "s.vtu").stat().st_size > 0
     assert main(["plot", str(out), "-o", str(tmp_path / "s.png")]) == 0
     assert (tmp_path / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -27,6 +26,41 @@ def test_check(capsys):
     assert main(["check", str(MESHES / "left.toml"), "--h", "2"]) == 0
     out = capsys.readouterr().out
     assert "is valid" in out and "6 vertices" in out
+
+
+def test_builtin_names(tmp_path, capsys, monkeypatch):
+    """Built-in domains and profiles by name, from any directory."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["check", "straight", "--h", "2"]) == 0
+    assert "domain 'straight' is valid" in capsys.readouterr().out
+    assert main(["solve", "left", "--h", "5", "--n-theta", "8", "--profile", "octoroach", "-o", "l.npz"]) == 2
+    assert "has no [model]" in capsys.readouterr().err  # found by name; it just has no identified model
+    _bad(tmp_path, capsys, ["check", "strait"], "built-in domains: straight, left, right")
+
+
+def test_internal_error_is_not_an_input_error(tmp_path, capsys, monkeypatch):
+    """A bug (an exception that is no SrhcError) exits 1 with a short message; --debug shows the traceback."""
+    import srhc_pde.pipeline as pipeline
+
+    def broken(*a, **k):
+        raise ValueError("a bug")
+
+    monkeypatch.setattr(pipeline, "make_grid", broken)
+    assert main(["check", "straight"]) == 1
+    err = capsys.readouterr().err
+    assert "internal error: ValueError: a bug" in err and "--debug" in err and "Traceback" not in err
+    assert main(["--debug", "check", "straight"]) == 1
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_closed_pipe_exits_quietly():
+    """The reader is gone before the command prints (``| true``): exit 0, nothing on stderr."""
+    import subprocess
+    import sys
+
+    cmd = f"{sys.executable} -m srhc_pde.cli check straight | true"
+    out = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stderr == "", out.stderr
 
 
 def _bad(tmp_path, capsys, argv, needle):
@@ -47,8 +81,8 @@ def _bad(tmp_path, capsys, argv, needle):
         (["solve", "missing.toml"], "domain file not found"),
         (["solve", str(MESHES / "straight.toml"), "--h", "15"], "under two grid cells"),
         (["solve", str(MESHES / "straight.toml"), "--h", "-2"], "h must be"),
-        (["solve", str(MESHES / "straight.toml"), "--scheme", "magic"], "valid schemes"),
-        (["solve", str(MESHES / "straight.toml"), "--solver", "magic"], "valid solvers"),
+        (["solve", str(MESHES / "straight.toml"), "--scheme", "magic"], "invalid choice: 'magic'"),
+        (["solve", str(MESHES / "straight.toml"), "--solver", "magic"], "invalid choice: 'magic'"),
         (["solve", str(MESHES / "straight.toml"), "--sigma", "0"], "sigma"),
         (["solve", str(MESHES / "straight.toml"), "--n-theta", "3"], "n_theta"),
     ],
@@ -68,14 +102,14 @@ def test_bad_field_files(tmp_path, capsys):
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a zip")
     _bad(tmp_path, capsys, ["info", str(junk)], "junk.npz")
-    _bad(tmp_path, capsys, ["export-vtk", str(junk), str(tmp_path / "o.vtu")], "junk.npz")
+    _bad(tmp_path, capsys, ["export-vtk", str(junk), "-o", str(tmp_path / "o.vtu")], "junk.npz")
     _bad(tmp_path, capsys, ["plot", str(junk), "-o", str(tmp_path / "o.png")], "junk.npz")
     _bad(tmp_path, capsys, ["info", str(tmp_path / "nothing.npz")], "not found")
 
 
 def test_bad_output_paths(tmp_path, capsys, coarse_fields):
     f = coarse_fields["straight"].save(tmp_path / "f.npz")
-    _bad(tmp_path, capsys, ["export-vtk", str(f), str(tmp_path / "o.txt")], ".vtu or .vtk")
+    _bad(tmp_path, capsys, ["export-vtk", str(f), "-o", str(tmp_path / "o.txt")], ".vtu or .vtk")
     _bad(tmp_path, capsys, ["solve", str(MESHES / "straight.toml"), "-o", str(tmp_path / "no" / "o.npz")],
          "does not exist")
 
@@ -92,7 +126,7 @@ def test_failed_solve_leaves_no_file(tmp_path, capsys, monkeypatch):
     def boom(*a, **k):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(field_mod.np, "savez_compressed", boom)
+    monkeypatch.setattr(field_mod.np, "savez_compressed", boom)  # the write itself fails
     _bad(tmp_path, capsys, ["solve", str(MESHES / "straight.toml"), "--h", "5", "--n-theta", "16",
                             "-o", str(tmp_path / "o.npz")], "No space left")
     assert not any(p.name.startswith(".o.npz") for p in tmp_path.iterdir())

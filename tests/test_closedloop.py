@@ -2,17 +2,20 @@
 
 import numpy as np
 import pytest
+from conftest import MESHES
 
 import srhc_pde
-from srhc_pde.closedloop import closed_loop_field, mission_success_fields, simulate_mission
-from srhc_pde.feedback import CommandFeedback
+from srhc_pde.closedloop import (
+    closed_loop_field,
+    mission_success_fields,
+    simulate_mission,
+)
 from srhc_pde.commands import load_profile
 from srhc_pde.controller import SwitchingController
-from srhc_pde.legs import Leg
+from srhc_pde.feedback import CommandFeedback
 from srhc_pde.geometry import Pose
+from srhc_pde.legs import Leg
 from srhc_pde.montecarlo import hit_probability_mc
-
-from conftest import MESHES
 
 
 @pytest.fixture(scope="module")

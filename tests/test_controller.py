@@ -8,14 +8,13 @@ import textwrap
 
 import numpy as np
 import pytest
+from conftest import MESHES, ROOT
 
 from srhc_pde.commands import ProfileError, load_profile
 from srhc_pde.controller import SwitchingController
-from srhc_pde.legs import Leg
 from srhc_pde.geometry import Pose
+from srhc_pde.legs import Leg
 from srhc_pde.mission import MissionError, load_mission
-
-from conftest import MESHES, ROOT
 
 PROFILE = MESHES / "profiles" / "octoroach.toml"
 

@@ -4,13 +4,12 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import random_states
 
 import srhc_pde
 from srhc_pde import Domain, GoalDisc
 from srhc_pde.grid import GOAL, WALL
 from srhc_pde.montecarlo import hit_probability_mc
-
-from conftest import random_states
 
 
 @pytest.mark.parametrize("name", ["straight", "left", "right"])

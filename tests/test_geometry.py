@@ -3,7 +3,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from srhc_pde.geometry import Pose, Region, circle_entry, points_in_polygon, segment_crossing, self_intersections, signed_area
+from srhc_pde.geometry import (
+    Pose,
+    Region,
+    circle_entry,
+    points_in_polygon,
+    segment_crossing,
+    self_intersections,
+    signed_area,
+)
 
 SQUARE = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
 

@@ -5,14 +5,13 @@ import json
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 import srhc_pde
 from srhc_pde.cli import main
-from srhc_pde.commands import load_profile, profile_model
+from srhc_pde.commands import load_profile
 from srhc_pde.identify import LogError, identify, read_logs
 from srhc_pde.montecarlo import simulate_open_loop
-
-from conftest import ROOT
 
 TRUE = {"Straight": (0.0, 20.0), "Clockwise": (-0.2, 17.0), "Counter-clockwise": (0.2, 17.0)}
 MODEL = srhc_pde.DubinsModel(20.0, 0.25)
@@ -103,7 +102,7 @@ def test_identify_cli_profile_json_and_figure(tmp_path, capsys):
     p = load_profile(prof)
     assert p.commands[p.names.index("Clockwise")].rate == pytest.approx(doc["commands"]["Clockwise"]["rate"])
     assert p.commands[p.names.index("Sharp clockwise")].rate == -0.6  # not in the logs: kept
-    assert profile_model(prof) == pytest.approx((doc["v"], doc["sigma"]))
+    assert load_profile(prof).model == pytest.approx((doc["v"], doc["sigma"]))
     assert fig.read_bytes()[:4] == b"\x89PNG"
     # solve accepts the identified profile's model
     out = tmp_path / "f.npz"

@@ -4,15 +4,14 @@ import math
 
 import numpy as np
 import pytest
+from conftest import MESHES
 
 from srhc_pde.closedloop import simulate_mission, switch_legs
 from srhc_pde.commands import load_profile
 from srhc_pde.controller import SwitchingController
-from srhc_pde.legs import Leg
 from srhc_pde.geometry import Pose
+from srhc_pde.legs import Leg
 from srhc_pde.montecarlo import advance
-
-from conftest import MESHES
 
 #: heading change at the end of each canonical leg (degrees)
 TURN = {"straight": 0.0, "left": 90.0, "right": -90.0}

@@ -2,18 +2,17 @@
 
 import numpy as np
 import pytest
+from conftest import MESHES
 
 from srhc_pde import Field
 from srhc_pde.closedloop import closed_loop_field
 from srhc_pde.commands import CommandSpec, RobotProfile, load_profile
 from srhc_pde.controller import SwitchingController
-from srhc_pde.legs import Leg
 from srhc_pde.geometry import Pose
+from srhc_pde.legs import Leg
 from srhc_pde.montecarlo import hit_probability_mc
 from srhc_pde.operator import Discretization
 from srhc_pde.policy import PolicySystems, best_policy
-
-from conftest import MESHES
 
 
 @pytest.fixture(scope="module")

@@ -9,13 +9,12 @@ import time
 
 import numpy as np
 import pytest
-
-from srhc_pde.bundle import BundleError, load_bundle
-from srhc_pde.cli import main as pde_main
+from conftest import MESHES, ROOT
 from srhc_robot.radio import parse_xbee_tx_frame, thrust_payload, xbee_tx_frame
 from srhc_robot.simrobot import free_udp_port, udp_receiver
 
-from conftest import MESHES, ROOT
+from srhc_pde.bundle import BundleError, load_bundle
+from srhc_pde.cli import main as pde_main
 
 
 @pytest.fixture(scope="module")

@@ -26,10 +26,11 @@ from bench_solve import save_result  # noqa: E402
 
 
 def main() -> int:
+    from srhc_robot.simrobot import free_udp_port, udp_receiver
+
     from srhc_pde.closedloop import simulate_mission
     from srhc_pde.controller import SwitchingController
     from srhc_pde.mission import load_mission
-    from srhc_robot.simrobot import free_udp_port, udp_receiver
 
     tmp = Path(tempfile.mkdtemp())
     bundle = tmp / "wall_course.npz"

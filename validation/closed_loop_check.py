@@ -32,8 +32,8 @@ from make_mc_reference import sample_states  # noqa: E402
 def main(argv=None) -> int:
     import srhc_pde
     from srhc_pde.closedloop import closed_loop_field
-    from srhc_pde.feedback import CommandFeedback
     from srhc_pde.commands import load_profile
+    from srhc_pde.feedback import CommandFeedback
     from srhc_pde.montecarlo import hit_probability_mc
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])

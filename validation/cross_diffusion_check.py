@@ -59,8 +59,8 @@ def lateral_mc(domain, model, feedback, q0, runs: int, diffusion: float, rng, dt
 
 def main(argv=None) -> int:
     import srhc_pde
-    from srhc_pde.feedback import CommandFeedback
     from srhc_pde.commands import load_profile
+    from srhc_pde.feedback import CommandFeedback
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--diffusion", type=float, nargs="+", default=[0.25, 0.5], help="mm²/s")
