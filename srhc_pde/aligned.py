@@ -49,7 +49,6 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import ArgumentError
-from .geometry import circle_entry, segment_crossing
 from .grid import GOAL, INTERIOR, WALL, Grid
 from .stencil import Stencil, theta_rates
 
@@ -58,13 +57,8 @@ __all__ = ["aligned_stencil"]
 
 def _boundary_hit(p0, p1, domain):
     """First boundary event on segments p0→p1: (t, kind) with t = inf where none."""
-    edges = domain.region.edges
-    t_wall = segment_crossing(p0, p1, edges)
-    t_goal = circle_entry(p0, p1, domain.goal.center, domain.goal.radius)
-    goal_first = t_goal <= t_wall
-    t = np.where(goal_first, t_goal, t_wall)
-    kind = np.where(goal_first, GOAL, WALL).astype(np.int8)
-    return t, kind
+    t, into_goal = domain.first_event(p0, p1)
+    return t, np.where(into_goal, GOAL, WALL).astype(np.int8)
 
 
 def _arc(theta, omega, speed, m: int, h: float, iterations: int = 6):
@@ -133,7 +127,7 @@ def aligned_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spe
     return Stencil(targets, rates, exit_rates, exit_states, exit_kinds)
 
 
-def _landing(phi, m: int, ny: int, nt: int):
+def _landing(phi, m: int, grid: Grid):
     """Where rays in directions ``phi`` meet the m-th lattice line of their major axis.
 
     Returns cos φ and sin φ (round-off zeros cleaned), the flat offsets of the two bracketing
@@ -150,8 +144,9 @@ def _landing(phi, m: int, ny: int, nt: int):
     tt = np.clip(cross - whole, 0.0, 1.0)
     sx = np.where(cos_p >= 0, 1, -1)
     sy = np.where(sin_p >= 0, 1, -1)
-    major = np.where(xmajor, sx * ny * nt, sy * nt) * m
-    minor = np.where(xmajor, sy * nt, sx * ny * nt)
+    step_x, step_y, _ = grid.strides
+    major = np.where(xmajor, sx * step_x, sy * step_y) * m
+    minor = np.where(xmajor, sy * step_y, sx * step_x)
     dA = major + whole * minor
     return cos_p, sin_p, dA, dA + np.where(tt > 0, minor, 0), tt
 
@@ -171,9 +166,9 @@ def _jump_geometry(theta, omega, speed, m: int, grid: Grid, turning: bool):
     and heading change of the jump landing on the m-th line (straight rays when not turning)."""
     if turning:
         phi, delta, tau, turn = _arc(theta, omega, speed, m, grid.h)
-        cos_p, sin_p, dA, dB, tt = _landing(phi, m, grid.ny, grid.n_theta)
+        cos_p, sin_p, dA, dB, tt = _landing(phi, m, grid)
     else:
-        cos_p, sin_p, dA, dB, tt = _landing(theta, m, grid.ny, grid.n_theta)
+        cos_p, sin_p, dA, dB, tt = _landing(theta, m, grid)
         delta = m * grid.h / np.maximum(np.abs(cos_p), np.abs(sin_p))
         tau, turn = delta / speed, np.zeros(np.shape(theta))
     return cos_p, sin_p, dA, dB, tt, delta, tau, turn
@@ -188,10 +183,9 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     variance per unit time, in units of Δθ², that the heading interpolation adds (n,), and the
     mask of rows with an upstream-side boundary bracket (resolved here only when ``last``).
     """
-    nt, ny, h = grid.n_theta, grid.ny, grid.h
+    nt, h = grid.n_theta, grid.h
     n = len(unknowns)
-    ij, k = np.divmod(unknowns, nt)
-    i, j = np.divmod(ij, ny)
+    i, j, k = grid.unravel(unknowns)
     theta = grid.theta[k]
     if n and speed.min() == speed.max() and omega.min() == omega.max():  # one arc per heading: tables
         geo = [v[k] for v in _jump_geometry(grid.theta, omega[0], speed[0], m, grid, turning)]
@@ -222,10 +216,11 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     # only nodes within one jump of the boundary or the goal can need cut-cell treatment
     reach = np.sqrt(2.0) * m * h * (1 + 1e-9)
     cx, cy = domain.goal.center
+    ij = grid.planar_index(unknowns)
     planar = np.unique(ij)
-    px, py = grid.x[planar // ny], grid.y[planar % ny]
-    near_planar = (domain.region.distance_to_boundary(np.column_stack([px, py])) <= reach) | (
-        np.hypot(px - cx, py - cy) - domain.goal.radius <= reach)
+    pts = grid.points()[planar]
+    near_planar = (domain.region.distance_to_boundary(pts) <= reach) | (
+        np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) - domain.goal.radius <= reach)
     sel = np.flatnonzero(np.isin(ij, planar[near_planar]))
     if len(sel) == 0:
         return targets, rates, exit_rate, exit_state, exit_kind, _heading_spread(rates, f), bad
@@ -256,7 +251,7 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     down = rest[a_in & ~b_in]
     if len(down):
         L = land[~exits][a_in & ~b_in]
-        nxy = _node_xy(grid, B[down])
+        nxy = grid.node_states(B[down])[:, :2]
         t_c, kind_c = _boundary_hit(L, nxy, domain)
         ok = np.isfinite(t_c)
         pos = tt[down] * h  # distance of L from A along the landing line
@@ -279,8 +274,3 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     else:
         bad[up] = True
     return targets, rates, exit_rate, exit_state, exit_kind, _heading_spread(rates, f), bad
-
-
-def _node_xy(grid: Grid, flat: np.ndarray) -> np.ndarray:
-    ij = flat // grid.n_theta
-    return np.stack([grid.x[ij // grid.ny], grid.y[ij % grid.ny]], axis=1)

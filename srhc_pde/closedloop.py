@@ -59,7 +59,7 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
     grid, labels = field.grid, field.labels
     cmd = node_commands(field, profile) if commands is None else np.asarray(commands, dtype=np.int64)
     flat = cmd.ravel()
-    unknowns = np.flatnonzero(np.repeat(labels.ravel(), grid.n_theta) == INTERIOR)
+    unknowns = grid.nodes_labelled(labels, INTERIOR)
     c = flat[unknowns]
     if np.any(c < 0):
         raise ArgumentError("every interior node needs a command (ω* undefined somewhere)")

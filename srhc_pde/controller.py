@@ -28,8 +28,6 @@ from .grid import INTERIOR
 
 __all__ = ["Command", "SwitchingController"]
 
-TWO_PI = 2.0 * math.pi
-
 
 @dataclass(frozen=True)
 class Command:
@@ -72,22 +70,19 @@ class _FastField:
     def __init__(self, field: Field):
         gr = field.grid
         self.field = field
-        self.h, self.i0, self.j0 = gr.h, gr.i0, gr.j0
-        self.nx, self.ny, self.nt = gr.nx, gr.ny, gr.n_theta
-        self.dth = gr.dtheta
+        self.cell = gr.cell
+        self.nt = gr.n_theta
         # node values in the field's own dtype (float16 from a bundle), so that this scalar path
         # and the vectorized Field.omega (Monte Carlo of the mission) give the same ω*;
-        # ndarray.item returns a Python float without creating numpy scalars
+        # ndarray.item(i, j, k) returns a Python float without creating numpy scalars
         dtype = np.float16 if field.omega_nodes.dtype == np.float16 else np.float64
-        self._omega_nodes = np.ascontiguousarray(field.omega_nodes, dtype=dtype).ravel()
-        self.omega = self._omega_nodes.item
+        self.omega = np.asarray(field.omega_nodes, dtype=dtype).item
         # cells with a wall or goal corner: evaluated boundary-aware by Field.omega, as in simulation
         interior = field.labels == INTERIOR
         edge = ~(interior[:-1, :-1] & interior[1:, :-1] & interior[:-1, 1:] & interior[1:, 1:])
-        self._edge = np.ascontiguousarray(edge.ravel().astype(np.int8))
+        self.edge_cell = edge.astype(np.int8).item
         self._near = field.omega_near_boundary if field.constant_sigma is not None else field.omega
         self.has_policy = field.policy is not None
-        self.edge_cells = self._edge.item
         d = field.domain
         self.loops = [[(float(a), float(b)) for a, b in loop] for loop in d.region.loops]
         self.cx, self.cy = d.goal.center
@@ -114,29 +109,19 @@ class _FastField:
         return (x - self.cx) ** 2 + (y - self.cy) ** 2 <= self.r2
 
     def omega_at(self, x: float, y: float, th: float) -> float:
-        fx = x / self.h - self.i0
-        fy = y / self.h - self.j0
-        ft = (th % TWO_PI) / self.dth
-        i = min(max(int(math.floor(fx)), 0), self.nx - 2)
-        j = min(max(int(math.floor(fy)), 0), self.ny - 2)
-        k = int(ft) % self.nt
-        if self.edge_cells(i * (self.ny - 1) + j):
+        i, j, k, tx, ty, tt = self.cell(x, y, th)
+        if self.edge_cell(i, j):
             # the caller has checked the state is inside D and outside the goal
             return float(self._near(np.array([[x, y, th]]))[0])
-        tx = min(max(fx - i, 0.0), 1.0)
-        ty = min(max(fy - j, 0.0), 1.0)
-        tt = ft - int(ft)
         k1 = (k + 1) % self.nt
         w = self.omega
-        nt, ny = self.nt, self.ny
         out = 0.0
         # the same operations in the same order as Field._interp: the same ω* to the last bit
-        for di, wx in ((0, 1.0 - tx), (1, tx)):
-            for dj, wy in ((0, 1.0 - ty), (1, ty)):
-                base = ((i + di) * ny + (j + dj)) * nt
+        for ii, wx in ((i, 1.0 - tx), (i + 1, tx)):
+            for jj, wy in ((j, 1.0 - ty), (j + 1, ty)):
                 wxy = wx * wy
-                out += wxy * (1.0 - tt) * w(base + k)
-                out += wxy * tt * w(base + k1)
+                out += wxy * (1.0 - tt) * w(ii, jj, k)
+                out += wxy * tt * w(ii, jj, k1)
         return out
 
 

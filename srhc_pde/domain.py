@@ -25,7 +25,13 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DomainError, read_toml
-from .geometry import Region, self_intersections, signed_area
+from .geometry import (
+    Region,
+    circle_entry,
+    segment_crossing,
+    self_intersections,
+    signed_area,
+)
 from .resources import hint, locate
 
 __all__ = ["GoalDisc", "Domain", "load_domain", "read_boundary_mesh"]
@@ -98,6 +104,21 @@ class Domain:
     def contains(self, points) -> np.ndarray:
         """Mask of ``(n, 2)`` points in D (open region; boundary points may go either way)."""
         return self.region.contains(points)
+
+    def first_event(self, p0: np.ndarray, p1: np.ndarray, goal: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """The first boundary event on each segment ``p0 → p1`` (``(n, 2)`` each).
+
+        Returns ``(t, into_goal)``: the fraction of the way along the segment where it first
+        crosses a wall or (with ``goal``) enters the goal disc (inf where it does neither), and
+        whether that event is the goal. The one boundary-event search of the scheme, the
+        boundary-aware evaluation and the Monte Carlo.
+        """
+        t_wall = segment_crossing(p0, p1, self.region.edges)
+        if not goal:
+            return t_wall, np.zeros(len(t_wall), dtype=bool)
+        t_goal = circle_entry(p0, p1, self.goal.center, self.goal.radius)
+        into_goal = np.isfinite(t_goal) & (t_goal <= t_wall)
+        return np.where(into_goal, t_goal, t_wall), into_goal
 
     def mirrored_y(self, name: str | None = None) -> "Domain":
         """The domain reflected in the x axis: the left turn becomes the right turn."""

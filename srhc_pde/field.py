@@ -132,14 +132,7 @@ class Field:
         grid, and it is symmetric about the cell, so mirrored fields stay mirrored)."""
         gr = self.grid
         q = np.where(np.isfinite(q), q, 0.0)  # callers mask non-finite rows afterwards
-        fx = (q[:, 0] / gr.h) - gr.i0
-        fy = (q[:, 1] / gr.h) - gr.j0
-        ft = np.mod(q[:, 2], 2 * np.pi) / gr.dtheta
-        i = np.clip(np.floor(fx).astype(np.int64), 0, gr.nx - 2)
-        j = np.clip(np.floor(fy).astype(np.int64), 0, gr.ny - 2)
-        k = np.floor(ft).astype(np.int64) % gr.n_theta
-        tx, ty = np.clip(fx - i, 0, 1), np.clip(fy - j, 0, 1)
-        t = ft - np.floor(ft)
+        i, j, k, tx, ty, t = gr.cells(q)
         if cubic_theta:
             heading = {-1: -t * (t - 1) * (t - 2) / 6, 0: (t + 1) * (t - 1) * (t - 2) / 2,
                        1: -(t + 1) * t * (t - 2) / 2, 2: (t + 1) * t * (t - 1) / 6}
@@ -226,11 +219,7 @@ class Field:
             raise ArgumentError("this field has no policy (see srhc_pde.policy.best_policy)")
         q = self._states(q)
         gr = self.grid
-        qq = np.where(np.isfinite(q), q, 0.0)
-        fx, fy = qq[:, 0] / gr.h - gr.i0, qq[:, 1] / gr.h - gr.j0
-        i = np.clip(np.floor(fx).astype(np.int64), 0, gr.nx - 2)
-        j = np.clip(np.floor(fy).astype(np.int64), 0, gr.ny - 2)
-        k = np.floor(np.mod(qq[:, 2], 2 * np.pi) / gr.dtheta).astype(np.int64) % gr.n_theta
+        i, j, k = gr.cells(np.where(np.isfinite(q), q, 0.0))[:3]
         best_v = np.full(len(q), -np.inf)
         best_c = np.full(len(q), -1, dtype=np.int64)
         for di in (0, 1):

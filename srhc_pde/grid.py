@@ -111,6 +111,70 @@ class Grid:
         X, Y, T = np.meshgrid(self.x, self.y, self.theta, indexing="ij")
         return np.column_stack([X.ravel(), Y.ravel(), T.ravel()])
 
+    # -- index arithmetic: the only place that knows the flat layout -------------------------
+    def unravel(self, flat) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(i, j, k)`` of flat node indices."""
+        ij, k = np.divmod(np.asarray(flat), self.n_theta)
+        i, j = np.divmod(ij, self.ny)
+        return i, j, k
+
+    def ravel(self, i, j, k) -> np.ndarray:
+        """Flat node indices of ``(i, j, k)``."""
+        return (np.asarray(i) * self.ny + np.asarray(j)) * self.n_theta + np.asarray(k)
+
+    @property
+    def strides(self) -> tuple[int, int, int]:
+        """Flat-index step of one node in x, y and θ (θ does not wrap: add it modulo nθ)."""
+        return self.ny * self.n_theta, self.n_theta, 1
+
+    def node_states(self, flat) -> np.ndarray:
+        """States ``(n, 3)`` (x, y, θ) of flat node indices."""
+        i, j, k = self.unravel(flat)
+        return np.column_stack([self.x[i], self.y[j], self.theta[k]])
+
+    def planar_index(self, flat) -> np.ndarray:
+        """Index of each flat node's planar node in ``labels.ravel()`` / :meth:`points`."""
+        return np.asarray(flat) // self.n_theta
+
+    def node_labels(self, labels: np.ndarray) -> np.ndarray:
+        """The planar ``labels (nx, ny)`` repeated over the headings: one label per node, ``(size,)``."""
+        return np.repeat(np.asarray(labels).ravel(), self.n_theta)
+
+    def nodes_labelled(self, labels: np.ndarray, label: int) -> np.ndarray:
+        """Flat indices of the nodes with ``label`` (e.g. the unknowns: ``INTERIOR``), ascending."""
+        return np.flatnonzero(self.node_labels(labels) == label)
+
+    def cells(self, q: np.ndarray):
+        """The cell of each state ``q (n, 3)``: lower-corner indices ``i, j`` (clipped to the grid,
+        so states outside extrapolate from the edge cell), heading index ``k`` below θ (periodic),
+        and the fractions ``tx, ty, tt`` in [0, 1] of the way to the next node.
+        Non-finite coordinates must be masked by the caller."""
+        fx = (q[:, 0] / self.h) - self.i0
+        fy = (q[:, 1] / self.h) - self.j0
+        ft = np.mod(q[:, 2], 2 * np.pi) / self.dtheta
+        i = np.clip(np.floor(fx).astype(np.int64), 0, self.nx - 2)
+        j = np.clip(np.floor(fy).astype(np.int64), 0, self.ny - 2)
+        k = np.floor(ft).astype(np.int64) % self.n_theta
+        return i, j, k, np.clip(fx - i, 0, 1), np.clip(fy - j, 0, 1), ft - np.floor(ft)
+
+    def cell(self, x: float, y: float, theta: float):
+        """:meth:`cells` for one state, in plain Python floats (the control loop's path), with the
+        same operations, so the two agree to the last bit."""
+        fx = x / self.h - self.i0
+        fy = y / self.h - self.j0
+        ft = (theta % (2 * math.pi)) / self.dtheta
+        i = min(max(math.floor(fx), 0), self.nx - 2)
+        j = min(max(math.floor(fy), 0), self.ny - 2)
+        k = math.floor(ft) % self.n_theta
+        return i, j, k, min(max(fx - i, 0.0), 1.0), min(max(fy - j, 0.0), 1.0), ft - math.floor(ft)
+
+    def nearest_nodes(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(i, j, k)`` of the node nearest each state ``q (n, 3)`` (clipped to the grid)."""
+        i = np.clip(np.rint(q[:, 0] / self.h - self.i0).astype(np.int64), 0, self.nx - 1)
+        j = np.clip(np.rint(q[:, 1] / self.h - self.j0).astype(np.int64), 0, self.ny - 1)
+        k = np.rint(np.mod(q[:, 2], 2 * np.pi) / self.dtheta).astype(np.int64) % self.n_theta
+        return i, j, k
+
     def refined(self, factor: int = 2) -> "Grid":
         """The grid with h and 2π/nθ divided by ``factor`` over the same lattice box."""
         return Grid(self.i0 * factor, self.j0 * factor, (self.nx - 1) * factor + 1, (self.ny - 1) * factor + 1,

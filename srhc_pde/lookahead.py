@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import circle_entry, segment_crossing
 from .grid import INTERIOR
 
 __all__ = ["needs_lookahead", "lookahead"]
@@ -28,20 +27,9 @@ __all__ = ["needs_lookahead", "lookahead"]
 
 def needs_lookahead(field, q: np.ndarray) -> np.ndarray:
     """Mask of states whose (x, y) cell has a corner that is not an interior node."""
-    gr = field.grid
-    fx = q[:, 0] / gr.h - gr.i0
-    fy = q[:, 1] / gr.h - gr.j0
-    i = np.clip(np.floor(fx).astype(np.int64), 0, gr.nx - 2)
-    j = np.clip(np.floor(fy).astype(np.int64), 0, gr.ny - 2)
+    i, j = field.grid.cells(q)[:2]
     interior = field.labels == INTERIOR
     return ~(interior[i, j] & interior[i + 1, j] & interior[i, j + 1] & interior[i + 1, j + 1])
-
-
-def _first_event(p0, p1, domain):
-    t_wall = segment_crossing(p0, p1, domain.region.edges)
-    t_goal = circle_entry(p0, p1, domain.goal.center, domain.goal.radius)
-    goal = t_goal <= t_wall
-    return np.where(goal, t_goal, t_wall), goal
 
 
 def _on_line(field, values, q, use_x, goal_value):
@@ -63,7 +51,7 @@ def _on_line(field, values, q, use_x, goal_value):
         d = (line - np.where(use_x, x, y)) / along
     p0 = q[:, :2]
     L = p0 + d[:, None] * np.column_stack([c, s])
-    t_ev, goal_ev = _first_event(p0, L, dom)
+    t_ev, goal_ev = dom.first_event(p0, L)
     value = np.empty(n)
     upstream = np.zeros(n, dtype=bool)
     exited = t_ev <= 1.0
@@ -101,7 +89,7 @@ def _on_line(field, values, q, use_x, goal_value):
         if len(down) == 0:
             continue
         node_xy = np.column_stack([gr.x[ii[down]], gr.y[jj[down]]])
-        t_c, goal_c = _first_event(L[live[down]], node_xy, dom)
+        t_c, goal_c = dom.first_event(L[live[down]], node_xy)
         found = np.isfinite(t_c)
         pos = frac[down] * h
         lam = np.where(found, pos / np.maximum(pos + np.where(found, t_c, 0.0) * (h - pos), 1e-12), frac[down])

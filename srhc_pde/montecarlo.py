@@ -22,7 +22,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ArgumentError
-from .geometry import circle_entry, segment_crossing
 
 __all__ = ["MonteCarloResult", "hit_probability_mc", "wilson_interval", "simulate_paths", "advance", "CHUNK"]
 
@@ -260,7 +259,6 @@ def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool =
         idx = idx[~outside]
         clearance_idx = clearance[idx]
     if len(idx):
-        edges = domain.region.edges
         sx = np.column_stack([q[idx, 0], px[idx]])
         sy = np.column_stack([q[idx, 1], py[idx]])
         # a path cannot meet the boundary during its first `safe` steps (it moves speed·dt per step)
@@ -274,13 +272,8 @@ def advance(q, omega, speed, model, K: int, dt: float, rng, domain, goal: bool =
                 continue
             a = np.column_stack([sx[check, k], sy[check, k]])
             b = np.column_stack([sx[check, k + 1], sy[check, k + 1]])
-            t_wall = segment_crossing(a, b, edges)
-            if goal:
-                t_goal = circle_entry(a, b, center, radius)
-                hit = np.isfinite(t_goal) & (t_goal <= t_wall)
-            else:
-                hit = np.zeros(len(check), dtype=bool)
-            gone = np.isfinite(t_wall) & ~hit
+            t_event, hit = domain.first_event(a, b, goal)
+            gone = np.isfinite(t_event) & ~hit
             done = hit | gone
             result[idx[check[hit]]] = 1
             result[idx[check[gone]]] = 0
@@ -443,10 +436,8 @@ def _progress_bar(say, label: str):
 def _interior_states(grid, labels) -> tuple[np.ndarray, np.ndarray]:
     from .grid import INTERIOR
 
-    flat = np.flatnonzero(np.repeat(labels.ravel(), grid.n_theta) == INTERIOR)
-    i, rem = np.divmod(flat, grid.ny * grid.n_theta)
-    j, k = np.divmod(rem, grid.n_theta)
-    return flat, np.column_stack([grid.x[i], grid.y[j], grid.theta[k]])
+    flat = grid.nodes_labelled(labels, INTERIOR)
+    return flat, grid.node_states(flat)
 
 
 def estimate_field_cost(domain, model, grid, labels, n_paths: int, dt: float = 0.01, workers: int = 1,
@@ -481,7 +472,7 @@ def montecarlo_field(domain, model, grid, n_paths: int = 500, dt: float = 0.01, 
     Before the full run it reports the projected run time through ``progress``.
     """
     from .field import Field, omega_from_g
-    from .grid import classify_nodes
+    from .grid import GOAL, classify_nodes
 
     say = progress or (lambda m: None)
     labels = classify_nodes(grid, domain)
@@ -493,7 +484,7 @@ def montecarlo_field(domain, model, grid, n_paths: int = 500, dt: float = 0.01, 
     r = hit_probability_mc(domain, model, states, n_paths, dt=dt, seed=seed, workers=workers, scheduler=scheduler,
                            progress=_progress_bar(say, "Monte Carlo field") if progress else None)
     g = np.zeros(grid.size)
-    g[np.repeat(labels.ravel(), grid.n_theta) == 2] = 1.0
+    g[grid.nodes_labelled(labels, GOAL)] = 1.0
     g[flat] = r.p
     g = g.reshape(grid.shape)
     sigma2 = model.sigma ** 2 if model.sigma_is_constant else None

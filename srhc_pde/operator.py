@@ -82,14 +82,15 @@ def _as_interior(value, n: int, what: str) -> np.ndarray:
 def upwind_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, speed, sigma, omega,
                    domain=None) -> Stencil:
     """Axis-split upwind rates (see the module docstring)."""
-    nt, ny = grid.n_theta, grid.ny
-    k = unknowns % nt
+    nt = grid.n_theta
+    step_x, step_y, _ = grid.strides
+    k = grid.unravel(unknowns)[2]
     # per-heading tables, gathered by k (cheaper than trigonometry per node)
     cos_t, sin_t = np.cos(grid.theta), np.sin(grid.theta)
     cos_t[np.abs(cos_t) < 1e-12] = 0.0
     sin_t[np.abs(sin_t) < 1e-12] = 0.0
-    dx_t = np.where(cos_t >= 0, ny * nt, -ny * nt)
-    dy_t = np.where(sin_t >= 0, nt, -nt)
+    dx_t = np.where(cos_t >= 0, step_x, -step_x)
+    dy_t = np.where(sin_t >= 0, step_y, -step_y)
     kp_t = (np.arange(nt) + 1) % nt - np.arange(nt)
     km_t = (np.arange(nt) - 1) % nt - np.arange(nt)
     dth = grid.dtheta
@@ -154,11 +155,11 @@ def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Sten
     index = np.full(grid.size, -1, dtype=np.int64)
     index[unknowns] = np.arange(n)
 
-    node_labels = np.repeat(labels.ravel(), grid.n_theta)
+    node_labels = grid.node_labels(labels)
     node_values = np.zeros(grid.size)
     goal_nodes = np.flatnonzero(node_labels == GOAL)
     if len(goal_nodes):
-        node_values[goal_nodes] = _goal_values(goal_value, _states_of(grid, goal_nodes))
+        node_values[goal_nodes] = _goal_values(goal_value, grid.node_states(goal_nodes))
 
     T, R = stencil.targets, stencil.rates
     if np.any(R < 0):
@@ -192,12 +193,6 @@ def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Sten
     return LinearSystem(A, b, unknowns, node_values)
 
 
-def _states_of(grid: Grid, flat: np.ndarray) -> np.ndarray:
-    i, rem = np.divmod(flat, grid.ny * grid.n_theta)
-    j, k = np.divmod(rem, grid.n_theta)
-    return np.column_stack([grid.x[i], grid.y[j], grid.theta[k]])
-
-
 def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
                  scheme: str = "upwind", domain=None) -> LinearSystem:
     """Assemble the system for given coefficients.
@@ -219,15 +214,14 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
     """
     if scheme not in SCHEMES:
         raise ArgumentError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
-    node_labels = np.repeat(labels.ravel(), grid.n_theta)
-    unknowns = np.flatnonzero(node_labels == INTERIOR)
+    unknowns = grid.nodes_labelled(labels, INTERIOR)
     if len(unknowns) == 0:
         raise GridError("the grid has no interior node: refine it")
     states = None
     coef = {}
     for what, value in (("speed", speed), ("sigma", sigma), ("omega", omega)):
         if callable(value):
-            states = _states_of(grid, unknowns) if states is None else states
+            states = grid.node_states(unknowns) if states is None else states
             value = value(states)
         coef[what] = _as_interior(value, len(unknowns), what)
     stencil = SCHEMES[scheme](grid, labels, unknowns, domain=domain, **coef)
@@ -241,9 +235,8 @@ def sweep_orderings(grid: Grid, unknowns: np.ndarray) -> list[np.ndarray]:
     cos θ < 0, sin θ < 0 and backward for cos θ > 0, sin θ > 0; the y-reversed order covers
     the two other quadrants. Returns permutations ``perm`` (new position → unknown index).
     """
-    i, rem = np.divmod(unknowns, grid.ny * grid.n_theta)
-    j, k = np.divmod(rem, grid.n_theta)
-    return [np.argsort((i * grid.ny + (grid.ny - 1 - j)) * grid.n_theta + k, kind="stable")]
+    i, j, k = grid.unravel(unknowns)
+    return [np.argsort(grid.ravel(i, grid.ny - 1 - j, k), kind="stable")]
 
 
 def quadrant_ordering(grid: Grid, unknowns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -262,14 +255,12 @@ def quadrant_ordering(grid: Grid, unknowns: np.ndarray) -> tuple[np.ndarray, np.
     forward : (4,) bool
         Sweep direction of each group.
     """
-    nt = grid.n_theta
-    ij, k = np.divmod(unknowns, nt)
-    i, j = np.divmod(ij, grid.ny)
+    i, j, k = grid.unravel(unknowns)
     c, s = np.cos(grid.theta)[k], np.sin(grid.theta)[k]
     east, north = c >= -1e-12, s >= -1e-12  # the schemes' own sign convention for cos, sin = 0
     group = np.where(~east & ~north, 0, np.where(east & north, 1, np.where(~east & north, 2, 3)))
     jj = np.where(group >= 2, grid.ny - 1 - j, j)
-    perm = np.argsort(((group * grid.nx + i) * grid.ny + jj) * nt + k, kind="stable")
+    perm = np.argsort(grid.ravel(group * grid.nx + i, jj, k), kind="stable")  # group-major lattice order
     bounds = np.concatenate([[0], np.cumsum(np.bincount(group, minlength=4))])
     return perm, bounds, np.array([True, False, True, False])
 

@@ -125,15 +125,11 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver_opt
     except SrhcError:  # e.g. the goal would be under two coarse cells
         return None, None, []
     pc = best_policy(coarse, profile, model, goal_value, progress=progress, coarse_start=False, **solver_options)
-    i, j, k = np.meshgrid(np.arange(grid.nx), np.arange(grid.ny), np.arange(grid.n_theta), indexing="ij")
-    q = np.column_stack([grid.x[i.ravel()], grid.y[j.ravel()], grid.theta[k.ravel()]])
+    q = grid.states()
     # the nearest coarse node's command (exact where the nodes coincide); the coarse field's
     # command rule where that node is not interior
     cg = pc.grid
-    ii = np.clip(np.rint(q[:, 0] / cg.h - cg.i0).astype(np.int64), 0, cg.nx - 1)
-    jj = np.clip(np.rint(q[:, 1] / cg.h - cg.j0).astype(np.int64), 0, cg.ny - 1)
-    kk = np.rint(q[:, 2] / cg.dtheta).astype(np.int64) % cg.n_theta
-    c = pc.policy[ii, jj, kk].astype(np.int64)
+    c = pc.policy[cg.nearest_nodes(q)].astype(np.int64)
     off = c < 0
     c[off] = pc.command(q[off])
     c = c.reshape(grid.shape)
