@@ -1,5 +1,6 @@
 """Shared fixtures: the canonical domains and a few coarse fields (solved once per session)."""
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ import srhc_pde
 
 ROOT = Path(__file__).resolve().parents[1]
 MESHES = ROOT / "meshes"
+sys.path.insert(0, str(ROOT / "validation"))  # test helpers that live with the validation tools (simrobot)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import MESHES, ROOT
 from srhc_robot.radio import parse_xbee_tx_frame, thrust_payload, xbee_tx_frame
-from srhc_robot.simrobot import free_udp_port, udp_receiver
+from simrobot import free_udp_port, loopback, udp_receiver
 
 from srhc_pde.bundle import BundleError, load_bundle
 from srhc_pde.cli import main as pde_main
@@ -80,24 +80,14 @@ def test_runtime_imports_without_heavy_packages():
 def test_loopback_mission_reaches_final_goal(bundle, tmp_path):
     """A simulated robot process sends poses at 3 Hz (of simulated time, 10x faster in wall time)
     and applies the commands it gets back; the runtime drives it to the last goal."""
-    p_pose, p_cmd = free_udp_port(), free_udp_port()
-    log = tmp_path / "run.csv"
-    robot = subprocess.Popen([sys.executable, "-m", "srhc_robot.cli", "--bundle", str(bundle), "--pose",
-                              f"udp://127.0.0.1:{p_pose}", "--commands", f"udp://127.0.0.1:{p_cmd}", "--log", str(log),
-                              "--max-wall", "60"], stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    time.sleep(1.0)
-    subprocess.run([sys.executable, "-m", "srhc_robot.simrobot", "--bundle", str(bundle), "--send",
-                          f"udp://127.0.0.1:{p_pose}", "--listen", f"udp://127.0.0.1:{p_cmd}", "--speedup", "10",
-                          "--seed", "3", "--result", str(tmp_path / "sim.json")], capture_output=True, text=True,
-                         timeout=120, cwd=ROOT)
-    err = robot.communicate(timeout=60)[1]
-    assert robot.returncode == 0, err
-    assert "mission complete" in err, err
-    end = json.loads((tmp_path / "sim.json").read_text())
-    assert np.hypot(end["x"] - 830.0, end["y"] - 230.0) <= 20.0 + 8.0, end  # within a step of the final goal
-    rows = log.read_text().splitlines()
+    r = loopback(bundle, tmp_path, speedup=10, seed=3)
+    assert r["returncode"] == 0 and "mission complete" in r["stderr"], r["stderr"]
+    assert r["complete"], r["end"]
+    gx, gy, radius = r["goal"]
+    assert (gx, gy) == pytest.approx((830.0, 230.0)) and radius == 20.0
+    rows = r["log"]
     assert rows[0].startswith("wall_s,t,x,y,theta,leg,omega,command")
-    assert any(",4," in r for r in rows) and rows[-1].split(",")[7] == "Stop"
+    assert any(",4," in row for row in rows) and rows[-1].split(",")[7] == "Stop"
 
 
 def test_faults_end_in_stop(bundle, tmp_path):

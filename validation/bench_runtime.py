@@ -23,11 +23,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "validation"))
 
 from bench_solve import save_result  # noqa: E402
+from simrobot import free_udp_port, udp_receiver  # noqa: E402
 
 
 def main() -> int:
-    from srhc_robot.simrobot import free_udp_port, udp_receiver
-
     from srhc_pde.closedloop import simulate_mission
     from srhc_pde.controller import SwitchingController
     from srhc_pde.mission import load_mission

@@ -29,7 +29,7 @@ from urllib.parse import parse_qs, urlsplit
 
 from .radio import thrust_payload, xbee_tx_frame
 
-__all__ = ["TransportError", "parse_pose", "open_pose_source", "open_command_sink", "command_line"]
+__all__ = ["TransportError", "parse_pose", "open_pose_source", "open_command_sink", "command_line", "udp_address"]
 
 
 class TransportError(ValueError):
@@ -49,7 +49,8 @@ def command_line(t: float, cmd) -> str:
     return f"{t:.6f},{cmd.name},{cmd.gains[0]},{cmd.gains[1]}"
 
 
-def _host_port(url, default_host="127.0.0.1"):
+def udp_address(url, default_host="127.0.0.1") -> tuple[str, int]:
+    """``(host, port)`` of a ``udp://HOST:PORT`` URL (the host defaults to ``default_host``)."""
     parts = urlsplit(url)
     if not parts.port:
         raise TransportError(f"{url}: needs a port, e.g. udp://127.0.0.1:9000")
@@ -171,7 +172,7 @@ def open_pose_source(url: str):
         speed = float(parse_qs(query).get("speed", ["1"])[0])
         return ReplayPoseSource(path, speed)
     if url.startswith("udp://"):
-        return UdpPoseSource(*_host_port(url))
+        return UdpPoseSource(*udp_address(url))
     raise TransportError(f"unknown pose source {url!r}; valid: udp://HOST:PORT, stdin, replay:FILE")
 
 
@@ -234,9 +235,9 @@ def open_command_sink(url: str):
     if url == "stdout":
         return StdoutSink()
     if url.startswith("udp://"):
-        return UdpLineSink(*_host_port(url))
+        return UdpLineSink(*udp_address(url))
     if url.startswith("radio+udp://"):
-        return RadioUdpSink(*_host_port("udp://" + url[len("radio+udp://"):]))
+        return RadioUdpSink(*udp_address("udp://" + url[len("radio+udp://"):]))
     if url.startswith("serial:"):
         device, _, query = url[len("serial:"):].partition("?")
         q = parse_qs(query)
