@@ -5,7 +5,8 @@ closed-loop backward equation
 
     s_c(q) (cos θ, sin θ)·∇p + ω_c(q) ∂θ p + ½ σ² ∂θθ p = 0,   p = goal data on ∂E, 0 on ∂D,
 
-assembled by the same monotone operator (θ-drift upwinded) and solver as g. Chaining legs
+assembled by the same operator and solver as g (in the default aligned scheme the chain's jumps
+follow each command's arc; in the upwind scheme the θ-drift is upwinded). Chaining legs
 backwards (p_i's goal data = p_{i+1} at the same world state) gives the probability that the
 whole mission succeeds. The command at a node is the quantized ω* *at that node*; the
 simulated controller quantizes the interpolated ω*, which differs only within a cell of a

@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import dataclasses
 
-from .closedloop import closed_loop_field, mission_success_fields, simulate_mission
 from .controller import SwitchingController
 from .feedback import CommandFeedback
 from .mission import Mission, leg_starts
+from .missionrun import leg_success_pde, mission_monte_carlo, mission_success_pde
 from .montecarlo import hit_probability_mc
 from .provision import best_policy_legs, mission_legs
 
@@ -84,16 +84,14 @@ def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: i
         alone = best_policy_legs(base, prof, model, cache_dir, say, chained=False)
         chained = best_policy_legs(base, prof, model, cache_dir, say, chained=True)
         starts = leg_starts(m, base)
-        closed: dict = {}  # quantized-omega* closed loop per leg field (legs may share one)
+        omega_pde = leg_success_pde(base, prof, model, starts)
         rows = []
         for i, leg in enumerate(base):
             q = starts[i][None]
             dom = leg.field.domain
-            say(f"profile {prof.name}: leg {i} ({dom.name}), closed loop by PDE and Monte Carlo")
-            if id(leg.field) not in closed:
-                closed[id(leg.field)] = closed_loop_field(leg.field, prof, model)
+            say(f"profile {prof.name}: leg {i} ({dom.name}), closed loop by Monte Carlo")
             row = {"index": i, "domain": dom.name, "p_star": float(alone[i].field.probability(q)[0]),
-                   "omega_pde": float(closed[id(leg.field)].probability(q)[0])}
+                   "omega_pde": omega_pde[i]}
             for key, fld in (("omega", leg.field), ("best", alone[i].field)):
                 fb = CommandFeedback(fld, prof)
                 for mode, h in (("sampled", hold), ("continuous", None)):
@@ -102,15 +100,14 @@ def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: i
                     row[f"{key}_mc_{mode}"] = _mc_leg(r)
             rows.append(row)
         say(f"profile {prof.name}: the whole mission")
-        q0 = starts[0][None]
-        mission_row = {"p_star": float(chained[0].field.probability(q0)[0]),
-                       "omega_pde": float(mission_success_fields(base, prof, model)[0].probability(q0)[0])}
+        mission_row = {"p_star": mission_success_pde(chained, prof, model, starts[0]),
+                       "omega_pde": mission_success_pde(base, prof, model, starts[0])}
         for key, legs in (("omega", base), ("best", chained)):
-            ctrl = SwitchingController(legs, prof)
-            for mode, h in (("sampled", hold), ("continuous", None)):
-                r = simulate_mission(ctrl, legs, model, mission.start, runs, hold_s=h, seed=seed + 100 * k + 99,
-                                     workers=workers, scheduler=scheduler, t_max=t_max, chunk=250)
-                mission_row[f"{key}_mc_{mode}"] = _mc_mission(r)
+            sampled, continuous = mission_monte_carlo(
+                SwitchingController(legs, prof), legs, model, mission.start, runs, hold, seed + 100 * k + 98,
+                workers=workers, scheduler=scheduler, t_max=t_max, chunk=250)
+            mission_row[f"{key}_mc_sampled"] = _mc_mission(sampled)
+            mission_row[f"{key}_mc_continuous"] = _mc_mission(continuous)
         out["profiles"].append({"profile": prof.name, "notes": prof.notes, "legs": rows, "mission": mission_row})
     return out
 

@@ -188,7 +188,8 @@ class Field:
         """ω* (rad/s) at states ``q`` ``(n, 3)`` → ``(n,)``; NaN outside D, 0 in the goal disc.
 
         Near walls and the goal (constant σ): σ² times the central difference in θ (step Δθ) of
-        log of the boundary-aware g; elsewhere the trilinear interpolation of the node values.
+        log of the boundary-aware g; elsewhere the interpolation of the node values (bilinear in
+        x, y, linear in θ).
         Hit-probability fields only (the others command by their policy, :meth:`command`).
         """
         if self.kind is not FieldKind.HIT_PROBABILITY:

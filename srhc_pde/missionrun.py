@@ -22,7 +22,43 @@ from .mission import Mission, leg_starts
 from .provision import mission_legs
 from .purepursuit import PurePursuitController
 
-__all__ = ["evaluate_mission", "summary_markdown"]
+__all__ = ["evaluate_mission", "summary_markdown", "leg_success_pde", "mission_success_pde", "mission_monte_carlo"]
+
+
+def leg_success_pde(legs, profile, model, starts) -> list[float]:
+    """Each leg's closed-loop success probability (PDE) from its start state, the leg alone:
+    the quantized ω* controller, or a best-policy leg's own policy. One solve per distinct field."""
+    solved: dict = {}
+    out = []
+    for leg, q in zip(legs, starts):
+        if id(leg.field) not in solved:
+            solved[id(leg.field)] = closed_loop_field(leg.field, profile, model)
+        out.append(float(solved[id(leg.field)].probability(np.asarray(q)[None])[0]))
+    return out
+
+
+def mission_success_pde(legs, profile, model, start_local) -> float:
+    """The whole mission's closed-loop success probability (PDE, legs chained) from leg 0's local
+    start state; for chained best-policy legs that is p* itself."""
+    q = np.asarray(start_local)[None]
+    if legs[0].field.policy is not None:
+        return float(legs[0].field.probability(q)[0])
+    return float(mission_success_fields(legs, profile, model)[0].probability(q)[0])
+
+
+def mission_monte_carlo(controller, legs, model, start, runs: int, hold_s: float, seed: int = 0,
+                        continuous_runs: int | None = None, say=None, **options):
+    """Monte Carlo of the mission with ``controller`` in the loop, feedback every ``hold_s`` and
+    continuous (seeds ``seed`` and ``seed + 1``); ``options`` go to
+    :func:`~srhc_pde.closedloop.simulate_mission`. Returns ``(sampled, continuous)`` MissionRuns."""
+    say = say or (lambda m: None)
+    say(f"Monte Carlo: {runs} runs at {1 / hold_s:g} Hz feedback")
+    sampled = simulate_mission(controller, legs, model, start, runs, hold_s=hold_s, seed=seed, **options)
+    n_cont = runs if continuous_runs is None else continuous_runs
+    say(f"Monte Carlo: {n_cont} runs with continuous feedback")
+    options.pop("record", None)
+    continuous = simulate_mission(controller, legs, model, start, n_cont, hold_s=None, seed=seed + 1, **options)
+    return sampled, continuous
 
 
 def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_runs: int | None = None,
@@ -66,23 +102,11 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     starts = leg_starts(mission, legs)
 
     say("closed-loop success probability (PDE), per leg and chained")
-    per_leg = []
-    for i, leg in enumerate(legs):
-        p = closed_loop_field(leg.field, mission.profile, mission.model, commands=leg.field.policy)
-        per_leg.append(float(p.probability(starts[i][None])[0]))
-    if legs[0].field.policy is not None:  # the chained best-policy fields are p* already
-        p_mission = float(legs[0].field.probability(np.array([starts[0]]))[0])
-    else:
-        chained = mission_success_fields(legs, mission.profile, mission.model)
-        p_mission = float(chained[0].probability(np.array([starts[0]]))[0])
-
-    say(f"Monte Carlo: {runs} runs at {mission.feedback_hz:g} Hz feedback")
-    mc_sampled = simulate_mission(ctrl, legs, mission.model, mission.start, runs, hold_s=hold, seed=seed,
-                                  workers=workers, record=50, scheduler=scheduler)
-    n_cont = runs if continuous_runs is None else continuous_runs
-    say(f"Monte Carlo: {n_cont} runs with continuous feedback")
-    mc_cont = simulate_mission(ctrl, legs, mission.model, mission.start, n_cont, hold_s=None, seed=seed + 1,
-                               workers=workers, scheduler=scheduler)
+    per_leg = leg_success_pde(legs, mission.profile, mission.model, starts)
+    p_mission = mission_success_pde(legs, mission.profile, mission.model, starts[0])
+    mc_sampled, mc_cont = mission_monte_carlo(ctrl, legs, mission.model, mission.start, runs, hold, seed,
+                                              continuous_runs, say, workers=workers, scheduler=scheduler, record=50)
+    n_cont = len(mc_cont.success)
     say(f"Monte Carlo: pure-pursuit baseline, {runs} runs at {mission.feedback_hz:g} Hz")
     pp = PurePursuitController(legs, mission.profile, v=mission.model.v)
     mc_pp = simulate_mission(pp, legs, mission.model, mission.start, runs, hold_s=hold, seed=seed + 2,

@@ -18,7 +18,7 @@ from .solve import make_solver
 __all__ = ["solve_field", "default_resolution", "make_grid", "DEFAULT_SCHEME", "DEFAULT_H", "DEFAULT_N_THETA", "MAX_PRINCIPLE_TOL"]
 
 DEFAULT_SCHEME = "aligned"
-#: Default resolution, chosen by measurement (validation/results/bench_solve_*.json): the aligned
+#: Default resolution, chosen by measurement (validation/results/bench_solve.json): the aligned
 #: scheme at h = 1 mm, nθ = 64 meets RMS ≤ 0.008 and max ≤ 0.04 against the Monte Carlo
 #: reference on all three canonical domains in about 5 s each.
 DEFAULT_H = 1.0

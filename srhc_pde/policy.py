@@ -91,6 +91,13 @@ class PolicySystems:
     def _policy_at(self, nt: int) -> np.ndarray:
         return self.policy.reshape(-1, self.n_theta)[:, :: self.n_theta // nt].ravel()
 
+    def orderings(self, n_theta: int | None = None) -> list[np.ndarray]:
+        """:func:`~srhc_pde.operator.sweep_orderings` at ``n_theta`` (the ``sweep`` solver's)."""
+        from .operator import sweep_orderings
+
+        nt = self.n_theta if n_theta is None else int(n_theta)
+        return sweep_orderings(dataclasses.replace(self.grid, n_theta=nt), self.stacked(nt)[2].unknowns)
+
     def quadrant_ordering(self, n_theta: int | None = None):
         """:func:`~srhc_pde.operator.quadrant_ordering` at ``n_theta`` (computed once)."""
         from .operator import quadrant_ordering
@@ -102,7 +109,7 @@ class PolicySystems:
         return self._orderings[nt]
 
 
-def _coarse_start(field: Field, profile, model, goal_value, progress, solver_options):
+def _coarse_start(field: Field, profile, model, goal_value, progress, solver, solver_options):
     """Initial policy from the best policy on the grid with twice the spacing and half the headings
     (itself started from the quantized ω*: a second, coarser level saved no iterations there).
 
@@ -124,7 +131,8 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver_opt
                              scheme=field.meta.get("scheme", "aligned"))
     except SrhcError:  # e.g. the goal would be under two coarse cells
         return None, None, []
-    pc = best_policy(coarse, profile, model, goal_value, progress=progress, coarse_start=False, **solver_options)
+    pc = best_policy(coarse, profile, model, goal_value, progress=progress, coarse_start=False, solver=solver,
+                     **solver_options)
     q = grid.states()
     # the nearest coarse node's command (exact where the nodes coincide); the coarse field's
     # command rule where that node is not interior
@@ -141,7 +149,7 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver_opt
 
 
 def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20, initial=None,
-                progress=None, coarse_start: bool = True, **solver_options) -> Field:
+                progress=None, coarse_start: bool = True, solver: str = "auto", **solver_options) -> Field:
     """Policy iteration for the success-maximizing command field on one leg.
 
     Parameters
@@ -160,6 +168,9 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
         Start from the best policy on the grid with twice the spacing and half the headings
         (measured: 7 instead of 11 iterations on the fine grid of the left leg, each the expensive kind), instead
         of from the quantized ω*. The coarse iterations are in ``meta["policy_iteration"]["levels"]``.
+    solver : str
+        Linear solver of every policy-evaluation step, a name from :data:`srhc_pde.solve.SOLVERS`;
+        ``solver_options`` as for :func:`~srhc_pde.solve.make_solver`.
 
     Returns
     -------
@@ -180,7 +191,7 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
     t0 = time.perf_counter()
     levels, guess = [], None
     if initial is None and coarse_start:
-        initial, guess, levels = _coarse_start(field, profile, model, goal_value, progress, solver_options)
+        initial, guess, levels = _coarse_start(field, profile, model, goal_value, progress, solver, solver_options)
         if initial is not None:
             say(f"fine grid (h = {grid.h:g} mm, n_theta = {grid.n_theta}) from the coarse best policy")
     policy = node_commands(field, profile) if initial is None else np.asarray(initial)
@@ -189,12 +200,13 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
     rows = np.arange(len(pi))
     p = None
     x0 = None if guess is None else guess[unknowns]
+    slv = make_solver(solver, **solver_options)
     history = []
     min_increase = np.inf
     for it in range(1, max_iter + 1):
         family.set_policy(pi)
         system = family.system()
-        p_new, stats = make_solver(**solver_options)(system.A, system.b, x0=x0 if p is None else p, family=family)
+        p_new, stats = slv(system.A, system.b, x0=x0 if p is None else p, family=family)
         if p is not None:
             min_increase = min(min_increase, float((p_new - p).min()))
         p = p_new

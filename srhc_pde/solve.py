@@ -24,7 +24,7 @@ Solvers
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -35,9 +35,13 @@ __all__ = ["Solver", "make_solver", "SOLVERS"]
 SOLVERS = ("auto", "direct", "angular", "sweep", "rs", "air", "sa")
 
 
-@dataclass
+@dataclass(frozen=True)
 class Solver:
-    """A configured solver; call it as ``solver(A, b) -> (x, stats)``.
+    """Solver settings (immutable); call it as ``solver(A, b) -> (x, stats)``.
+
+    The preconditioner built for a matrix is a separate object (:meth:`setup`), so one settings
+    object serves any number of systems; pass ``preconditioner=`` to reuse one for a new
+    right-hand side of the same matrix.
 
     Parameters
     ----------
@@ -53,6 +57,8 @@ class Solver:
         Largest system ``auto`` solves directly.
     amg_options : dict
         Passed to the pyamg solver factory.
+    coarsest, coarse_sweeps : int
+        Angular multigrid: fewest headings on a level, and smoothing passes there.
     """
 
     name: str = "auto"
@@ -61,16 +67,16 @@ class Solver:
     accel: str = "gmres"
     direct_limit: int = 20_000
     amg_options: dict = field(default_factory=dict)
-    hierarchy: object = field(default=None, repr=False)
+    coarsest: int = 16
+    coarse_sweeps: int = 2
 
     def __post_init__(self):
         if self.name not in SOLVERS:
             raise ArgumentError(f"unknown solver {self.name!r}; valid solvers: {', '.join(SOLVERS)}")
         if not (0 < self.tol < 1):
             raise ArgumentError(f"solver tol must be in (0, 1), got {self.tol!r}")
-
-    coarsest: int = 16
-    coarse_sweeps: int = 2
+        if int(self.maxiter) != self.maxiter or self.maxiter < 1:
+            raise ArgumentError(f"solver maxiter must be an integer >= 1, got {self.maxiter!r}")
 
     def resolved_name(self, n: int, family=None) -> str:
         """The concrete method used for ``n`` unknowns."""
@@ -81,30 +87,33 @@ class Solver:
         return self.name
 
     def setup(self, A, family=None):
-        """Build (and keep) the preconditioner for ``A``; returns the set-up time in s."""
+        """The preconditioner (hierarchy) for ``A``, with ``setup_s`` set on it; None for ``direct``."""
         import pyamg
 
         from .sweeps import AngularMultigrid, SweepPreconditioner
 
         t0 = time.perf_counter()
         name = self.resolved_name(A.shape[0], family)
+        if name == "direct":
+            return None
         if name == "angular":
             if family is None:
                 raise ArgumentError("the angular solver needs the discretization family (use solve_field)")
-            self.hierarchy = AngularMultigrid(A, family.n_theta, family, self.coarsest, self.coarse_sweeps)
+            ml = AngularMultigrid(A, family.n_theta, family, self.coarsest, self.coarse_sweeps)
         elif name == "sweep":
-            self.hierarchy = SweepPreconditioner(A, family.orderings(family.n_theta) if family is not None else ())
+            ml = SweepPreconditioner(A, family.orderings(family.n_theta) if family is not None else ())
         elif name == "rs":
-            self.hierarchy = pyamg.ruge_stuben_solver(A, **self.amg_options)
+            ml = pyamg.ruge_stuben_solver(A, **self.amg_options)
         elif name == "air":
-            self.hierarchy = pyamg.air_solver(A, **{"filter_operator": (True, 1e-4), **self.amg_options})
+            ml = pyamg.air_solver(A, **{"filter_operator": (True, 1e-4), **self.amg_options})
         elif name == "sa":
-            self.hierarchy = pyamg.smoothed_aggregation_solver(A, **{"symmetry": "nonsymmetric", **self.amg_options})
+            ml = pyamg.smoothed_aggregation_solver(A, **{"symmetry": "nonsymmetric", **self.amg_options})
         else:
-            raise ArgumentError(f"solver {name!r} has no set-up")
-        return time.perf_counter() - t0
+            raise ArgumentError(f"solver {name!r} has no set-up; valid solvers: {', '.join(SOLVERS)}")
+        ml.setup_s = time.perf_counter() - t0
+        return ml
 
-    def __call__(self, A, b, x0=None, reuse: bool = False, family=None):
+    def __call__(self, A, b, x0=None, family=None, preconditioner=None):
         """Solve ``A x = b``.
 
         Parameters
@@ -112,18 +121,21 @@ class Solver:
         A : scipy.sparse matrix, b : (n,) array
         x0 : (n,) array, optional
             Initial guess for the iterative solvers.
-        reuse : bool
-            Keep the hierarchy from an earlier :meth:`setup` (same matrix, new right-hand side).
         family : Discretization, optional
             The discretization ``A`` came from (:class:`~srhc_pde.operator.Discretization`): the
             sweep orderings and θ-coarsened operators for ``sweep`` and ``angular``.
+        preconditioner : optional
+            From an earlier :meth:`setup` for the same ``A`` (its set-up time is not counted again).
 
         Returns
         -------
         x : (n,) array
         stats : dict
             ``method``, ``unknowns``, ``nonzeros``, ``setup_s``, ``solve_s``, ``iterations``,
-            ``residual`` (true, relative), plus ``levels`` and ``operator_complexity`` for AMG.
+            ``residual`` (true, relative), for the iterative methods ``krylov_residuals`` (the
+            Krylov method's own residual norm after each iteration, relative to the first) and
+            ``krylov_info`` (its last exit code: 0 converged to its tolerance, > 0 stopped at its
+            iteration budget), plus ``levels`` and ``operator_complexity`` for AMG.
         """
         n = A.shape[0]
         name = self.resolved_name(n, family)
@@ -136,21 +148,24 @@ class Solver:
             x = spla.spsolve(A.tocsc(), b)
             stats.update(setup_s=0.0, solve_s=time.perf_counter() - t0, iterations=1)
         else:
-            setup_s = 0.0 if (reuse and self.hierarchy is not None) else self.setup(A, family)
-            ml = self.hierarchy
+            ml = preconditioner if preconditioner is not None else self.setup(A, family)
+            setup_s = 0.0 if preconditioner is not None else ml.setup_s
             t0 = time.perf_counter()
             x = np.zeros(n) if x0 is None else np.array(x0, float)
-            its, inner_tol = 0, self.tol
+            its, inner_tol, history, info = 0, self.tol, [], 0
             while its < self.maxiter:
                 res: list = []
-                x = ml.solve(b, x0=x, tol=inner_tol, accel=self.accel, maxiter=self.maxiter - its, residuals=res)
+                x, info = _krylov(ml, b, x, inner_tol, self.accel, self.maxiter - its, res)
                 its += max(len(res) - 1, 1)
+                history += [float(r) for r in res[1:]]
                 true = np.linalg.norm(b - A @ x) / bnorm
                 if true <= self.tol:
                     break
                 # the Krylov method measured a different (preconditioned) residual: ask it for more
                 inner_tol *= min(0.5, 0.5 * self.tol / true)
-            stats.update(setup_s=setup_s, solve_s=time.perf_counter() - t0, iterations=its)
+            first = history[0] if history and history[0] > 0 else 1.0
+            stats.update(setup_s=setup_s, solve_s=time.perf_counter() - t0, iterations=its,
+                         krylov_residuals=[r / first for r in history], krylov_info=int(info))
             if hasattr(ml, "levels"):
                 stats.update(levels=len(ml.levels), operator_complexity=float(ml.operator_complexity()))
         residual = float(np.linalg.norm(b - A @ x) / bnorm)
@@ -165,9 +180,21 @@ class Solver:
         return x, stats
 
 
+def _krylov(ml, b, x0, tol, accel, maxiter, residuals):
+    """One Krylov solve with preconditioner ``ml``: ``(x, info)``; ``residuals`` gets the norms."""
+    from .sweeps import KrylovPreconditioner
+
+    if isinstance(ml, KrylovPreconditioner):
+        return ml.solve(b, x0, tol, maxiter, residuals)
+    # pyamg's hierarchies: their solve() records the residual norms and reports no exit code
+    x = ml.solve(b, x0=x0, tol=tol, accel=accel, maxiter=maxiter, residuals=residuals)
+    return x, int(len(residuals) - 1 >= maxiter)
+
+
 def make_solver(name: str = "auto", **options) -> Solver:
     """A :class:`Solver` by name; unknown names or options raise ``ValueError``."""
     try:
         return Solver(name, **options)
     except TypeError as exc:
-        raise ArgumentError(f"bad solver option: {exc}") from None
+        valid = ", ".join(f.name for f in fields(Solver) if f.name != "name")
+        raise ArgumentError(f"bad solver option ({exc}); valid options: {valid}") from None

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SweepSmoother", "QuadrantSmoother", "SweepPreconditioner", "AngularMultigrid", "gmres_solve"]
+__all__ = ["SweepSmoother", "QuadrantSmoother", "KrylovPreconditioner", "SweepPreconditioner", "AngularMultigrid"]
 
 
 def _gs(M, x, b):
@@ -99,20 +99,31 @@ class QuadrantSmoother:
         return x
 
 
-def gmres_solve(A, b, x0, tol, maxiter, residuals, apply_m):
-    """Restarted GMRES (scipy, restart 60) with preconditioner ``apply_m``; counts iterations."""
-    import scipy.sparse.linalg as spla
+class KrylovPreconditioner:
+    """A preconditioner ``apply(r)`` for ``A``, solved with by restarted GMRES (scipy, restart 60)."""
 
-    n = A.shape[0]
-    M = spla.LinearOperator((n, n), matvec=apply_m, dtype=float)
+    A = None
     restart = 60
-    residuals.append(0.0)
-    x, _ = spla.gmres(A, b, x0=x0, rtol=tol, atol=0.0, restart=restart, maxiter=max(1, -(-maxiter // restart)),
-                      M=M, callback=lambda _: residuals.append(0.0), callback_type="pr_norm")
-    return x
+
+    def apply(self, r):  # pragma: no cover - every subclass defines it
+        raise NotImplementedError
+
+    def solve(self, b, x0, tol, maxiter, residuals):
+        """GMRES to relative (preconditioned) residual ``tol``; returns ``(x, info)`` (scipy's
+        exit code: 0 converged, > 0 iteration budget spent). ``residuals`` gets 1.0 and then the
+        relative preconditioned residual norm GMRES reports after each iteration."""
+        import scipy.sparse.linalg as spla
+
+        n = self.A.shape[0]
+        M = spla.LinearOperator((n, n), matvec=self.apply, dtype=float)
+        residuals.append(1.0)
+        x, info = spla.gmres(self.A, b, x0=x0, rtol=tol, atol=0.0, restart=self.restart,
+                             maxiter=max(1, -(-maxiter // self.restart)), M=M, callback=residuals.append,
+                             callback_type="pr_norm")
+        return x, int(info)
 
 
-class SweepPreconditioner:
+class SweepPreconditioner(KrylovPreconditioner):
     """GMRES preconditioned by one round of the four sweeps (no coarse levels)."""
 
     def __init__(self, A, orderings=()):
@@ -122,11 +133,8 @@ class SweepPreconditioner:
     def apply(self, r):
         return self.smoother.smooth(np.zeros(self.smoother.n), np.ascontiguousarray(r, dtype=float))
 
-    def solve(self, b, x0, tol, accel, maxiter, residuals):
-        return gmres_solve(self.A, b, x0, tol, maxiter, residuals, self.apply)
 
-
-class AngularMultigrid:
+class AngularMultigrid(KrylovPreconditioner):
     """Angular multigrid V-cycle (see the module docstring) as a GMRES preconditioner.
 
     Parameters
@@ -188,6 +196,3 @@ class AngularMultigrid:
 
     def apply(self, r):
         return self._vcycle(0, np.ascontiguousarray(r, dtype=float))
-
-    def solve(self, b, x0, tol, accel, maxiter, residuals):
-        return gmres_solve(self.A, b, x0, tol, maxiter, residuals, self.apply)

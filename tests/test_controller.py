@@ -148,8 +148,8 @@ def test_controller_imports_without_heavy_packages():
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
 
 
-def test_step_is_fast_enough_to_matter(controller):
-    """Not a timing assertion: checks the scalar path gives the same command as the vectorized one."""
+def test_step_gives_the_vectorized_commands(controller):
+    """The scalar control-loop path and the vectorized one (Monte Carlo) give the same commands."""
     c = controller
     rng = np.random.default_rng(3)
     q = np.column_stack([rng.uniform(-20, 170, 200), rng.uniform(-40, 40, 200), rng.uniform(-3, 3, 200)])

@@ -96,11 +96,12 @@ def test_state_dependent_sigma(model):
         srhc_pde.solve_field(d, bad, h=4.0, n_theta=16)
 
 
-@pytest.mark.parametrize("scheme,low,high", [("upwind", 0.6, 1.6), ("aligned", 0.8, 2.5)])
-def test_observed_convergence_order(model, scheme, low, high):
-    """Self-convergence under joint refinement of h and Δθ: successive differences shrink at the
-    scheme's order (upwind ≈ 1; aligned at least 1, observed ≈ 2.0 on this pre-asymptotic range).
-    The states are nodes of all three grids, so no interpolation enters."""
+@pytest.mark.parametrize("scheme,expected", [("upwind", 1.36), ("aligned", 2.03)])
+def test_observed_convergence_order(model, scheme, expected):
+    """Self-convergence under joint refinement of h and Δθ (6 → 3 → 1.5 mm, 12 → 24 → 48 headings):
+    successive differences shrink at the observed order this docstring reports, 1.36 for upwind
+    (first order, pre-asymptotic) and 2.03 for aligned, within ±0.15. The states are nodes of all
+    three grids, so no interpolation enters."""
     d = _short_straight(20.0)
     s = np.pi / 6
     q = np.array([[0.0, 0.0, 0.0], [18.0, 12.0, -s], [48.0, -12.0, s], [72.0, 18.0, -s], [12.0, -24.0, s]])
@@ -108,7 +109,7 @@ def test_observed_convergence_order(model, scheme, low, high):
     g = [srhc_pde.solve_field(d, model, h=h, n_theta=n, scheme=scheme).probability(q) for h, n in levels]
     d1, d2 = np.linalg.norm(g[0] - g[1]), np.linalg.norm(g[1] - g[2])
     order = np.log2(d1 / d2)
-    assert low < order < high, f"{scheme}: observed order {order:.2f} (differences {d1:.3g}, {d2:.3g})"
+    assert abs(order - expected) <= 0.15, f"{scheme}: observed order {order:.2f} (differences {d1:.3g}, {d2:.3g})"
 
 
 def test_agrees_with_monte_carlo(medium_fields, coarse_fields, domains, model):

@@ -56,7 +56,8 @@ def test_recovers_parameters_at_50hz(tmp_path):
         assert abs(c["speed"] / speed - 1) < 0.02
 
 
-@pytest.mark.parametrize("hz,jitter", [(50, 0.0), (3, 0.0), (50, 0.3)])
+@pytest.mark.parametrize("hz,jitter", [pytest.param(50, 0.0, marks=pytest.mark.slow), (3, 0.0),
+                                       pytest.param(50, 0.3, marks=pytest.mark.slow)])
 def test_interval_coverage_over_seeds(tmp_path, hz, jitter):
     """95 % bootstrap intervals cover the true v and sigma in at least 8 of 10 independent logs
     (at 95 % coverage fewer than 8 happens with probability about 1 %)."""

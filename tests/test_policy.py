@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from conftest import MESHES
 
-from srhc_pde import Field
+from srhc_pde import Field, SrhcError
 from srhc_pde.closedloop import closed_loop_field
 from srhc_pde.commands import CommandSpec, RobotProfile, load_profile
 from srhc_pde.controller import SwitchingController
@@ -122,3 +122,16 @@ def test_policy_systems_match_assembly_with_per_node_coefficients(coarse_fields,
         got, want = fam.system(nt), ref.system(nt)
         assert np.array_equal(got.unknowns, want.unknowns)
         assert abs(got.A - want.A).max() < 1e-12 and np.allclose(got.b, want.b, rtol=0, atol=1e-12)
+
+
+def test_every_linear_solver_gives_the_same_best_policy(coarse_fields, model):
+    """best_policy takes the linear solver by name like solve_field (sweep too)."""
+    prof = load_profile(MESHES / "profiles" / "octoroach_slow.toml")
+    f = coarse_fields["left"]
+    ref = best_policy(f, prof, model, solver="angular", coarse_start=False, tol=1e-12)
+    other = best_policy(f, prof, model, solver="sweep", coarse_start=False, tol=1e-12)
+    assert np.max(np.abs(other.g - ref.g)) < 1e-8
+    assert np.array_equal(other.policy, ref.policy)
+    assert other.meta["policy_iteration"]["history"][0]["solver_iterations"] > 1
+    with pytest.raises(SrhcError, match="valid solvers"):
+        best_policy(f, prof, model, solver="magic")

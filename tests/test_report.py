@@ -2,10 +2,13 @@
 
 import json
 
+import pytest
+
 from srhc_pde.cli import main
 from srhc_pde.comparison import COLUMNS
 
 
+@pytest.mark.slow  # 2.5 minutes; CI runs the slow tests too, and validate --quick from the installed wheel
 def test_validate_quick(tmp_path, capsys):
     out = tmp_path / "rep"
     assert main(["validate", "--quick", "-o", str(out)]) == 0

@@ -30,12 +30,25 @@ def test_auto_picks_direct_for_small(system):
     assert make_solver("auto", direct_limit=10).resolved_name(system.A.shape[0]) == "sweep"
 
 
-def test_reuse_hierarchy_for_new_rhs(system):
+def test_reuse_preconditioner_for_new_rhs(system):
     s = make_solver("rs")
-    x1, st1 = s(system.A, system.b)
-    x2, st2 = s(system.A, 0.5 * system.b, reuse=True)
-    assert st2["setup_s"] == 0.0
+    ml = s.setup(system.A)
+    x1, st1 = s(system.A, system.b, preconditioner=ml)
+    x2, st2 = s(system.A, 0.5 * system.b, preconditioner=ml)
+    assert st1["setup_s"] == st2["setup_s"] == 0.0
     assert np.allclose(x2, 0.5 * x1, atol=1e-9)
+
+
+def test_settings_are_immutable_and_krylov_reports_real_residuals(system):
+    import dataclasses
+
+    s = make_solver("sweep", tol=1e-11, maxiter=2000)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.tol = 1e-3
+    x, st = s(system.A, system.b)
+    r = np.array(st["krylov_residuals"])
+    assert st["krylov_info"] == 0 and len(r) == st["iterations"] and np.all(r > 0)
+    assert r[-1] < 1e-6 * r[0] and r.min() == r[-1]  # GMRES's residual norms fall (minimal residual)
 
 
 def test_unmet_tolerance_is_an_error(system):
