@@ -16,7 +16,7 @@ from pathlib import Path
 from .errors import FieldFileError
 from .field import Field
 
-__all__ = ["default_cache_dir", "field_cache_key", "cached", "cached_field"]
+__all__ = ["default_cache_dir", "field_cache_key", "field_cache_path", "cached", "cached_field", "solve_cached"]
 
 
 def default_cache_dir() -> Path:
@@ -51,18 +51,27 @@ def cached(path: Path, make, progress=None, what: str = "field") -> Field:
     return field
 
 
-def cached_field(domain, model, h=None, n_theta=None, cache_dir=None, progress=None) -> Field:
-    """The field of ``domain`` at the given (or default) resolution, from the cache or solved and stored."""
+def field_cache_path(domain, model, h=None, n_theta=None, cache_dir=None) -> Path:
+    """Where the cache keeps the field of ``domain`` at the given (or default) resolution."""
+    from .pipeline import DEFAULT_SCHEME, make_grid
+
+    grid = make_grid(domain, h, n_theta)
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    return cache / f"{domain.name}-{field_cache_key(domain, model, grid, DEFAULT_SCHEME)}.npz"
+
+
+def solve_cached(domain, model, h=None, n_theta=None, progress=None) -> Field:
+    """Solve the field as the cache stores it (default scheme, key and revision in its metadata)."""
     from .operator import SCHEME_REVISION
     from .pipeline import DEFAULT_SCHEME, make_grid, solve_field
 
     grid = make_grid(domain, h, n_theta)
-    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    key = field_cache_key(domain, model, grid, DEFAULT_SCHEME)
+    field = solve_field(domain, model, grid.h, grid.n_theta, progress=progress)
+    field.meta.update(cache_key=field_cache_key(domain, model, grid, DEFAULT_SCHEME), scheme_revision=SCHEME_REVISION)
+    return field
 
-    def make():
-        field = solve_field(domain, model, grid.h, grid.n_theta, progress=progress)
-        field.meta.update(cache_key=key, scheme_revision=SCHEME_REVISION)
-        return field
 
-    return cached(cache / f"{domain.name}-{key}.npz", make, progress, domain.name)
+def cached_field(domain, model, h=None, n_theta=None, cache_dir=None, progress=None) -> Field:
+    """The field of ``domain`` at the given (or default) resolution, from the cache or solved and stored."""
+    return cached(field_cache_path(domain, model, h, n_theta, cache_dir),
+                  lambda: solve_cached(domain, model, h, n_theta, progress), progress, domain.name)

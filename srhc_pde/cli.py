@@ -6,7 +6,7 @@ output file); 1 an internal error (a bug: a short message, the traceback with ``
 130 interrupted. Output to a closed pipe (``srhc-pde ... | head``) ends quietly.
 
 ``-o/--output`` names a file for commands that write one file (solve, plot, export-vtk,
-export, identify) and a directory for those that write several (mission, validate).
+export, identify) and a directory for those that write several (mission, plan, validate).
 """
 
 from __future__ import annotations
@@ -268,6 +268,48 @@ def cmd_mission(args) -> int:
     return 0
 
 
+# -- plan -------------------------------------------------------------------------------------
+def add_plan(p):
+    p.add_argument("arena", help="arena TOML file (walls and obstacles, a mesh, or a ROS map_server map)")
+    p.add_argument("--start", nargs=3, type=float, required=True, metavar=("X", "Y", "THETA_DEG"),
+                   help="start pose: mm, mm, degrees")
+    p.add_argument("--goal", nargs=2, type=float, required=True, metavar=("X", "Y"), help="goal point, mm")
+    p.add_argument("--profile", default="octoroach", help=PROFILE_HELP)
+    p.add_argument("--inflate", type=float, default=0.0, metavar="MM",
+                   help="shrink the free space by the robot's half-width (0: the paper's point robot)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--runs", type=int, default=1000, help="Monte Carlo runs at the mission's feedback rate")
+    p.add_argument("--seed", type=int, default=0, help="Monte Carlo seed")
+    p.add_argument("--h", type=float, default=None, help="grid spacing of the fields, mm (default: the default "
+                   "resolution)")
+    p.add_argument("--n-theta", type=int, default=None, help="headings of the fields (default: the default resolution)")
+    _add_workers(p, "the field solves and the Monte Carlo runs")
+    p.add_argument("--cache", default=None, help=CACHE_HELP)
+
+
+def cmd_plan(args) -> int:
+    import math
+
+    from .arena import load_arena
+    from .planrun import plan_and_evaluate
+
+    if args.runs < 1:
+        raise SrhcError(f"--runs must be >= 1, got {args.runs}")
+    arena = load_arena(args.arena).inflated(args.inflate)
+    x, y, th = args.start
+    doc = plan_and_evaluate(arena, (x, y, math.radians(th)), tuple(args.goal), args.output, profile=args.profile,
+                            runs=args.runs, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                            cache_dir=args.cache, resolution=(args.h, args.n_theta), progress=_progress())
+    mc = doc["montecarlo"]
+    print(f"{doc['arena']}: {len(doc['legs'])} legs, path {doc['path_length_mm']:.0f} mm (clearance "
+          f"{doc['clearance_mm']:g} mm), planned in {doc['plan_s']:.2f} s, fields in {doc['fields_s']:.1f} s")
+    print(f"  predicted success (closed-loop PDE, chained)  {doc['pde_mission_success']:.3f}")
+    print(f"  Monte Carlo at {doc['feedback_hz']:g} Hz ({mc['runs']} runs)         {mc['success']:.3f} "
+          f"[{mc['ci95'][0]:.3f}, {mc['ci95'][1]:.3f}], {mc['undecided']} undecided")
+    print(f"wrote {args.output}/mission.toml, legs/, profile.toml, plan.png, plan.json")
+    return 0
+
+
 # -- export -----------------------------------------------------------------------------------
 def add_export(p):
     p.add_argument("mission", help=MISSION_HELP)
@@ -368,6 +410,7 @@ COMMANDS = {
     "mission": (add_mission, cmd_mission, "solve, simulate and evaluate a mission (figures and summary)"),
     "identify": (add_identify, cmd_identify, "identify v, sigma and command rates from open-loop logs"),
     "export": (add_export, cmd_export, "export a mission's controller bundle for the robot runtime"),
+    "plan": (add_plan, cmd_plan, "plan a mission through an arena or map: path, legs, fields, predicted success"),
     "validate": (add_validate, cmd_validate, "build the validation report (PDE vs Monte Carlo, convergence, cost)"),
 }
 

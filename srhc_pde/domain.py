@@ -19,6 +19,7 @@ loops; the loop enclosing the largest area is the outer boundary, the others are
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,7 +35,7 @@ from .geometry import (
 )
 from .resources import hint, locate
 
-__all__ = ["GoalDisc", "Domain", "load_domain", "read_boundary_mesh"]
+__all__ = ["GoalDisc", "Domain", "load_domain", "read_boundary", "read_boundary_mesh"]
 
 
 @dataclass(frozen=True)
@@ -119,6 +120,19 @@ class Domain:
         t_goal = circle_entry(p0, p1, self.goal.center, self.goal.radius)
         into_goal = np.isfinite(t_goal) & (t_goal <= t_wall)
         return np.where(into_goal, t_goal, t_wall), into_goal
+
+    def to_toml(self, comment: str = "") -> str:
+        """The domain as a domain file (polygon form) that :func:`load_domain` reads back."""
+        def loop(v):
+            return "[" + ", ".join(f"[{x!r}, {y!r}]" for x, y in np.asarray(v, float).tolist()) + "]"
+
+        lines = ([f"# {comment}"] if comment else []) + [f"name = {json.dumps(self.name)}", "", "[boundary]",
+                                                          f"polygon = {loop(self.region.outer)}"]
+        if self.region.holes:
+            lines.append("holes = [" + ", ".join(loop(h) for h in self.region.holes) + "]")
+        cx, cy = self.goal.center
+        lines += ["", "[goal]", f"center = [{float(cx)!r}, {float(cy)!r}]", f"radius = {float(self.goal.radius)!r}"]
+        return "\n".join(lines) + "\n"
 
     def mirrored_y(self, name: str | None = None) -> "Domain":
         """The domain reflected in the x axis: the left turn becomes the right turn."""
@@ -240,6 +254,15 @@ def read_boundary_mesh(path) -> Region:
     return Region(loops[k], tuple(lp for i, lp in enumerate(loops) if i != k))
 
 
+def read_boundary(boundary: dict, path: Path) -> Region:
+    """The region of a ``[boundary]`` table with ``mesh = FILE`` (relative to ``path``) or
+    ``polygon = [[x, y], ...]`` and optional ``holes`` (mm)."""
+    if "mesh" in boundary:
+        return read_boundary_mesh(path.parent / str(boundary["mesh"]))
+    holes = tuple(_polygon(h, path, f"boundary.holes[{i}]") for i, h in enumerate(boundary.get("holes", [])))
+    return Region(_polygon(boundary["polygon"], path, "boundary.polygon"), holes)
+
+
 def _polygon(value, path, key) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)
@@ -277,11 +300,7 @@ def load_domain(path) -> Domain:
         raise DomainError(f"{path}: missing [boundary] table (with 'mesh = FILE' or 'polygon = [[x, y], ...]')")
     if ("mesh" in boundary) == ("polygon" in boundary):
         raise DomainError(f"{path}: [boundary] needs exactly one of 'mesh' or 'polygon'")
-    if "mesh" in boundary:
-        region = read_boundary_mesh(path.parent / str(boundary["mesh"]))
-    else:
-        holes = tuple(_polygon(h, path, f"boundary.holes[{i}]") for i, h in enumerate(boundary.get("holes", [])))
-        region = Region(_polygon(boundary["polygon"], path, "boundary.polygon"), holes)
+    region = read_boundary(boundary, path)
     goal = data.get("goal")
     if not isinstance(goal, dict) or "center" not in goal or "radius" not in goal:
         raise DomainError(f"{path}: missing [goal] table with 'center = [x, y]' and 'radius' (mm)")

@@ -44,7 +44,8 @@ from .geometry import Pose, Region
 from .model import DubinsModel
 from .resources import hint, locate
 
-__all__ = ["MissionError", "MissionLeg", "Mission", "load_mission", "check_mission", "MODES", "leg_starts"]
+__all__ = ["MissionError", "MissionLeg", "Mission", "load_mission", "write_mission", "check_mission", "MODES",
+           "leg_starts"]
 
 MODES = ("omega", "max_success")
 
@@ -222,3 +223,43 @@ def load_mission(path) -> Mission:
                       resolution, workspace, mode, str(path))
     check_mission(mission)
     return mission
+
+
+def write_mission(mission: Mission, out_dir) -> Path:
+    """Write ``mission`` as files :func:`load_mission` reads back: ``out_dir/mission.toml``, its
+    profile (``profile.toml``) and every leg's domain (``legs/leg_XX.toml``; legs sharing a domain
+    share the file), each atomically. Returns the mission file's path."""
+    import json
+
+    from .files import atomic_write
+
+    if not mission.model.sigma_is_constant:
+        raise MissionError(f"mission {mission.name!r}: a state-dependent sigma cannot be written to a mission file")
+    out = Path(out_dir)
+    (out / "legs").mkdir(parents=True, exist_ok=True)
+
+    def write(path: Path, text: str):
+        atomic_write(path, lambda tmp: tmp.write_text(text))
+
+    write(out / "profile.toml", mission.profile.to_toml())
+    files: dict[str, str] = {}
+    legs = []
+    for i, leg in enumerate(mission.legs):
+        key = leg.domain.digest()
+        if key not in files:
+            files[key] = f"legs/leg_{len(files):02d}.toml"
+            write(out / files[key], leg.domain.to_toml(f"mission {mission.name}, leg {i}"))
+        p = leg.pose
+        legs += ["", "[[legs]]", f"domain = {json.dumps(files[key])}",
+                 f"pose = [{p.x!r}, {p.y!r}, {math.degrees(p.phi)!r}]"]
+    x, y, theta = mission.start
+    lines = [f"name = {json.dumps(mission.name)}", 'profile = "profile.toml"', f"feedback_hz = {mission.feedback_hz!r}",
+             f"mode = {json.dumps(mission.mode)}", "", "[start]", f"x = {float(x)!r}", f"y = {float(y)!r}",
+             f"theta_deg = {math.degrees(theta)!r}", "", "[model]", f"v = {mission.model.v!r}",
+             f"sigma = {mission.model.sigma!r}"]
+    h, n_theta = mission.resolution
+    if h is not None or n_theta is not None:
+        lines += ["", "[resolution]"] + ([f"h = {float(h)!r}"] if h is not None else []) + (
+            [f"n_theta = {int(n_theta)}"] if n_theta is not None else [])
+    write(out / "mission.toml", "\n".join(lines + legs) + "\n")
+    return out / "mission.toml"

@@ -9,7 +9,7 @@ import numpy as np
 from .field import Field
 from .files import atomic_write
 
-__all__ = ["plot_field_slices", "plot_mission_run", "plot_mission_fan", "plot_identification"]
+__all__ = ["plot_field_slices", "plot_mission_run", "plot_mission_fan", "plot_identification", "plot_plan"]
 
 
 def _pyplot():
@@ -199,3 +199,44 @@ def plot_identification(runs, res, path, seed: int = 0) -> Path:
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
     return path
+
+
+def plot_plan(plan, legs, runs: list, success, path, title: str = "") -> Path:
+    """A planned mission: the arena's free space (walls and obstacles), the reference path, the
+    waypoints and goal discs, the leg domains, and simulated runs (blue: success, red: failure)."""
+    from .arena import polygon_parts
+
+    plt = _pyplot()
+    x0, y0, x1, y1 = plan.arena.bounds
+    fig, ax = plt.subplots(figsize=(10, 10 * max(0.3, (y1 - y0) / max(x1 - x0, 1e-9))), constrained_layout=True)
+    ax.set_facecolor("0.6")  # walls and obstacles dark, the free space light
+    for poly in polygon_parts(plan.arena.free):
+        for k, ring in enumerate((poly.exterior, *poly.interiors)):
+            xy = np.asarray(ring.coords)
+            ax.fill(xy[:, 0], xy[:, 1], color="white" if k == 0 else "0.6", zorder=0)
+            ax.plot(xy[:, 0], xy[:, 1], "k-", lw=1.2, zorder=1)
+    cmap = plt.get_cmap("tab10")
+    for i, dom in enumerate(plan.domains):
+        for loop in dom.region.loops:
+            xy = np.vstack([loop, loop[:1]])
+            ax.plot(xy[:, 0], xy[:, 1], "-", color=cmap(i % 10), lw=0.9, alpha=0.8, zorder=2)
+        t = np.linspace(0, 2 * np.pi, 60)
+        cx, cy = dom.goal.center
+        ax.plot(cx + dom.goal.radius * np.cos(t), cy + dom.goal.radius * np.sin(t), "r:", lw=0.9, zorder=3)
+    for run, ok in zip(runs, success):
+        m = np.isfinite(run["x"])
+        ax.plot(run["x"][m], run["y"][m], "-", color="tab:blue" if ok else "tab:red", lw=0.5, alpha=0.5, zorder=4)
+    ax.plot(plan.path[:, 0], plan.path[:, 1], "k--", lw=1.0, label="reference path", zorder=5)
+    ax.plot(plan.waypoints[:, 0], plan.waypoints[:, 1], "r*", ms=9, label="waypoints", zorder=6)
+    ax.set_xlim(x0 - 10, x1 + 10)
+    ax.set_ylim(y0 - 10, y1 + 10)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title or f"{plan.arena.name}: {len(plan.domains)} legs")
+    path = Path(path)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return path
+

@@ -10,11 +10,52 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .cache import _key, cached, cached_field, default_cache_dir
+from .cache import (
+    _key,
+    cached,
+    cached_field,
+    default_cache_dir,
+    field_cache_path,
+    solve_cached,
+)
 from .legs import Leg, chained_goal
 from .mission import MODES, MissionError
 
-__all__ = ["mission_legs", "best_policy_legs"]
+__all__ = ["mission_legs", "best_policy_legs", "solve_mission_fields"]
+
+
+def _solve_task(args):
+    domain, model, h, n_theta = args
+    return solve_cached(domain, model, h, n_theta)
+
+
+def solve_mission_fields(mission, workers: int = 1, scheduler=None, cache_dir=None, progress=None) -> dict:
+    """Solve every distinct field of ``mission`` that the cache lacks, in parallel: on ``workers``
+    local processes or on a Dask cluster (``scheduler``, the ``cluster`` extra), and store them.
+
+    Returns ``{domain name: {"cached": bool, "total_s": solve wall time or None}}``.
+    """
+    from .montecarlo import run_tasks
+
+    say = progress or (lambda m: None)
+    h, n_theta = mission.resolution
+    todo, out, seen = [], {}, set()
+    for leg in mission.legs:
+        if leg.domain.digest() in seen:
+            continue
+        seen.add(leg.domain.digest())
+        path = field_cache_path(leg.domain, mission.model, h, n_theta, cache_dir)
+        out[leg.domain.name] = {"cached": path.is_file(), "total_s": None}
+        if not path.is_file():
+            todo.append((path, (leg.domain, mission.model, h, n_theta)))
+    if todo:
+        say(f"solving {len(todo)} fields on {'the Dask cluster' if scheduler else f'{max(1, workers)} process(es)'}")
+    for (path, job), field in zip(todo, run_tasks(_solve_task, [job for _, job in todo], workers, scheduler)):
+        st = field.stats
+        out[job[0].name]["total_s"] = float(st.get("assembly_s", 0) + st.get("setup_s", 0) + st.get("solve_s", 0))
+        cached(path, lambda field=field: field)
+        say(f"field {job[0].name}: {st['unknowns']:,} unknowns in {out[job[0].name]['total_s']:.1f} s")
+    return out
 
 
 def best_policy_legs(legs, profile, model, cache_dir=None, progress=None, chained: bool = True):

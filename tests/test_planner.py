@@ -1,0 +1,192 @@
+"""Planning from an arena: map_server reading, the path, waypoints, leg domains, errors, the CLI."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import shapely
+from arenas import REQUESTS, SLALOM, wall_course_arena, write_room_map, write_slalom
+from PIL import Image
+
+from srhc_pde.arena import ArenaError, load_arena
+from srhc_pde.cli import main
+from srhc_pde.controller import SwitchingController
+from srhc_pde.mission import load_mission
+from srhc_pde.planner import PlanError, PlanSettings, plan_mission, plan_route
+
+
+@pytest.fixture()
+def slalom(tmp_path):
+    return load_arena(write_slalom(tmp_path))
+
+
+def write_map(tmp_path, **options):
+    return write_room_map(tmp_path, **options)
+
+
+@pytest.mark.parametrize("negate", [0, 1])
+def test_map_server_geometry(tmp_path, negate):
+    """Origin, resolution, negate, thresholds and row order against the map's known geometry (the
+    slalom room at 5 mm/pixel, origin (-0.1, 0.2) m, a grey unknown patch at 100..150, 400..450 mm)."""
+    arena = load_arena(write_map(tmp_path, negate=negate))
+    ox, oy = -100.0, 200.0  # the origin in mm: room (0, 0) is world (-100, 200)
+
+    def world(x, y):
+        return np.array([[x + ox, y + oy]])
+
+    assert arena.contains(world(50, 300))[0] and arena.contains(world(600, 50))[0]
+    for occupied in ((270, 250), (500, 550), (730, 100), (125, 425)):  # obstacles and the unknown patch
+        assert not arena.contains(world(*occupied))[0], occupied
+        assert arena.occupied(world(*occupied))[0]
+    # row order: the middle obstacle hangs from the top wall (y 100..600), so y = 50 is free beside it
+    assert arena.contains(world(500, 50))[0] and not arena.contains(world(500, 150))[0]
+    x0, y0, x1, y1 = arena.bounds
+    assert x0 == pytest.approx(ox + 5, abs=2.5) and y1 == pytest.approx(oy + 595, abs=2.5)
+    expected = 990 * 590 - 3 * 40 * 500 - 50 * 50  # inside the 5 mm walls, less obstacles and unknown
+    assert arena.free.area == pytest.approx(expected, rel=0.03)
+    # never a wall moved into free space: the simplified free space covers no occupied pixel centre
+    xs, ys = np.meshgrid(np.arange(ox + 2.5, ox + 1000, 5.0), np.arange(oy + 2.5, oy + 600, 5.0))
+    centres = np.column_stack([xs.ravel(), ys.ravel()])
+    assert not np.any(arena.contains(centres) & arena.occupied(centres))
+
+
+def test_map_thresholds_count_unknown_as_occupied(tmp_path):
+    """With free_thresh above the grey patch's occupancy (50/255 = 0.196) the patch becomes free."""
+    strict = load_arena(write_map(tmp_path, name="a"))
+    loose = load_arena(write_map(tmp_path, name="b", free_thresh=0.3))
+    p = np.array([[125 - 100.0, 425 + 200.0]])
+    assert not strict.contains(p)[0] and loose.contains(p)[0]
+
+
+def test_map_errors(tmp_path):
+    toml = write_map(tmp_path)
+    yaml_path = tmp_path / "room.yaml"
+    text = yaml_path.read_text()
+    yaml_path.write_text(text.replace("resolution: 0.005\n", ""))
+    with pytest.raises(ArenaError, match="missing key 'resolution'"):
+        load_arena(toml)
+    yaml_path.write_text(text.replace("image: room.pgm", "image: none.pgm"))
+    with pytest.raises(ArenaError, match="key 'image'"):
+        load_arena(toml)
+    (tmp_path / "junk.pgm").write_bytes(b"P5 not an image")
+    yaml_path.write_text(text.replace("image: room.pgm", "image: junk.pgm"))
+    with pytest.raises(ArenaError, match="cannot read image"):
+        load_arena(toml)
+    Image.fromarray(np.zeros((20, 20), np.uint8)).save(tmp_path / "black.pgm")
+    yaml_path.write_text(text.replace("image: room.pgm", "image: black.pgm"))
+    with pytest.raises(ArenaError, match="no free pixels"):
+        load_arena(toml)
+    yaml_path.write_text(text.replace("origin: [-0.1, 0.2, 0.0]", "origin: [0, 0, 0.5]"))
+    with pytest.raises(ArenaError, match="yaw"):
+        load_arena(toml)
+
+
+def _samples(domain, step=3.0):
+    x0, y0, x1, y1 = domain.region.bounds
+    xs, ys = np.meshgrid(np.arange(x0, x1, step), np.arange(y0, y1, step))
+    p = np.column_stack([xs.ravel(), ys.ravel()])
+    return p[domain.contains(p)]
+
+
+def check_plan(plan, settings=PlanSettings()):
+    arena = plan.arena
+    # the path: inside the free space with the clearance it was planned with, but for the stubs that
+    # join a start or goal nearer the walls, which keep that end's own clearance
+    def clearance(path):
+        pts = np.vstack([np.linspace(a, b, 50) for a, b in zip(path[:-1], path[1:])])
+        assert arena.contains(pts).all()
+        return shapely.distance(arena.free.boundary, shapely.points(pts)).min()
+
+    ends = min(arena.distance_to_walls(plan.path[0]), arena.distance_to_walls(plan.path[-1]))
+    assert clearance(plan.path) >= min(plan.clearance_mm, 0.95 * ends) - 1e-6
+    if len(plan.path) > 3:
+        assert clearance(plan.path[1:-1]) >= plan.clearance_mm - 1e-6
+    # waypoints: start and goal at the ends, more than 2 epsilon apart, legs no longer than allowed
+    wp = plan.waypoints
+    assert np.allclose(wp[0], plan.start[:2]) and np.allclose(wp[-1], plan.goal)
+    gaps = np.hypot(*np.diff(wp, axis=0).T)
+    assert gaps.min() > 2 * settings.goal_radius_mm and gaps.max() <= settings.max_leg_mm + 1e-6
+    # domains: inside the free space, holding both goal discs, never reaching an obstacle
+    for i, dom in enumerate(plan.domains):
+        poly = shapely.Polygon(dom.region.outer, list(dom.region.holes))
+        assert arena.free.buffer(1e-6).covers(poly), i
+        for c in (wp[i + 1],) + ((wp[i],) if i else ()):
+            assert dom.region.distance_to_boundary(np.array([c]))[0] > settings.goal_radius_mm
+            assert dom.contains(np.array([c]))[0]
+        if arena.occupied is not None:
+            assert not arena.occupied(_samples(dom)).any(), f"leg {i} reaches an occupied pixel"
+
+
+def test_slalom_plan(slalom):
+    plan = plan_route(slalom, (60.0, 300.0, 0.0), (940.0, 300.0))
+    check_plan(plan)
+    assert plan.clearance_mm == 45.0  # the 100 mm gaps allow at most 50
+    assert 8 <= len(plan.domains) <= 20
+    # the slalom: the path passes above the first and third obstacles and below the second
+    xs = plan.path[:, 0]
+    assert plan.path[np.argmin(np.abs(xs - 270)), 1] > 500 and plan.path[np.argmin(np.abs(xs - 500)), 1] < 100
+    again = plan_route(slalom, (60.0, 300.0, 0.0), (940.0, 300.0))
+    assert np.array_equal(again.waypoints, plan.waypoints)  # deterministic
+
+
+def test_map_plan_stays_in_free_pixels(tmp_path):
+    arena = load_arena(write_map(tmp_path))
+    plan = plan_route(arena, *REQUESTS["slalom_map"])
+    check_plan(plan)
+
+
+def test_wall_course_arena_plan():
+    plan = plan_route(wall_course_arena(), *REQUESTS["wall_course"])
+    check_plan(plan)
+    assert plan.clearance_mm >= 45.0  # the course is 100 mm wide: the path keeps to its middle
+
+
+def test_inflate_and_errors(slalom):
+    with pytest.raises(PlanError, match=r"the start \(1200, 300\) mm is outside the free space"):
+        plan_route(slalom, (1200.0, 300.0, 0.0), (940.0, 300.0))
+    with pytest.raises(PlanError, match=r"the goal \(990, 300\) mm is 10.0 mm from the nearest wall"):
+        plan_route(slalom, (60.0, 300.0, 0.0), (990.0, 300.0))
+    # inflated by 10 mm the gaps are 80 mm wide: a plan with clearance 35 mm; by 20 mm (60 mm gaps) a
+    # path with clearance 25 mm exists but no leg longer than 2 epsilon turns the corner inside it
+    check_plan(plan_route(slalom.inflated(10.0), (80.0, 300.0, 0.0), (920.0, 300.0)))
+    with pytest.raises(PlanError, match=r"no leg fits from \(216, 530\) mm"):
+        plan_route(slalom.inflated(20.0), (80.0, 300.0, 0.0), (920.0, 300.0))
+    with pytest.raises(PlanError, match=r"gap narrower than the robot needs: (39|40) mm wide near \((2[4-9]\d|3\d\d), 5[4-6]\d\)"):
+        plan_route(slalom.inflated(30.0), (80.0, 300.0, 0.0), (920.0, 300.0))
+    walled = shapely.box(0, 0, 1000, 600).difference(shapely.box(480, 0, 520, 600))
+    closed = type(slalom)("closed", walled)
+    with pytest.raises(PlanError, match="not connected to the start"):
+        plan_route(closed, (100.0, 300.0, 0.0), (900.0, 300.0))
+    with pytest.raises(ArenaError, match="leaves no free space"):
+        slalom.inflated(400.0)
+
+
+def test_plan_mission_is_a_mission_the_controller_flies(slalom):
+    mission = plan_mission(slalom, (60.0, 300.0, 0.0), (940.0, 300.0), profile="octoroach", resolution=(4.0, 16))
+    assert len(mission.legs) >= 8 and all(leg.pose.phi == 0.0 for leg in mission.legs)
+    ctrl = SwitchingController.from_mission(mission)
+    cmd = ctrl.step(60.0, 300.0, math.radians(30.0), 0.0)
+    assert cmd.index >= 0 and cmd.leg == 0
+
+
+def test_cli_plan_then_mission_files(tmp_path, capsys):
+    arena = tmp_path / "slalom.toml"
+    arena.write_text(SLALOM)
+    out = tmp_path / "plan"
+    argv = ["plan", str(arena), "--start", "60", "300", "0", "--goal", "940", "300", "-o", str(out), "--h", "4",
+            "--n-theta", "16", "--runs", "60", "--cache", str(tmp_path / "cache")]
+    assert main(argv) == 0
+    doc = json.loads((out / "plan.json").read_text())
+    assert doc["montecarlo"]["runs"] == 60 and 0 <= doc["pde_mission_success"] <= 1
+    assert doc["montecarlo"]["recorded_samples_outside_free_space"] == 0
+    assert (out / "plan.png").read_bytes()[:4] == b"\x89PNG"
+    mission = load_mission(out / "mission.toml")  # what `srhc-pde mission` and `export` read
+    assert len(mission.legs) == len(doc["legs"]) and mission.resolution == (4.0, 16)
+    assert main(["export", str(out / "mission.toml"), "-o", str(out / "bundle.npz"), "--cache",
+                 str(tmp_path / "cache")]) == 0
+    capsys.readouterr()
+    assert main(["plan", str(arena), "--start", "1200", "300", "0", "--goal", "940", "300", "-o",
+                 str(tmp_path / "bad")]) == 2
+    assert "outside the free space" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
