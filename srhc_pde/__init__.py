@@ -45,6 +45,10 @@ _LAZY = {
     "closed_loop_field": "closedloop",
     "best_policy": "policy",
     "load_bundle": "bundle",
+    "load_arena": "arena",
+    "Arena": "arena",
+    "plan_mission": "planner",
+    "plan_route": "planner",
 }
 
 
@@ -83,6 +87,10 @@ __all__ = [
     "closed_loop_field",
     "best_policy",
     "load_bundle",
+    "load_arena",
+    "Arena",
+    "plan_mission",
+    "plan_route",
     "SrhcError",
     "DomainError",
     "FieldFileError",

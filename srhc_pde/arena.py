@@ -103,11 +103,6 @@ class Arena:
         pts = np.asarray(points, float).reshape(-1, 2)
         return shapely.contains_xy(self.free, pts[:, 0], pts[:, 1])
 
-    def regions(self) -> list[Region]:
-        """The free space as :class:`~srhc_pde.geometry.Region` objects (one per connected part)."""
-        return [Region(np.asarray(p.exterior.coords)[:-1], tuple(np.asarray(h.coords)[:-1] for h in p.interiors))
-                for p in polygon_parts(self.free)]
-
 
 def eroded(geom, mm: float, quad_segs: int = 4):
     """``geom`` shrunk so that every point left is at least ``mm`` from its boundary.

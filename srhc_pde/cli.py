@@ -99,7 +99,7 @@ def add_solve(p):
     p.add_argument("--n-theta", type=int, default=DEFAULT_N_THETA, help="number of headings")
     p.add_argument("--scheme", default=DEFAULT_SCHEME, choices=sorted(SCHEMES), help="discretization scheme")
     p.add_argument("--solver", default="auto", choices=SOLVERS,
-                   help="linear solver (auto: direct up to 20 000 unknowns, else angular multigrid)")
+                   help="linear solver (auto: angular multigrid, direct up to 2 000 unknowns)")
     p.add_argument("--tol", type=float, default=1e-10, help="true relative residual to reach")
     p.add_argument("--v", type=float, default=None, help="forward speed, mm/s (default 20, or the profile's)")
     p.add_argument("--sigma", type=float, default=None, help="heading noise, rad/sqrt(s) (default 0.25, or the "

@@ -8,9 +8,11 @@ is spent; then it raises :class:`~srhc_pde.errors.SolverError`.
 
 Solvers
 -------
-``auto``   ``direct`` below ``direct_limit`` unknowns (default 20 000), else ``angular`` when the
+``auto``   ``direct`` up to ``direct_limit`` unknowns (default 2 000), else ``angular`` when the
            discretization family is given, else ``sweep``.
-``direct`` SuperLU (scipy). Exact to round-off; memory and time grow fast with size.
+``direct`` SuperLU (scipy). Exact to round-off; memory and time grow fast with size (measured on the
+           left domain: 3 680 unknowns 0.28 s against angular's 0.05 s, 17 760 unknowns 3.3 s
+           against 0.03 s).
 ``angular`` GMRES preconditioned by angular multigrid: θ-coarsened rediscretizations smoothed by
            transport sweeps (:mod:`srhc_pde.sweeps`). Needs the discretization ``family``.
            Iterations flat under refinement.
@@ -65,7 +67,7 @@ class Solver:
     tol: float = 1e-10
     maxiter: int = 400
     accel: str = "gmres"
-    direct_limit: int = 20_000
+    direct_limit: int = 2_000
     amg_options: dict = field(default_factory=dict)
     coarsest: int = 16
     coarse_sweeps: int = 2

@@ -25,9 +25,11 @@ def test_amg_matches_direct(system, name):
     assert st["method"] == name and st["iterations"] >= 1
 
 
-def test_auto_picks_direct_for_small(system):
-    assert make_solver("auto").resolved_name(system.A.shape[0]) == "direct"
-    assert make_solver("auto", direct_limit=10).resolved_name(system.A.shape[0]) == "sweep"
+def test_auto_picks_direct_only_for_small(system):
+    n = system.A.shape[0]
+    assert n > 2_000 and make_solver("auto").resolved_name(n) == "sweep"
+    assert make_solver("auto").resolved_name(n, family=object()) == "angular"
+    assert make_solver("auto", direct_limit=n).resolved_name(n) == "direct"
 
 
 def test_reuse_preconditioner_for_new_rhs(system):
