@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SrhcError, read_toml
+from .errors import SrhcError, read_number, read_toml
 from .geometry import Region
 
 __all__ = ["ArenaError", "Arena", "load_arena", "read_map_server", "polygon_parts", "eroded", "MAP_SIMPLIFY_MM"]
@@ -182,16 +182,7 @@ def read_map_server(yaml_path):
         raise ArenaError(f"{yaml_path}: a map_server YAML is a mapping with image, resolution, origin, ...")
 
     def number(key, default=None):
-        v = meta.get(key, default)
-        if v is None:
-            raise ArenaError(f"{yaml_path}: missing key '{key}'")
-        try:
-            v = float(v)
-        except (TypeError, ValueError):
-            raise ArenaError(f"{yaml_path}: '{key}' must be a number, got {v!r}") from None
-        if not math.isfinite(v):
-            raise ArenaError(f"{yaml_path}: '{key}' must be finite, got {v!r}")
-        return v
+        return read_number(meta, key, str(yaml_path), ArenaError, default)
 
     res_mm = 1000.0 * number("resolution")
     if res_mm <= 0:

@@ -7,7 +7,7 @@ exception is a bug: the CLI reports it as one (exit 1; the traceback with ``--de
 """
 
 __all__ = ["SrhcError", "ArgumentError", "ModelError", "DomainError", "GridError", "FieldFileError", "SolverError",
-           "read_toml"]
+           "read_toml", "read_number"]
 
 
 class SrhcError(ValueError):
@@ -37,6 +37,22 @@ class FieldFileError(SrhcError, OSError):
 
 class SolverError(SrhcError):
     """A linear solve that failed its own checks (residual, maximum principle)."""
+
+
+def read_number(table: dict, key: str, where: str, error: type, default=None) -> float:
+    """``table[key]`` as a finite float (``default`` when absent), else ``error`` naming ``where`` and the key."""
+    import math
+
+    value = table.get(key, default)
+    if value is None:
+        raise error(f"{where}: missing key '{key}'")
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise error(f"{where}: '{key}' must be a number, got {value!r}") from None
+    if not math.isfinite(value):
+        raise error(f"{where}: '{key}' must be finite, got {value!r}")
+    return value
 
 
 def read_toml(path, what: str, error: type, hint: str = "") -> dict:

@@ -39,7 +39,7 @@ import numpy as np
 
 from .commands import RobotProfile, load_profile
 from .domain import Domain, load_domain, read_boundary_mesh
-from .errors import SrhcError, read_toml
+from .errors import SrhcError, read_number, read_toml
 from .geometry import Pose, Region
 from .model import DubinsModel
 from .resources import hint, locate
@@ -144,16 +144,7 @@ def check_mission(mission: Mission) -> None:
 
 
 def _number(table: dict, key: str, where: str, default=None) -> float:
-    value = table.get(key, default)
-    if value is None:
-        raise MissionError(f"{where}: missing '{key}'")
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise MissionError(f"{where}: '{key}' must be a number, got {value!r}") from None
-    if not math.isfinite(value):
-        raise MissionError(f"{where}: '{key}' must be finite, got {value!r}")
-    return value
+    return read_number(table, key, where, MissionError, default)
 
 
 def _relative(base: Path, value, kind: str) -> Path:

@@ -59,27 +59,23 @@ def test_map_thresholds_count_unknown_as_occupied(tmp_path):
     assert not strict.contains(p)[0] and loose.contains(p)[0]
 
 
-def test_map_errors(tmp_path):
+@pytest.mark.parametrize("old,new,needle", [
+    ("resolution: 0.005\n", "", "missing key 'resolution'"),
+    ("image: room.pgm", "image: none.pgm", "key 'image'"),
+    ("image: room.pgm", "image: junk.pgm", "cannot read image"),
+    ("image: room.pgm", "image: black.pgm", "no free pixels"),
+    ("origin: [-0.1, 0.2, 0.0]", "origin: [0, 0, 0.5]", "yaw"),
+    ("resolution: 0.005", "resolution: fine", "'resolution' must be a number"),
+])
+def test_map_errors(tmp_path, old, new, needle):
     toml = write_map(tmp_path)
-    yaml_path = tmp_path / "room.yaml"
-    text = yaml_path.read_text()
-    yaml_path.write_text(text.replace("resolution: 0.005\n", ""))
-    with pytest.raises(ArenaError, match="missing key 'resolution'"):
-        load_arena(toml)
-    yaml_path.write_text(text.replace("image: room.pgm", "image: none.pgm"))
-    with pytest.raises(ArenaError, match="key 'image'"):
-        load_arena(toml)
     (tmp_path / "junk.pgm").write_bytes(b"P5 not an image")
-    yaml_path.write_text(text.replace("image: room.pgm", "image: junk.pgm"))
-    with pytest.raises(ArenaError, match="cannot read image"):
-        load_arena(toml)
     Image.fromarray(np.zeros((20, 20), np.uint8)).save(tmp_path / "black.pgm")
-    yaml_path.write_text(text.replace("image: room.pgm", "image: black.pgm"))
-    with pytest.raises(ArenaError, match="no free pixels"):
+    yaml_path = tmp_path / "room.yaml"
+    yaml_path.write_text(yaml_path.read_text().replace(old, new))
+    with pytest.raises(ArenaError, match=needle) as exc:
         load_arena(toml)
-    yaml_path.write_text(text.replace("origin: [-0.1, 0.2, 0.0]", "origin: [0, 0, 0.5]"))
-    with pytest.raises(ArenaError, match="yaw"):
-        load_arena(toml)
+    assert "room.yaml" in str(exc.value)
 
 
 def _samples(domain, step=3.0):

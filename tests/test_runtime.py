@@ -1,6 +1,5 @@
 """The robot runtime: bundles, radio packets, the control loop over loopback UDP."""
 
-import json
 import socket
 import subprocess
 import sys
@@ -10,8 +9,8 @@ import time
 import numpy as np
 import pytest
 from conftest import MESHES, ROOT
-from srhc_robot.radio import parse_xbee_tx_frame, thrust_payload, xbee_tx_frame
 from simrobot import free_udp_port, loopback, udp_receiver
+from srhc_robot.radio import parse_xbee_tx_frame, thrust_payload, xbee_tx_frame
 
 from srhc_pde.bundle import BundleError, load_bundle
 from srhc_pde.cli import main as pde_main
