@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import shapely
 from arenas import REQUESTS, SLALOM, wall_course_arena, write_room_map, write_slalom
+from conftest import MESHES
 from PIL import Image
 
 from srhc_pde.arena import ArenaError, load_arena
@@ -186,3 +187,31 @@ def test_cli_plan_then_mission_files(tmp_path, capsys):
                  str(tmp_path / "bad")]) == 2
     assert "outside the free space" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_mesh_arena(tmp_path):
+    """An arena from a mesh file (any meshio format, as for domains): the straight leg's mesh."""
+    (tmp_path / "a.toml").write_text(f'name = "box"\n[boundary]\nmesh = "{MESHES / "straight.msh"}"\n')
+    arena = load_arena(tmp_path / "a.toml")
+    assert arena.free.area == pytest.approx(260 * 100)
+    check_plan(plan_route(arena, (0.0, 0.0, 0.0), (200.0, 0.0)))
+
+
+def test_field_solves_on_a_dask_cluster(tmp_path, slalom):
+    """The planned mission's fields solved on a local Dask cluster equal the in-process solves."""
+    distributed = pytest.importorskip("distributed")
+    from srhc_pde.cache import field_cache_path
+    from srhc_pde.field import Field
+    from srhc_pde.provision import solve_mission_fields
+
+    mission = plan_mission(slalom, (60.0, 300.0, 0.0), (290.0, 560.0), resolution=(5.0, 16))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  host="127.0.0.1") as cluster:
+        remote = solve_mission_fields(mission, scheduler=cluster.scheduler_address, cache_dir=tmp_path / "a")
+    local = solve_mission_fields(mission, workers=1, cache_dir=tmp_path / "b")
+    assert set(remote) == set(local) and not any(v["cached"] for v in remote.values())
+    for leg in mission.legs:
+        a, b = (Field.load(field_cache_path(leg.domain, mission.model, 5.0, 16, tmp_path / c)) for c in "ab")
+        assert np.max(np.abs(a.g - b.g)) < 1e-9  # the same solve to the solver tolerance (BLAS threads differ)
+    again = solve_mission_fields(mission, workers=1, cache_dir=tmp_path / "b")
+    assert all(v["cached"] and v["total_s"] is None for v in again.values())
