@@ -20,11 +20,18 @@ __all__ = ["atomic_write", "array_digest"]
 
 
 def atomic_write(path, write) -> None:
-    """Call ``write(tmp_path)`` for a temporary file beside ``path`` (same suffix), then rename it."""
+    """Call ``write(tmp_path)`` for a temporary file beside ``path`` (same suffix), then rename it.
+
+    The file gets the permissions of a plain ``open(path, "w")`` (0666 less the umask), not the
+    temporary file's private 0600.
+    """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp")
     os.close(fd)
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         write(Path(tmp))
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())

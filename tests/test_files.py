@@ -81,3 +81,17 @@ def test_vtk_round_trip(tmp_path, coarse_fields):
     om = m.point_data["omega"].reshape(gr.nx, gr.ny, gr.n_theta + 1)
     assert np.allclose(om[..., :-1], f.omega_nodes)
     assert m.cells_dict["hexahedron"].shape == ((gr.nx - 1) * (gr.ny - 1) * gr.n_theta, 8)
+
+
+def test_written_files_get_ordinary_permissions(tmp_path, coarse_fields):
+    """Atomic writes go through a private temporary file, but the result is as readable as any file
+    the user writes (0666 less the umask), not 0600."""
+    import os
+    import stat
+
+    umask = os.umask(0o022)
+    try:
+        path = coarse_fields["straight"].save(tmp_path / "f.npz")
+        assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    finally:
+        os.umask(umask)
