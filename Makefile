@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(BIN)/python validation/bench_controller.py
 	$(BIN)/python validation/bench_montecarlo.py
 	$(BIN)/python validation/bench_runtime.py
+	$(BIN)/python validation/bench_bundle.py
 	$(BIN)/python validation/bench_plan.py
 
 meshes: $(STAMP)

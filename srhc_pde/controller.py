@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .commands import STOP, RobotProfile
-from .errors import ArgumentError
+from .errors import ArgumentError, SrhcError
 from .feedback import command_indices
 from .field import Field
 from .grid import INTERIOR
@@ -112,7 +112,11 @@ class _FastField:
         i, j, k, tx, ty, tt = self.cell(x, y, th)
         if self.edge_cell(i, j):
             # the caller has checked the state is inside D and outside the goal
-            return float(self._near(np.array([[x, y, th]]))[0])
+            near = float(self._near(np.array([[x, y, th]]))[0])
+            if near == near:
+                return near
+            # NaN: the look-ahead reached g a bundle does not keep (far from the boundary, at a
+            # heading nearly along a lattice line): the node interpolation below instead
         k1 = (k + 1) % self.nt
         w = self.omega
         out = 0.0
@@ -134,20 +138,41 @@ class SwitchingController:
     profile : RobotProfile
     """
 
+    #: legs whose evaluators are kept (the current one and the next)
+    keep = 2
+
     def __init__(self, legs, profile: RobotProfile):
+        # a bundle's legs load their fields on first use and can read the next one ahead
+        self._prefetch = getattr(legs, "prefetch", None)
         self.legs = tuple(legs)
         if not self.legs:
             raise ArgumentError("a controller needs at least one leg")
         self.profile = profile
-        self._fast = [_FastField(leg.field) for leg in self.legs]
+        self._fast: dict[int, _FastField] = {}
         self._trig = [(math.cos(leg.pose.phi), math.sin(leg.pose.phi)) for leg in self.legs]
         self.reset()
+
+    def _fast_for(self, leg: int) -> _FastField:
+        """The scalar evaluator of ``leg`` (built on first use; only the current and next kept),
+        asking a lazy leg source to read the leg after it ahead."""
+        fast = self._fast.get(leg)
+        if fast is None:
+            fast = self._fast[leg] = _FastField(self.legs[leg].field)
+            for old in [k for k in self._fast if k not in (leg, leg + 1)]:
+                del self._fast[old]
+            if self._prefetch is not None:
+                self._prefetch(leg + 1)
+        return fast
 
     def reset(self, leg: int = 0) -> None:
         """Start again from ``leg``."""
         self.leg = leg
         self.done = False
         self.last_t = -math.inf
+        try:
+            self._fast_for(leg)
+        except SrhcError:
+            pass  # step() reports it
 
     def _stop(self, reason: str, omega: float = math.nan, done: bool = False) -> Command:
         return Command(STOP, self.profile.stop_gains, omega, 0.0, 0.0, self.leg, done, reason, -1)
@@ -173,7 +198,10 @@ class SwitchingController:
         self.last_t = t
         while True:
             xl, yl, tl = self._local(self.leg, x, y, theta)
-            fast = self._fast[self.leg]
+            try:
+                fast = self._fast_for(self.leg)
+            except SrhcError as exc:  # a bundle leg that cannot be read (corrupted late): stay stopped
+                return self._stop(f"leg {self.leg} cannot be used: {exc}")
             if not fast.in_goal(xl, yl):
                 break
             if self.leg + 1 == len(self.legs):
@@ -190,7 +218,7 @@ class SwitchingController:
 
     def _command(self, leg: int, xl: float, yl: float, tl: float) -> tuple[float, int]:
         """``(requested ω, command index)`` at a local state of ``leg`` inside D, outside its goal."""
-        fast = self._fast[leg]
+        fast = self._fast_for(leg)
         if fast.has_policy:  # max-success mode: the best policy's command, never blended
             idx = int(fast.field.command(np.array([[xl, yl, tl]]))[0])
             return (self.profile.commands[idx].rate if idx >= 0 else math.nan), idx

@@ -41,11 +41,23 @@ def test_bundle_round_trip_and_refusals(bundle, tmp_path):
         load_bundle(tmp_path / "trunc.npz")
     with np.load(bundle) as z:
         arrays = {k: z[k] for k in z.files}
-    arrays["field0_omega"] = arrays["field0_omega"].copy()
-    arrays["field0_omega"].flat[1000] += 1
-    np.savez(tmp_path / "tampered.npz", **arrays)
+    manifest = arrays["manifest"].copy()
+    manifest[10] ^= 1
+    np.savez(tmp_path / "tampered.npz", **{**arrays, "manifest": manifest})
     with pytest.raises(BundleError, match="checksum"):
         load_bundle(tmp_path / "tampered.npz")
+    # a corrupted field is refused when its leg is loaded, late: the left leg (2) here
+    left = arrays["field1_omega"].copy()
+    left[len(left) // 2] ^= 0xFF
+    np.savez(tmp_path / "late.npz", **{**arrays, "field1_omega": left})
+    late = load_bundle(tmp_path / "late.npz")
+    with pytest.raises(BundleError, match=r"late.npz: field 1 .*checksum"):
+        late.legs[2].field
+    c = late.controller()
+    assert c.step(0.0, 0.0, 0.0, 0.0).index >= 0  # leg 0 (straight) is fine
+    c.reset(2)
+    cmd = c.step(450.0, 10.0, 1.5, 1.0)
+    assert cmd.name == "Stop" and "leg 2 cannot be used" in cmd.reason and "late.npz" in cmd.reason
     np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
     with pytest.raises(BundleError, match="not a srhc-pde bundle"):
         load_bundle(tmp_path / "foreign.npz")
@@ -169,3 +181,45 @@ def test_replay_to_stdout_and_radio(bundle, tmp_path, capsys):
                  f"radio+udp://127.0.0.1:{port}", "--run-ms", "400"]) == 0
     pkt = rx.recvfrom(64)[0]
     assert pkt[:2] == bytes([0, 0x81]) and np.frombuffer(pkt[2:], "<i2")[1] == 400
+
+
+def test_bundle_keeps_what_the_controller_reads_bit_for_bit(bundle, tmp_path):
+    """Version 2 stores ω* at the interior nodes and g only near non-interior nodes; what it loads
+    is what version 1 loaded there, so the robot sends the same commands (checked at random
+    states of every leg, boundary cells included)."""
+    import dataclasses
+
+    from srhc_pde.controller import SwitchingController
+    from srhc_pde.grid import INTERIOR
+    from srhc_pde.legs import Leg
+    from srhc_pde.mission import load_mission
+    from srhc_pde.provision import mission_legs
+
+    b = load_bundle(bundle)
+    text = (MESHES / "wall_course.toml").read_text().replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')
+    mission_file = tmp_path / "wc.toml"
+    mission_file.write_text(text.replace('domain = "', f'domain = "{MESHES}/') + "\n[resolution]\nh = 2.0\nn_theta = 32\n")
+    legs = mission_legs(load_mission(mission_file), cache_dir=bundle.parent / "cache")
+    rng = np.random.default_rng(1)
+    for k in (0, 2, 3):
+        src, got = legs[k].field, b.legs[k].field
+        interior = src.labels == INTERIOR
+        om16 = np.clip(src.omega_nodes, -6e4, 6e4).astype(np.float16)
+        assert np.array_equal(got.omega_nodes[interior], om16[interior])
+        g1 = (np.round(np.clip(src.g, 0, 1) * 65535).astype(np.uint16) * np.float32(1 / 65535)).astype(np.float16)
+        kept = ~np.isnan(got.g[interior][:, 0])
+        assert 0 < kept.mean() < 1 and np.array_equal(got.g[interior][kept], g1[interior][kept])
+        v1 = dataclasses.replace(src, g=g1, omega_nodes=om16, meta={**src.meta, "method": "bundle"})
+        old = SwitchingController([Leg(v1, legs[k].pose)], b.profile)
+        new = SwitchingController([Leg(got, legs[k].pose)], b.profile)
+        d = src.domain
+        x0, y0, x1, y1 = d.region.bounds
+        pts = np.column_stack([rng.uniform(x0, x1, 3000), rng.uniform(y0, y1, 3000)])
+        pts = pts[d.contains(pts) & ~d.goal.contains(pts)]
+        for x, y in pts:
+            th = rng.uniform(-np.pi, np.pi)
+            w = legs[k].pose.to_world(np.array([[x, y, th]]))[0]
+            old.reset()
+            new.reset()
+            a, c = old.step(*w, 0.0), new.step(*w, 0.0)
+            assert a.name == c.name and (a.omega == c.omega or (np.isnan(a.omega) and np.isnan(c.omega))), (k, x, y)

@@ -76,7 +76,7 @@ def loopback(bundle, workdir=None, speedup: float = 10.0, seed: int = 3, python:
     b = load_bundle(bundle)
     last = b.legs[-1]
     gx, gy = last.goal_world()
-    radius = last.field.domain.goal.radius
+    radius = last.domain.goal.radius
     step = max(b.profile.speeds) / 3.0  # one pose period of motion
     inside = end is not None and math.hypot(end["x"] - gx, end["y"] - gy) <= radius + step
     return {"returncode": robot.returncode, "stderr": err, "end": end, "goal": [gx, gy, radius],
