@@ -99,9 +99,10 @@ def main(argv=None) -> int:
         if not r["complete"]:
             print(r["stderr"], file=sys.stderr)
         return 0 if r["complete"] else 1
+    from srhc_robot.transports import udp_address
+
     from srhc_pde.bundle import load_bundle
     from srhc_pde.montecarlo import simulate_open_loop
-    from srhc_robot.transports import udp_address
 
     p = argparse.ArgumentParser(description="simulated robot over UDP")
     p.add_argument("--bundle", required=True)
