@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SrhcError, read_number, read_toml
+from .errors import SrhcError, check_keys, read_number, read_toml
 from .geometry import Region
 
 __all__ = ["ArenaError", "Arena", "load_arena", "read_map_server", "polygon_parts", "eroded", "MAP_SIMPLIFY_MM"]
@@ -149,13 +149,12 @@ def load_arena(path) -> Arena:
 
     path = Path(path)
     data = read_toml(path, "arena file", ArenaError)
-    unknown = sorted(set(data) - {"name", "boundary"})
-    if unknown:
-        raise ArenaError(f"{path}: unknown key(s) {', '.join(unknown)}; an arena file has 'name' and [boundary]")
+    check_keys(data, ("name", "boundary"), str(path), ArenaError)
     name = str(data.get("name", path.stem))
     b = data.get("boundary")
     if not isinstance(b, dict):
         raise ArenaError(f"{path}: missing [boundary] table (with 'polygon', 'mesh' or 'map')")
+    check_keys(b, ("polygon", "holes", "mesh", "map"), f"{path} [boundary]", ArenaError)
     forms = [k for k in ("polygon", "mesh", "map") if k in b]
     if len(forms) != 1:
         raise ArenaError(f"{path}: [boundary] needs exactly one of 'polygon', 'mesh' or 'map', got "

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import SrhcError, read_toml
+from .errors import SrhcError, check_keys, read_toml
 from .resources import hint, locate
 
 __all__ = ["ProfileError", "CommandSpec", "RobotProfile", "load_profile", "STOP"]
@@ -240,6 +240,12 @@ def load_profile(path) -> RobotProfile:
     """
     path = locate(path, "profile")
     data = read_toml(path, "robot profile", ProfileError, hint("profile"))
+    check_keys(data, ("name", "notes", "stop", "commands", "model"), str(path), ProfileError)
+    check_keys(data.get("stop"), ("gains",), f"{path} [stop]", ProfileError)
+    check_keys(data.get("model"), ("v", "sigma"), f"{path} [model]", ProfileError)
+    for i, c in enumerate(data.get("commands") or []):
+        check_keys(c, ("name", "omega_min", "omega_max", "min_inclusive", "max_inclusive", "gains", "rate", "speed"),
+                   f"{path} [[commands]] {i}", ProfileError)
     if "commands" not in data:
         raise ProfileError(f"{path}: no [[commands]] tables")
     return RobotProfile.from_description(data, source=str(path))

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DomainError, read_toml
+from .errors import DomainError, check_keys, read_toml
 from .geometry import (
     Region,
     circle_entry,
@@ -294,14 +294,17 @@ def load_domain(path) -> Domain:
     """
     path = locate(path, "domain")
     data = read_toml(path, "domain file", DomainError, hint("domain"))
+    check_keys(data, ("name", "boundary", "goal"), str(path), DomainError)
     name = data.get("name", path.stem)
     boundary = data.get("boundary")
     if not isinstance(boundary, dict):
         raise DomainError(f"{path}: missing [boundary] table (with 'mesh = FILE' or 'polygon = [[x, y], ...]')")
+    check_keys(boundary, ("mesh", "polygon", "holes"), f"{path} [boundary]", DomainError)
     if ("mesh" in boundary) == ("polygon" in boundary):
         raise DomainError(f"{path}: [boundary] needs exactly one of 'mesh' or 'polygon'")
     region = read_boundary(boundary, path)
     goal = data.get("goal")
+    check_keys(goal, ("center", "radius"), f"{path} [goal]", DomainError)
     if not isinstance(goal, dict) or "center" not in goal or "radius" not in goal:
         raise DomainError(f"{path}: missing [goal] table with 'center = [x, y]' and 'radius' (mm)")
     try:

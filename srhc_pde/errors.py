@@ -7,7 +7,7 @@ exception is a bug: the CLI reports it as one (exit 1; the traceback with ``--de
 """
 
 __all__ = ["SrhcError", "ArgumentError", "ModelError", "DomainError", "GridError", "FieldFileError", "SolverError",
-           "read_toml", "read_number"]
+           "read_toml", "read_number", "check_keys"]
 
 
 class SrhcError(ValueError):
@@ -37,6 +37,19 @@ class FieldFileError(SrhcError, OSError):
 
 class SolverError(SrhcError):
     """A linear solve that failed its own checks (residual, maximum principle)."""
+
+
+def check_keys(table, allowed, where: str, error: type) -> None:
+    """Raise ``error`` if ``table`` has a key not in ``allowed``: the message names the key, where
+    it is and the valid keys, the closest match first (a typo reads as one)."""
+    import difflib
+
+    if not isinstance(table, dict):
+        return
+    for key in table:
+        if key not in allowed:
+            close = difflib.get_close_matches(key, list(allowed), n=len(allowed), cutoff=0.0)
+            raise error(f"{where}: unknown key {key!r}; valid keys: {', '.join(close)}")
 
 
 def read_number(table: dict, key: str, where: str, error: type, default=None) -> float:

@@ -39,7 +39,7 @@ import numpy as np
 
 from .commands import RobotProfile, load_profile
 from .domain import Domain, load_domain, read_boundary_mesh
-from .errors import SrhcError, read_number, read_toml
+from .errors import SrhcError, check_keys, read_number, read_toml
 from .geometry import Pose, Region
 from .model import DubinsModel
 from .resources import hint, locate
@@ -166,6 +166,11 @@ def load_mission(path) -> Mission:
     path = locate(path, "mission")
     data = read_toml(path, "mission file", MissionError, hint("mission"))
     base = path.parent
+    check_keys(data, ("name", "profile", "feedback_hz", "mode", "workspace", "start", "model", "resolution", "legs"),
+               str(path), MissionError)
+    for table, keys in (("start", ("x", "y", "theta_deg")), ("model", ("v", "sigma")),
+                        ("resolution", ("h", "n_theta"))):
+        check_keys(data.get(table), keys, f"{path} [{table}]", MissionError)
     start_t = data.get("start", {})
     if not isinstance(start_t, dict):
         raise MissionError(f"{path}: [start] must be a table with x, y (mm) and theta_deg")
@@ -195,6 +200,7 @@ def load_mission(path) -> Mission:
     origin = np.array(start[:2])
     for i, lt in enumerate(legs_t):
         where = f"{path}: leg {i}"
+        check_keys(lt, ("domain", "pose", "heading_deg"), where, MissionError)
         if "domain" not in lt:
             raise MissionError(f"{where}: missing 'domain = FILE'")
         domain = load_domain(_relative(base, lt["domain"], "domain"))

@@ -1,10 +1,13 @@
+import re
+
 import meshio
 import numpy as np
 import pytest
+from conftest import MESHES
 from scipy.spatial import Delaunay
 
 import srhc_pde
-from srhc_pde import DomainError, GridError
+from srhc_pde import DomainError, GridError, load_domain
 from srhc_pde.pipeline import make_grid
 
 CANONICAL = {
@@ -122,3 +125,39 @@ def test_goal_radius_under_two_cells(domains):
     with pytest.raises(GridError, match="under two grid cells"):
         make_grid(domains["straight"], h=11.0, n_theta=16)
     make_grid(domains["straight"], h=10.0, n_theta=16)
+
+
+@pytest.mark.parametrize("text,needle", [
+    ('name = "d"\n[boundary]\npolygon = [[0, 0], [100, 0], [100, 100], [0, 100]]\n[goal]\ncenter = [50, 50]\nraduis = 20\n',
+     "[goal]: unknown key 'raduis'; valid keys: radius, center"),
+    ('name = "d"\ncolour = "red"\n[boundary]\npolygon = [[0, 0], [100, 0], [100, 100], [0, 100]]\n[goal]\n'
+     'center = [50, 50]\nradius = 20\n', "unknown key 'colour'"),
+    ('name = "d"\n[resolution]\nh = 2\n[boundary]\npolygon = [[0, 0], [100, 0], [100, 100], [0, 100]]\n[goal]\n'
+     'center = [50, 50]\nradius = 20\n', "unknown key 'resolution'; valid keys:"),
+    ('name = "d"\n[boundary]\npolygn = [[0, 0], [100, 0], [100, 100], [0, 100]]\n[goal]\ncenter = [50, 50]\n'
+     'radius = 20\n', "[boundary]: unknown key 'polygn'; valid keys: polygon"),
+])
+def test_unknown_keys_are_errors_that_name_them(tmp_path, text, needle):
+    path = tmp_path / "d.toml"
+    path.write_text(text)
+    with pytest.raises(DomainError, match=re.escape(needle)) as exc:
+        load_domain(path)
+    assert "d.toml" in str(exc.value)
+
+
+def test_unknown_keys_in_missions_and_profiles(tmp_path):
+    from srhc_pde.commands import ProfileError, load_profile
+    from srhc_pde.mission import MissionError, load_mission
+
+    text = (MESHES / "profiles" / "octoroach.toml").read_text()
+    (tmp_path / "p.toml").write_text(text.replace("rate = -0.6", "rte = -0.6"))
+    with pytest.raises(ProfileError, match=r"\[\[commands\]\] 0: unknown key 'rte'; valid keys: rate"):
+        load_profile(tmp_path / "p.toml")
+    m = (MESHES / "wall_course.toml").read_text().replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')
+    m = m.replace('domain = "', f'domain = "{MESHES}/')
+    (tmp_path / "m.toml").write_text(m.replace("heading_deg = 90.0", "heading = 90.0"))
+    with pytest.raises(MissionError, match="leg 3: unknown key 'heading'; valid keys: heading_deg"):
+        load_mission(tmp_path / "m.toml")
+    (tmp_path / "m.toml").write_text(m.replace("feedback_hz", "feedback_rate"))
+    with pytest.raises(MissionError, match="unknown key 'feedback_rate'; valid keys: feedback_hz"):
+        load_mission(tmp_path / "m.toml")
