@@ -232,8 +232,9 @@ class BundleLegs:
             return self._read(i)
         except BundleError:
             raise
-        except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, lzma.LZMAError) as exc:
-            raise BundleError(f"{self.path}: field {i} is unreadable ({type(exc).__name__}: {exc})") from None
+        except Exception as exc:  # whatever a damaged zip, compressed stream or .npy header raises
+            raise BundleError(f"{self.path}: field {i} is unreadable ({type(exc).__name__}: "
+                              f"{' '.join(str(exc).split())})") from None
 
     def field_index(self, leg: int) -> int:
         return int(self.manifest["legs"][leg]["field"])
@@ -320,8 +321,8 @@ def load_bundle(path) -> Bundle:
             stored = np.lib.format.read_array(fh, allow_pickle=False).tobytes()
     except BundleError:
         raise
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
-        raise BundleError(f"{path}: not a readable bundle ({type(exc).__name__}: {exc})") from None
+    except Exception as exc:  # whatever a damaged zip or .npy header raises
+        raise BundleError(f"{path}: not a readable bundle ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
     if hashlib.sha256(mbytes).digest() != stored:
         raise BundleError(f"{path}: checksum mismatch: the bundle is corrupted or was modified")
     try:

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import enum
 import json
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -292,8 +291,9 @@ class Field:
                 meta = json.loads(bytes(z["meta"]).decode("utf-8"))
         except FieldFileError:
             raise
-        except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, UnicodeDecodeError) as exc:
-            raise FieldFileError(f"{path}: not a readable field file ({type(exc).__name__}: {exc})") from None
+        except Exception as exc:  # whatever a damaged zip, compressed stream or .npy header raises
+            raise FieldFileError(f"{path}: not a readable field file ({type(exc).__name__}: "
+                                 f"{' '.join(str(exc).split())})") from None
         if meta.get("format") != FORMAT:
             raise FieldFileError(f"{path}: not a srhc-pde field file (format {meta.get('format')!r})")
         if meta.get("format_version") != FORMAT_VERSION:

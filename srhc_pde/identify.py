@@ -88,6 +88,10 @@ def read_logs(paths, units: str = "mm", angles: str = "rad", min_samples: int = 
                                f"{','.join(REQUIRED)} (found {','.join(header) or 'nothing'})")
             reader.fieldnames = header
             for rowno, row in enumerate(reader, start=2):
+                if None in row or any(row.get(c) is None for c in REQUIRED):
+                    n = sum(v is not None for k, v in row.items() if k is not None) + len(row.get(None) or [])
+                    raise LogError(f"{path}: row {rowno} has {n} cells; the header has {len(header)} "
+                                   f"({','.join(header)})")
                 key = f"{path.name}:{row['run'].strip()}"
                 vals = {}
                 for col in ("t", "x", "y", "theta"):

@@ -83,7 +83,8 @@ def test_units_and_angles_flags(tmp_path):
      ("run,t,x,y,theta,command\n1,0,0,0,0,S\n1,0.1,1,0,0,S\n1,0.05,2,0,0,S\n", "row 4, column 't'"),
      ("run,t,x,y,theta,command\n1,0,0,0,0,S\n1,0.1,abc,0,0,S\n", "row 3, column 'x': 'abc' is not a number"),
      ("run,t,x,y,theta,command\n" + "".join(f"1,{i},0,0,0,S\n" for i in range(3)), "3 samples; at least 5"),
-     ("run,t,x,y,theta,command\n1,0,0,0,0,S\n1,1,0,0,0,T\n", "changes command")],
+     ("run,t,x,y,theta,command\n1,0,0,0,0,S\n1,1,0,0,0,T\n", "changes command"),
+     ("run,t,x,y,theta,command\n1,0,0\n", "row 2 has 3 cells; the header has 6")],
 )
 def test_bad_logs(tmp_path, text, needle):
     p = tmp_path / "bad.csv"
