@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
 from pathlib import Path
 
 from .errors import FieldFileError
@@ -36,18 +37,27 @@ def field_cache_key(domain, model, grid, scheme: str) -> str:
 
 
 def cached(path: Path, make, progress=None, what: str = "field") -> Field:
-    """The field stored at ``path``, else ``make()`` stored there (a damaged entry is remade)."""
+    """The field stored at ``path``, else ``make()`` stored there.
+
+    A damaged entry is solved again and replaced. A cache that cannot be written (read-only, full,
+    not a directory) costs a warning, not the result: the solved field is returned unsaved.
+    Concurrent writers are safe (each write is a rename of a complete file; the last one wins).
+    """
     if path.is_file():
         try:
             field = Field.load(path)
             if progress:
                 progress(f"{what} from cache {path}")
             return field
-        except FieldFileError:
-            pass
+        except FieldFileError as exc:
+            warnings.warn(f"field cache: {exc}; solving again", RuntimeWarning, stacklevel=2)
     field = make()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    field.save(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        field.save(path)
+    except (OSError, FieldFileError) as exc:
+        warnings.warn(f"field cache: cannot store {path} ({exc}); continuing without it", RuntimeWarning,
+                      stacklevel=2)
     return field
 
 

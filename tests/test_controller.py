@@ -242,3 +242,21 @@ def test_field_cache_is_keyed_by_scheme_revision_and_resolved_grid(tmp_path, mon
     b = cache.cached_field(domains["straight"], model, cache_dir=tmp_path)
     assert (a.grid.h, b.grid.h) == (5.0, 4.0) and a.meta["cache_key"] != b.meta["cache_key"]
     assert len(list(tmp_path.glob("*.npz"))) == 4
+
+
+def test_cache_faults_give_a_correct_field_and_a_warning(tmp_path, domains, model):
+    """A corrupted entry is solved again; a cache that cannot be written still gives the field."""
+    from srhc_pde.cache import cached_field, field_cache_path
+
+    d = domains["straight"]
+    good = cached_field(d, model, h=4.0, n_theta=16, cache_dir=tmp_path / "c")
+    entry = field_cache_path(d, model, 4.0, 16, tmp_path / "c")
+    entry.write_bytes(entry.read_bytes()[:1000])  # a process killed mid-copy, a bad disk
+    with pytest.warns(RuntimeWarning, match="solving again"):
+        again = cached_field(d, model, h=4.0, n_theta=16, cache_dir=tmp_path / "c")
+    assert np.array_equal(again.g, good.g)
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    with pytest.warns(RuntimeWarning, match="continuing without it"):
+        unsaved = cached_field(d, model, h=4.0, n_theta=16, cache_dir=blocker / "cache")
+    assert np.array_equal(unsaved.g, good.g)
