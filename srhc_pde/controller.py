@@ -138,9 +138,6 @@ class SwitchingController:
     profile : RobotProfile
     """
 
-    #: legs whose evaluators are kept (the current one and the next)
-    keep = 2
-
     def __init__(self, legs, profile: RobotProfile):
         # a bundle's legs load their fields on first use and can read the next one ahead
         self._prefetch = getattr(legs, "prefetch", None)
@@ -153,13 +150,12 @@ class SwitchingController:
         self.reset()
 
     def _fast_for(self, leg: int) -> _FastField:
-        """The scalar evaluator of ``leg`` (built on first use; only the current and next kept),
-        asking a lazy leg source to read the leg after it ahead."""
+        """The scalar evaluator of ``leg`` (built on first use, only the current one kept, so a
+        bundle can free the legs behind), asking a lazy leg source to read the next leg ahead."""
         fast = self._fast.get(leg)
         if fast is None:
-            fast = self._fast[leg] = _FastField(self.legs[leg].field)
-            for old in [k for k in self._fast if k not in (leg, leg + 1)]:
-                del self._fast[old]
+            fast = _FastField(self.legs[leg].field)
+            self._fast = {leg: fast}
             if self._prefetch is not None:
                 self._prefetch(leg + 1)
         return fast
