@@ -170,6 +170,10 @@ class SwitchingController:
         except SrhcError:
             pass  # step() reports it
 
+    def restart_clock(self) -> None:
+        """Forget the last pose time (the pose clock was restarted); the leg and progress stay."""
+        self.last_t = -math.inf
+
     def _stop(self, reason: str, omega: float = math.nan, done: bool = False) -> Command:
         return Command(STOP, self.profile.stop_gains, omega, 0.0, 0.0, self.leg, done, reason, -1)
 

@@ -223,3 +223,60 @@ def test_bundle_keeps_what_the_controller_reads_bit_for_bit(bundle, tmp_path):
             new.reset()
             a, c = old.step(*w, 0.0), new.step(*w, 0.0)
             assert a.name == c.name and (a.omega == c.omega or (np.isnan(a.omega) and np.isnan(c.omega))), (k, x, y)
+
+
+class _Sink:
+    def __init__(self):
+        self.sent = []
+
+    def send(self, t, cmd, run_ms):
+        self.sent.append((t, cmd))
+        return 1
+
+
+def _loop(bundle, tmp_path):
+    from srhc_robot.loop import ControlLoop
+
+    b = load_bundle(bundle)
+    return ControlLoop(b.controller(), None, _Sink(), log_path=tmp_path / "log.csv"), b.start
+
+
+def test_pose_time_rules(bundle, tmp_path):
+    """Poses that arrive together: the newest by time is stepped; a duplicate or a late datagram
+    is ignored without a command; the clock going back further than the reorder window costs one
+    Stop, then control resumes on the new clock; a clock jumping forward does not widen the jump
+    check; every command and event is one log line."""
+    loop, (x, y, th) = _loop(bundle, tmp_path)
+    pose = lambda t, dx=0.0: f"{t},{x + dx},{y},{th}"  # noqa: E731
+    assert loop.handle([pose(1.0, 1.0), pose(0.5)], 0).name != "Stop"
+    assert loop.controller.last_t == 1.0 and loop.counts["superseded"] == 1
+    assert loop.handle([pose(1.0, 1.0)], 0) is None and loop.counts["duplicates"] == 1
+    assert loop.handle([pose(0.8)], 0) is None and loop.counts["out_of_order"] == 1
+    assert loop.handle([pose(1.3, 2.0)], 0).name != "Stop"
+    back = loop.handle([pose(-30.0, 2.0)], 0)
+    assert back.name == "Stop" and "went back" in back.reason and loop.counts["clock_jumps"] == 1
+    assert loop.handle([pose(-29.7, 3.0)], 0).name != "Stop"  # the new clock
+    jumped = loop.handle([pose(1000.0, 150.0)], 0)  # 147 mm "in 1030 s" of pose time, a few ms of wall time
+    assert jumped.name == "Stop" and "jumped 147 mm" in jumped.reason and loop.counts["clock_jumps"] == 2
+    assert len(loop.sink.sent) == 5 and loop.counts["stops"] == 2
+    loop.log.close()
+    lines = (tmp_path / "log.csv").read_text().splitlines()
+    assert len(lines) == loop.counts["log_lines"] == 1 + 5 + 3  # header, commands, events (dup, late, forward)
+
+
+def test_sigterm_while_loading_exits_cleanly(bundle, tmp_path):
+    """A signal before the control loop starts ends the program without a traceback, exit 0
+    (here while it waits to open its pose log: a FIFO nobody writes)."""
+    import os
+
+    fifo = tmp_path / "poses.fifo"
+    os.mkfifo(fifo)
+    robot = subprocess.Popen([sys.executable, "-m", "srhc_robot.cli", "--bundle", str(bundle), "--pose",
+                              f"replay:{fifo}", "--commands", "stdout"], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    time.sleep(2.0)  # imports and the bundle done; blocked opening the FIFO
+    assert robot.poll() is None
+    robot.terminate()
+    out, err = robot.communicate(timeout=20)
+    assert robot.returncode == 0 and "Traceback" not in err and out == "", err
+    assert "SIGTERM outside the control loop" in err

@@ -26,11 +26,12 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main", "free_udp_port", "udp_receiver", "loopback"]
+__all__ = ["main", "Faults", "simulate", "free_udp_port", "udp_receiver", "loopback"]
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -84,6 +85,114 @@ def loopback(bundle, workdir=None, speedup: float = 10.0, seed: int = 3, python:
             "complete": robot.returncode == 0 and "mission complete" in err and inside}
 
 
+@dataclass(frozen=True)
+class Faults:
+    """What the wire does to the simulated robot's pose datagrams (probabilities per datagram;
+    times are simulated seconds)."""
+
+    loss: float = 0.0  #: dropped
+    duplicate: float = 0.0  #: sent twice
+    reorder: float = 0.0  #: held back and sent after the next one
+    burst_at: float | None = None  #: before this pose, ``burst`` extra datagrams at once
+    burst: int = 0  #: slightly older copies of the pose, every tenth one garbage
+    sink_outage: tuple[float, float] | None = None  #: the command socket is closed in this interval
+    clock_jumps: tuple[tuple[float, float], ...] = ()  #: (from time, seconds added to the stamps)
+
+
+def simulate(bundle, send, listen, rate=3.0, speedup=1.0, seed=0, max_t=300.0, run_ms=500, faults=Faults(),
+             finished=None) -> dict:
+    """Fly the simulated robot against a runtime: poses to ``send``, commands from ``listen``.
+
+    Ends after ``max_t`` simulated seconds, when ``finished()`` says so, or when the runtime
+    answered three consecutive delivered poses with Stop or not at all (outside a sink outage).
+    Returns the final state and what was sent and received.
+    """
+    from srhc_robot.transports import udp_address
+
+    from srhc_pde.bundle import load_bundle
+    from srhc_pde.montecarlo import simulate_open_loop
+
+    b = bundle if hasattr(bundle, "legs") else load_bundle(bundle)
+    prof = b.profile
+    dest = udp_address(send)
+
+    def bind():
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(udp_address(listen))
+        sock.setblocking(False)
+        return sock
+
+    out, inp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), bind()
+    rng, fault_rng = np.random.default_rng(seed), np.random.default_rng(seed + 1)
+    q = np.array([b.start], float)
+    t, dt, period = 0.0, 0.01, 1.0 / rate
+    cmd_name, cmd_t = "Stop", -1e9
+    names = {c.name: c for c in prof.commands}
+    unanswered, started, held = 0, False, None
+    stats = {"poses": 0, "dropped": 0, "duplicated": 0, "reordered": 0, "burst": 0, "commands": 0}
+    while t < max_t and not (finished is not None and finished()):
+        outage = faults.sink_outage is not None and faults.sink_outage[0] <= t < faults.sink_outage[1]
+        if outage and inp is not None:
+            inp.close()
+            inp = None
+        elif not outage and inp is None:
+            inp = bind()
+        stamp = t + sum(d for at, d in faults.clock_jumps if t >= at)
+        line = f"{stamp:.6f},{q[0, 0]:.4f},{q[0, 1]:.4f},{q[0, 2]:.6f}".encode()
+        if faults.burst_at is not None and faults.burst_at <= t < faults.burst_at + period:
+            for i in range(faults.burst):
+                out.sendto(b"burst" if i % 10 == 9 else
+                           f"{stamp - (faults.burst - i) * 1e-6:.6f},{q[0, 0]:.4f},{q[0, 1]:.4f},{q[0, 2]:.6f}".encode(),
+                           dest)
+            stats["burst"] += faults.burst
+        delivered = True
+        if fault_rng.random() < faults.loss:
+            stats["dropped"] += 1
+            delivered = False
+        elif held is None and fault_rng.random() < faults.reorder:
+            held, delivered = line, False
+            stats["reordered"] += 1
+        else:
+            out.sendto(line, dest)
+            stats["poses"] += 1
+            if fault_rng.random() < faults.duplicate:
+                out.sendto(line, dest)
+                stats["duplicated"] += 1
+        if held is not None and delivered:
+            out.sendto(held, dest)
+            held = None
+        answered = False
+        wall_next = time.monotonic() + period / speedup
+        while time.monotonic() < wall_next:  # the command answering this pose, until the period ends
+            try:
+                data = inp.recv(256) if inp is not None else None
+            except (BlockingIOError, ConnectionRefusedError):
+                data = None
+            if data is None:
+                time.sleep(0.0005)
+                continue
+            fields = data.decode(errors="replace").strip().split(",")
+            if len(fields) == 4:
+                stats["commands"] += 1
+                cmd_name, cmd_t = fields[1], t
+                answered = answered or cmd_name in names
+        c = names.get(cmd_name) if t - cmd_t <= run_ms / 1000 else None
+        if c is not None:
+            started = True
+            q = simulate_open_loop(q, c.rate, c.speed, b.model, period, rng, dt=dt)[1][:, -1]
+        if delivered and not outage and started:
+            unanswered = 0 if answered else unanswered + 1
+            if unanswered >= 3:
+                break
+        t += period
+        time.sleep(max(0.0, wall_next - time.monotonic()))
+    if inp is not None:
+        inp.close()
+    out.close()
+    return {"t": t, "x": float(q[0, 0]), "y": float(q[0, 1]), "theta": float(q[0, 2])} | stats
+
+
 def main(argv=None) -> int:
     if argv is None:
         argv = sys.argv[1:]
@@ -99,11 +208,6 @@ def main(argv=None) -> int:
         if not r["complete"]:
             print(r["stderr"], file=sys.stderr)
         return 0 if r["complete"] else 1
-    from srhc_robot.transports import udp_address
-
-    from srhc_pde.bundle import load_bundle
-    from srhc_pde.montecarlo import simulate_open_loop
-
     p = argparse.ArgumentParser(description="simulated robot over UDP")
     p.add_argument("--bundle", required=True)
     p.add_argument("--send", required=True, help="udp://HOST:PORT of the runtime's pose socket")
@@ -115,46 +219,8 @@ def main(argv=None) -> int:
     p.add_argument("--run-ms", type=int, default=500)
     p.add_argument("--result", default=None, help="write the final state as JSON here")
     args = p.parse_args(argv)
-    b = load_bundle(args.bundle)
-    prof = b.profile
-
-    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    inp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    inp.bind(udp_address(args.listen))
-    inp.setblocking(False)
-    rng = np.random.default_rng(args.seed)
-    q = np.array([b.start], float)
-    t, dt, period = 0.0, 0.01, 1.0 / args.rate
-    cmd_name, cmd_t = "Stop", -1e9
-    names = {c.name: c for c in prof.commands}
-    stops_after_go = 0
-    started = False
-    while t < args.max_t:
-        out.sendto(f"{t:.4f},{q[0, 0]:.4f},{q[0, 1]:.4f},{q[0, 2]:.6f}".encode(), udp_address(args.send))
-        wall_next = time.monotonic() + period / args.speedup
-        # wait for the command answering this pose (or the period to pass)
-        while time.monotonic() < wall_next:
-            try:
-                data, _ = inp.recvfrom(256)
-            except BlockingIOError:
-                time.sleep(0.0005)
-                continue
-            fields = data.decode().strip().split(",")
-            if len(fields) == 4:
-                cmd_name, cmd_t = fields[1], t
-        c = names.get(cmd_name) if t - cmd_t <= args.run_ms / 1000 else None
-        if c is None:
-            if started:
-                stops_after_go += 1
-        else:
-            started = True
-            stops_after_go = 0
-            q = simulate_open_loop(q, c.rate, c.speed, b.model, period, rng, dt=dt)[1][:, -1]
-        if started and stops_after_go >= 3:
-            break
-        t += period
-        time.sleep(max(0.0, wall_next - time.monotonic()))
-    result = {"t": t, "x": float(q[0, 0]), "y": float(q[0, 1]), "theta": float(q[0, 2])}
+    result = simulate(args.bundle, args.send, args.listen, args.rate, args.speedup, args.seed, args.max_t,
+                      args.run_ms)
     if args.result:
         with open(args.result, "w") as fh:
             json.dump(result, fh)

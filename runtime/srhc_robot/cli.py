@@ -3,12 +3,14 @@
     srhc-robot --bundle BUNDLE --pose udp://HOST:PORT --commands udp://HOST:PORT [--log FILE]
 
 Exit codes: 0 when the mission completed (or the input ended, or a signal stopped it, after
-sending Stop), 2 for bad arguments, an unreadable bundle or an unusable transport.
+sending Stop; a signal before the loop starts ends it before any command is sent), 2 for bad
+arguments, an unreadable bundle or an unusable transport.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 
@@ -30,12 +32,28 @@ def build_parser():
     return p
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def main(argv=None) -> int:
     t_start = time.perf_counter()
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM while loading ends as SIGINT does
+    try:
+        return _run(args, t_start)
+    except KeyboardInterrupt as exc:  # only before the loop (it handles signals itself) or after it
+        print(f"srhc-robot: {exc or 'SIGINT'} outside the control loop; no command was being sent",
+              file=sys.stderr, flush=True)
+        return 0
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run(args, t_start) -> int:
     from srhc_pde.bundle import BundleError, load_bundle
 
     from .loop import ControlLoop
@@ -58,10 +76,8 @@ def main(argv=None) -> int:
     reason = loop.run(max_wall_s=args.max_wall)
     source.close()
     sink.close()
-    c = loop.counts
-    print(f"srhc-robot: {reason}; {c['poses']} poses, {c['malformed']} malformed, {c['stops']} stops, "
-          f"{c['stale']} stale, {c['jumps']} jumps, leg {controller.leg}, done {controller.done}",
-          file=sys.stderr, flush=True)
+    counts = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in loop.counts.items())
+    print(f"srhc-robot: {reason}; {counts}; leg {controller.leg}, done {controller.done}", file=sys.stderr, flush=True)
     return 0
 
 

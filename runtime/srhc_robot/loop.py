@@ -6,7 +6,14 @@ Safety rules (each Stop is sent at once and logged with its reason):
 - a non-finite pose, a pose outside the current domain, time going backwards: Stop (the
   controller's own rules);
 - a pose that jumped farther than the robot can move (``max_speed`` × Δt + ``jump_slack`` mm):
-  Stop; the new pose becomes the reference, so one motion-capture glitch costs one Stop;
+  Stop; the new pose becomes the reference, so one motion-capture glitch costs one Stop. Δt is
+  the pose clock's, but at most the wall time since the reference + 1 s, so a pose clock that
+  jumps forward does not widen the check;
+- poses that arrive together: the newest by its time stamp is stepped, the others superseded;
+- a pose not newer than the last one stepped: a duplicate or a late (reordered) datagram when it
+  is at most ``reorder_window_s`` older, ignored (counted and logged, no command); older than
+  that, the pose clock went back (a restarted motion-capture system): Stop once, and the
+  controller takes the new clock from the next pose on;
 - SIGINT / SIGTERM, end of input, or any internal error: Stop is sent before the loop returns.
 Every command carries a short run time (``run_ms``), so the robot idles by itself if this
 program dies. The CSV log is line-buffered and flushed per line, so it survives a crash.
@@ -44,18 +51,22 @@ class ControlLoop:
         Fastest the robot can move (mm/s), for the jump check.
     run_ms : int
         Run time of each command on the robot.
+    reorder_window_s : float
+        A pose at most this much older than the last one stepped is a late datagram (ignored);
+        older, the pose clock went back.
     """
 
     def __init__(self, controller, source, sink, log_path=None, timeout_s: float = 1.0, max_speed: float = 40.0,
-                 jump_slack: float = 10.0, run_ms: int = 500):
+                 jump_slack: float = 10.0, run_ms: int = 500, reorder_window_s: float = 1.0):
         self.controller, self.source, self.sink = controller, source, sink
         self.timeout_s, self.max_speed, self.jump_slack, self.run_ms = timeout_s, max_speed, jump_slack, run_ms
+        self.reorder_window_s = reorder_window_s
         self.log = open(log_path, "a", buffering=1) if log_path else None
+        self.counts = {"poses": 0, "malformed": 0, "stops": 0, "stale": 0, "jumps": 0, "superseded": 0,
+                       "duplicates": 0, "out_of_order": 0, "clock_jumps": 0, "log_lines": 0}
         if self.log is not None and self.log.tell() == 0:
-            self.log.write(",".join(LOG_COLUMNS) + "\n")
-        self.counts = {"poses": 0, "malformed": 0, "stops": 0, "stale": 0, "jumps": 0, "superseded": 0}
-        self.latencies_ns: list[int] = []
-        self.last_pose = None
+            self._write(",".join(LOG_COLUMNS))
+        self.last_pose = None  # (t, x, y, monotonic wall time): the reference of the jump check
         self.last_valid_wall = None
         self.stop_requested = None
 
@@ -71,8 +82,6 @@ class ControlLoop:
             cmd = Command(cmd.name, cmd.gains, cmd.omega, cmd.rate, cmd.speed, cmd.leg, cmd.done,
                           f"{cmd.reason}; send failed: {exc}".strip("; "), cmd.index)
         latency = (time.perf_counter_ns() - recv_ns) if recv_ns is not None else None
-        if latency is not None:
-            self.latencies_ns.append(latency)
         if cmd.name == STOP:
             self.counts["stops"] += 1
         if self.log is not None:
@@ -80,43 +89,66 @@ class ControlLoop:
             row = [f"{time.time():.6f}", f"{t:.6f}", f"{x:.3f}", f"{y:.3f}", f"{th:.5f}", str(cmd.leg),
                    f"{cmd.omega:.5f}", cmd.name, str(cmd.gains[0]), str(cmd.gains[1]),
                    '"' + cmd.reason.replace('"', "'") + '"', "" if latency is None else f"{latency / 1e3:.1f}"]
-            self.log.write(",".join(row) + "\n")
-            self.log.flush()
+            self._write(",".join(row))
 
     def _log_event(self, reason: str):
         if self.log is not None:
-            self.log.write(f"{time.time():.6f},,,,,,,event,,,\"{reason}\",\n")
-            self.log.flush()
+            self._write(f"{time.time():.6f},,,,,,,event,,,\"{reason}\",")
+
+    def _write(self, line: str):
+        self.log.write(line + "\n")
+        self.log.flush()
+        self.counts["log_lines"] += 1
 
     # -- one pose -----------------------------------------------------------------------------
     def handle(self, lines, recv_ns: int):
         """Process the pose lines that arrived together: malformed ones are counted and logged,
-        older valid ones are superseded by the newest, which is stepped. Returns the command sent
-        (None when no line was a pose)."""
-        pose = None
+        the newest valid one (by its time stamp) is stepped, the others are superseded. Returns
+        the command sent (None when no line was a pose to step)."""
+        poses = []
         for line in lines:
             try:
-                parsed = parse_pose(line)
+                poses.append(parse_pose(line))
             except ValueError as exc:
                 self.counts["malformed"] += 1
                 self._log_event(f"malformed pose datagram ignored ({exc}): {line.strip()[:60]!r}")
-                continue
-            if pose is not None:
-                self.counts["superseded"] += 1
-            pose = parsed
-        if pose is None:
+        if not poses:
             return None
+        self.counts["superseded"] += len(poses) - 1
+        pose = max(poses, key=lambda p: p[0] if math.isfinite(p[0]) else -math.inf)
         t, x, y, th = pose
         self.counts["poses"] += 1
         finite = all(math.isfinite(v) for v in (t, x, y, th))
+        now = time.monotonic()
+        last_t = self.controller.last_t
+        if finite and t <= last_t:
+            if last_t - t <= self.reorder_window_s:
+                kind = "duplicates" if t == last_t else "out_of_order"
+                self.counts[kind] += 1
+                self._log_event(f"{'duplicate' if t == last_t else 'late'} pose at t = {t:.6f} s ignored "
+                                f"(last stepped: {last_t:.6f} s)")
+                return None
+            self.counts["clock_jumps"] += 1
+            self.controller.restart_clock()
+            self.last_pose = (t, x, y, now)
+            self.last_valid_wall = now
+            cmd = self._stop_command(f"pose time went back {last_t - t:.1f} s (pose clock restarted?): "
+                                     "Stop, the next poses use the new clock")
+            self._emit(t, (x, y, th), cmd, recv_ns)
+            return cmd
         if finite and self.last_pose is not None:
-            t0, x0, y0 = self.last_pose
+            t0, x0, y0, wall0 = self.last_pose
             dt = t - t0
-            if dt > 0 and math.hypot(x - x0, y - y0) > self.max_speed * dt + self.jump_slack:
+            if dt > now - wall0 + 5.0:
+                self.counts["clock_jumps"] += 1
+                self._log_event(f"pose time jumped forward {dt:.1f} s in {now - wall0:.1f} s of wall time")
+            dt = min(dt, now - wall0 + 1.0)
+            moved = math.hypot(x - x0, y - y0)
+            if dt > 0 and moved > self.max_speed * dt + self.jump_slack:
                 self.counts["jumps"] += 1
-                self.last_pose = (t, x, y)
-                self.last_valid_wall = time.monotonic()
-                cmd = self._stop_command(f"pose jumped {math.hypot(x - x0, y - y0):.0f} mm in {dt:.2f} s, faster "
+                self.last_pose = (t, x, y, now)
+                self.last_valid_wall = now
+                cmd = self._stop_command(f"pose jumped {moved:.0f} mm in {dt:.2f} s, faster "
                                          f"than the robot can move ({self.max_speed:g} mm/s)")
                 self._emit(t, (x, y, th), cmd, recv_ns)
                 return cmd
@@ -125,8 +157,8 @@ class ControlLoop:
         except Exception as exc:  # the controller does not raise, but the loop must never die
             cmd = self._stop_command(f"internal error: {type(exc).__name__}: {exc}")
         if finite and cmd.reason == "" or cmd.done:
-            self.last_pose = (t, x, y)
-            self.last_valid_wall = time.monotonic()
+            self.last_pose = (t, x, y, now)
+            self.last_valid_wall = now
         self._emit(t if math.isfinite(t) else 0.0, (x, y, th), cmd, recv_ns)
         return cmd
 

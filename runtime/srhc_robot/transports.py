@@ -68,7 +68,6 @@ class UdpPoseSource:
             raise TransportError(f"udp://{host}:{port}: cannot bind ({exc.strerror or exc})") from None
         self.address = self.sock.getsockname()
         self.sock.setblocking(False)
-        self.superseded = 0
         self.exhausted = False
 
     def receive(self, timeout: float):
@@ -95,7 +94,6 @@ class LinePoseSource:
     def __init__(self, stream):
         self.q: queue.Queue = queue.Queue()
         self.exhausted = False
-        self.superseded = 0
 
         def pump():
             for line in stream:
@@ -134,7 +132,6 @@ class ReplayPoseSource:
         self.t0_log = None
         self.t0_wall = None
         self.exhausted = False
-        self.superseded = 0
 
     def receive(self, timeout: float):
         if self.i >= len(self.lines):
