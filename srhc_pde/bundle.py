@@ -44,7 +44,7 @@ from .controller import SwitchingController
 from .domain import Domain
 from .errors import SrhcError
 from .field import Field
-from .files import atomic_write
+from .files import atomic_write, read_npy
 from .geometry import Pose
 from .grid import GOAL, INTERIOR, Grid
 from .model import DubinsModel
@@ -77,10 +77,19 @@ def _encode(values: np.ndarray, n_theta: int) -> np.ndarray:
     return np.frombuffer(lzma.compress(stream.tobytes(), preset=6), dtype=np.uint8)
 
 
-def _decode(data: np.ndarray, n_theta: int, dtype) -> np.ndarray:
+def _unlzma(data: np.ndarray, n: int) -> bytes:
+    """The ``n`` bytes LZMA-compressed in ``data``; ``ValueError`` if it holds another amount (never
+    decompressing more than ``n`` bytes)."""
+    d = lzma.LZMADecompressor()
+    raw = d.decompress(data.tobytes(), max_length=n)
+    if len(raw) != n or not d.eof:
+        raise ValueError(f"a compressed array does not hold the {n} bytes its grid needs")
+    return raw
+
+
+def _decode(data: np.ndarray, n_theta: int, dtype, rows: int) -> np.ndarray:
     """Inverse of :func:`_encode`: ``(rows · n_theta,)`` values of ``dtype``."""
-    raw = np.frombuffer(lzma.decompress(data.tobytes()), dtype=np.uint8)
-    rows = len(raw) // (2 * n_theta)
+    raw = np.frombuffer(_unlzma(data, 2 * rows * n_theta), dtype=np.uint8)
     planes = np.empty((rows, n_theta, 2), np.uint8)
     planes[:, :, 1] = raw[: rows * n_theta].reshape(n_theta, rows).T
     planes[:, :, 0] = raw[rows * n_theta:].reshape(n_theta, rows).T
@@ -199,7 +208,7 @@ class BundleLegs:
         with self._zip_lock:  # one reader of the zip file at a time
             for name in names:
                 with self._zip.open(f"{name}.npy") as fh:
-                    arrays[name] = np.lib.format.read_array(fh, allow_pickle=False)
+                    arrays[name] = read_npy(fh, grid.shape[:2] if name.endswith("_labels") else None)
         for name, a in arrays.items():
             if _digest(a) != fe["digests"].get(name):
                 raise BundleError(f"{self.path}: field {i} ({fe['domain'].get('name')}): array {name} does not match "
@@ -210,18 +219,19 @@ class BundleLegs:
         interior = (labels == INTERIOR).ravel()
         n_int = int(interior.sum())
         omega = np.zeros((grid.nx * grid.ny, nt), np.float16)
-        omega[interior] = _decode(arrays[f"field{i}_omega"], nt, np.float16).reshape(n_int, nt)
+        omega[interior] = _decode(arrays[f"field{i}_omega"], nt, np.float16, n_int).reshape(n_int, nt)
         # 16 bits a value in memory too (the robot has little RAM); arithmetic upcasts
         g = np.zeros((grid.nx * grid.ny, nt), np.float16)
         g[(labels == GOAL).ravel()] = 1.0
         rows = np.flatnonzero(interior)
         keep = _g_rows(labels, fe["policy"])
         g[rows[~keep]] = np.nan  # never read by the controller
-        g[rows[keep]] = (_decode(arrays[f"field{i}_g"], nt, np.uint16).reshape(-1, nt) * np.float32(1 / 65535))
+        g[rows[keep]] = (_decode(arrays[f"field{i}_g"], nt, np.uint16, int(keep.sum())).reshape(-1, nt)
+                         * np.float32(1 / 65535))
         policy = None
         if fe["policy"]:
             policy = np.full((grid.nx * grid.ny, nt), -1, np.int8)
-            policy[interior] = np.frombuffer(lzma.decompress(arrays[f"field{i}_policy"].tobytes()),
+            policy[interior] = np.frombuffer(_unlzma(arrays[f"field{i}_policy"], n_int * nt),
                                              np.int8).reshape(n_int, nt)
             policy = policy.reshape(grid.shape)
         meta = {"model": fe.get("model") or self.manifest["model"], "scheme": fe.get("scheme"), "method": "bundle"}
@@ -316,9 +326,9 @@ def load_bundle(path) -> Bundle:
         if not {"manifest.npy", "checksum.npy"} <= names:
             raise BundleError(f"{path}: not a srhc-pde bundle (no manifest)")
         with zf.open("manifest.npy") as fh:
-            mbytes = np.lib.format.read_array(fh, allow_pickle=False).tobytes()
+            mbytes = read_npy(fh, max_bytes=1 << 24).tobytes()
         with zf.open("checksum.npy") as fh:
-            stored = np.lib.format.read_array(fh, allow_pickle=False).tobytes()
+            stored = read_npy(fh, max_bytes=64).tobytes()
     except BundleError:
         raise
     except Exception as exc:  # whatever a damaged zip or .npy header raises

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import enum
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,7 +36,7 @@ import numpy as np
 
 from .domain import Domain
 from .errors import ArgumentError, FieldFileError
-from .files import array_digest, atomic_write
+from .files import array_digest, atomic_write, read_npy
 from .grid import Grid
 from .lookahead import lookahead, needs_lookahead
 
@@ -282,37 +283,39 @@ class Field:
         if not path.is_file():
             raise FieldFileError(f"{path}: field file not found")
         try:
-            with np.load(path, allow_pickle=False) as z:
-                missing = {"g", "omega", "labels", "meta"} - set(z.files)
+            with zipfile.ZipFile(path) as zf:
+                members = {n.removesuffix(".npy") for n in zf.namelist()}
+                missing = {"g", "omega", "labels", "meta"} - members
                 if missing:
                     raise FieldFileError(f"{path}: not a srhc-pde field file (missing {', '.join(sorted(missing))})")
-                g, om, labels = z["g"], z["omega"], z["labels"]
-                policy = z["policy"] if "policy" in z.files else None
-                meta = json.loads(bytes(z["meta"]).decode("utf-8"))
+                with zf.open("meta.npy") as fh:
+                    meta = json.loads(read_npy(fh, max_bytes=1 << 24).tobytes().decode("utf-8"))
+                if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+                    raise FieldFileError(f"{path}: not a srhc-pde field file (format "
+                                         f"{meta.get('format') if isinstance(meta, dict) else None!r})")
+                if meta.get("format_version") != FORMAT_VERSION:
+                    raise FieldFileError(f"{path}: field format version {meta.get('format_version')!r}; this "
+                                         f"version reads {FORMAT_VERSION}")
+                try:
+                    grid = Grid(**meta["grid"])
+                    domain = Domain.from_description(meta["domain"])
+                    kind = FieldKind(meta["kind"])
+                except (KeyError, TypeError, ValueError) as exc:
+                    raise FieldFileError(f"{path}: bad field metadata ({exc})") from None
+                shapes = {"g": grid.shape, "omega": grid.shape, "labels": grid.shape[:2], "policy": grid.shape}
+                arrays = {}
+                for name, shape in shapes.items():
+                    if name in members:
+                        with zf.open(f"{name}.npy") as fh:
+                            arrays[name] = read_npy(fh, shape)
         except FieldFileError:
             raise
         except Exception as exc:  # whatever a damaged zip, compressed stream or .npy header raises
             raise FieldFileError(f"{path}: not a readable field file ({type(exc).__name__}: "
                                  f"{' '.join(str(exc).split())})") from None
-        if meta.get("format") != FORMAT:
-            raise FieldFileError(f"{path}: not a srhc-pde field file (format {meta.get('format')!r})")
-        if meta.get("format_version") != FORMAT_VERSION:
-            raise FieldFileError(
-                f"{path}: field format version {meta.get('format_version')!r}; this version reads {FORMAT_VERSION}"
-            )
-        arrays = {"g": g, "omega": om, "labels": labels} | ({} if policy is None else {"policy": policy})
         if meta.get("checksum") != array_digest(b"", arrays).hex():
             raise FieldFileError(f"{path}: checksum mismatch: the file is corrupted")
-        try:
-            grid = Grid(**meta["grid"])
-            domain = Domain.from_description(meta["domain"])
-            kind = FieldKind(meta["kind"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise FieldFileError(f"{path}: bad field metadata ({exc})") from None
-        if g.shape != grid.shape or om.shape != grid.shape or labels.shape != grid.shape[:2]:
-            raise FieldFileError(f"{path}: array shapes {g.shape} do not match the grid {grid.shape}")
-        if policy is not None and policy.shape != grid.shape:
-            raise FieldFileError(f"{path}: policy shape {policy.shape} does not match the grid {grid.shape}")
+        g, om, labels, policy = arrays["g"], arrays["omega"], arrays["labels"], arrays.get("policy")
         for key in ("format", "format_version", "domain", "grid", "checksum", "kind"):
             meta.pop(key)
         try:

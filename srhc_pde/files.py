@@ -4,7 +4,8 @@
 half-written file and a failed write leaves none behind. :func:`array_digest` is the one
 checksum of field files and controller bundles: SHA-256 over a header and each named array's
 name, dtype, shape and bytes, so swapped, retyped or reshaped arrays fail it as well as
-flipped bits.
+flipped bits. :func:`read_npy` reads an array member of such a file with its header checked
+before any data is read, so a damaged header cannot ask for gigabytes.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_write", "array_digest"]
+__all__ = ["atomic_write", "array_digest", "read_npy"]
 
 
 def atomic_write(path, write) -> None:
@@ -54,3 +55,26 @@ def array_digest(header: bytes, arrays: dict) -> bytes:
         h.update(str(a.shape).encode())
         h.update(a.tobytes())
     return h.digest()
+
+
+def read_npy(fh, shape: tuple | None = None, max_bytes: int = 1 << 31) -> np.ndarray:
+    """The ``.npy`` array in the open binary file ``fh``, refused (``ValueError``) before its data is
+    read when the header is not a plain array, claims a shape other than ``shape`` (if given) or
+    more than ``max_bytes``, or the data is short."""
+    version = np.lib.format.read_magic(fh)
+    read_header = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
+    if version not in read_header:
+        raise ValueError(f"unsupported .npy format version {version}")
+    got, fortran, dtype = read_header[version](fh)
+    if dtype.hasobject:
+        raise ValueError("array of Python objects")
+    if shape is not None and tuple(got) != tuple(shape):
+        raise ValueError(f"array shape {tuple(got)}, expected {tuple(shape)}")
+    n = int(np.prod(got, dtype=np.int64)) * dtype.itemsize if got else dtype.itemsize
+    if n > max_bytes:
+        raise ValueError(f"array header claims {n} bytes (shape {tuple(got)}), more than the {max_bytes} allowed")
+    data = bytearray(n)
+    got_bytes = fh.readinto(data)
+    if got_bytes != n:
+        raise ValueError(f"array data is short: {got_bytes} of {n} bytes")
+    return np.frombuffer(data, dtype).reshape(got, order="F" if fortran else "C")

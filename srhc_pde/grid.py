@@ -16,9 +16,13 @@ import numpy as np
 
 from .errors import GridError
 
-__all__ = ["Grid", "WALL", "INTERIOR", "GOAL", "classify_nodes"]
+__all__ = ["Grid", "WALL", "INTERIOR", "GOAL", "MAX_NODES", "classify_nodes"]
 
 WALL, INTERIOR, GOAL = 0, 1, 2
+
+#: The largest grid accepted (nodes): far beyond what the solver fits in memory, and what a file
+#: may claim before anything is allocated for it.
+MAX_NODES = 200_000_000
 
 
 @dataclass(frozen=True)
@@ -51,6 +55,9 @@ class Grid:
             raise GridError(f"n_theta must be an integer >= 4, got {self.n_theta!r}")
         if self.nx < 2 or self.ny < 2:
             raise GridError(f"grid needs at least 2 nodes in x and y, got {self.nx} x {self.ny}")
+        if self.nx * self.ny * self.n_theta > MAX_NODES:
+            raise GridError(f"h = {self.h:g} mm with n_theta = {self.n_theta} gives {self.nx} x {self.ny} x "
+                            f"{self.n_theta} nodes, over the {MAX_NODES:.0e} allowed; use a coarser grid")
         object.__setattr__(self, "h", float(self.h))
         object.__setattr__(self, "n_theta", int(self.n_theta))
 
@@ -67,8 +74,6 @@ class Grid:
         eps = 1e-9
         i0, i1 = math.floor(xmin / h + eps), math.ceil(xmax / h - eps)
         j0, j1 = math.floor(ymin / h + eps), math.ceil(ymax / h - eps)
-        if (i1 - i0 + 1) * (j1 - j0 + 1) * n_theta > 2e8:
-            raise GridError(f"h = {h:g} mm with n_theta = {n_theta} gives over 2e8 nodes; use a coarser grid")
         return cls(i0, j0, i1 - i0 + 1, j1 - j0 + 1, h, n_theta)
 
     @property
