@@ -176,7 +176,10 @@ def read_map_server(yaml_path):
     try:
         meta = yaml.safe_load(yaml_path.read_text())
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ArenaError(f"{yaml_path}: not a valid YAML file ({exc})") from None
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        detail = " ".join(str(getattr(exc, "problem", None) or exc).split())
+        raise ArenaError(f"{yaml_path}: not a valid YAML file ({where}{detail})") from None
     if not isinstance(meta, dict):
         raise ArenaError(f"{yaml_path}: a map_server YAML is a mapping with image, resolution, origin, ...")
 

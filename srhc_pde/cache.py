@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 import warnings
 from pathlib import Path
 
@@ -18,6 +19,10 @@ from .errors import FieldFileError
 from .field import Field
 
 __all__ = ["default_cache_dir", "field_cache_key", "field_cache_path", "cached", "cached_field", "solve_cached"]
+
+
+#: Age (s) after which a temporary file beside a cache entry is a killed writer's leftover.
+STALE_TEMPORARY_S = 3600.0
 
 
 def default_cache_dir() -> Path:
@@ -42,6 +47,8 @@ def cached(path: Path, make, progress=None, what: str = "field") -> Field:
     A damaged entry is solved again and replaced. A cache that cannot be written (read-only, full,
     not a directory) costs a warning, not the result: the solved field is returned unsaved.
     Concurrent writers are safe (each write is a rename of a complete file; the last one wins).
+    Temporary files of this entry older than :data:`STALE_TEMPORARY_S` (left by a killed
+    process) are removed when it is written.
     """
     if path.is_file():
         try:
@@ -54,11 +61,24 @@ def cached(path: Path, make, progress=None, what: str = "field") -> Field:
     field = make()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_temporaries(path)
         field.save(path)
     except (OSError, FieldFileError) as exc:
         warnings.warn(f"field cache: cannot store {path} ({exc}); continuing without it", RuntimeWarning,
                       stacklevel=2)
     return field
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    """Delete the temporary files :func:`~srhc_pde.files.atomic_write` left for ``path`` in a process
+    that was killed (older than :data:`STALE_TEMPORARY_S`; a live writer's is younger)."""
+    cutoff = time.time() - STALE_TEMPORARY_S
+    for tmp in path.parent.glob(f".{path.name}.*{path.suffix}"):
+        try:
+            if tmp.stat().st_mtime < cutoff:
+                tmp.unlink()
+        except OSError:
+            pass  # gone already, or not ours to remove
 
 
 def field_cache_path(domain, model, h=None, n_theta=None, cache_dir=None) -> Path:

@@ -100,8 +100,7 @@ class RobotProfile:
                 raise ProfileError(f"{where}: command {c.name!r} has an empty ω range")
             if not (math.isfinite(c.rate) and math.isfinite(c.speed) and c.speed > 0):
                 raise ProfileError(f"{where}: command {c.name!r} needs a finite rate and a speed > 0 mm/s")
-            if len(c.gains) != 2:
-                raise ProfileError(f"{where}: command {c.name!r} gains must be [left, right]")
+            object.__setattr__(c, "gains", _gains(c.gains, f"{where}: command {c.name!r}"))
         if cmds[0].omega_min != -math.inf:
             raise ProfileError(f"{where}: ω below {cmds[0].omega_min} is not covered (command {cmds[0].name!r} "
                                "should start at -inf)")
@@ -120,7 +119,7 @@ class RobotProfile:
                 raise ProfileError(f"{where}: ω = {a.omega_max} belongs to {which} of {a.name!r} and {b.name!r}; "
                                    "exactly one must include it")
         object.__setattr__(self, "commands", cmds)
-        object.__setattr__(self, "stop_gains", tuple(int(g) for g in self.stop_gains))
+        object.__setattr__(self, "stop_gains", _gains(self.stop_gains, f"{where}: [stop]"))
         if self.model is not None:
             try:
                 v, sigma = (float(x) for x in self.model)
@@ -214,7 +213,8 @@ class RobotProfile:
             cmds = tuple(
                 CommandSpec(str(c["name"]), float(c["omega_min"]), float(c["omega_max"]),
                             bool(c.get("min_inclusive", True)), bool(c.get("max_inclusive", True)),
-                            tuple(int(g) for g in c["gains"]), float(c["rate"]), float(c["speed"]))
+                            _gains(c["gains"], f"{where}: command {c.get('name')!r}"), float(c["rate"]),
+                            float(c["speed"]))
                 for c in d["commands"])
         except KeyError as exc:
             raise ProfileError(f"{where}: a command is missing the key {exc}") from None
@@ -227,6 +227,17 @@ class RobotProfile:
                 raise ProfileError(f"{where}: [model] needs numbers v (mm/s) and sigma (rad/sqrt(s))")
             m = (m["v"], m["sigma"])
         return cls(str(d.get("name", "profile")), cmds, tuple(stop), str(d.get("notes", "")), source, m)
+
+
+def _gains(value, what: str) -> tuple[int, int]:
+    """``[left, right]`` motor gains as integers that fit the radio packet's signed 16-bit fields."""
+    try:
+        left, right = value
+        if all(not isinstance(g, bool) and float(g) == int(g) and -32768 <= int(g) <= 32767 for g in (left, right)):
+            return int(left), int(right)
+    except (TypeError, ValueError, OverflowError):
+        pass
+    raise ProfileError(f"{what}: gains must be [left, right] integers from -32768 to 32767, got {value!r}")
 
 
 def load_profile(path) -> RobotProfile:

@@ -223,11 +223,15 @@ def read_boundary_mesh(path) -> Region:
     path = Path(path)
     if not path.is_file():
         raise DomainError(f"{path}: mesh file not found")
-    try:
-        with contextlib.redirect_stdout(io.StringIO()):  # meshio's gmsh reader prints to stdout
-            mesh = meshio.read(path)
+    # .msh is read as gmsh only: meshio would try its ANSYS reader first, which loops forever on a
+    # truncated file (found by fuzzing, meshio 5.3)
+    file_format = "gmsh" if path.suffix.lower() == ".msh" else None
+    try:  # meshio prints progress and errors on stdout and stderr: the message below says it all
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            mesh = meshio.read(path, file_format=file_format)
     except (Exception, SystemExit) as exc:  # meshio raises many types (even SystemExit) for unreadable files
-        raise DomainError(f"{path}: meshio cannot read this mesh ({type(exc).__name__}: {exc})") from None
+        raise DomainError(f"{path}: meshio cannot read this mesh{' as gmsh' if file_format else ''} "
+                          f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
     pts = np.asarray(mesh.points, float)
     if pts.ndim != 2 or pts.shape[1] < 2 or len(pts) == 0:
         raise DomainError(f"{path}: the mesh has no points")

@@ -260,3 +260,46 @@ def test_cache_faults_give_a_correct_field_and_a_warning(tmp_path, domains, mode
     with pytest.warns(RuntimeWarning, match="continuing without it"):
         unsaved = cached_field(d, model, h=4.0, n_theta=16, cache_dir=blocker / "cache")
     assert np.array_equal(unsaved.g, good.g)
+
+
+def test_cache_removes_a_killed_writers_leftovers_only(tmp_path, domains, model):
+    """A temporary file of the entry older than an hour (a writer killed before its rename) is
+    removed when the entry is written; a younger one (a live writer's) stays."""
+    import os
+    import time
+
+    from srhc_pde.cache import cached_field, field_cache_path
+
+    d = domains["straight"]
+    entry = field_cache_path(d, model, 4.0, 16, tmp_path)
+    tmp_path.mkdir(exist_ok=True)
+    old, young = (tmp_path / f".{entry.name}.{tag}.npz" for tag in ("killed", "live"))
+    old.write_bytes(b"partial")
+    young.write_bytes(b"partial")
+    os.utime(old, (time.time() - 7200, time.time() - 7200))
+    cached_field(d, model, h=4.0, n_theta=16, cache_dir=tmp_path)
+    assert entry.is_file() and not old.exists() and young.exists()
+
+
+def test_two_processes_filling_one_cache_entry(tmp_path, domains, model):
+    """Two processes solving the same entry at once both get the field a clean solve gives, and
+    the entry they leave loads as that field."""
+    import hashlib
+    import subprocess
+    import sys
+
+    from srhc_pde.cache import cached_field, field_cache_path
+    from srhc_pde.field import Field
+
+    code = ("import sys, hashlib\nfrom srhc_pde.cache import cached_field\nfrom srhc_pde.domain import load_domain\n"
+            "from srhc_pde.model import DubinsModel\n"
+            "f = cached_field(load_domain('straight'), DubinsModel(v=20.0, sigma=0.25), h=4.0, n_theta=16, "
+            "cache_dir=sys.argv[1])\nprint(hashlib.sha256(f.g.tobytes()).hexdigest())\n")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "c")], stdout=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    digests = [p.communicate(timeout=300)[0].strip() for p in procs]
+    ref = cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path / "ref")
+    entry = Field.load(field_cache_path(domains["straight"], model, 4.0, 16, tmp_path / "c"))
+    assert digests[0] == digests[1] == hashlib.sha256(entry.g.tobytes()).hexdigest()
+    assert np.allclose(entry.g, ref.g, rtol=0, atol=1e-9)  # BLAS threading may differ between processes
+    assert [p.name for p in (tmp_path / "c").iterdir()] == [f"{entry.domain.name}-{entry.meta['cache_key']}.npz"]
