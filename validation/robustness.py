@@ -219,7 +219,7 @@ def rss_mb(pid: int) -> float | None:
 class Runtime:
     """``srhc-robot`` in its own process, with its resident memory sampled every 0.2 s."""
 
-    def __init__(self, bundle, work: Path, name: str, timeout_s=1.0):
+    def __init__(self, bundle, work: Path, name: str, timeout_s=1.0, signal_at=None):
         self.p_pose, self.p_cmd = free_udp_port(), free_udp_port()
         self.log = work / f"{name}.csv"
         self.t0 = time.monotonic()
@@ -227,6 +227,10 @@ class Runtime:
                                       f"udp://127.0.0.1:{self.p_pose}", "--commands", f"udp://127.0.0.1:{self.p_cmd}",
                                       "--log", str(self.log), "--timeout", str(timeout_s), "--max-wall", "900"],
                                      stderr=subprocess.PIPE, text=True)
+        self.timer = None
+        if signal_at is not None:  # (signal, seconds after the process started)
+            self.timer = threading.Timer(signal_at[1], lambda: self.proc.send_signal(signal_at[0]))
+            self.timer.start()
         self.ready_line = self.proc.stderr.readline()
         self.ready_s = time.monotonic() - self.t0
         self.rss = []
@@ -240,6 +244,8 @@ class Runtime:
             time.sleep(0.2)
 
     def finish(self, timeout=60) -> dict:
+        if self.timer is not None:
+            self.timer.join()
         err = self.ready_line + self.proc.communicate(timeout=timeout)[1]
         wall = time.monotonic() - self.t0 - self.ready_s
         summary = err.strip().splitlines()[-1] if err.strip() else ""
@@ -284,38 +290,73 @@ CASES = {
 }
 
 
-def runtime_faults(bundle, work: Path, signals: int, seed: int) -> dict:
+def defects(r: dict, before_loop: bool = False) -> list[str]:
+    """What the runtime did wrong in one run (empty: nothing). ``before_loop``: it was stopped
+    before its control loop started, so it has sent nothing and logged nothing."""
+    out = []
+    if r["returncode"] != 0 or r["traceback"]:
+        out.append(f"exit {r['returncode']}{' with a traceback' if r['traceback'] else ''}")
+    if before_loop:
+        if r["commands"]:
+            out.append(f"{r['commands']} commands logged before the loop started")
+        return out
+    if r["log_lines_lost"] != 0:
+        out.append(f"{r['log_lines_lost']} log lines lost")
+    if r["last_logged"] is None or r["last_logged"][0] != "Stop":
+        out.append(f"last command {r['last_logged']} is not Stop")
+    return out
+
+
+def runtime_faults(bundle, work: Path, signals: int, seed: int, runs: int) -> dict:
     out = {}
     for i, (case, faults) in enumerate(CASES.items()):
-        rt = Runtime(bundle, work, f"case{i}")
-        sim = simulate(bundle, f"udp://127.0.0.1:{rt.p_pose}", f"udp://127.0.0.1:{rt.p_cmd}", speedup=10.0,
-                       seed=seed + i, max_t=200.0, faults=faults, finished=lambda: rt.proc.poll() is not None)
-        if rt.proc.poll() is None:
-            rt.proc.terminate()
-        r = rt.finish()
-        r.update(sim=sim, complete="mission complete" in r["summary"] and in_final_goal(bundle, sim))
-        out[case] = r
-        print(f"  {case:<28} {'mission complete' if r['complete'] else 'NOT COMPLETE':<16} "
-              f"{r['commands_per_s']:6.1f} cmd/s, latency p50 {r['latency_p50_us']:.0f} µs p99 "
-              f"{r['latency_p99_us']:.0f} µs, RSS {r['rss_start_mb']:.0f} -> {r['rss_end_mb']:.0f} MB, "
-              f"log lines lost {r['log_lines_lost']}; sim t {sim['t']:.1f} s", flush=True)
+        results = []
+        for j in range(runs):
+            rt = Runtime(bundle, work, f"case{i}-{j}")
+            sim = simulate(bundle, f"udp://127.0.0.1:{rt.p_pose}", f"udp://127.0.0.1:{rt.p_cmd}", speedup=10.0,
+                           seed=seed + 10 * i + j, max_t=200.0, faults=faults,
+                           finished=lambda: rt.proc.poll() is not None)
+            if rt.proc.poll() is None:  # the simulated robot gave up (it left a domain): the runtime stops
+                rt.proc.terminate()
+            r = rt.finish()
+            r.update(sim=sim, complete=bool("mission complete" in r["summary"] and in_final_goal(bundle, sim)),
+                     defects=defects(r))
+            results.append(r)
+        agg = {"runs": runs, "complete": sum(r["complete"] for r in results),
+               "not_complete_because": [next((row.split(",", 10)[10] for row in reversed(
+                   (work / f"case{i}-{j}.csv").read_text().splitlines()) if ",Stop," in row and "loop ended" not in row),
+                   "?") for j, r in enumerate(results) if not r["complete"]],
+               "defects": [d for r in results for d in r["defects"]]}
+        for key in ("commands_per_s", "latency_p50_us", "latency_p99_us", "rss_start_mb", "rss_end_mb"):
+            agg[key] = float(np.mean([r[key] for r in results]))
+        agg["log_lines_lost"] = sum(r["log_lines_lost"] or 0 for r in results)
+        agg["counts"] = {k: sum(r["counts"].get(k, 0) for r in results) for k in results[0]["counts"]}
+        agg["sim"] = [r["sim"] for r in results]
+        out[case] = agg
+        print(f"  {case:<28} complete {agg['complete']}/{runs}, {agg['commands_per_s']:5.1f} cmd/s, latency p50 "
+              f"{agg['latency_p50_us']:.0f} µs p99 {agg['latency_p99_us']:.0f} µs, RSS {agg['rss_start_mb']:.0f} -> "
+              f"{agg['rss_end_mb']:.0f} MB, log lines lost {agg['log_lines_lost']}, defects {agg['defects'] or 'none'}"
+              + (f"; not complete: {agg['not_complete_because']}" if agg["not_complete_because"] else ""), flush=True)
     rng = np.random.default_rng(seed)
     for k in range(signals):
         sig = (signal.SIGINT, signal.SIGTERM)[k % 2]
-        delay = float(rng.uniform(0.0, 0.6)) if k < 2 else float(rng.uniform(0.3, 5.0))  # from after start-up
-        rt = Runtime(bundle, work, f"signal{k}")
-        timer = threading.Timer(delay, lambda: rt.proc.send_signal(sig))
-        timer.start()
-        sim = simulate(bundle, f"udp://127.0.0.1:{rt.p_pose}", f"udp://127.0.0.1:{rt.p_cmd}", speedup=10.0,
-                       seed=seed + 100 + k, max_t=200.0, finished=lambda: rt.proc.poll() is not None)
-        timer.join()
+        at = float(rng.uniform(0.0, 0.3) if k < 2 else rng.uniform(1.0, 6.0))  # s after the process started
+        rt = Runtime(bundle, work, f"signal{k}", signal_at=(sig, at))
+        sim = {}
+        if rt.proc.poll() is None and rt.ready_line.startswith("srhc-robot: '"):
+            sim = simulate(bundle, f"udp://127.0.0.1:{rt.p_pose}", f"udp://127.0.0.1:{rt.p_cmd}", speedup=10.0,
+                           seed=seed + 100 + k, max_t=200.0, finished=lambda: rt.proc.poll() is not None)
         r = rt.finish()
-        stopped = r["last_logged"] is not None and r["last_logged"][0] == "Stop" and sig.name in r["last_logged"][1]
-        r.update(signal=sig.name, after_ready_s=delay, sim=sim, clean=r["returncode"] == 0 and not r["traceback"],
-                 ended_with_stop=stopped or "mission complete" in r["summary"])
-        out[f"{sig.name} at {delay:.2f} s"] = r
-        print(f"  {sig.name} {delay:.2f} s after ready: exit {r['returncode']}, traceback {r['traceback']}, "
-              f"last command {r['last_logged']}, log lines lost {r['log_lines_lost']}", flush=True)
+        before_loop = r["commands"] == 0 and "outside the control loop" in r["summary"]
+        found = defects(r, before_loop)
+        ended = before_loop or (r["last_logged"] is not None and r["last_logged"][0] == "Stop"
+                                and sig.name in r["last_logged"][1])
+        r.update(signal=sig.name, after_start_s=at, ready_s=rt.ready_s, before_loop=before_loop, sim=sim,
+                 ended_with_stop=bool(ended), defects=found + ([] if ended else ["did not end with Stop"]))
+        out[f"{sig.name} at {at:.2f} s"] = r
+        what = "before the loop, no command sent" if before_loop else f"last command {r['last_logged']}"
+        print(f"  {sig.name} {at:.2f} s after start (ready at {rt.ready_s:.2f} s): exit {r['returncode']}, {what}, "
+              f"log lines lost {r['log_lines_lost']}, defects {r['defects'] or 'none'}", flush=True)
     return out
 
 
@@ -369,6 +410,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--examples", type=int, default=300, help="fuzzed inputs per reader (default 300)")
     p.add_argument("--soak-minutes", type=float, default=1.0, help="soak length (default 1; the issue's soak: 10)")
+    p.add_argument("--runs", type=int, default=3, help="missions per runtime fault (default 3)")
     p.add_argument("--signals", type=int, default=6, help="SIGINT/SIGTERM trials (default 6)")
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--only", choices=["readers", "cache", "runtime", "soak"], action="append")
@@ -386,7 +428,7 @@ def main(argv=None) -> int:
         bundle = export_bundle(work)
         if "runtime" in only:
             print("3. srhc-robot under faults (wall course, h = 2 mm, 32 headings, 3 Hz poses at 10x)")
-            doc["runtime"] = runtime_faults(bundle, work, args.signals, args.seed)
+            doc["runtime"] = runtime_faults(bundle, work, args.signals, args.seed, args.runs)
         if "soak" in only:
             print(f"4. soak: poses at 500 Hz for {args.soak_minutes:g} min")
             doc["soak"] = soak(bundle, work, args.soak_minutes)
