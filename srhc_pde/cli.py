@@ -334,7 +334,8 @@ def cmd_export(args) -> int:
 
 # -- identify ---------------------------------------------------------------------------------
 def add_identify(p):
-    p.add_argument("logs", nargs="+", help="open-loop log CSV files (run,t,x,y,theta,command)")
+    p.add_argument("logs", nargs="+", help="open-loop logs: the package's CSV (run,t,x,y,theta,command), ROS bags "
+                   "(.bag, ROS 2 bag folders, .mcap), Motive or Vicon CSV exports, or srhc-robot logs")
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="robot profile TOML to write")
     p.add_argument("--profile", default="octoroach",
                    help="base profile whose commands' ranges and gains are kept: " + PROFILE_HELP)
@@ -343,17 +344,34 @@ def add_identify(p):
     p.add_argument("--units", default="mm", choices=("mm", "m"), help="position units in the logs")
     p.add_argument("--angles", default="rad", choices=("rad", "deg"), help="heading units in the logs")
     p.add_argument("--gap", type=float, default=1.0, help="split runs at sampling gaps longer than this, s")
+    lab = p.add_argument_group("lab formats (see 'Bringing your lab's data' in the README)")
+    lab.add_argument("--topic", default=None, help="bag: the pose topic (PoseStamped, TransformStamped, TFMessage "
+                     "or Odometry)")
+    lab.add_argument("--command-topic", default=None, help="bag: a std_msgs/String topic with the command labels")
+    lab.add_argument("--child-frame", default=None, help="bag, TFMessage topic: the robot's child frame")
+    lab.add_argument("--body", default=None, help="Motive or Vicon export: the rigid body / subject name")
+    lab.add_argument("--markers", default=None, metavar="FRONT,BACK",
+                     help="Vicon Trajectories export: two markers of the body, heading back to front")
+    lab.add_argument("--up-axis", default=None, choices=("x", "y", "z"),
+                     help="Motive export: the up axis, when the header does not say (Motive's default: y)")
+    lab.add_argument("--commands", default=None, metavar="FILE",
+                     help="command labels as t_start,t_end,command intervals (formats without a command column)")
+    lab.add_argument("--label", default=None, help="one command label for the whole of each file")
 
 
 def cmd_identify(args) -> int:
     from .commands import load_profile
-    from .identify import identify, read_logs, write_profile
+    from .identify import identify, write_profile
+    from .labdata import read_lab_logs
 
     for path in (args.output, args.json, args.figure):
         if path:
             _output_file(path)
     base = load_profile(args.profile)
-    runs = read_logs(args.logs, units=args.units, angles=args.angles)
+    markers = tuple(m.strip() for m in args.markers.split(",")) if args.markers else None
+    runs = read_lab_logs(args.logs, topic=args.topic, command_topic=args.command_topic, child_frame=args.child_frame,
+                         commands=args.commands, label=args.label, body=args.body, markers=markers,
+                         up_axis=args.up_axis, units=args.units, angles=args.angles, gap_s=args.gap)
     res = identify(runs, gap_s=args.gap)
     updated = write_profile(args.output, base, res)
     print(f"{len(runs)} runs, labels {', '.join(res.runs['labels'])}")

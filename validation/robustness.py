@@ -348,13 +348,19 @@ def runtime_faults(bundle, work: Path, signals: int, seed: int, runs: int) -> di
                            seed=seed + 100 + k, max_t=200.0, finished=lambda: rt.proc.poll() is not None)
         r = rt.finish()
         before_loop = r["commands"] == 0 and "outside the control loop" in r["summary"]
-        found = defects(r, before_loop)
+        # before the interpreter reaches srhc-robot's first line nothing can catch a signal: its
+        # default action ends the process, which has sent nothing (not counted as a defect)
+        in_startup = r["returncode"] == -sig.value and not rt.ready_line and r["commands"] == 0
+        found = [] if in_startup else defects(r, before_loop)
+        before_loop = before_loop or in_startup
         ended = before_loop or (r["last_logged"] is not None and r["last_logged"][0] == "Stop"
                                 and sig.name in r["last_logged"][1])
-        r.update(signal=sig.name, after_start_s=at, ready_s=rt.ready_s, before_loop=before_loop, sim=sim,
+        r.update(signal=sig.name, after_start_s=at, ready_s=rt.ready_s, before_loop=before_loop,
+                 in_interpreter_startup=in_startup, sim=sim,
                  ended_with_stop=bool(ended), defects=found + ([] if ended else ["did not end with Stop"]))
         out[f"{sig.name} at {at:.2f} s"] = r
-        what = "before the loop, no command sent" if before_loop else f"last command {r['last_logged']}"
+        what = ("in interpreter start-up, killed, nothing sent" if in_startup else "before the loop, nothing sent"
+                if before_loop else f"last command {r['last_logged']}")
         print(f"  {sig.name} {at:.2f} s after start (ready at {rt.ready_s:.2f} s): exit {r['returncode']}, {what}, "
               f"log lines lost {r['log_lines_lost']}, defects {r['defects'] or 'none'}", flush=True)
     return out

@@ -9,6 +9,14 @@ imported; pyserial only for a serial radio).
 
 __all__ = ["ControlLoop", "open_pose_source", "open_command_sink", "thrust_payload", "xbee_tx_frame"]
 
-from .loop import ControlLoop
-from .radio import thrust_payload, xbee_tx_frame
-from .transports import open_command_sink, open_pose_source
+_WHERE = {"ControlLoop": "loop", "open_pose_source": "transports", "open_command_sink": "transports",
+          "thrust_payload": "radio", "xbee_tx_frame": "radio"}
+
+
+def __getattr__(name):
+    """Imported on first use, so ``srhc-robot`` installs its signal handlers before numpy loads."""
+    if name not in _WHERE:
+        raise AttributeError(f"module 'srhc_robot' has no attribute {name!r}")
+    import importlib
+
+    return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)

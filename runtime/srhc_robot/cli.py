@@ -20,7 +20,8 @@ __all__ = ["main"]
 def build_parser():
     p = argparse.ArgumentParser(prog="srhc-robot", description="run an srhc-pde controller bundle on the robot")
     p.add_argument("--bundle", required=True, help="controller bundle from `srhc-pde export`")
-    p.add_argument("--pose", required=True, help="pose source: udp://HOST:PORT, stdin or replay:FILE[?speed=S]")
+    p.add_argument("--pose", required=True, help="pose source: udp://HOST:PORT, stdin, replay:FILE[?speed=S] or "
+                   "mocap:KIND://HOST?body=NAME")
     p.add_argument("--commands", required=True,
                    help="command sink: udp://HOST:PORT, stdout, radio+udp://HOST:PORT or serial:DEVICE[?baud=&dest=]")
     p.add_argument("--log", default=None, help="CSV log of every step (appended, flushed per line)")

@@ -7,6 +7,14 @@ Pose sources (``--pose``):
 ``replay:FILE``      the lines of a log file (``t,x,y,theta``, a header line allowed), paced by
                      their time stamps (``replay:FILE?speed=10`` ten times faster, ``speed=0``
                      as fast as possible).
+``mocap:KIND://HOST?body=NAME``
+                     a motion-capture system through the ``motioncapture`` library (the optional
+                     ``mocap`` extra): KIND is vicon, optitrack, qualisys, vrpn, … (``mocap:mock?
+                     body=NAME&rigid_bodies=NAME(x,y,z,qw,qx,qy,qz)`` its simulated backend). Metres
+                     become mm, the heading is the body x axis's yaw about ``up`` (``&up=z``, the
+                     default, or ``y``); other query keys go to the library as its settings. Pose time
+                     is this computer's monotonic clock at each frame (the library gives none); a
+                     frame without the body sends nothing, so the stale-pose watchdog stops the robot.
 
 Command sinks (``--commands``):
 ``udp://HOST:PORT``        one ASCII line ``t,name,left,right`` per command, echoing the pose time.
@@ -159,6 +167,82 @@ class ReplayPoseSource:
         pass
 
 
+class MocapPoseSource:
+    """Frames of a motion-capture system read by a background thread; the newest pose wins."""
+
+    def __init__(self, url: str):
+        try:
+            import motioncapture  # the optional 'mocap' extra
+        except ImportError:
+            raise TransportError(f"{url}: a motion-capture source needs motioncapture: "
+                                 "pip install 'srhc-pde[mocap]'") from None
+        rest = url[len("mocap:"):]
+        target, _, query = rest.partition("?")
+        settings = {k: v[-1] for k, v in parse_qs(query).items()}
+        self.body = settings.pop("body", "")
+        self.up = settings.pop("up", "z")
+        if not self.body:
+            raise TransportError(f"{url}: name the rigid body, e.g. mocap:vicon://HOST?body=octoroach")
+        if self.up not in ("y", "z"):
+            raise TransportError(f"{url}: up must be y or z, got {self.up!r}")
+        kind, sep, host = target.partition("://")
+        if sep:
+            settings["hostname"] = host
+        try:
+            self.mc = motioncapture.connect(kind, settings)
+        except Exception as exc:  # the library raises RuntimeError and others for a bad type or host
+            raise TransportError(f"{url}: cannot connect ({' '.join(str(exc).split())})") from None
+        self.q: queue.Queue = queue.Queue()
+        self.exhausted = False
+        self.error = None
+        self.closed = False
+        self.t0 = time.monotonic()
+        self.thread = threading.Thread(target=self._pump, daemon=True)
+        self.thread.start()
+
+    def _pump(self):
+        while not self.closed:
+            try:
+                self.mc.waitForNextFrame()
+                rb = self.mc.rigidBodies.get(self.body)
+            except Exception as exc:  # a dropped connection: reported by receive(), retried
+                self.error = exc
+                time.sleep(0.1)
+                continue
+            if rb is None:
+                continue
+            t = time.monotonic() - self.t0
+            (x, y, z), r = (1000.0 * float(v) for v in rb.position), rb.rotation
+            if self.up == "z":
+                th = math.atan2(2 * (r.w * r.z + r.x * r.y), 1 - 2 * (r.y * r.y + r.z * r.z))
+            else:  # y up: the ground plane is (x, -z)
+                x, y = x, -z
+                th = math.atan2(-2 * (r.x * r.z - r.w * r.y), 1 - 2 * (r.y * r.y + r.z * r.z))
+            self.q.put(f"{t:.6f},{x:.3f},{y:.3f},{th:.6f}")
+
+    def receive(self, timeout: float):
+        if self.error is not None:
+            exc, self.error = self.error, None
+            raise OSError(f"motion capture: {exc}")
+        try:
+            lines = [self.q.get(timeout=max(timeout, 1e-3))]
+        except queue.Empty:
+            return None
+        recv_ns = time.perf_counter_ns()
+        while True:
+            try:
+                lines.append(self.q.get_nowait())
+            except queue.Empty:
+                return lines, recv_ns
+
+    def close(self):
+        """Stop reading frames and release the library's client (its threads must end before exit)."""
+        self.closed = True
+        self.thread.join(timeout=2.0)
+        if not self.thread.is_alive():
+            del self.mc
+
+
 def open_pose_source(url: str):
     """A pose source for ``url`` (see the module docstring)."""
     if url == "stdin":
@@ -170,7 +254,10 @@ def open_pose_source(url: str):
         return ReplayPoseSource(path, speed)
     if url.startswith("udp://"):
         return UdpPoseSource(*udp_address(url))
-    raise TransportError(f"unknown pose source {url!r}; valid: udp://HOST:PORT, stdin, replay:FILE")
+    if url.startswith("mocap:"):
+        return MocapPoseSource(url)
+    raise TransportError(f"unknown pose source {url!r}; valid: udp://HOST:PORT, stdin, replay:FILE, "
+                         "mocap:KIND://HOST?body=NAME")
 
 
 class UdpLineSink:
