@@ -20,7 +20,8 @@
 4. **Soak**: poses at 500 Hz for ``--soak-minutes`` (the robot moving back and forth in the first
    leg), the same figures.
 
-Writes ``validation/results/robustness.json``.
+Writes ``validation/results/robustness.json``; with ``--only`` the other sections already there
+are kept (each section records the commit it measured).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "validation"))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from bench_solve import save_result  # noqa: E402
+from bench_solve import RESULTS, _commit, save_result  # noqa: E402
 from simrobot import Faults, free_udp_port, simulate  # noqa: E402
 
 
@@ -423,21 +424,24 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     only = set(args.only or ["readers", "cache", "runtime", "soak"])
     work = Path(tempfile.mkdtemp(prefix="robustness-"))
-    doc = {"settings": vars(args)}
+    old = RESULTS / "robustness.json"
+    doc = {k: v for k, v in json.loads(old.read_text()).items() if k in ("readers", "cache", "runtime", "soak")} \
+        if args.only and old.is_file() else {}
+    measured = {"commit": _commit(), "settings": vars(args)}
     if "readers" in only:
         print(f"1. readers, {args.examples} inputs each")
-        doc["readers"] = fuzz_readers(args.examples, work / "readers")
+        doc["readers"] = measured | {"results": fuzz_readers(args.examples, work / "readers")}
     if "cache" in only:
         print("2. field cache under faults")
-        doc["cache"] = cache_faults(work / "cache")
+        doc["cache"] = measured | {"results": cache_faults(work / "cache")}
     if only & {"runtime", "soak"}:
         bundle = export_bundle(work)
         if "runtime" in only:
             print("3. srhc-robot under faults (wall course, h = 2 mm, 32 headings, 3 Hz poses at 10x)")
-            doc["runtime"] = runtime_faults(bundle, work, args.signals, args.seed, args.runs)
+            doc["runtime"] = measured | {"results": runtime_faults(bundle, work, args.signals, args.seed, args.runs)}
         if "soak" in only:
             print(f"4. soak: poses at 500 Hz for {args.soak_minutes:g} min")
-            doc["soak"] = soak(bundle, work, args.soak_minutes)
+            doc["soak"] = measured | {"results": soak(bundle, work, args.soak_minutes)}
     save_result("robustness", doc)
     return 0
 
