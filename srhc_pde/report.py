@@ -37,8 +37,10 @@ def load_reference(name: str) -> dict:
     if not path.is_file():
         raise SrhcError(f"{path}: Monte Carlo reference missing; run validation/make_mc_reference.py")
     ref = json.loads(path.read_text())
-    for k in ("states", "p", "low", "high", "near_wall"):
+    ref.setdefault("near_goal", [False] * len(ref["p"]))
+    for k in ("states", "p", "low", "high", "near_wall", "near_goal"):
         ref[k] = np.array(ref[k])
+    ref["far"] = ~ref["near_wall"] & ~ref["near_goal"]  # >= 5 mm from walls, not a near-goal state
     from .montecarlo import wilson_interval
 
     ref["low99"], ref["high99"] = wilson_interval(np.round(ref["p"] * ref["n_paths"]), ref["n_paths"], 0.99)
@@ -48,10 +50,13 @@ def load_reference(name: str) -> dict:
 def _errors(field, ref) -> dict:
     g = field.probability(ref["states"])
     e = g - ref["p"]
-    far = ~ref["near_wall"]
+    far, near, goal = ref["far"], ref["near_wall"], ref["near_goal"]
     inside = (g >= ref["low99"]) & (g <= ref["high99"])
+    nan = float("nan")
     return {"g": g, "rms_far": float(np.sqrt(np.mean(e[far] ** 2))), "max_far": float(np.abs(e[far]).max()),
-            "max_near": float(np.abs(e[~far]).max()) if (~far).any() else float("nan"),
+            "max_near": float(np.abs(e[near]).max()) if near.any() else nan,
+            "rms_near_goal": float(np.sqrt(np.mean(e[goal] ** 2))) if goal.any() else nan,
+            "max_near_goal": float(np.abs(e[goal]).max()) if goal.any() else nan,
             "inside99": float(inside.mean()), "inside99_far": float(inside[far].mean())}
 
 
@@ -66,9 +71,9 @@ def _scatter(results, refs, path):
     fig, axes = plt.subplots(1, len(results), figsize=(4.3 * len(results), 4.2), constrained_layout=True)
     for ax, name in zip(np.atleast_1d(axes), results):
         ref, g = refs[name], results[name]["g"]
-        near = ref["near_wall"]
         yerr = np.vstack([ref["p"] - ref["low99"], ref["high99"] - ref["p"]])
-        for m, style, lab in ((~near, "o", "≥ 5 mm from walls"), (near, "s", "0.1–5 mm from a wall")):
+        for m, style, lab in ((ref["far"], "o", "≥ 5 mm from walls"), (ref["near_wall"], "s", "0.1–5 mm from a wall"),
+                              (ref["near_goal"], "^", "2–15 mm from the goal, grazing it")):
             ax.errorbar(ref["p"][m], g[m], xerr=yerr[:, m], fmt=style, ms=3.5, lw=0.8, label=lab)
         ax.plot([0, 1], [0, 1], "k-", lw=0.7)
         ax.set_xlabel("Monte Carlo g (99 % interval)")
@@ -192,7 +197,7 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
     say("accuracy per cost: PDE resolutions against the Monte Carlo field method")
     name = "straight"
     ref = refs[name]
-    far = ~ref["near_wall"]
+    far = ref["far"]
     levels = ((4.0, 16), (2.0, 32)) if quick else ((4.0, 16), (2.0, 32), (1.5, 48), (1.0, 64))
     pde_pts = []
     for h, nt in levels:
@@ -264,13 +269,16 @@ def _markdown(doc: dict) -> str:
          f"h = {d['h']:g} mm, n_theta = {d['n_theta']}. Generated in {doc['wall_s']:.0f} s.", "",
          "## 1. PDE against Monte Carlo", "",
          "Reference: the committed Monte Carlo estimates (20 000 paths per state). Errors over the states "
-         ">= 5 mm from walls ('far') and 0.1-5 mm from a wall ('near'); 'inside 99 %' is the fraction of states "
+         ">= 5 mm from walls ('far'), 0.1-5 mm from a wall ('near wall') and 2-15 mm from the goal disc's edge "
+         "heading within 30 degrees of grazing it ('near goal'); 'inside 99 %' is the fraction of states "
          "where the PDE value lies inside the Monte Carlo 99 % Wilson interval.", "",
-         "| domain | states | unknowns | solve (s) | RMS far | max far | max near | inside 99 % (far) | inside 99 % (all) |",
-         "|---|---|---|---|---|---|---|---|---|"]
+         "| domain | states | unknowns | solve (s) | RMS far | max far | max near wall | RMS near goal | max near goal "
+         "| inside 99 % (far) | inside 99 % (all) |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
     for n, a in doc["pde_vs_mc"].items():
         L.append(f"| {n} | {a['states']} | {a['unknowns']:,} | {a['solve_s']:.1f} | {a['rms_far']:.4f} | "
-                 f"{a['max_far']:.4f} | {a['max_near']:.4f} | {a['inside99_far']:.0%} | {a['inside99']:.0%} |")
+                 f"{a['max_far']:.4f} | {a['max_near']:.4f} | {a['rms_near_goal']:.4f} | {a['max_near_goal']:.4f} | "
+                 f"{a['inside99_far']:.0%} | {a['inside99']:.0%} |")
     L += ["", "![PDE vs Monte Carlo](pde_vs_mc.png)", "", "## 2. Grid convergence", "",
           "| domain | h (mm) | RMS | fitted order in h | n_theta | RMS | fitted order in dtheta |", "|---|---|---|---|---|---|---|"]
     for n, c in doc["convergence"].items():

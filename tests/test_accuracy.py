@@ -1,29 +1,28 @@
 """Accuracy against the committed Monte Carlo reference, and near-wall evaluation."""
 
-import json
-
 import numpy as np
 import pytest
-from conftest import ROOT
 
 import srhc_pde
 from srhc_pde.montecarlo import hit_probability_mc
+from srhc_pde.report import load_reference
 
 
 def reference(name):
-    ref = json.loads((ROOT / "validation" / "reference" / f"mc_{name}.json").read_text())
-    return np.array(ref["states"]), np.array(ref["p"]), np.array(ref["near_wall"])
+    """States, estimates, and the 'far' flag (>= 5 mm from walls, not a near-goal state)."""
+    ref = load_reference(name)
+    return ref["states"], ref["p"], ref["far"]
 
 
 @pytest.mark.parametrize("name", ["straight", "left", "right"])
 def test_aligned_beats_upwind_at_equal_unknowns(domains, model, name):
     """At h = 2 mm, nθ = 32 (same grid, same unknowns) the aligned scheme's RMS error against the
     20 000-path reference (95 % half-width ≤ 0.007) is at least 1.5× smaller than upwind's."""
-    q, p, near = reference(name)
+    q, p, far = reference(name)
     rms = {}
     for scheme in ("upwind", "aligned"):
         f = srhc_pde.solve_field(domains[name], model, h=2.0, n_theta=32, scheme=scheme)
-        e = f.probability(q[~near]) - p[~near]
+        e = f.probability(q[far]) - p[far]
         rms[scheme] = float(np.sqrt(np.mean(e**2)))
     assert rms["aligned"] * 1.5 <= rms["upwind"], rms
     assert rms["aligned"] < 0.025, rms

@@ -42,15 +42,10 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str) -> d
     total = time.perf_counter() - t0
     st = f.stats
     acc = {}
-    ref_path = ROOT / "validation" / "reference" / f"mc_{domain}.json"
-    if ref_path.is_file():
-        import numpy as np
+    if domain in ("straight", "left", "right"):
+        from srhc_pde.report import _errors, load_reference
 
-        ref = json.loads(ref_path.read_text())
-        q, p, near = np.array(ref["states"]), np.array(ref["p"]), np.array(ref["near_wall"], bool)
-        e = f.probability(q) - p
-        acc = {"rms_far": float(np.sqrt(np.mean(e[~near] ** 2))), "max_far": float(np.abs(e[~near]).max()),
-               "max_near": float(np.abs(e[near]).max()) if near.any() else float("nan")}
+        acc = {k: v for k, v in _errors(f, load_reference(domain)).items() if k != "g"}
     return {**acc,
         "domain": domain, "h": h, "n_theta": n_theta, "scheme": scheme, "solver": st["method"],
         "unknowns": st["unknowns"], "nonzeros": st["nonzeros"], "assembly_s": st["assembly_s"],
@@ -90,9 +85,9 @@ def machine() -> dict:
 COLUMNS = [("domain", "{:<8}"), ("scheme", "{:<8}"), ("h", "{:>4g}"), ("n_theta", "{:>4d}"), ("unknowns", "{:>10,}"),
            ("nonzeros", "{:>11,}"), ("assembly_s", "{:>8.2f}"), ("setup_s", "{:>7.2f}"), ("solve_s", "{:>7.2f}"),
            ("total_s", "{:>7.2f}"), ("iterations", "{:>5d}"), ("residual", "{:>8.1e}"), ("peak_rss_mb", "{:>8.0f}"),
-           ("rms_far", "{:>7.4f}"), ("max_far", "{:>7.4f}"), ("max_near", "{:>7.4f}")]
+           ("rms_far", "{:>7.4f}"), ("max_far", "{:>7.4f}"), ("max_near", "{:>7.4f}"), ("max_near_goal", "{:>7.4f}")]
 HEADERS = ["domain", "scheme", "h mm", "nθ", "unknowns", "nonzeros", "assembly", "set-up", "solve", "total", "its",
-           "residual", "peak MB", "RMS err", "max err", "max near"]
+           "residual", "peak MB", "RMS err", "max err", "max near", "max goal"]
 
 
 def table(rows) -> str:

@@ -1,0 +1,96 @@
+"""The solver's stopping tolerance against the algebraic error it leaves in g (issue 16's speed lever).
+
+For the canonical domains and a 300 x 200 mm room with one obstacle at the default resolution,
+and the closed-loop field of the left leg, solves once at ``tol = 1e-12`` (the reference) and at
+each candidate tolerance (the true relative residual the solver stops at), and prints the
+largest |g - g_ref| over all nodes, the iterations and the solve time (setup + Krylov; the same
+assembled system, so the times compare within the run). Writes
+``validation/results/tolerance_check.json``.
+
+    python validation/tolerance_check.py [--tols 1e-10 1e-8 1e-7 1e-6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "validation"))
+
+from bench_solve import save_result  # noqa: E402
+
+ROOM = '''name = "room"
+[boundary]
+polygon = [[0, 0], [300, 0], [300, 200], [0, 200]]
+holes = [[[130, 70], [170, 70], [170, 130], [130, 130]]]
+[goal]
+center = [270, 100]
+radius = 12
+'''
+
+
+def cases(work: Path):
+    import srhc_pde
+    from srhc_pde.closedloop import closed_loop_field
+    from srhc_pde.commands import load_profile
+    from srhc_pde.domain import load_domain
+    from srhc_pde.grid import classify_nodes
+    from srhc_pde.operator import Discretization
+    from srhc_pde.pipeline import make_grid
+
+    model = srhc_pde.DubinsModel()
+    (work / "room.toml").write_text(ROOM)
+    for name in ("straight", "left", "right", "room"):
+        d = load_domain(work / "room.toml" if name == "room" else name)
+        grid = make_grid(d)
+        fam = Discretization(grid, classify_nodes(grid, d), model.v, model.sigma, domain=d)
+        yield name, fam, fam.system()
+    left = srhc_pde.solve_field(load_domain("left"), model)
+    prof = load_profile("octoroach")
+    ref = closed_loop_field(left, prof, model, tol=1e-12)
+    yield "left, closed loop", None, (left, prof, model, ref)
+
+
+def main(argv=None) -> int:
+    import tempfile
+
+    from srhc_pde.closedloop import closed_loop_field
+    from srhc_pde.solve import make_solver
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--tols", type=float, nargs="+", default=[1e-10, 1e-8, 1e-7, 1e-6])
+    args = p.parse_args(argv)
+    rows = []
+    print(f"{'case':<20} {'unknowns':>10} {'tol':>7} {'its':>4} {'solve s':>8} {'max |g - g_ref|':>16}")
+    for name, fam, system in cases(Path(tempfile.mkdtemp())):
+        if fam is None:  # closed loop: solved by closed_loop_field itself
+            left, prof, model, ref = system
+            g_ref, n = ref.g, int(ref.meta["stats"]["unknowns"])
+            runs = []
+            for tol in args.tols:
+                f = closed_loop_field(left, prof, model, tol=tol)
+                st = f.meta["stats"]
+                runs.append((tol, st["iterations"], st["setup_s"] + st["solve_s"], float(np.abs(f.g - g_ref).max())))
+        else:
+            n = system.A.shape[0]
+            x_ref, _ = make_solver("auto", tol=1e-12)(system.A, system.b, family=fam)
+            runs = []
+            for tol in args.tols:
+                t0 = time.perf_counter()
+                x, st = make_solver("auto", tol=tol)(system.A, system.b, family=fam)
+                runs.append((tol, st["iterations"], time.perf_counter() - t0, float(np.abs(x - x_ref).max())))
+        for tol, its, secs, err in runs:
+            rows.append({"case": name, "unknowns": n, "tol": tol, "iterations": its, "solve_s": secs,
+                         "max_abs_error": err})
+            print(f"{name:<20} {n:>10,} {tol:>7.0e} {its:>4} {secs:>8.2f} {err:>16.2e}", flush=True)
+    save_result("tolerance_check", {"rows": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
