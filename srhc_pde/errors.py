@@ -6,7 +6,7 @@ Messages name the file or parameter, the bad value and what would be valid. Any 
 exception is a bug: the CLI reports it as one (exit 1; the traceback with ``--debug``).
 """
 
-__all__ = ["SrhcError", "ArgumentError", "ModelError", "DomainError", "GridError", "FieldFileError", "SolverError",
+__all__ = ["brief", "SrhcError", "ArgumentError", "ModelError", "DomainError", "GridError", "FieldFileError", "SolverError",
            "read_toml", "read_number", "check_keys"]
 
 
@@ -37,6 +37,12 @@ class FieldFileError(SrhcError, OSError):
 
 class SolverError(SrhcError):
     """A linear solve that failed its own checks (residual, maximum principle)."""
+
+
+def brief(text, limit: int = 120) -> str:
+    """``text`` on one line (whitespace runs collapsed) and at most ``limit`` characters, for messages."""
+    one = " ".join(str(text).split())
+    return one if len(one) <= limit else one[: limit - 1] + "…"
 
 
 def check_keys(table, allowed, where: str, error: type) -> None:

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SrhcError
+from .errors import SrhcError, brief
 
 __all__ = ["LogError", "Run", "read_logs", "identify", "Identification", "write_profile"]
 
@@ -85,13 +85,13 @@ def read_logs(paths, units: str = "mm", angles: str = "rad", min_samples: int = 
             missing = [c for c in REQUIRED if c not in header]
             if missing:
                 raise LogError(f"{path}: missing column(s) {', '.join(missing)}; the header must have "
-                               f"{','.join(REQUIRED)} (found {','.join(header) or 'nothing'})")
+                               f"{','.join(REQUIRED)} (found {brief(','.join(header)) or 'nothing'})")
             reader.fieldnames = header
             for rowno, row in enumerate(reader, start=2):
                 if None in row or any(row.get(c) is None for c in REQUIRED):
                     n = sum(v is not None for k, v in row.items() if k is not None) + len(row.get(None) or [])
                     raise LogError(f"{path}: row {rowno} has {n} cells; the header has {len(header)} "
-                                   f"({','.join(header)})")
+                                   f"({brief(','.join(header))})")
                 key = f"{path.name}:{row['run'].strip()}"
                 vals = {}
                 for col in ("t", "x", "y", "theta"):

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from .commands import STOP
+from .errors import brief
 from .identify import LogError, Run, read_logs
 
 __all__ = ["read_lab_logs", "read_bag", "read_motive_csv", "read_vicon_csv", "read_runtime_log", "runs_from_samples",
@@ -118,7 +119,7 @@ def _interval_labels(t: np.ndarray, commands, label, where: str) -> list[str]:
         try:
             a, b, name = float(row[0]), float(row[1]), row[2].strip()
         except (IndexError, ValueError):
-            raise LogError(f"{path}: row {rowno}: expected t_start,t_end,command, got {','.join(row)!r}") from None
+            raise LogError(f"{path}: row {rowno}: expected t_start,t_end,command, got {brief(','.join(row))!r}") from None
         if not (math.isfinite(a) and math.isfinite(b) and a < b):
             raise LogError(f"{path}: row {rowno}: interval [{row[0]}, {row[1]}] is not increasing")
         for i in np.flatnonzero((t >= a) & (t < b)):
@@ -170,7 +171,7 @@ def read_bag(path, topic: str, command_topic=None, commands=None, label=None, ch
     try:
         with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
             conns = {c.topic: c for c in reader.connections}
-            held = ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections) or "no topics"
+            held = brief(", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections), 300) or "no topics"
             if topic not in conns:
                 raise LogError(f"{path}: no topic {topic!r}; the bag holds {held}")
             if conns[topic].msgtype not in POSE_TYPES:
@@ -204,7 +205,7 @@ def read_bag(path, topic: str, command_topic=None, commands=None, label=None, ch
         raise LogError(f"{path}: cannot read the bag ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
     if conns[topic].msgtype == "tf2_msgs/msg/TFMessage" and not poses:
         raise LogError(f"{path}: no transform of child frame {child_frame!r} on {topic}; give --child-frame, one of "
-                       f"{', '.join(sorted(str(c) for c in children))}")
+                       f"{brief(', '.join(sorted(str(c) for c in children)))}")
     if not poses:
         raise LogError(f"{path}: topic {topic!r} holds no messages")
     a = np.array(sorted(poses))
@@ -245,11 +246,11 @@ def read_motive_csv(path, body: str, commands=None, label=None, up_axis=None, ga
         raise LogError(f"{path}: not a Motive CSV export (no 'Format Version' in the first line)")
     unit = meta.get("Length Units", "").lower()
     if unit not in LENGTH_MM:
-        raise LogError(f"{path}: 'Length Units' is {meta.get('Length Units')!r}; expected Meters, Centimeters or "
+        raise LogError(f"{path}: 'Length Units' is {brief(meta.get('Length Units'))!r}; expected Meters, Centimeters or "
                        "Millimeters")
     rot_type = meta.get("Rotation Type", "")
     if rot_type != "Quaternion" and sorted(rot_type) != ["X", "Y", "Z"]:
-        raise LogError(f"{path}: 'Rotation Type' is {rot_type!r}; expected Quaternion or an Euler order like XYZ")
+        raise LogError(f"{path}: 'Rotation Type' is {brief(rot_type)!r}; expected Quaternion or an Euler order like XYZ")
     up = (up_axis or meta.get("Up Axis") or "Y").lower()
     find = {r[1]: r for r in rows[1:] if len(r) > 1 and r[1] in ("Type", "Name")}
     head = next((i for i, r in enumerate(rows) if r and r[0] == "Frame"), None)
@@ -258,7 +259,7 @@ def read_motive_csv(path, body: str, commands=None, label=None, up_axis=None, ga
     types, names, kinds, axes = find["Type"], find["Name"], rows[head - 1], rows[head]
     bodies = sorted({n for ty, n in zip(types, names) if ty == "Rigid Body" and n})
     if body not in bodies:
-        raise LogError(f"{path}: no rigid body {body!r}; the export holds {', '.join(bodies) or 'none'} "
+        raise LogError(f"{path}: no rigid body {body!r}; the export holds {brief(', '.join(bodies)) or 'none'} "
                        "(choose one with --body)")
     col = {}
     for j, (ty, n) in enumerate(zip(types, names)):
@@ -320,10 +321,11 @@ def read_vicon_csv(path, body: str, markers=None, commands=None, label=None, gap
             owner.append(cur)
         return rate, owner, cols, units, data
 
-    def values(data, j, unit, what):
+    def values(data, j, units, what):
+        unit = units[j] if j < len(units) else ""
         scale = {"mm": 1.0, "m": 1000.0, "deg": math.pi / 180, "rad": 1.0}.get(unit)
         if scale is None:
-            raise LogError(f"{path}: {what} is in {unit!r}; expected mm, m, deg or rad")
+            raise LogError(f"{path}: {brief(what)} is in {brief(unit)!r}; expected mm, m, deg or rad")
         return np.array([_float(r[j]) if j < len(r) else math.nan for r in data]) * scale
 
     pose_section = next((s for s in ("Segments", "Objects") if s in sections), None)
@@ -332,13 +334,13 @@ def read_vicon_csv(path, body: str, markers=None, commands=None, label=None, gap
         mine = [j for j, o in enumerate(owner) if o == body or o.split(":")[0] == body]
         if not mine:
             raise LogError(f"{path}: no subject {body!r} in {pose_section}; the export holds "
-                           f"{', '.join(sorted(set(o for o in owner if o))) or 'none'} (choose one with --body)")
+                           f"{brief(', '.join(sorted(set(o for o in owner if o)))) or 'none'} (choose one with --body)")
         idx = {cols[j]: j for j in mine}
         missing = [c for c in ("RX", "RY", "RZ", "TX", "TY", "TZ") if c not in idx]
         if missing:
             raise LogError(f"{path}: {pose_section} of {body!r} has no column {', '.join(missing)}")
-        rv = np.column_stack([values(data, idx[c], units[idx[c]], f"{body} {c}") for c in ("RX", "RY", "RZ")])
-        pos = np.column_stack([values(data, idx[c], units[idx[c]], f"{body} {c}") for c in ("TX", "TY", "TZ")])
+        rv = np.column_stack([values(data, idx[c], units, f"{body} {c}") for c in ("RX", "RY", "RZ")])
+        pos = np.column_stack([values(data, idx[c], units, f"{body} {c}") for c in ("TX", "TY", "TZ")])
         from scipy.spatial.transform import Rotation
 
         quat = np.full((len(rv), 4), np.nan)
@@ -359,8 +361,8 @@ def read_vicon_csv(path, body: str, markers=None, commands=None, label=None, gap
             if len(js) < 3:
                 held = sorted(set(o for o in owner if o.startswith(f"{body}:")))
                 raise LogError(f"{path}: no marker {want!r} in Trajectories; {body!r} has "
-                               f"{', '.join(held) or 'no markers'}")
-            pts.append(np.column_stack([values(data, j, units[j], f"{want} {cols[j]}") for j in js[:3]]))
+                               f"{brief(', '.join(held)) or 'no markers'}")
+            pts.append(np.column_stack([values(data, j, units, f"{want} {cols[j]}") for j in js[:3]]))
         front, back = pts
         d = front - back
         theta, xy = np.arctan2(d[:, 1], d[:, 0]), 0.5 * (front + back)[:, :2]

@@ -23,7 +23,8 @@ DEFAULT_SCHEME = "aligned"
 #: reference on all three canonical domains in about 5 s each.
 DEFAULT_H = 1.0
 DEFAULT_N_THETA = 64
-#: Round-off allowance for 0 ≤ g ≤ 1; anything further out is a solver failure.
+#: Round-off allowance for 0 ≤ g ≤ 1, plus ten times the solver's tolerance (the algebraic error it
+#: leaves); anything further out is a solver failure.
 MAX_PRINCIPLE_TOL = 1e-7
 
 
@@ -130,9 +131,10 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
         f"{slv.resolved_name(n, family)}")
     p, stats = slv(system.A, system.b, family=family)
     violation = float(max(0.0, -p.min(), p.max() - 1.0))
-    if violation > MAX_PRINCIPLE_TOL:
+    allowance = MAX_PRINCIPLE_TOL + 10 * getattr(slv, "tol", 0.0)
+    if violation > allowance:
         raise SolverError(
-            f"solution leaves [0, 1] by {violation:.2e} (> {MAX_PRINCIPLE_TOL:g}): the discrete maximum "
+            f"solution leaves [0, 1] by {violation:.2e} (> {allowance:g}): the discrete maximum "
             "principle is violated, so the solve is not trustworthy; tighten tol or change solver"
         )
     g = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)

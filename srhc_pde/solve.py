@@ -50,7 +50,9 @@ class Solver:
     name : str
         One of :data:`SOLVERS`.
     tol : float
-        Required true relative residual.
+        Required true relative residual. The default 1e-6 leaves an algebraic error of at most
+        4.4e-6 in g (measured on the canonical domains, a 3.6 M-unknown room and a closed-loop
+        field, ``validation/tolerance_check.py``), far below the scheme's error (≥ 1e-3).
     maxiter : int
         Krylov iteration budget, over all restarts.
     accel : str
@@ -64,7 +66,7 @@ class Solver:
     """
 
     name: str = "auto"
-    tol: float = 1e-10
+    tol: float = 1e-6
     maxiter: int = 400
     accel: str = "gmres"
     direct_limit: int = 2_000

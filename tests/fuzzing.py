@@ -19,7 +19,8 @@ from srhc_pde import Field, SrhcError
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 READERS = ("domain TOML", "arena TOML", "profile TOML", "mission TOML", "boundary mesh (.msh)", "map_server YAML",
-           "map_server image", "field .npz", "bundle .npz", "identification log", "pose datagram")
+           "map_server image", "field .npz", "bundle .npz", "identification log", "Motive CSV", "Vicon CSV",
+           "runtime log", "ROS 1 bag", "MCAP bag", "pose datagram")
 
 DOMAIN = '''name = "d"
 [boundary]
@@ -164,25 +165,20 @@ def readers(field_bytes: bytes, bundle_bytes: bytes) -> dict:
     from srhc_pde.commands import load_profile
     from srhc_pde.domain import load_domain, read_boundary_mesh
     from srhc_pde.identify import read_logs
+    from srhc_pde.labdata import read_lab_logs
     from srhc_pde.mission import load_mission
 
-    def text_file(name, load):
-        def read(folder, text):
+    def file(name, load):
+        """Write the drawn text or bytes to ``name`` in the folder, then read it."""
+        def read(folder, content):
             path = Path(folder) / name
-            path.write_text(text)
-            return read_all(load, path)
-        return read
-
-    def bytes_file(name, load):
-        def read(folder, blob):
-            path = Path(folder) / name
-            path.write_bytes(blob)
+            (path.write_bytes if isinstance(content, bytes) else path.write_text)(content)
             return read_all(load, path)
         return read
 
     def map_yaml(folder, text):
         (Path(folder) / "m.pgm").write_bytes(image)
-        return text_file("m.yaml", read_map_server)(folder, text)
+        return file("m.yaml", read_map_server)(folder, text)
 
     def map_pgm(folder, blob):
         (Path(folder) / "m.yaml").write_text(MAP_YAML)
@@ -196,21 +192,45 @@ def readers(field_bytes: bytes, bundle_bytes: bytes) -> dict:
             return exc
 
     image = map_image()
+    lab = lab_files()
+    bag_opts = {"topic": "/vicon/octoroach", "command_topic": "/octoroach/command"}
     return {
-        "domain TOML": (mutations(DOMAIN), text_file("f.toml", load_domain)),
-        "arena TOML": (mutations(ARENA), text_file("f.toml", load_arena)),
+        "domain TOML": (mutations(DOMAIN), file("f.toml", load_domain)),
+        "arena TOML": (mutations(ARENA), file("f.toml", load_arena)),
         "profile TOML": (mutations((MESHES / "profiles" / "octoroach.toml").read_text()),
-                         text_file("f.toml", load_profile)),
-        "mission TOML": (mutations(mission_text()), text_file("f.toml", load_mission)),
+                         file("f.toml", load_profile)),
+        "mission TOML": (mutations(mission_text()), file("f.toml", load_mission)),
         "boundary mesh (.msh)": (damaged((MESHES / "straight.msh").read_bytes(), npz=False),
-                                 bytes_file("f.msh", read_boundary_mesh)),
+                                 file("f.msh", read_boundary_mesh)),
         "map_server YAML": (mutations(MAP_YAML), map_yaml),
         "map_server image": (damaged(image, npz=False), map_pgm),
-        "field .npz": (damaged(field_bytes), bytes_file("f.npz", Field.load)),
-        "bundle .npz": (damaged(bundle_bytes), bytes_file("b.npz", _bundle_and_fields)),
-        "identification log": (log_rows(), text_file("log.csv", lambda p: read_logs([p]))),
+        "field .npz": (damaged(field_bytes), file("f.npz", Field.load)),
+        "bundle .npz": (damaged(bundle_bytes), file("b.npz", _bundle_and_fields)),
+        "identification log": (log_rows(), file("log.csv", lambda p: read_logs([p]))),
+        "Motive CSV": (mutations(lab["motive"].read_text()),
+                       file("m.csv", lambda p: read_lab_logs([p], body="octoroach", label="Straight"))),
+        "Vicon CSV": (mutations(lab["vicon"].read_text()),
+                      file("v.csv", lambda p: read_lab_logs([p], body="octoroach", label="Straight"))),
+        "runtime log": (mutations(lab["runtime"].read_text()), file("r.csv", lambda p: read_lab_logs([p]))),
+        "ROS 1 bag": (damaged(lab["ros1"].read_bytes(), npz=False),
+                      file("r.bag", lambda p: read_lab_logs([p], **bag_opts))),
+        "MCAP bag": (damaged(lab["mcap"].read_bytes(), npz=False),
+                     file("r.mcap", lambda p: read_lab_logs([p], **bag_opts))),
         "pose datagram": (datagrams(), datagram),
     }
+
+
+def lab_files() -> dict:
+    """Small valid lab files (one 1 s run at 50 Hz): Motive, Vicon, runtime log, ROS 1 bag, bare MCAP."""
+    import tempfile
+
+    from labfiles import trajectories, write_bag, write_motive, write_runtime_log, write_vicon
+
+    folder = Path(tempfile.mkdtemp(prefix="fuzz-lab-"))
+    runs = trajectories(seed=0, n_runs=1, duration=1.0)[:1]
+    return {"motive": write_motive(folder / "m.csv", runs), "vicon": write_vicon(folder / "v.csv", runs),
+            "runtime": write_runtime_log(folder / "r.csv", runs), "ros1": write_bag(folder / "r.bag", runs, ros1=True),
+            "mcap": next(write_bag(folder / "m2", runs, storage="mcap").glob("*.mcap"))}
 
 
 def field_and_bundle_bytes(folder, fields=None, model=None) -> tuple[bytes, bytes]:

@@ -10,6 +10,7 @@ import srhc_pde
 from srhc_pde import Domain, GoalDisc
 from srhc_pde.grid import GOAL, WALL
 from srhc_pde.montecarlo import hit_probability_mc
+from srhc_pde.solve import Solver
 
 
 @pytest.mark.parametrize("name", ["straight", "left", "right"])
@@ -19,7 +20,7 @@ def test_invariants(coarse_fields, name):
     assert np.all(f.g[f.labels == GOAL] == 1.0)
     assert np.all(f.g[f.labels == WALL] == 0.0)
     assert np.all(np.isfinite(f.omega_nodes))
-    assert f.stats["residual"] <= 1e-10
+    assert f.stats["residual"] <= Solver().tol
     for key in ("unknowns", "iterations", "residual", "assembly_s", "setup_s", "solve_s"):
         assert key in f.stats
 
@@ -58,9 +59,10 @@ def test_interpolation_exact_at_nodes_linear_in_space_cubic_in_theta(coarse_fiel
     assert f.omega(between)[0] == pytest.approx((1 - t) * w[i, j, k] + t * w[i, j, k + 1], abs=1e-12)
 
 
-def test_mirror_symmetry(medium_fields, domains, rng):
-    """g_right(x, y, θ) = g_left(x, −y, −θ); the grids mirror exactly, so it holds to solver tolerance."""
-    left, right = medium_fields["left"], medium_fields["right"]
+def test_mirror_symmetry(domains, model, rng):
+    """g_right(x, y, θ) = g_left(x, −y, −θ); the grids mirror exactly, so it holds to solver tolerance
+    (here a tight one, 1e-10, to test the structure rather than the default stop)."""
+    left, right = (srhc_pde.solve_field(domains[n], model, h=2.0, n_theta=32, tol=1e-10) for n in ("left", "right"))
     q = random_states(domains["left"], 300, rng)
     qm = q * [1, -1, -1]
     gl = left.probability(q)

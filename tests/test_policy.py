@@ -13,6 +13,7 @@ from srhc_pde.legs import Leg
 from srhc_pde.montecarlo import hit_probability_mc
 from srhc_pde.operator import Discretization
 from srhc_pde.policy import PolicySystems, best_policy
+from srhc_pde.solve import Solver
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +30,7 @@ def test_converges_monotonically(best):
     for pf in best.values():
         it = pf.meta["policy_iteration"]
         assert it["converged"] and it["iterations"] <= 10
-        assert it["min_value_increase"] > -1e-8  # values never decrease (up to solver tolerance)
+        assert it["min_value_increase"] > -10 * Solver().tol  # values never decrease (up to the solver's error)
         changed = [h["changed"] for h in it["history"]]
         assert changed[-1] == 0 and changed[0] > 0
 

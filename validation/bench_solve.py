@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "validation" / "results"
 
 
-def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str) -> dict:
+def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol: float | None = None) -> dict:
     """Solve one case in this process and return its statistics (used by the subprocess)."""
     import pyamg  # noqa: F401  (imports are start-up, not solve time)
     import scipy.sparse.linalg  # noqa: F401
@@ -38,7 +38,8 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str) -> d
 
     d = srhc_pde.load_domain(ROOT / "meshes" / f"{domain}.toml")
     t0 = time.perf_counter()
-    f = srhc_pde.solve_field(d, srhc_pde.DubinsModel(), h=h, n_theta=n_theta, scheme=scheme, solver=solver)
+    f = srhc_pde.solve_field(d, srhc_pde.DubinsModel(), h=h, n_theta=n_theta, scheme=scheme, solver=solver,
+                             **({} if tol is None else {"tol": tol}))
     total = time.perf_counter() - t0
     st = f.stats
     acc = {}
@@ -105,12 +106,13 @@ def main(argv=None) -> int:
     p.add_argument("--levels", nargs="+", default=["4:16", "2:32", "1:64"], help="h:n_theta pairs")
     p.add_argument("--schemes", nargs="+", default=None, help="schemes (default: the default scheme and upwind)")
     p.add_argument("--solver", default="auto")
+    p.add_argument("--tol", type=float, default=None, help="solver tolerance (default: the solver's)")
     p.add_argument("--json", default=str(RESULTS / "bench_solve.json"))
     p.add_argument("--case", nargs=5, metavar=("DOMAIN", "H", "NTHETA", "SCHEME", "SOLVER"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.case:
         d, h, n, scheme, solver = args.case
-        print(json.dumps(run_case(d, float(h), int(n), scheme, solver)))
+        print(json.dumps(run_case(d, float(h), int(n), scheme, solver, args.tol)))
         return 0
     from srhc_pde.pipeline import DEFAULT_SCHEME
 
@@ -121,7 +123,8 @@ def main(argv=None) -> int:
         for scheme in schemes:
             for level in args.levels:
                 h, n = level.split(":")
-                out = subprocess.run([sys.executable, __file__, "--case", domain, h, n, scheme, args.solver],
+                out = subprocess.run([sys.executable, __file__, "--case", domain, h, n, scheme, args.solver]
+                                     + ([] if args.tol is None else ["--tol", str(args.tol)]),
                                      capture_output=True, text=True)
                 if out.returncode != 0:
                     print(out.stderr, file=sys.stderr)
@@ -131,7 +134,7 @@ def main(argv=None) -> int:
     print()
     print(f"solver {args.solver}, {machine()}")
     print(table(rows))
-    result = {"benchmark": "bench_solve", "commit": _commit(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+    result = {"benchmark": "bench_solve", "commit": _commit(), "tol": args.tol, "date": time.strftime("%Y-%m-%d %H:%M:%S"),
               "machine": machine(), "rows": rows}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(args.json).with_suffix(".tmp")

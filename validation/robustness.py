@@ -349,9 +349,11 @@ def runtime_faults(bundle, work: Path, signals: int, seed: int, runs: int) -> di
                            seed=seed + 100 + k, max_t=200.0, finished=lambda: rt.proc.poll() is not None)
         r = rt.finish()
         before_loop = r["commands"] == 0 and "outside the control loop" in r["summary"]
-        # before the interpreter reaches srhc-robot's first line nothing can catch a signal: its
-        # default action ends the process, which has sent nothing (not counted as a defect)
-        in_startup = r["returncode"] == -sig.value and not rt.ready_line and r["commands"] == 0
+        # before the interpreter reaches srhc-robot's first line (its first ~35 ms) nothing of ours can
+        # catch a signal: Python's default handling ends the process, which has sent nothing (listed,
+        # not counted as a defect)
+        in_startup = (r["returncode"] in (1, -sig.value) and r["commands"] == 0
+                      and not rt.ready_line.startswith("srhc-robot:"))
         found = [] if in_startup else defects(r, before_loop)
         before_loop = before_loop or in_startup
         ended = before_loop or (r["last_logged"] is not None and r["last_logged"][0] == "Stop"

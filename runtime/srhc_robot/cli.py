@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     try:
         return _run(args, t_start)
     except KeyboardInterrupt as exc:  # only before the loop (it handles signals itself) or after it
-        print(f"srhc-robot: {exc or 'SIGINT'} outside the control loop; no command was being sent",
+        print(f"srhc-robot: {str(exc) or 'SIGINT'} outside the control loop; no command was being sent",
               file=sys.stderr, flush=True)
         return 0
     finally:
