@@ -89,7 +89,7 @@ def runs_from_samples(source: str, t, x, y, theta, labels, gap_s: float, drop=(S
                and 0 < t[end + 1] - t[end] <= gap_s):
             end += 1
         stop = end + 1
-        if end + 1 < n and ok[end + 1] and labels[end + 1] not in ("",) and 0 < t[end + 1] - t[end] <= gap_s:
+        if end + 1 < n and ok[end + 1] and labels[end + 1] != "" and 0 < t[end + 1] - t[end] <= gap_s:
             stop = end + 2  # the label governed up to the first sample of the next one
         if labels[start] not in drop and stop - start >= 2:
             sl = slice(start, stop)
