@@ -1,0 +1,151 @@
+"""Near-goal accuracy (issue 16): where the error comes from, and what a finer goal patch buys.
+
+For each canonical domain, against the committed reference's near-goal states (2–15 mm from the
+goal disc's edge, headed within ±30° of grazing it):
+
+1. *nodes or evaluation*: Monte Carlo (20 000 paths) at the grid node nearest each state, against
+   the default field's value at that node;
+2. *a zoom solve*: the same scheme on a finer grid (``--h``) over D ∩ (goal ± (R + 20 mm)), with
+   the default field's g as Dirichlet data where paths cross the patch's artificial edges; its
+   near-goal errors on its own grid, and with its values written back into the default grid's
+   nodes within 12 mm of the goal's edge (blended out by 18 mm), as they are and
+   Richardson-extrapolated (2·g_fine − g_default).
+
+A prototype measurement, not the package's method. Writes ``validation/results/near_goal_check.json``.
+
+    python validation/near_goal_check.py [--h 0.5 0.25]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "validation"))
+
+from bench_solve import save_result  # noqa: E402
+
+MARGIN = 20.0  # mm of patch around the goal disc
+
+
+def patch_domain(d, margin: float = MARGIN):
+    """D ∩ the square of half-side R + margin around the goal (its largest part), same goal."""
+    import shapely
+
+    from srhc_pde.domain import Domain
+    from srhc_pde.geometry import Region
+
+    (cx, cy), r = d.goal.center, d.goal.radius
+    box = shapely.box(cx - r - margin, cy - r - margin, cx + r + margin, cy + r + margin)
+    inter = shapely.Polygon(d.region.outer, list(d.region.holes)).intersection(box)
+    part = max(getattr(inter, "geoms", [inter]), key=lambda g: g.area)
+    return Domain(d.name + "-zoom", Region(np.array(part.exterior.coords[:-1]),
+                                           tuple(np.array(i.coords[:-1]) for i in part.interiors)), d.goal)
+
+
+def zoom(coarse, d, h: float, model):
+    """The patch solve with the coarse field as boundary data; returns (field on the patch, unknowns, seconds)."""
+    from srhc_pde import operator as op
+    from srhc_pde.field import Field
+    from srhc_pde.grid import INTERIOR, WALL, classify_nodes
+    from srhc_pde.pipeline import make_grid
+    from srhc_pde.solve import make_solver
+
+    t0 = time.perf_counter()
+    pd = patch_domain(d)
+    grid = make_grid(pd, h, coarse.grid.n_theta)
+    labels = classify_nodes(grid, pd)
+    unknowns = grid.nodes_labelled(labels, INTERIOR)
+    stencil = op.SCHEMES["aligned"](grid, labels, unknowns, domain=pd, speed=model.v, sigma=model.sigma, omega=0.0)
+    system = op.assemble(grid, labels, unknowns, stencil, 1.0)
+    index = np.full(grid.size, -1, dtype=np.int64)
+    index[unknowns] = np.arange(len(unknowns))
+    T, R = stencil.targets, stencil.rates
+    rb, cb = np.nonzero((index[T] < 0) & (R > 0) & (grid.node_labels(labels)[T] == WALL))
+    b = system.b + np.bincount(rb, weights=R[rb, cb] * coarse.probability(grid.node_states(T[rb, cb])),
+                               minlength=len(unknowns))
+    Re = stencil.exit_rates
+    re_, ce = np.nonzero((stencil.exit_kinds == WALL) & (Re > 0))
+    b = b + np.bincount(re_, weights=Re[re_, ce] * coarse.probability(stencil.exit_states[re_, ce]),
+                        minlength=len(unknowns))
+    fam = op.Discretization(grid, labels, model.v, model.sigma, domain=pd, scheme="aligned")
+    p, _ = make_solver("auto")(system.A, b, family=fam)
+    g = np.clip(system.full(p), 0, 1).reshape(grid.shape)
+    f = Field(pd, grid, g, np.zeros(grid.shape), labels, {"model": model.describe(), "scheme": "aligned"})
+    return f, len(unknowns), time.perf_counter() - t0
+
+
+def written_back(coarse, fine, model, factor: float):
+    """The default field with the patch's values (``factor`` 1) or their Richardson extrapolation
+    (``factor`` 2) at its nodes within 12 mm of the goal's edge, blended out by 18 mm."""
+    from srhc_pde.field import Field, omega_from_g
+    from srhc_pde.grid import INTERIOR
+
+    cg, fg = coarse.grid, fine.grid
+    X, Y = np.meshgrid(cg.x, cg.y, indexing="ij")
+    (cx, cy), r = coarse.domain.goal.center, coarse.domain.goal.radius
+    fi, fj = np.rint(X / fg.h - fg.i0).astype(int), np.rint(Y / fg.h - fg.j0).astype(int)
+    ok = (fi >= 0) & (fi < fg.nx) & (fj >= 0) & (fj < fg.ny) & (coarse.labels == INTERIOR)
+    ok &= (np.abs(X - cx) <= r + MARGIN - 3) & (np.abs(Y - cy) <= r + MARGIN - 3)
+    ii, jj = np.nonzero(ok)
+    keep = fine.labels[fi[ii, jj], fj[ii, jj]] == INTERIOR
+    ii, jj = ii[keep], jj[keep]
+    w = np.clip((18.0 - (np.hypot(X - cx, Y - cy) - r)[ii, jj]) / 6.0, 0.0, 1.0)[:, None]
+    g = coarse.g.copy()
+    g[ii, jj] = np.clip(coarse.g[ii, jj] + factor * w * (fine.g[fi[ii, jj], fj[ii, jj]] - coarse.g[ii, jj]), 0, 1)
+    return Field(coarse.domain, cg, g, omega_from_g(g, model.sigma**2, cg.dtheta), coarse.labels, dict(coarse.meta))
+
+
+def stats(e):
+    return {"rms": float(np.sqrt(np.mean(e**2))), "max": float(np.abs(e).max())}
+
+
+def main(argv=None) -> int:
+    import srhc_pde
+    from srhc_pde.domain import load_domain
+    from srhc_pde.montecarlo import hit_probability_mc
+    from srhc_pde.report import load_reference
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--h", type=float, nargs="+", default=[0.5, 0.25], help="patch spacings, mm")
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args(argv)
+    model = srhc_pde.DubinsModel()
+    out = {}
+    for name in ("straight", "left", "right"):
+        d, ref = load_domain(name), load_reference(name)
+        goal, far = ref["near_goal"], ref["far"]
+        q, pq = ref["states"][goal], ref["p"][goal]
+        coarse = srhc_pde.solve_field(d, model)
+        gr = coarse.grid
+        i, j, k = gr.nearest_nodes(q)
+        nodes = np.column_stack([gr.x[i], gr.y[j], gr.theta[k]])
+        mc = hit_probability_mc(d, model, nodes, 20000, seed=77, workers=args.workers)
+        row = {"default": stats(coarse.probability(q) - pq), "nodes": stats(coarse.g[i, j, k] - mc.p)}
+        print(f"{name}: default near-goal RMS {row['default']['rms']:.4f} max {row['default']['max']:.4f}; at the "
+              f"nearest nodes, node value vs Monte Carlo there: RMS {row['nodes']['rms']:.4f} max "
+              f"{row['nodes']['max']:.4f}", flush=True)
+        for h in args.h:
+            fine, n, secs = zoom(coarse, d, h, model)
+            r = {"unknowns": n, "seconds": secs, "own_grid": stats(fine.probability(q) - pq)}
+            for label, factor in (("written_back", 1.0), ("richardson", 2.0)):
+                f2 = written_back(coarse, fine, model, factor)
+                e = f2.probability(ref["states"]) - ref["p"]
+                r[label] = stats(e[goal]) | {"far_rms": float(np.sqrt(np.mean(e[far] ** 2)))}
+            row[f"zoom_h{h:g}"] = r
+            print(f"  zoom h = {h:g} mm ({n:,} unknowns, {secs:.1f} s): own grid RMS {r['own_grid']['rms']:.4f} max "
+                  f"{r['own_grid']['max']:.4f}; written back {r['written_back']['rms']:.4f} / "
+                  f"{r['written_back']['max']:.4f}; Richardson {r['richardson']['rms']:.4f} / "
+                  f"{r['richardson']['max']:.4f} (far RMS {r['richardson']['far_rms']:.4f})", flush=True)
+        out[name] = row
+    save_result("near_goal_check", {"domains": out, "margin_mm": MARGIN})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
