@@ -50,9 +50,10 @@ class Solver:
     name : str
         One of :data:`SOLVERS`.
     tol : float
-        Required true relative residual. The default 1e-6 leaves an algebraic error of at most
-        4.4e-6 in g (measured on the canonical domains, a 3.6 M-unknown room and a closed-loop
-        field, ``validation/tolerance_check.py``), far below the scheme's error (≥ 1e-3).
+        Required true relative residual. A looser stop than the default 1e-10 keeps g accurate
+        (1e-6 leaves at most 4.4e-6 in g) but not ω* = σ² ∂θ log g where g is small: at 1e-6 the
+        quantized command changes at 1.0–2.5 % of the canonical domains' interior nodes, nearly
+        all with g < 1e-3 (``validation/tolerance_check.py``), so the default stays 1e-10.
     maxiter : int
         Krylov iteration budget, over all restarts.
     accel : str
@@ -66,7 +67,7 @@ class Solver:
     """
 
     name: str = "auto"
-    tol: float = 1e-6
+    tol: float = 1e-10
     maxiter: int = 400
     accel: str = "gmres"
     direct_limit: int = 2_000
