@@ -240,6 +240,10 @@ def read_boundary_mesh(path) -> Region:
     pts = pts[:, :2]
     faces = [c.data for c in mesh.cells if c.type in ("triangle", "quad", "polygon")]
     lines = [c.data for c in mesh.cells if c.type == "line"]
+    for cells in faces + lines:
+        if cells.size and (cells.min() < 0 or cells.max() >= len(pts)):
+            raise DomainError(f"{path}: the mesh's cells refer to points it does not have "
+                              f"(indices {int(cells.min())}..{int(cells.max())}, {len(pts)} points)")
     if faces:
         e = np.concatenate([np.concatenate([f[:, [i, (i + 1) % f.shape[1]]] for i in range(f.shape[1])]) for f in faces])
         e = np.sort(e, axis=1)
@@ -253,6 +257,8 @@ def read_boundary_mesh(path) -> Region:
             f"{path}: no 2D cells (triangle, quad, polygon) or line cells in the mesh; found {', '.join(kinds)}"
         )
     loops = [_drop_collinear(pts[idx]) for idx in _chain_loops(edges, str(path))]
+    if not loops:
+        raise DomainError(f"{path}: the mesh has no boundary (every edge is shared by two cells)")
     areas = [abs(signed_area(lp)) for lp in loops]
     k = int(np.argmax(areas))
     return Region(loops[k], tuple(lp for i, lp in enumerate(loops) if i != k))

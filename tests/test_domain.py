@@ -116,6 +116,17 @@ def test_bad_domains(tmp_path, body, needle):
     assert str(p) in str(exc.value) or "missing.msh" in str(exc.value) or "junk.msh" in str(exc.value) or "points.vtu" in str(exc.value)
 
 
+def test_mesh_without_a_boundary(tmp_path):
+    """Every edge shared by two cells (a triangle given twice): refused, not a numpy error (found by fuzzing)."""
+    from srhc_pde.domain import read_boundary_mesh
+
+    pts = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0]])
+    meshio.write(tmp_path / "dup.msh", meshio.Mesh(pts, [("triangle", np.array([[0, 1, 2], [0, 1, 2]]))]),
+                 file_format="gmsh22")
+    with pytest.raises(DomainError, match="no boundary"):
+        read_boundary_mesh(tmp_path / "dup.msh")
+
+
 def test_missing_domain_file(tmp_path):
     with pytest.raises(DomainError, match="domain file not found"):
         srhc_pde.load_domain(tmp_path / "nope.toml")
