@@ -20,7 +20,26 @@ __all__ = [
     "segment_crossing",
     "circle_entry",
     "wrap_angle",
+    "planar_pose",
 ]
+
+
+def planar_pose(position, quaternion, up: str = "z") -> tuple[np.ndarray, np.ndarray]:
+    """Planar ``(x, y)`` ``(n, 2)`` and heading ``(n,)`` of 3D poses: positions ``(n, 3)`` and unit
+    quaternions ``(n, 4)`` as x, y, z, w, the heading being the body x axis's direction in the
+    horizontal plane of the ``up`` axis (right-handed: z up → (x, y); y up → (x, −z); x up → (y, z))."""
+    p, q = np.asarray(position, float), np.asarray(quaternion, float)
+    x, y, z, w = (q[:, i] for i in range(4))
+    fx, fy, fz = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)  # R(q) e_x
+    if up == "z":
+        return p[:, [0, 1]], np.arctan2(fy, fx)
+    if up == "y":
+        return np.column_stack([p[:, 0], -p[:, 2]]), np.arctan2(-fz, fx)
+    if up == "x":
+        return p[:, [1, 2]], np.arctan2(fz, fy)
+    from .errors import ArgumentError
+
+    raise ArgumentError(f"up axis must be x, y or z, got {up!r}")
 
 
 def wrap_angle(theta):

@@ -40,10 +40,11 @@ import numpy as np
 
 from .commands import STOP
 from .errors import brief
+from .geometry import planar_pose
 from .identify import LogError, Run, read_logs
 
 __all__ = ["read_lab_logs", "read_bag", "read_motive_csv", "read_vicon_csv", "read_runtime_log", "runs_from_samples",
-           "planar_heading", "RUNTIME_INTERVAL_S"]
+           "RUNTIME_INTERVAL_S"]
 
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 VICON_SECTIONS = ("Trajectories", "Segments", "Objects", "Model Outputs", "Joints", "Devices")
@@ -53,23 +54,16 @@ LENGTH_MM = {"meters": 1000.0, "metres": 1000.0, "m": 1000.0, "centimeters": 10.
 RUNTIME_INTERVAL_S = 0.5
 
 
-def planar_heading(q: np.ndarray, up: str = "z") -> np.ndarray:
-    """Heading (rad) of the body x axis rotated by unit quaternions ``q`` (``(n, 4)`` as x, y, z, w),
-    in the horizontal plane of the ``up`` axis: z up → the plane (x, y); y up → (x, −z); x up → (y, z)."""
-    x, y, z, w = (np.asarray(q, float)[:, i] for i in range(4))
-    fx, fy, fz = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)  # R(q) e_x
-    if up == "z":
-        return np.arctan2(fy, fx)
-    if up == "y":
-        return np.arctan2(-fz, fx)
-    if up == "x":
-        return np.arctan2(fz, fy)
-    raise LogError(f"up axis must be x, y or z, got {up!r}")
+def _quaternions(values: np.ndarray, convert) -> np.ndarray:
+    """Unit quaternions (x, y, z, w) from rows of rotation values by ``convert(Rotation, rows)`` (scipy);
+    rows with a missing value stay NaN."""
+    from scipy.spatial.transform import Rotation
 
-
-def _planar_position(p: np.ndarray, up: str) -> np.ndarray:
-    """Planar (x, y) of 3D positions ``(n, 3)`` for the frame of :func:`planar_heading`."""
-    return {"z": p[:, [0, 1]], "y": np.column_stack([p[:, 0], -p[:, 2]]), "x": p[:, [1, 2]]}[up]
+    quat = np.full((len(values), 4), np.nan)
+    good = np.isfinite(values).all(axis=1)
+    if good.any():
+        quat[good] = convert(Rotation, values[good]).as_quat()
+    return quat
 
 
 def runs_from_samples(source: str, t, x, y, theta, labels, gap_s: float, drop=(STOP, "")) -> list[Run]:
@@ -210,8 +204,7 @@ def read_bag(path, topic: str, command_topic=None, commands=None, label=None, ch
         raise LogError(f"{path}: topic {topic!r} holds no messages")
     a = np.array(sorted(poses))
     t, received = a[:, 0], a[:, 1]
-    xy = a[:, 2:4] * 1000.0
-    theta = planar_heading(a[:, 5:9])
+    xy, theta = planar_pose(a[:, 2:5] * 1000.0, a[:, 5:9])
     if command_topic is not None:
         labels = _latched(received, cmd_times, cmd_values)
     else:
@@ -252,6 +245,8 @@ def read_motive_csv(path, body: str, commands=None, label=None, up_axis=None, ga
     if rot_type != "Quaternion" and sorted(rot_type) != ["X", "Y", "Z"]:
         raise LogError(f"{path}: 'Rotation Type' is {brief(rot_type)!r}; expected Quaternion or an Euler order like XYZ")
     up = (up_axis or meta.get("Up Axis") or "Y").lower()
+    if up not in ("x", "y", "z"):
+        raise LogError(f"{path}: the up axis must be x, y or z, got {brief(up)!r}")
     find = {r[1]: r for r in rows[1:] if len(r) > 1 and r[1] in ("Type", "Name")}
     head = next((i for i, r in enumerate(rows) if r and r[0] == "Frame"), None)
     if "Type" not in find or "Name" not in find or head is None or head < 1:
@@ -275,17 +270,8 @@ def read_motive_csv(path, body: str, commands=None, label=None, up_axis=None, ga
     cell = lambda key: np.array([_float(r[col[key]]) if col[key] < len(r) else math.nan for r in data])  # noqa: E731
     pos = np.column_stack([cell(("Position", a)) for a in "XYZ"]) * LENGTH_MM[unit]
     rot = np.column_stack([cell(("Rotation", a)) for a in rot_axes])
-    if rot_type == "Quaternion":
-        quat = rot
-    else:
-        from scipy.spatial.transform import Rotation
-
-        quat = np.full((len(rot), 4), np.nan)
-        good = np.isfinite(rot).all(axis=1)
-        if good.any():
-            quat[good] = Rotation.from_euler(rot_type, rot[good], degrees=True).as_quat()
-    theta = planar_heading(quat, up)
-    xy = _planar_position(pos, up)
+    quat = rot if rot_type == "Quaternion" else _quaternions(rot, lambda R, v: R.from_euler(rot_type, v, degrees=True))
+    xy, theta = planar_pose(pos, quat, up)
     labels = _interval_labels(t, commands, label, str(path))
     return runs_from_samples(path.name, t, xy[:, 0], xy[:, 1], theta, labels, gap_s)
 
@@ -341,13 +327,7 @@ def read_vicon_csv(path, body: str, markers=None, commands=None, label=None, gap
             raise LogError(f"{path}: {pose_section} of {body!r} has no column {', '.join(missing)}")
         rv = np.column_stack([values(data, idx[c], units, f"{body} {c}") for c in ("RX", "RY", "RZ")])
         pos = np.column_stack([values(data, idx[c], units, f"{body} {c}") for c in ("TX", "TY", "TZ")])
-        from scipy.spatial.transform import Rotation
-
-        quat = np.full((len(rv), 4), np.nan)
-        good = np.isfinite(rv).all(axis=1)
-        if good.any():
-            quat[good] = Rotation.from_rotvec(rv[good]).as_quat()
-        theta, xy = planar_heading(quat), pos[:, :2]
+        xy, theta = planar_pose(pos, _quaternions(rv, lambda R, v: R.from_rotvec(v)))
     else:
         if "Trajectories" not in sections:
             raise LogError(f"{path}: no Segments, Objects or Trajectories section")

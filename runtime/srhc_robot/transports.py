@@ -35,6 +35,10 @@ import threading
 import time
 from urllib.parse import parse_qs, urlsplit
 
+import numpy as np
+
+from srhc_pde.geometry import planar_pose
+
 from .radio import thrust_payload, xbee_tx_frame
 
 __all__ = ["TransportError", "parse_pose", "open_pose_source", "open_command_sink", "command_line", "udp_address"]
@@ -212,12 +216,9 @@ class MocapPoseSource:
             if rb is None:
                 continue
             t = time.monotonic() - self.t0
-            (x, y, z), r = (1000.0 * float(v) for v in rb.position), rb.rotation
-            if self.up == "z":
-                th = math.atan2(2 * (r.w * r.z + r.x * r.y), 1 - 2 * (r.y * r.y + r.z * r.z))
-            else:  # y up: the ground plane is (x, -z)
-                x, y = x, -z
-                th = math.atan2(-2 * (r.x * r.z - r.w * r.y), 1 - 2 * (r.y * r.y + r.z * r.z))
+            r = rb.rotation
+            (x, y), th = (v[0] for v in planar_pose(1000.0 * np.asarray([rb.position], float),
+                                                    [[r.x, r.y, r.z, r.w]], self.up))
             self.q.put(f"{t:.6f},{x:.3f},{y:.3f},{th:.6f}")
 
     def receive(self, timeout: float):
