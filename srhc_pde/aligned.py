@@ -32,6 +32,16 @@ bracket is beyond a boundary the heading points away from it and its boundary va
 wrong: the jump lands one lattice line nearer (down to the first line, where for walls along
 lattice lines this cannot happen; elsewhere the interior node's value is taken).
 
+*The goal circle.* Its curvature adds two cases a straight wall does not have. A near-tangent ray
+can land beside a node in the disc while heading along or out of the circle where the landing
+line enters it; the goal value is the wrong limit there, and the row is treated as an upstream
+one. A ray exactly tangent to the circle — every lattice line tangent to a goal whose centre and
+radius are whole grid steps, as on the canonical courses — neither enters nor misses: half the
+paths from just before the tangent point bend into the disc, so that jump reaches the goal with
+probability 1/2 and lands otherwise (before: a certain hit, which made g ≈ 1 along the whole
+tangent line where Monte Carlo gives 0.52–0.54; see validation/README.md). Nodes on the circle are
+solved for like interior nodes (their value depends on the heading; :func:`~srhc_pde.grid.classify_nodes`).
+
 *Consistency.* Every jump is a convex combination of targets whose mean displacement is
 the motion over the jump: rate × mean displacement = s·sinc(ωτ/2)(cos φ, sin φ) and ω for the
 heading, within O(h) of the drift, so the chain is consistent; its extra (numerical) covariance
@@ -49,6 +59,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import ArgumentError
+from .geometry import circle_touch
 from .grid import GOAL, INTERIOR, WALL, Grid
 from .stencil import Stencil, theta_rates
 
@@ -111,19 +122,24 @@ def aligned_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spe
     exit_states = np.zeros((n, 1, 3))
     exit_kinds = np.full((n, 1), WALL, dtype=np.int8)
     spread = np.zeros(n)
+    on_goal = np.zeros(n, dtype=bool)
     rows = np.arange(n)
     for m in range(int(cells), 0, -1):
-        T, R, er, es, ek, sp, bad = _transport_rows(grid, labels, unknowns[rows], speed[rows], omega[rows], domain,
+        T, R, er, es, ek, sp, bad, on = _transport_rows(grid, labels, unknowns[rows], speed[rows], omega[rows], domain,
                                                     m, turning=w == 4, last=m == 1)
         targets[rows, :w], rates[rows, :w] = T, R
         exit_rates[rows, 0], exit_states[rows, 0], exit_kinds[rows, 0] = er, es, ek
         spread[rows] = sp
+        on_goal[rows] = on
         rows = rows[bad]
         if len(rows) == 0:
             break
     # the landing's heading interpolation already spreads θ: take that variance off the diffusion
     rates[:, w] = np.maximum(rates[:, w] - 0.5 * spread, 0.0)
     rates[:, w + 1] = np.maximum(rates[:, w + 1] - 0.5 * spread, 0.0)
+    # a node on the goal circle heading into the disc is in the goal: its row reads the goal value
+    # (one exit at the transport rate; an exit "at distance 0" would need an unbounded rate)
+    rates[on_goal, w:] = 0.0
     return Stencil(targets, rates, exit_rates, exit_states, exit_kinds)
 
 
@@ -181,7 +197,8 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     downstream, laterally), each at the two headings bracketing the landing heading; (n, 2)
     when not ``turning`` —, rates, exit rate (n,), exit state (n, 3), exit kind (n,), the
     variance per unit time, in units of Δθ², that the heading interpolation adds (n,), and the
-    mask of rows with an upstream-side boundary bracket (resolved here only when ``last``).
+    mask of rows with an upstream-side boundary bracket (resolved here only when ``last``), and
+    the mask of rows whose node is on the goal circle heading into the disc.
     """
     nt, h = grid.n_theta, grid.h
     n = len(unknowns)
@@ -212,6 +229,7 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     exit_state = np.zeros((n, 3))
     exit_kind = np.full(n, WALL, dtype=np.int8)
     bad = np.zeros(n, dtype=bool)
+    on_goal = np.zeros(n, dtype=bool)
 
     # only nodes within one jump of the boundary or the goal can need cut-cell treatment
     reach = np.sqrt(2.0) * m * h * (1 + 1e-9)
@@ -223,7 +241,7 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
         np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) - domain.goal.radius <= reach)
     sel = np.flatnonzero(np.isin(ij, planar[near_planar]))
     if len(sel) == 0:
-        return targets, rates, exit_rate, exit_state, exit_kind, _heading_spread(rates, f), bad
+        return targets, rates, exit_rate, exit_state, exit_kind, _heading_spread(rates, f), bad, on_goal
     e = np.stack([cos_p[sel], sin_p[sel]], axis=1)
     p0 = np.stack([grid.x[i[sel]], grid.y[j[sel]]], axis=1)
     land = p0 + delta[sel, None] * e
@@ -237,23 +255,40 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     rates[ex] = 0.0
     targets[ex] = unknowns[ex, None]  # unused (rate 0); the landing may be off the grid
     exit_rate[ex] = rate[ex] / frac
+    at_start = (t_ray[exits] == 0.0) & (kind_ray[exits] == GOAL)
+    on_goal[ex[at_start]] = True
+    exit_rate[ex[at_start]] = rate[ex[at_start]]
     exit_state[ex, :2] = p0[exits] + (frac * delta[ex])[:, None] * e[exits]
     exit_state[ex, 2] = np.mod(theta[ex] + frac * turn[ex], 2 * np.pi)
     exit_kind[ex] = kind_ray[exits]
 
     # landing inside, but one bracketing node beyond the boundary
     rest = sel[~exits]
+    # a ray exactly tangent to the goal circle (a lattice line tangent to it): half the paths from a
+    # state just before the tangent point bend into the disc, half away, so the jump reaches the goal
+    # with probability 1/2 there (the mean of the two one-sided limits) instead of 1 or 0
+    t_touch = circle_touch(p0[~exits], land[~exits], (cx, cy), domain.goal.radius)
+    touched = np.isfinite(t_touch)
+    touch = rest[touched]
+    touch_at = p0[~exits][touched] + t_touch[touched, None] * (land[~exits][touched] - p0[~exits][touched])
     node_labels = labels.ravel()
     a_in = node_labels[A[rest] // nt] == INTERIOR
     b_in = node_labels[B[rest] // nt] == INTERIOR
     # downstream side (B beyond): the heading points at that boundary, whose value is exact there;
-    # interpolate between A and the crossing point W
+    # interpolate between A and the crossing point W. On the curved goal circle the heading can
+    # point along or out of the disc at W although B is inside (near-tangent rays): the goal value
+    # is then the wrong limit, and such rows land nearer, or on the first line take A's value.
     down = rest[a_in & ~b_in]
+    grazing = down[:0]
     if len(down):
         L = land[~exits][a_in & ~b_in]
         nxy = grid.node_states(B[down])[:, :2]
         t_c, kind_c = _boundary_hit(L, nxy, domain)
-        ok = np.isfinite(t_c)
+        W = L + np.where(np.isfinite(t_c), t_c, 0.0)[:, None] * (nxy - L)
+        heading = theta[down] + turn[down]
+        outward = (kind_c == GOAL) & (np.cos(heading) * (W[:, 0] - cx) + np.sin(heading) * (W[:, 1] - cy) >= 0)
+        ok = np.isfinite(t_c) & ~outward
+        grazing = down[np.isfinite(t_c) & outward]
         pos = tt[down] * h  # distance of L from A along the landing line
         lam = pos / np.maximum(pos + t_c * (h - pos), 1e-12)
         idx = down[ok]
@@ -262,8 +297,8 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
         rates[idx, w:] = 0.0
         targets[idx, w:] = targets[idx, :w]
         exit_rate[idx] = rate[idx] * lam
-        exit_state[idx, :2] = L[ok] + t_c[ok, None] * (nxy[ok] - L[ok])
-        exit_state[idx, 2] = np.mod(theta[idx] + turn[idx], 2 * np.pi)
+        exit_state[idx, :2] = W[ok]
+        exit_state[idx, 2] = np.mod(heading[ok], 2 * np.pi)
         exit_kind[idx] = kind_c[ok]
     # upstream side (A beyond): the heading points away from that boundary; land nearer instead
     up = rest[~a_in & b_in]
@@ -271,6 +306,17 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
         rates[up, w:] = rate[up][:, None] * _heading_weights(f, up)
         rates[up, :w] = 0.0
         targets[up, :w] = targets[up, w:]
+        rates[grazing, :w] = rate[grazing][:, None] * _heading_weights(f, grazing)
+        rates[grazing, w:] = 0.0
+        targets[grazing, w:] = targets[grazing, :w]
     else:
         bad[up] = True
-    return targets, rates, exit_rate, exit_state, exit_kind, _heading_spread(rates, f), bad
+        bad[grazing] = True
+    plain = ~np.isin(touch, np.concatenate([up, down]))
+    touch, touch_at = touch[plain], touch_at[plain]
+    rates[touch] *= 0.5
+    exit_rate[touch] = 0.5 * rate[touch]
+    exit_state[touch, :2] = touch_at
+    exit_state[touch, 2] = np.mod(theta[touch], 2 * np.pi)
+    exit_kind[touch] = GOAL
+    return targets, rates, exit_rate, exit_state, exit_kind, _heading_spread(rates, f), bad, on_goal

@@ -60,6 +60,13 @@ class GoalDisc:
         p = np.asarray(points, float).reshape(-1, 2)
         return np.hypot(p[:, 0] - self.center[0], p[:, 1] - self.center[1]) <= self.radius
 
+    def on_circle(self, points) -> np.ndarray:
+        """Mask of ``(n, 2)`` points on the goal circle to round-off (the tolerance of
+        :func:`~srhc_pde.geometry.circle_entry`): whether they enter depends on the heading."""
+        p = np.asarray(points, float).reshape(-1, 2)
+        r2 = (p[:, 0] - self.center[0]) ** 2 + (p[:, 1] - self.center[1]) ** 2
+        return np.abs(r2 - self.radius**2) <= 1e-9 * self.radius**2
+
 
 @dataclass(frozen=True)
 class Domain:

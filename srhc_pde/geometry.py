@@ -19,6 +19,7 @@ __all__ = [
     "self_intersections",
     "segment_crossing",
     "circle_entry",
+    "circle_touch",
     "wrap_angle",
     "planar_pose",
 ]
@@ -135,20 +136,45 @@ def segment_crossing(p0: np.ndarray, p1: np.ndarray, edges: np.ndarray) -> np.nd
 
 
 def circle_entry(p0: np.ndarray, p1: np.ndarray, center, radius: float) -> np.ndarray:
-    """Smallest ``t ∈ [0, 1]`` with ``|p0 + t (p1 − p0) − center| ≤ radius``, ``inf`` if none."""
+    """Smallest ``t ∈ [0, 1]`` where the segment ``p0 → p1`` enters the closed disc, ``inf`` if none.
+
+    A segment that only grazes the circle (tangent to it, to round-off) does not enter: the set of
+    exactly tangent rays has no weight for the noisy robot, but lattice lines are tangent to a
+    disc with a centre and radius in whole grid steps, and counting those touches as hits made
+    every node on such a line a certain hit. A start point on the circle enters at ``t = 0`` when
+    the segment heads into the disc and not at all when it heads along or away from it.
+    """
     c = np.asarray(center, float)
     d = p1 - p0
     f = p0 - c
     a = np.einsum("ij,ij->i", d, d)
     b = 2 * np.einsum("ij,ij->i", f, d)
     cc = np.einsum("ij,ij->i", f, f) - radius**2
+    tol = 1e-9 * radius**2  # "on the circle" (|p| − r within ~1e-9 r / 2)
     out = np.full(len(p0), np.inf)
-    out[cc <= 0] = 0.0
+    out[(cc < -tol) | ((np.abs(cc) <= tol) & (b < 0))] = 0.0
     disc = b * b - 4 * a * cc
-    ok = (cc > 0) & (a > 0) & (disc >= 0)
+    ok = (cc > tol) & (a > 0) & (disc > 4 * a * tol)  # crossing the circle, not touching it
     t = (-b[ok] - np.sqrt(disc[ok])) / (2 * a[ok])
-    tt = np.where((t >= 0) & (t <= 1), t, np.inf)
-    out[ok] = tt
+    out[ok] = np.where((t >= 0) & (t <= 1), t, np.inf)
+    return out
+
+
+def circle_touch(p0: np.ndarray, p1: np.ndarray, center, radius: float) -> np.ndarray:
+    """Where the segment ``p0 → p1`` touches the circle without entering the disc (tangent to it,
+    to the round-off of :func:`circle_entry`): ``t ∈ [0, 1]`` of the tangent point, ``inf`` if none."""
+    c = np.asarray(center, float)
+    d = p1 - p0
+    f = p0 - c
+    a = np.einsum("ij,ij->i", d, d)
+    b = 2 * np.einsum("ij,ij->i", f, d)
+    cc = np.einsum("ij,ij->i", f, f) - radius**2
+    tol = 1e-9 * radius**2
+    disc = b * b - 4 * a * cc
+    ok = (a > 0) & (cc >= -tol) & (np.abs(disc) <= 4 * a * tol) & (b <= 0)
+    out = np.full(len(p0), np.inf)
+    t = -b[ok] / (2 * a[ok])
+    out[ok] = np.where(t <= 1, t, np.inf)
     return out
 
 

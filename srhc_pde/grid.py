@@ -193,6 +193,10 @@ class Grid:
 def classify_nodes(grid: Grid, domain) -> np.ndarray:
     """Label each planar node ``WALL`` (outside D or on ∂D), ``INTERIOR`` or ``GOAL`` (in E).
 
+    Nodes on the goal circle itself are ``INTERIOR``: their value depends on the heading (into the
+    disc it is reached at once, along or away from it not), so they are solved for rather than held
+    at the goal value, which would make every lattice line tangent to the disc a certain hit.
+
     Returns
     -------
     (nx, ny) int8 array
@@ -205,5 +209,5 @@ def classify_nodes(grid: Grid, domain) -> np.ndarray:
     inside &= ~on_edge
     labels = np.full(len(pts), WALL, dtype=np.int8)
     labels[inside] = INTERIOR
-    labels[inside & domain.goal.contains(pts)] = GOAL
+    labels[inside & domain.goal.contains(pts) & ~domain.goal.on_circle(pts)] = GOAL
     return labels.reshape(grid.nx, grid.ny)

@@ -119,7 +119,8 @@ def _aligned(cells):
 #: see validation/README.md); ``aligned1`` and ``aligned2`` are kept for comparison.
 # Bump when a scheme's discrete equations change: cached fields of another revision are not reused.
 # 2: the aligned scheme's θ-diffusion gives up the heading spread of its arc landings.
-SCHEME_REVISION = 2
+# 3: grazing the goal circle is not reaching it; nodes on the circle are solved for.
+SCHEME_REVISION = 3
 
 SCHEMES: dict[str, Callable[..., Stencil]] = {"upwind": upwind_stencil, "aligned": _aligned(3),
                                               "aligned1": _aligned(1), "aligned2": _aligned(2)}

@@ -53,3 +53,19 @@ def test_near_goal_heading_away_reads_zero(domains, model):
     f = srhc_pde.solve_field(d, model, h=2.0, n_theta=32)
     q = np.array([[179.0, 0.0, np.pi], [200.0, -21.0, -np.pi / 2]])
     assert np.all(f.probability(q) < 0.02), f.probability(q)
+
+
+def test_lattice_line_tangent_to_the_goal(medium_fields, domains, model):
+    """Nodes on y = ±20 mm heading +x run along a lattice line tangent to the straight domain's goal
+    disc: about half their paths bend into it (Monte Carlo 0.51–0.55). Counting the touch as a hit
+    gave 0.62–0.90 here, rising towards the tangent point; grazing now reaches the goal with
+    probability 1/2 at the tangent point. Bound: the 99.9 % Monte Carlo half-width (≤ 0.026) plus
+    the scheme's error near the goal at h = 2 mm (≈ 0.04)."""
+    f = medium_fields["straight"]
+    xs = np.array([170.0, 180.0, 190.0, 196.0])
+    q = np.column_stack([xs, np.full(4, 20.0), np.zeros(4)])
+    mc = hit_probability_mc(domains["straight"], model, q, 4000, seed=5)
+    i = np.searchsorted(f.grid.x, xs)
+    for y in (20.0, -20.0):  # both tangent lines (the field is mirror symmetric)
+        g = f.g[i, np.searchsorted(f.grid.y, y), 0]
+        assert np.all(np.abs(g - mc.p) <= 0.07), (y, g, mc.p)

@@ -61,6 +61,18 @@ def test_circle_entry():
     assert np.isinf(t[2]) and np.isinf(t[3])
 
 
+def test_circle_entry_grazing_and_on_the_circle():
+    """A segment tangent to the circle (a lattice line tangent to the goal) does not enter it; one
+    cutting it by a micron does; from a point on the circle it enters at once only heading in."""
+    c, r = (100.0, -130.0), 20.0
+    p0 = np.array([[90.0, -150.0], [90.0, -149.999], [100.0, -150.0], [100.0, -150.0], [100.0, -150.0]])
+    p1 = np.array([[110.0, -150.0], [110.0, -149.999], [103.0, -150.0], [100.0, -147.0], [100.0, -153.0]])
+    t = circle_entry(p0, p1, c, r)
+    assert np.isinf(t[0])
+    assert 0.45 < t[1] < 0.55
+    assert np.isinf(t[2]) and t[3] == 0.0 and np.isinf(t[4])
+
+
 @settings(max_examples=50, deadline=None)
 @given(st.floats(-500, 500), st.floats(-500, 500), st.floats(-10, 10),
        st.lists(st.tuples(st.floats(-300, 300), st.floats(-300, 300), st.floats(-7, 7)), min_size=1, max_size=5))

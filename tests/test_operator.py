@@ -169,9 +169,10 @@ def _ray_event(p, q, domain):
     B = 2 * (f[0] * d[0] + f[1] * d[1])
     C = f[0] ** 2 + f[1] ** 2 - r * r
     disc = B * B - 4 * A2 * C
-    if C <= 0:
+    tol = 1e-9 * r * r  # on the circle: enters at once only heading in; touching is not entering
+    if C < -tol or (abs(C) <= tol and B < 0):
         tg = 0.0
-    elif disc >= 0 and A2 > 0:
+    elif C > tol and disc > 4 * A2 * tol and A2 > 0:
         tg = (-B - math.sqrt(disc)) / (2 * A2)
         tg = tg if 0 <= tg <= 1 else math.inf
     else:
@@ -199,8 +200,9 @@ def _slow_arc(th, omega, speed, cells, h):
 
 def _slow_transport(grid, labels, domain, i, j, k, cells, speed, omega):
     """One node's arc jump landing ``cells`` lines ahead, at the two headings bracketing the landing
-    heading; retried nearer when the upstream bracket is beyond a boundary (at one line: all weight
-    on the interior bracket)."""
+    heading; retried nearer when the upstream bracket is beyond a boundary, or the downstream one in
+    the goal while the heading points out of the disc where the landing line enters it (at one line:
+    all weight on the interior bracket)."""
     h, nt = grid.h, grid.n_theta
     th0 = 2 * math.pi * k / nt
     th, delta, tau, turn = _slow_arc(th0, omega, speed, cells, h)
@@ -228,6 +230,8 @@ def _slow_transport(grid, labels, domain, i, j, k, cells, speed, omega):
     t_ev, kind = _ray_event((x, y), land, domain)
     if t_ev > 1 and not domain.contains(np.array([land]))[0]:
         t_ev, kind = 1.0, "wall"
+    if t_ev == 0 and kind == "goal":  # on the goal circle heading in: already in the goal
+        return [], rate, 1.0, None
     if t_ev <= 1:
         return [], rate / max(t_ev, 1e-9 * h / delta), (1.0 if kind == "goal" else 0.0), f
 
@@ -238,6 +242,14 @@ def _slow_transport(grid, labels, domain, i, j, k, cells, speed, omega):
     if ina and not inb:
         o_xy = (grid.x[nb[0]], grid.y[nb[1]])
         tc, kc = _ray_event(land, o_xy, domain)
+        heading = th0 + turn
+        cx, cy = domain.goal.center
+        wx, wy = land[0] + tc * (o_xy[0] - land[0]), land[1] + tc * (o_xy[1] - land[1])
+        if math.isfinite(tc) and kc == "goal" and math.cos(heading) * (wx - cx) + math.sin(heading) * (wy - cy) >= 0:
+            # grazing the goal: its value is the wrong limit there; nearer, or the interior bracket
+            if cells > 1:
+                return _slow_transport(grid, labels, domain, i, j, k, cells - 1, speed, omega)
+            return at(na, rate), 0.0, 0.0, f
         if math.isfinite(tc):
             pos = t * h
             lam = pos / (pos + tc * (h - pos))
@@ -246,7 +258,19 @@ def _slow_transport(grid, labels, domain, i, j, k, cells, speed, omega):
         if cells > 1:
             return _slow_transport(grid, labels, domain, i, j, k, cells - 1, speed, omega)
         return at(nb, rate), 0.0, 0.0, f
+    if _slow_touch((x, y), land, domain):  # exactly tangent to the goal: reaches it with probability 1/2
+        return at(na, 0.5 * rate * (1 - t)) + at(nb, 0.5 * rate * t), 0.5 * rate, 1.0, f
     return at(na, rate * (1 - t)) + at(nb, rate * t), 0.0, 0.0, f
+
+
+def _slow_touch(p, q, domain):
+    """Whether segment p→q touches the goal circle without entering it (to round-off)."""
+    (cx, cy), r = domain.goal.center, domain.goal.radius
+    dx, dy = q[0] - p[0], q[1] - p[1]
+    t = ((cx - p[0]) * dx + (cy - p[1]) * dy) / (dx * dx + dy * dy)  # closest approach
+    near = (p[0] + t * dx - cx) ** 2 + (p[1] + t * dy - cy) ** 2
+    start = (p[0] - cx) ** 2 + (p[1] - cy) ** 2
+    return 0 <= t <= 1 and abs(near - r * r) <= 1e-9 * r * r and start >= r * r * (1 - 1e-9)
 
 
 def slow_aligned(grid, labels, domain, cells, speed, sigma, omega):
@@ -262,7 +286,7 @@ def slow_aligned(grid, labels, domain, cells, speed, sigma, omega):
         q = (grid.x[i], grid.y[j], dth * k)
         v, om = (speed(q), omega(q)) if callable(speed) else (speed, omega)
         more, exit_rate, exit_val, f = _slow_transport(grid, labels, domain, i, j, k, cells, v, om)
-        Dk = max(D - 0.5 * f * (1 - f) * sum(w for _, w in more), 0.0)
+        Dk = 0.0 if f is None else max(D - 0.5 * f * (1 - f) * sum(w for _, w in more), 0.0)
         return [((i, j, (k + 1) % nt), Dk), ((i, j, (k - 1) % nt), Dk)] + more, exit_rate, exit_val
 
     return dense_system(grid, labels, jumps_of)
