@@ -136,6 +136,13 @@ def _goal_values(goal_value: GoalValue, states: np.ndarray) -> np.ndarray:
     return v
 
 
+#: Rows assembled at a time by :func:`build_system`. The stencil's temporaries then stay a few MB
+#: and are reused instead of growing the process by several hundred MB, which a fresh process pays
+#: for in page faults (measured on the default left leg: 2.7 s for the stencil in one piece,
+#: 0.6–0.7 s in pieces of 2^18 rows; 2^16 rows 0.8 s).
+ASSEMBLY_ROWS = 1 << 18
+
+
 def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Stencil,
              goal_value: GoalValue = 1.0) -> LinearSystem:
     """Turn a stencil of jump rates into the linear system over the interior unknowns.
@@ -152,17 +159,26 @@ def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Sten
         Dirichlet value on the goal: a probability, or ``f(states (m, 3)) -> (m,)``
         (chained missions take it from the next leg's field).
     """
-    n = len(unknowns)
-    index = np.full(grid.size, -1, dtype=np.int64)
-    index[unknowns] = np.arange(n)
+    index, node_values = _numbering(grid, labels, unknowns, goal_value)
+    return _system([_rows(index, node_values, stencil, goal_value, 0, len(unknowns))], unknowns, node_values)
 
-    node_labels = grid.node_labels(labels)
+
+def _numbering(grid: Grid, labels, unknowns, goal_value):
+    """Unknown number of every grid node (−1 if not an unknown) and the Dirichlet node values."""
+    index = np.full(grid.size, -1, dtype=np.int64)
+    index[unknowns] = np.arange(len(unknowns))
     node_values = np.zeros(grid.size)
-    goal_nodes = np.flatnonzero(node_labels == GOAL)
+    goal_nodes = np.flatnonzero(grid.node_labels(labels) == GOAL)
     if len(goal_nodes):
         node_values[goal_nodes] = _goal_values(goal_value, grid.node_states(goal_nodes))
+    return index, node_values
 
+
+def _rows(index, node_values, stencil: Stencil, goal_value, first: int, n_unknowns: int):
+    """The block of rows ``first, first + 1, …`` of the stencil: ``(entries per row, column indices,
+    values, right-hand side)``, each row's columns sorted with duplicates summed."""
     T, R = stencil.targets, stencil.rates
+    n = len(T)
     if np.any(R < 0):
         raise ArgumentError("a monotone scheme needs non-negative jump rates")
     col = index[T]
@@ -178,25 +194,38 @@ def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Sten
             vals = np.zeros(Re.shape)
             vals[goal] = _goal_values(goal_value, stencil.exit_states[goal])
             b = b + (Re * vals) @ np.ones(Re.shape[1])
-
     K = R.shape[1]
-    itype = np.int32 if n * (K + 1) < 2**31 else np.int64
     data = np.empty((n, K + 1))
     data[:, 0], data[:, 1:] = diag, -R
-    cols = np.empty((n, K + 1), dtype=itype)
-    cols[:, 0], cols[:, 1:] = np.arange(n, dtype=itype), col
+    cols = np.empty((n, K + 1), dtype=np.int64)
+    cols[:, 0], cols[:, 1:] = np.arange(first, first + n), col
     keep = np.empty((n, K + 1), dtype=bool)
     keep[:, 0], keep[:, 1:] = True, interior
+    counts = keep.view(np.uint8) @ np.ones(K + 1, np.uint8)  # entries per row (≤ K + 1)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    block = sp.csr_matrix((data[keep], cols[keep], indptr), shape=(n, n_unknowns))
+    block.sum_duplicates()  # also sorts the column indices
+    return np.diff(block.indptr), block.indices, block.data, b
+
+
+def _system(blocks, unknowns, node_values) -> LinearSystem:
+    """The LinearSystem of row blocks from :func:`_rows`, in order."""
+    n = len(unknowns)
+    nnz = sum(len(blk[1]) for blk in blocks)
+    itype = np.int32 if max(n, nnz) < 2**31 else np.int64
     indptr = np.zeros(n + 1, dtype=itype)
-    np.cumsum(keep.view(np.uint8) @ np.ones(K + 1, np.uint8), out=indptr[1:])  # entries per row (≤ K + 1)
-    A = sp.csr_matrix((data[keep], cols[keep], indptr), shape=(n, n))
-    A.sum_duplicates()  # also sorts the column indices
-    return LinearSystem(A, b, unknowns, node_values)
+    np.cumsum(np.concatenate([blk[0] for blk in blocks]), out=indptr[1:])
+    indices = np.concatenate([blk[1] for blk in blocks]).astype(itype, copy=False)
+    data = np.concatenate([blk[2] for blk in blocks])
+    A = sp.csr_matrix((data, indices, indptr), shape=(n, n))
+    A.has_sorted_indices = True
+    return LinearSystem(A, np.concatenate([blk[3] for blk in blocks]), unknowns, node_values)
 
 
 def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
                  scheme: str = "upwind", domain=None) -> LinearSystem:
-    """Assemble the system for given coefficients.
+    """Assemble the system for given coefficients, :data:`ASSEMBLY_ROWS` rows at a time.
 
     Parameters
     ----------
@@ -218,15 +247,22 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
     unknowns = grid.nodes_labelled(labels, INTERIOR)
     if len(unknowns) == 0:
         raise GridError("the grid has no interior node: refine it")
+    n = len(unknowns)
     states = None
     coef = {}
     for what, value in (("speed", speed), ("sigma", sigma), ("omega", omega)):
         if callable(value):
             states = grid.node_states(unknowns) if states is None else states
             value = value(states)
-        coef[what] = _as_interior(value, len(unknowns), what)
-    stencil = SCHEMES[scheme](grid, labels, unknowns, domain=domain, **coef)
-    return assemble(grid, labels, unknowns, stencil, goal_value)
+        coef[what] = _as_interior(value, n, what)
+    index, node_values = _numbering(grid, labels, unknowns, goal_value)
+    blocks = []
+    for lo in range(0, n, ASSEMBLY_ROWS):
+        part = slice(lo, lo + ASSEMBLY_ROWS)
+        stencil = SCHEMES[scheme](grid, labels, unknowns[part], domain=domain,
+                                  **{k: v[part] for k, v in coef.items()})
+        blocks.append(_rows(index, node_values, stencil, goal_value, lo, n))
+    return _system(blocks, unknowns, node_values)
 
 
 def sweep_orderings(grid: Grid, unknowns: np.ndarray) -> list[np.ndarray]:

@@ -100,25 +100,54 @@ class QuadrantSmoother:
 
 
 class KrylovPreconditioner:
-    """A preconditioner ``apply(r)`` for ``A``, solved with by restarted GMRES (scipy, restart 60)."""
+    """A preconditioner ``apply(r)`` for ``A``, solved with by stationary iteration while it
+    contracts fast, else by restarted GMRES (scipy, restart 60)."""
 
     A = None
     restart = 60
+    #: the stationary iteration goes on while each step cuts the true residual at least this much
+    contraction = 0.3
 
     def apply(self, r):  # pragma: no cover - every subclass defines it
         raise NotImplementedError
 
     def solve(self, b, x0, tol, maxiter, residuals):
-        """GMRES to relative (preconditioned) residual ``tol``; returns ``(x, info)`` (scipy's
-        exit code: 0 converged, > 0 iteration budget spent). ``residuals`` gets 1.0 and then the
-        relative preconditioned residual norm GMRES reports after each iteration."""
+        """Solve ``A x = b`` to relative residual ``tol``; returns ``(x, info)`` (0 converged, > 0
+        iteration budget spent).
+
+        First the stationary iteration x ← x + M(b − A x) with this preconditioner M: one apply
+        and one product with A per step, no Krylov basis. With the angular multigrid it cuts the
+        true residual 20–30× per step, and then it needs no more steps than GMRES and about half
+        its time (``validation/bench_solve.py``). When a step cuts it less than
+        :attr:`contraction` (the sweeps alone, a hard closed-loop system), GMRES goes on from
+        the best iterate so far. ``residuals`` gets 1.0 and then, per step, the true relative
+        residual of the stationary steps, or the relative preconditioned residual norm GMRES
+        reports after each of its iterations.
+        """
         import scipy.sparse.linalg as spla
 
-        n = self.A.shape[0]
-        M = spla.LinearOperator((n, n), matvec=self.apply, dtype=float)
+        A, n = self.A, self.A.shape[0]
+        bnorm = float(np.linalg.norm(b)) or 1.0
+        x = np.array(x0, dtype=float)
+        r = b - A @ x
+        first = last = float(np.linalg.norm(r)) or 1.0
         residuals.append(1.0)
-        x, info = spla.gmres(self.A, b, x0=x0, rtol=tol, atol=0.0, restart=self.restart,
-                             maxiter=max(1, -(-maxiter // self.restart)), M=M, callback=residuals.append,
+        while len(residuals) <= maxiter:
+            step = x + self.apply(r)
+            r_step = b - A @ step
+            now = float(np.linalg.norm(r_step))
+            if now > self.contraction * last:
+                break
+            x, r, last = step, r_step, now
+            residuals.append(now / first)
+            if now <= tol * bnorm:
+                return x, 0
+        left = maxiter - (len(residuals) - 1)
+        if left <= 0:
+            return x, 1
+        M = spla.LinearOperator((n, n), matvec=self.apply, dtype=float)
+        x, info = spla.gmres(A, b, x0=x, rtol=tol, atol=0.0, restart=self.restart,
+                             maxiter=max(1, -(-left // self.restart)), M=M, callback=residuals.append,
                              callback_type="pr_norm")
         return x, int(info)
 

@@ -13,7 +13,6 @@ from srhc_pde.legs import Leg
 from srhc_pde.montecarlo import hit_probability_mc
 from srhc_pde.operator import Discretization
 from srhc_pde.policy import PolicySystems, best_policy
-from srhc_pde.solve import Solver
 
 
 @pytest.fixture(scope="module")
@@ -26,13 +25,17 @@ def best(medium_fields, slow, model):
     return {n: best_policy(medium_fields[n], slow, model) for n in ("left", "right")}
 
 
-def test_converges_monotonically(best):
+def test_converges_monotonically(best, coarse_fields, slow, model):
     for pf in best.values():
         it = pf.meta["policy_iteration"]
         assert it["converged"] and it["iterations"] <= 10
-        assert it["min_value_increase"] > -10 * Solver().tol  # values never decrease (up to the solver's error)
         changed = [h["changed"] for h in it["history"]]
         assert changed[-1] == 0 and changed[0] > 0
+    # exact policy iteration never lowers a value; solved to 1e-12 the decrease is round-off (at the
+    # default tol it is the solver's algebraic error, measured up to ~50x the relative residual)
+    it = best_policy(coarse_fields["left"], slow, model, tol=1e-12).meta["policy_iteration"]
+    assert it["converged"] and it["iterations"] >= 3
+    assert it["min_value_increase"] > -10 * 1e-12
 
 
 def test_dominates_fixed_policies(best, medium_fields, slow, model):

@@ -78,8 +78,8 @@ def sample_near_goal(domain, n: int, rng) -> np.ndarray:
 
 
 def add_near_goal(args, model, commit) -> int:
-    from srhc_pde.montecarlo import hit_probability_mc
     import srhc_pde
+    from srhc_pde.montecarlo import hit_probability_mc
 
     for k, name in enumerate(args.domains):
         path = OUT / f"mc_{name}.json"
