@@ -292,13 +292,20 @@ def quadrant_ordering(grid: Grid, unknowns: np.ndarray) -> tuple[np.ndarray, np.
     forward : (4,) bool
         Sweep direction of each group.
     """
-    i, j, k = grid.unravel(unknowns)
-    c, s = np.cos(grid.theta)[k], np.sin(grid.theta)[k]
+    nt = grid.n_theta
+    c, s = np.cos(grid.theta), np.sin(grid.theta)
     east, north = c >= -1e-12, s >= -1e-12  # the schemes' own sign convention for cos, sin = 0
-    group = np.where(~east & ~north, 0, np.where(east & north, 1, np.where(~east & north, 2, 3)))
-    jj = np.where(group >= 2, grid.ny - 1 - j, j)
-    perm = np.argsort(grid.ravel(group * grid.nx + i, jj, k), kind="stable")  # group-major lattice order
-    bounds = np.concatenate([[0], np.cumsum(np.bincount(group, minlength=4))])
+    group = np.where(~east & ~north, 0, np.where(east & north, 1, np.where(~east & north, 2, 3)))  # per heading
+    # every interior planar node carries all headings, so an order of the planar nodes and of the
+    # headings gives the order of the unknowns (no sort over all of them)
+    planar = np.asarray(unknowns[::nt]) // nt
+    if len(planar) * nt != len(unknowns):
+        raise ArgumentError("quadrant_ordering needs every heading of each interior planar node")
+    i, j = np.divmod(planar, grid.ny)
+    orders = (np.arange(len(planar)), np.argsort(i * grid.ny + (grid.ny - 1 - j), kind="stable"))  # natural, y reversed
+    parts = [(orders[g >= 2][:, None] * nt + np.flatnonzero(group == g)[None, :]).ravel() for g in range(4)]
+    perm = np.concatenate(parts)
+    bounds = np.concatenate([[0], np.cumsum([len(q) for q in parts])])
     return perm, bounds, np.array([True, False, True, False])
 
 

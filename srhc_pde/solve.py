@@ -63,7 +63,11 @@ class Solver:
     amg_options : dict
         Passed to the pyamg solver factory.
     coarsest, coarse_sweeps : int
-        Angular multigrid: fewest headings on a level, and smoothing passes there.
+        Angular multigrid: fewest headings on a level, and smoothing rounds there. 32 and 3 by
+        measurement (left leg, fresh processes): at nθ = 64 one coarse level of 32 headings solves
+        in the same 6 steps as two (32 and 16) and saves assembling and setting up the third
+        (total 3.7–3.9 s against 4.5–5.3 s); at nθ = 128 three levels take 7 steps (two took 14);
+        at nθ ≤ 32 the sweeps alone take 5–6.
     """
 
     name: str = "auto"
@@ -72,8 +76,8 @@ class Solver:
     accel: str = "gmres"
     direct_limit: int = 2_000
     amg_options: dict = field(default_factory=dict)
-    coarsest: int = 16
-    coarse_sweeps: int = 2
+    coarsest: int = 32
+    coarse_sweeps: int = 3
 
     def __post_init__(self):
         if self.name not in SOLVERS:

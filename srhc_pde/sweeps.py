@@ -31,13 +31,14 @@ def _gs(M, x, b):
 
 
 def permuted(A, perm):
-    """``P A Pᵀ`` for the permutation ``perm`` (new position → old index), CSR with sorted indices."""
-    inv = np.empty_like(perm)
-    inv[perm] = np.arange(len(perm))
+    """``P A Pᵀ`` for the permutation ``perm`` (new position → old index), CSR with its column
+    indices renumbered in place and left unsorted (Gauss–Seidel, its only use, does not need them
+    sorted; sorting cost a tenth of the set-up)."""
     Ap = A[perm]  # row gather
-    Ap.indices = inv[Ap.indices].astype(Ap.indices.dtype)
+    inv = np.empty(len(perm), dtype=Ap.indices.dtype)
+    inv[perm] = np.arange(len(perm), dtype=Ap.indices.dtype)
+    np.take(inv, Ap.indices, out=Ap.indices, mode="clip")  # "raise" would buffer the output
     Ap.has_sorted_indices = False
-    Ap.sort_indices()
     return Ap
 
 
@@ -180,7 +181,7 @@ class AngularMultigrid(KrylovPreconditioner):
         Sweep rounds on the coarsest level.
     """
 
-    def __init__(self, A, n_theta: int, family, coarsest: int = 16, coarse_sweeps: int = 2):
+    def __init__(self, A, n_theta: int, family, coarsest: int = 32, coarse_sweeps: int = 3):
         self.levels = [(n_theta, QuadrantSmoother(A, family.quadrant_ordering(n_theta)))]
         nt = n_theta
         while nt % 2 == 0 and nt // 2 >= max(coarsest, 4):

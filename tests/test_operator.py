@@ -325,3 +325,31 @@ def test_aligned_varying_coefficients_match_slow_reference(domains):
     A_ref, b_ref = slow_aligned(grid, labels, d, 3, lambda q: float(speed(q)), 0.25, lambda q: float(omega(q)))
     assert np.allclose(sysm.A.toarray(), A_ref, rtol=1e-12, atol=1e-10)
     assert np.allclose(sysm.b, b_ref, rtol=1e-12, atol=1e-10)
+
+
+def test_quadrant_ordering_is_the_group_major_lattice_order(domains):
+    """The ordering built from the planar order and the headings equals its definition, the stable
+    sort by (heading quadrant, x, y or y reversed, θ), and sweeps every transport jump downstream."""
+    from srhc_pde.operator import quadrant_ordering
+
+    d = domains["left"]
+    grid = make_grid(d, h=5.0, n_theta=16)
+    labels = classify_nodes(grid, d)
+    u = grid.nodes_labelled(labels, INTERIOR)
+    perm, bounds, forward = quadrant_ordering(grid, u)
+    i, j, k = grid.unravel(u)
+    c, s = np.cos(grid.theta)[k], np.sin(grid.theta)[k]
+    east, north = c >= -1e-12, s >= -1e-12
+    group = np.where(~east & ~north, 0, np.where(east & north, 1, np.where(~east & north, 2, 3)))
+    key = grid.ravel(group * grid.nx + i, np.where(group >= 2, grid.ny - 1 - j, j), k)
+    assert np.array_equal(perm, np.argsort(key, kind="stable"))
+    assert list(bounds) == [0, *np.cumsum(np.bincount(group, minlength=4))]
+    # in that order every transport target of a row comes before it (forward groups) or after it
+    A = build_system(grid, labels, 20.0, 0.25, scheme="aligned", domain=d).A.tocoo()
+    pos = np.empty(len(u), dtype=np.int64)
+    pos[perm] = np.arange(len(u))
+    same_heading = k[A.row] == k[A.col]
+    off = (A.row != A.col) & same_heading
+    g = group[A.row[off]]
+    ahead = pos[A.col[off]] - pos[A.row[off]]
+    assert np.all(np.where(forward[g], ahead < 0, ahead > 0))
