@@ -8,8 +8,15 @@ to 0.007, so RMS errors near 0.003 are at its noise floor): RMS and max error at
 JSON (with the commit and machine it measured) to ``validation/results/bench_solve.json`` and
 a plot of error against unknowns and against seconds to ``validation/results/bench_solve.png``.
 
+The machine is shared and noisy (one case's total varies by 30 % between runs), so for timing
+``--repeat N`` runs each case N times and keeps the median, and ``--against TREE`` runs the same
+cases from another commit's source tree (``git worktree add /tmp/before <commit>``), alternating
+with this tree's, and prints the ratio of the median totals.
+
     python validation/bench_solve.py                              # all domains, aligned and upwind
     python validation/bench_solve.py --domains left --levels 4:16 2:32
+    python validation/bench_solve.py --levels 1:64 --schemes aligned --repeat 3 \
+        --domains straight left right validation/room.toml --against /tmp/before
 """
 
 from __future__ import annotations
@@ -36,7 +43,7 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol:
     import srhc_pde
     from srhc_pde import aligned  # noqa: F401
 
-    d = srhc_pde.load_domain(ROOT / "meshes" / f"{domain}.toml")
+    d = srhc_pde.load_domain(domain if domain.endswith(".toml") else ROOT / "meshes" / f"{domain}.toml")
     t0 = time.perf_counter()
     f = srhc_pde.solve_field(d, srhc_pde.DubinsModel(), h=h, n_theta=n_theta, scheme=scheme, solver=solver,
                              **({} if tol is None else {"tol": tol}))
@@ -48,18 +55,37 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol:
 
         acc = {k: v for k, v in _errors(f, load_reference(domain)).items() if k != "g"}
     return {**acc,
-        "domain": domain, "h": h, "n_theta": n_theta, "scheme": scheme, "solver": st["method"],
+        "domain": Path(domain).stem, "h": h, "n_theta": n_theta, "scheme": scheme, "solver": st["method"],
         "unknowns": st["unknowns"], "nonzeros": st["nonzeros"], "assembly_s": st["assembly_s"],
         "setup_s": st["setup_s"], "solve_s": st["solve_s"], "total_s": total, "iterations": st["iterations"],
         "residual": st["residual"],
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "package": str(Path(srhc_pde.__file__).parent),
     }
 
 
-def _commit() -> str:
+def _run_subprocess(tree: Path, case: list, tol) -> dict | None:
+    """One case in a fresh process importing the package from ``tree``; None (stderr shown) on failure."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    out = subprocess.run([sys.executable, __file__, "--case", *case] + ([] if tol is None else ["--tol", str(tol)]),
+                         capture_output=True, text=True, env=env, cwd=tree)
+    if out.returncode != 0:
+        print(out.stderr, file=sys.stderr)
+        return None
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _median_run(runs: list, tree: str) -> dict:
+    """The run with the median total time, with every run's total."""
+    ordered = sorted(runs, key=lambda r: r["total_s"])
+    return {**ordered[(len(ordered) - 1) // 2], "totals_s": [r["total_s"] for r in runs], "tree": tree}
+
+
+def _commit(tree: Path = ROOT) -> str:
     try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tree, capture_output=True, text=True,
+                             check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=tree, capture_output=True,
                                text=True).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
@@ -92,21 +118,30 @@ HEADERS = ["domain", "scheme", "h mm", "nθ", "unknowns", "nonzeros", "assembly"
 
 
 def table(rows) -> str:
-    widths = [max(len(hd), *(len(fmt.format(r[k])) for r in rows)) for (k, fmt), hd in zip(COLUMNS, HEADERS)]
+    def cell(r, k, fmt):  # domains without a Monte Carlo reference have no accuracy columns
+        return fmt.format(r[k]) if k in r else "-"
+
+    widths = [max(len(hd), *(len(cell(r, k, fmt)) for r in rows)) for (k, fmt), hd in zip(COLUMNS, HEADERS)]
     lines = [" | ".join(hd.rjust(w) for hd, w in zip(HEADERS, widths)),
              "-|-".join("-" * w for w in widths)]
     for r in rows:
-        lines.append(" | ".join(fmt.format(r[k]).rjust(w) for (k, fmt), w in zip(COLUMNS, widths)))
+        lines.append(" | ".join(cell(r, k, fmt).rjust(w) for (k, fmt), w in zip(COLUMNS, widths)))
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--domains", nargs="+", default=["straight", "left", "right"])
+    p.add_argument("--domains", nargs="+", default=["straight", "left", "right"],
+                   help="canonical domain names or domain files (e.g. validation/room.toml)")
     p.add_argument("--levels", nargs="+", default=["4:16", "2:32", "1:64"], help="h:n_theta pairs")
     p.add_argument("--schemes", nargs="+", default=None, help="schemes (default: the default scheme and upwind)")
     p.add_argument("--solver", default="auto")
     p.add_argument("--tol", type=float, default=None, help="solver tolerance (default: the solver's)")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="fresh processes per case; the row is the one with the median total (all totals kept)")
+    p.add_argument("--against", metavar="TREE",
+                   help="source tree of another commit (e.g. a git worktree): its cases alternate with this tree's "
+                        "in the same run and the table gives this tree's median total over that tree's")
     p.add_argument("--json", default=str(RESULTS / "bench_solve.json"))
     p.add_argument("--case", nargs=5, metavar=("DOMAIN", "H", "NTHETA", "SCHEME", "SOLVER"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -119,23 +154,32 @@ def main(argv=None) -> int:
     schemes = args.schemes or list(dict.fromkeys([DEFAULT_SCHEME, "upwind"]))
     rows = []
     print(" | ".join(HEADERS), flush=True)
-    for domain in args.domains:
+    trees = [("this", ROOT)] + ([("against", Path(args.against).resolve())] if args.against else [])
+    ratios = []
+    for domain in [str(Path(d).resolve()) if d.endswith(".toml") else d for d in args.domains]:
         for scheme in schemes:
             for level in args.levels:
                 h, n = level.split(":")
-                out = subprocess.run([sys.executable, __file__, "--case", domain, h, n, scheme, args.solver]
-                                     + ([] if args.tol is None else ["--tol", str(args.tol)]),
-                                     capture_output=True, text=True)
-                if out.returncode != 0:
-                    print(out.stderr, file=sys.stderr)
-                    return 1
-                rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-                print(table(rows[-1:]).splitlines()[-1], flush=True)
+                runs = {name: [] for name, _ in trees}
+                for _ in range(args.repeat):
+                    for name, tree in trees:  # alternating, so both trees see the same machine load
+                        runs[name].append(_run_subprocess(tree, [domain, h, n, scheme, args.solver], args.tol))
+                        if runs[name][-1] is None:
+                            return 1
+                for name, _ in trees:
+                    rows.append(_median_run(runs[name], name))
+                    print(table(rows[-1:]).splitlines()[-1] + ("" if name == "this" else "   (against)"), flush=True)
+                if args.against:
+                    ratios.append({"domain": Path(domain).stem, "scheme": scheme, "h": float(h), "n_theta": int(n),
+                                   "ratio": rows[-2]["total_s"] / rows[-1]["total_s"]})
+                    print(f"  median total, this tree / against: {ratios[-1]['ratio']:.2f}", flush=True)
     print()
     print(f"solver {args.solver}, {machine()}")
-    print(table(rows))
+    print(table([r for r in rows if r["tree"] == "this"]))
     result = {"benchmark": "bench_solve", "commit": _commit(), "tol": args.tol, "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-              "machine": machine(), "rows": rows}
+              "machine": machine(), "repeat": args.repeat, "rows": rows}
+    if args.against:
+        result.update(against=str(trees[1][1]), against_commit=_commit(trees[1][1]), ratios=ratios)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(args.json).with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1))
@@ -143,7 +187,7 @@ def main(argv=None) -> int:
     print(f"wrote {args.json}")
     if rows and "rms_far" in rows[0]:
         png = Path(args.json).with_suffix(".png")
-        plot(rows, png)
+        plot([r for r in rows if r["tree"] == "this" and "rms_far" in r], png)
         print(f"wrote {png}")
     return 0
 

@@ -26,17 +26,10 @@ sys.path.insert(0, str(ROOT / "validation"))
 
 from bench_solve import save_result  # noqa: E402
 
-ROOM = '''name = "room"
-[boundary]
-polygon = [[0, 0], [300, 0], [300, 200], [0, 200]]
-holes = [[[130, 70], [170, 70], [170, 130], [130, 130]]]
-[goal]
-center = [270, 100]
-radius = 12
-'''
+ROOM = ROOT / "validation" / "room.toml"
 
 
-def cases(work: Path):
+def cases():
     import srhc_pde
     from srhc_pde.closedloop import closed_loop_field
     from srhc_pde.commands import load_profile
@@ -46,9 +39,8 @@ def cases(work: Path):
     from srhc_pde.pipeline import make_grid
 
     model = srhc_pde.DubinsModel()
-    (work / "room.toml").write_text(ROOM)
     for name in ("straight", "left", "right", "room"):
-        d = load_domain(work / "room.toml" if name == "room" else name)
+        d = load_domain(ROOM if name == "room" else name)
         grid = make_grid(d)
         fam = Discretization(grid, classify_nodes(grid, d), model.v, model.sigma, domain=d)
         yield name, fam, fam.system(), grid
@@ -72,7 +64,6 @@ def commands(system, x, grid, labels):
 
 
 def main(argv=None) -> int:
-    import tempfile
 
     from srhc_pde.closedloop import closed_loop_field
     from srhc_pde.solve import make_solver
@@ -82,7 +73,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     rows = []
     print(f"{'case':<20} {'unknowns':>10} {'tol':>7} {'its':>4} {'solve s':>8} {'max |g - g_ref|':>16}")
-    for name, fam, system, grid in cases(Path(tempfile.mkdtemp())):
+    for name, fam, system, grid in cases():
         if fam is None:  # closed loop: solved by closed_loop_field itself
             left, prof, model, ref = system
             g_ref, n = ref.g, int(ref.meta["stats"]["unknowns"])
