@@ -51,9 +51,10 @@ class Solver:
         One of :data:`SOLVERS`.
     tol : float
         Required true relative residual. A looser stop than the default 1e-10 keeps g accurate
-        (1e-6 leaves at most 4.4e-6 in g) but not ω* = σ² ∂θ log g where g is small: at 1e-6 the
-        quantized command changes at 1.0–2.5 % of the canonical domains' interior nodes, nearly
-        all with g < 1e-3 (``validation/tolerance_check.py``), so the default stays 1e-10.
+        (1e-6 leaves at most 7.3e-6 in g) but not ω* = σ² ∂θ log g where g is small: at 1e-6 the
+        quantized command changes at 0.13–1.3 % of the canonical domains' interior nodes, nearly
+        all with g < 1e-3, against 0.001–0.002 % at 1e-10 (``validation/tolerance_check.py``), so
+        the default stays 1e-10.
     maxiter : int
         Krylov iteration budget, over all restarts.
     accel : str
