@@ -31,7 +31,8 @@ def planar_pose(position, quaternion, up: str = "z") -> tuple[np.ndarray, np.nda
     horizontal plane of the ``up`` axis (right-handed: z up → (x, y); y up → (x, −z); x up → (y, z))."""
     p, q = np.asarray(position, float), np.asarray(quaternion, float)
     x, y, z, w = (q[:, i] for i in range(4))
-    fx, fy, fz = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)  # R(q) e_x
+    with np.errstate(invalid="ignore", over="ignore"):  # non-finite rows give NaN, which callers reject
+        fx, fy, fz = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)  # R(q) e_x
     if up == "z":
         return p[:, [0, 1]], np.arctan2(fy, fx)
     if up == "y":
@@ -51,7 +52,8 @@ def wrap_angle(theta):
 def signed_area(vertices: np.ndarray) -> float:
     """Shoelace area, positive for counter-clockwise vertex order (mm²)."""
     x, y = vertices[:, 0], vertices[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    with np.errstate(invalid="ignore", over="ignore"):  # non-finite vertices give NaN, which callers reject
+        return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
 def _edges(vertices: np.ndarray) -> np.ndarray:

@@ -13,11 +13,12 @@ Solvers
 ``direct`` SuperLU (scipy). Exact to round-off; memory and time grow fast with size (measured on the
            left domain: 3 680 unknowns 0.28 s against angular's 0.05 s, 17 760 unknowns 3.3 s
            against 0.03 s).
-``angular`` GMRES preconditioned by angular multigrid: θ-coarsened rediscretizations smoothed by
-           transport sweeps (:mod:`srhc_pde.sweeps`). Needs the discretization ``family``.
-           Iterations flat under refinement.
-``sweep``  GMRES preconditioned by the four transport sweeps alone (no coarse levels; iterations
-           grow under refinement).
+``angular`` The stationary iteration with an angular-multigrid V-cycle (θ-coarsened
+           rediscretizations smoothed by transport sweeps, :mod:`srhc_pde.sweeps`), GMRES with it
+           as preconditioner where a step contracts too little. Needs the discretization
+           ``family``. Steps flat under refinement.
+``sweep``  The same with the four transport sweeps alone (no coarse levels; they contract too
+           little for the stationary phase, so in effect GMRES; iterations grow under refinement).
 ``rs``     Classical Ruge–Stüben AMG (pyamg) as a preconditioner for GMRES.
 ``air``    Approximate ideal restriction AMG (pyamg), made for upwinded advection.
 ``sa``     Smoothed aggregation, non-symmetric variant (pyamg).

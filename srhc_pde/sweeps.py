@@ -11,8 +11,9 @@ s/h). Those errors are smooth in θ, so the coarse levels keep the spatial grid 
 rediscretizing the operator (same scheme, injected coefficients); restriction is full
 weighting in θ and prolongation linear interpolation in θ. A V-cycle smoothing before and after
 each coarse correction with two quadrant-ordered passes (every heading swept downstream once
-per pass, a quarter of the four full sweeps) preconditions GMRES; iteration counts stay flat
-when h and Δθ are refined together (see validation/results/bench_solve.json).
+per pass, a quarter of the four full sweeps) is iterated as x ← x + M(b − Ax) (GMRES with it as
+preconditioner where that contracts too little; :meth:`KrylovPreconditioner.solve`); step counts
+stay flat when h and Δθ are refined together (see validation/results/bench_solve.json).
 """
 
 from __future__ import annotations
