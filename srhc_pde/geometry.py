@@ -137,6 +137,17 @@ def segment_crossing(p0: np.ndarray, p1: np.ndarray, edges: np.ndarray) -> np.nd
     return np.where(hit, t, np.inf).min(axis=1) if len(edges) else np.full(len(p0), np.inf)
 
 
+def _circle_quadratic(p0, p1, center, radius):
+    """``|p0 + t (p1 − p0) − center|² − radius² = a t² + b t + cc`` per segment, its discriminant,
+    and the round-off band ``tol`` (in mm², ~1e-9 r²) within which a point is on the circle."""
+    d = p1 - p0
+    f = p0 - np.asarray(center, float)
+    a = np.einsum("ij,ij->i", d, d)
+    b = 2 * np.einsum("ij,ij->i", f, d)
+    cc = np.einsum("ij,ij->i", f, f) - radius**2
+    return a, b, cc, b * b - 4 * a * cc, 1e-9 * radius**2
+
+
 def circle_entry(p0: np.ndarray, p1: np.ndarray, center, radius: float) -> np.ndarray:
     """Smallest ``t ∈ [0, 1]`` where the segment ``p0 → p1`` enters the closed disc, ``inf`` if none.
 
@@ -146,16 +157,9 @@ def circle_entry(p0: np.ndarray, p1: np.ndarray, center, radius: float) -> np.nd
     every node on such a line a certain hit. A start point on the circle enters at ``t = 0`` when
     the segment heads into the disc and not at all when it heads along or away from it.
     """
-    c = np.asarray(center, float)
-    d = p1 - p0
-    f = p0 - c
-    a = np.einsum("ij,ij->i", d, d)
-    b = 2 * np.einsum("ij,ij->i", f, d)
-    cc = np.einsum("ij,ij->i", f, f) - radius**2
-    tol = 1e-9 * radius**2  # "on the circle" (|p| − r within ~1e-9 r / 2)
+    a, b, cc, disc, tol = _circle_quadratic(p0, p1, center, radius)
     out = np.full(len(p0), np.inf)
     out[(cc < -tol) | ((np.abs(cc) <= tol) & (b < 0))] = 0.0
-    disc = b * b - 4 * a * cc
     ok = (cc > tol) & (a > 0) & (disc > 4 * a * tol)  # crossing the circle, not touching it
     t = (-b[ok] - np.sqrt(disc[ok])) / (2 * a[ok])
     out[ok] = np.where((t >= 0) & (t <= 1), t, np.inf)
@@ -165,14 +169,7 @@ def circle_entry(p0: np.ndarray, p1: np.ndarray, center, radius: float) -> np.nd
 def circle_touch(p0: np.ndarray, p1: np.ndarray, center, radius: float) -> np.ndarray:
     """Where the segment ``p0 → p1`` touches the circle without entering the disc (tangent to it,
     to the round-off of :func:`circle_entry`): ``t ∈ [0, 1]`` of the tangent point, ``inf`` if none."""
-    c = np.asarray(center, float)
-    d = p1 - p0
-    f = p0 - c
-    a = np.einsum("ij,ij->i", d, d)
-    b = 2 * np.einsum("ij,ij->i", f, d)
-    cc = np.einsum("ij,ij->i", f, f) - radius**2
-    tol = 1e-9 * radius**2
-    disc = b * b - 4 * a * cc
+    a, b, cc, disc, tol = _circle_quadratic(p0, p1, center, radius)
     ok = (a > 0) & (cc >= -tol) & (np.abs(disc) <= 4 * a * tol) & (b <= 0)
     out = np.full(len(p0), np.inf)
     t = -b[ok] / (2 * a[ok])
