@@ -39,7 +39,7 @@ one. A ray exactly tangent to the circle — every lattice line tangent to a goa
 radius are whole grid steps, as on the canonical courses — neither enters nor misses: half the
 paths from just before the tangent point bend into the disc, so that jump reaches the goal with
 probability 1/2 and lands otherwise (before: a certain hit, which made g ≈ 1 along the whole
-tangent line where Monte Carlo gives 0.52–0.54; see validation/README.md). Nodes on the circle are
+tangent line where Monte Carlo gives 0.51–0.55; tests/test_accuracy.py). Nodes on the circle are
 solved for like interior nodes (their value depends on the heading; :func:`~srhc_pde.grid.classify_nodes`).
 
 *Consistency.* Every jump is a convex combination of targets whose mean displacement is
