@@ -5,7 +5,9 @@ goal disc's edge, headed within ±30° of grazing it):
 
 1. *nodes or evaluation*: Monte Carlo (20 000 paths) at the grid node nearest each state, against
    the default field's value at that node;
-2. *a zoom solve*: the same scheme on a finer grid (``--h``) over D ∩ (goal ± (R + 20 mm)), with
+2. *the evaluation bound*: at the worst of those states, Monte Carlo at the nodes the field
+   interpolates from, interpolated the same way (what exact node values would give);
+3. *a zoom solve*: the same scheme on a finer grid (``--h``) over D ∩ (goal ± (R + 20 mm)), with
    the default field's g as Dirichlet data where paths cross the patch's artificial edges; its
    near-goal errors on its own grid, and with its values written back into the default grid's
    nodes within 12 mm of the goal's edge (blended out by 18 mm), as they are and
@@ -101,6 +103,27 @@ def written_back(coarse, fine, model, factor: float):
     return Field(coarse.domain, cg, g, omega_from_g(g, model.sigma**2, cg.dtheta), coarse.labels, dict(coarse.meta))
 
 
+def evaluation_bound(field, d, model, q, pq, workers: int) -> dict:
+    """At the worst near-goal state: Monte Carlo (20 000 paths) at the nodes the field interpolates
+    from there (2 × 2 planar nodes × 4 headings), interpolated as the field does — the error that
+    remains with exact node values."""
+    from srhc_pde.montecarlo import hit_probability_mc
+
+    g = field.probability(q)
+    s = int(np.argmax(np.abs(g - pq)))
+    gr = field.grid
+    i, j, k = (v[0] for v in gr.cells(q[s: s + 1])[:3])
+    nodes = np.array([(i + di, j + dj, (k + dk) % gr.n_theta)
+                      for di in (0, 1) for dj in (0, 1) for dk in (-1, 0, 1, 2)])
+    states = np.column_stack([gr.x[nodes[:, 0]], gr.y[nodes[:, 1]], gr.theta[nodes[:, 2]]])
+    mc = hit_probability_mc(d, model, states, 20000, seed=78, workers=workers)
+    values = field.g.copy()
+    values[nodes[:, 0], nodes[:, 1], nodes[:, 2]] = mc.p
+    return {"state": q[s].tolist(), "mc": float(pq[s]), "field": float(g[s]), "nodes": len(nodes),
+            "interpolated_mc": float(field._interp(values, q[s: s + 1], cubic_theta=True)[0]),
+            "node_errors_max": float(np.abs(field.g[nodes[:, 0], nodes[:, 1], nodes[:, 2]] - mc.p).max())}
+
+
 def stats(e):
     return {"rms": float(np.sqrt(np.mean(e**2))), "max": float(np.abs(e).max())}
 
@@ -130,6 +153,11 @@ def main(argv=None) -> int:
         print(f"{name}: default near-goal RMS {row['default']['rms']:.4f} max {row['default']['max']:.4f}; at the "
               f"nearest nodes, node value vs Monte Carlo there: RMS {row['nodes']['rms']:.4f} max "
               f"{row['nodes']['max']:.4f}", flush=True)
+        row["evaluation_bound"] = evaluation_bound(coarse, d, model, q, pq, args.workers)
+        b = row["evaluation_bound"]
+        print(f"  worst state {np.round(b['state'], 2).tolist()}: Monte Carlo {b['mc']:.3f}, field {b['field']:.3f}, "
+              f"Monte Carlo at its {b['nodes']} nodes interpolated as the field does {b['interpolated_mc']:.3f}",
+              flush=True)
         for h in args.h:
             fine, n, secs = zoom(coarse, d, h, model)
             r = {"unknowns": n, "seconds": secs, "own_grid": stats(fine.probability(q) - pq)}
