@@ -119,8 +119,8 @@ class KrylovPreconditioner:
 
         First the stationary iteration x ← x + M(b − A x) with this preconditioner M: one apply
         and one product with A per step, no Krylov basis. With the angular multigrid it cuts the
-        true residual 20–30× per step, and then it needs no more steps than GMRES and about half
-        its time (``validation/bench_solve.py``). When a step cuts it less than
+        true residual 20–30× per step, and then it needs no more steps than GMRES and about 60 %
+        of its time (left leg: 6 steps in 1.9 s against 7 iterations in 3.1 s). When a step cuts it less than
         :attr:`contraction` (the sweeps alone, a hard closed-loop system), GMRES goes on from
         the best iterate so far. ``residuals`` gets 1.0 and then, per step, the true relative
         residual of the stationary steps, or the relative preconditioned residual norm GMRES
@@ -134,6 +134,8 @@ class KrylovPreconditioner:
         r = b - A @ x
         first = last = float(np.linalg.norm(r)) or 1.0
         residuals.append(1.0)
+        if last <= tol * bnorm:  # a warm start that already meets the tolerance
+            return x, 0
         while len(residuals) <= maxiter:
             step = x + self.apply(r)
             r_step = b - A @ step
