@@ -204,7 +204,8 @@ def read_bag(path, topic: str, command_topic=None, commands=None, label=None, ch
         raise LogError(f"{path}: topic {topic!r} holds no messages")
     a = np.array(sorted(poses))
     t, received = a[:, 0], a[:, 1]
-    xy, theta = planar_pose(a[:, 2:5] * 1000.0, a[:, 5:9])
+    with np.errstate(over="ignore"):  # absurd positions become inf, which runs_from_samples rejects
+        xy, theta = planar_pose(a[:, 2:5] * 1000.0, a[:, 5:9])
     if command_topic is not None:
         labels = _latched(received, cmd_times, cmd_values)
     else:
