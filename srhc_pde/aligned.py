@@ -267,10 +267,11 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     # a ray exactly tangent to the goal circle (a lattice line tangent to it): half the paths from a
     # state just before the tangent point bend into the disc, half away, so the jump reaches the goal
     # with probability 1/2 there (the mean of the two one-sided limits) instead of 1 or 0
-    t_touch = circle_touch(p0[~exits], land[~exits], (cx, cy), domain.goal.radius)
+    p_rest, land_rest = p0[~exits], land[~exits]
+    t_touch = circle_touch(p_rest, land_rest, (cx, cy), domain.goal.radius)
     touched = np.isfinite(t_touch)
     touch = rest[touched]
-    touch_at = p0[~exits][touched] + t_touch[touched, None] * (land[~exits][touched] - p0[~exits][touched])
+    touch_at = p_rest[touched] + t_touch[touched, None] * (land_rest[touched] - p_rest[touched])
     node_labels = labels.ravel()
     a_in = node_labels[A[rest] // nt] == INTERIOR
     b_in = node_labels[B[rest] // nt] == INTERIOR
@@ -281,7 +282,7 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     down = rest[a_in & ~b_in]
     grazing = down[:0]
     if len(down):
-        L = land[~exits][a_in & ~b_in]
+        L = land_rest[a_in & ~b_in]
         nxy = grid.node_states(B[down])[:, :2]
         t_c, kind_c = _boundary_hit(L, nxy, domain)
         W = L + np.where(np.isfinite(t_c), t_c, 0.0)[:, None] * (nxy - L)

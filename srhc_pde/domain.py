@@ -27,6 +27,7 @@ import numpy as np
 
 from .errors import DomainError, check_keys, read_toml
 from .geometry import (
+    CIRCLE_TOL,
     Region,
     circle_entry,
     segment_crossing,
@@ -65,7 +66,7 @@ class GoalDisc:
         :func:`~srhc_pde.geometry.circle_entry`): whether they enter depends on the heading."""
         p = np.asarray(points, float).reshape(-1, 2)
         r2 = (p[:, 0] - self.center[0]) ** 2 + (p[:, 1] - self.center[1]) ** 2
-        return np.abs(r2 - self.radius**2) <= 1e-9 * self.radius**2
+        return np.abs(r2 - self.radius**2) <= CIRCLE_TOL * self.radius**2
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ __all__ = [
     "points_in_polygon",
     "self_intersections",
     "segment_crossing",
+    "CIRCLE_TOL",
     "circle_entry",
     "circle_touch",
     "wrap_angle",
@@ -137,6 +138,10 @@ def segment_crossing(p0: np.ndarray, p1: np.ndarray, edges: np.ndarray) -> np.nd
     return np.where(hit, t, np.inf).min(axis=1) if len(edges) else np.full(len(p0), np.inf)
 
 
+#: Points within CIRCLE_TOL · r² of r² in squared distance from a circle's centre are on the circle.
+CIRCLE_TOL = 1e-9
+
+
 def _circle_quadratic(p0, p1, center, radius):
     """``|p0 + t (p1 − p0) − center|² − radius² = a t² + b t + cc`` per segment, its discriminant,
     and the round-off band ``tol`` (in mm², ~1e-9 r²) within which a point is on the circle."""
@@ -145,7 +150,7 @@ def _circle_quadratic(p0, p1, center, radius):
     a = np.einsum("ij,ij->i", d, d)
     b = 2 * np.einsum("ij,ij->i", f, d)
     cc = np.einsum("ij,ij->i", f, f) - radius**2
-    return a, b, cc, b * b - 4 * a * cc, 1e-9 * radius**2
+    return a, b, cc, b * b - 4 * a * cc, CIRCLE_TOL * radius**2
 
 
 def circle_entry(p0: np.ndarray, p1: np.ndarray, center, radius: float) -> np.ndarray:
