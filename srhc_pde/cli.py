@@ -92,7 +92,7 @@ def _stats_table(stats: dict) -> str:
 def add_solve(p):
     from .operator import SCHEMES
     from .pipeline import DEFAULT_H, DEFAULT_N_THETA, DEFAULT_SCHEME
-    from .solve import SOLVERS
+    from .solve import SOLVERS, Solver
 
     p.add_argument("domain", help=DOMAIN_HELP)
     p.add_argument("--h", type=float, default=DEFAULT_H, help="grid spacing, mm")
@@ -100,7 +100,7 @@ def add_solve(p):
     p.add_argument("--scheme", default=DEFAULT_SCHEME, choices=sorted(SCHEMES), help="discretization scheme")
     p.add_argument("--solver", default="auto", choices=SOLVERS,
                    help="linear solver (auto: angular multigrid, direct up to 2 000 unknowns)")
-    p.add_argument("--tol", type=float, default=1e-10, help="true relative residual to reach")
+    p.add_argument("--tol", type=float, default=Solver.tol, help="true relative residual to reach")
     p.add_argument("--v", type=float, default=None, help="forward speed, mm/s (default 20, or the profile's)")
     p.add_argument("--sigma", type=float, default=None, help="heading noise, rad/sqrt(s) (default 0.25, or the "
                    "profile's)")

@@ -51,11 +51,13 @@ class Solver:
     name : str
         One of :data:`SOLVERS`.
     tol : float
-        Required true relative residual. A looser stop than the default 1e-10 keeps g accurate
-        (1e-6 leaves at most 7.3e-6 in g) but not ω* = σ² ∂θ log g where g is small: at 1e-6 the
-        quantized command changes at 0.13–1.3 % of the canonical domains' interior nodes, nearly
-        all with g < 1e-3, against 0.001–0.002 % at 1e-10 (``validation/tolerance_check.py``), so
-        the default stays 1e-10.
+        Required true relative residual. 1e-8 by measurement (``validation/tolerance_check.py``,
+        default scheme and resolution, against a solve to 1e-12): g moves by at most 5.5e-7 on the
+        canonical domains, 3.1e-7 in a 300 × 200 mm room and 1.4e-8 in the left leg's closed-loop
+        field, and the quantized ω* command changes at 0.016–0.057 % of the interior nodes, none
+        where g > 1e-3 (at 1e-10: 1.2e-10 – 9.8e-9 and 0.0001–0.001 %), in 1–2 fewer steps. A
+        looser 1e-6 moves commands where g > 1e-3 (0.0001–0.0006 % of those nodes) and at
+        0.24–0.79 % of all.
     maxiter : int
         Krylov iteration budget, over all restarts.
     accel : str
@@ -73,7 +75,7 @@ class Solver:
     """
 
     name: str = "auto"
-    tol: float = 1e-10
+    tol: float = 1e-8
     maxiter: int = 400
     accel: str = "gmres"
     direct_limit: int = 2_000

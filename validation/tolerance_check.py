@@ -1,7 +1,7 @@
 """The solver's stopping tolerance against the algebraic error it leaves in g and in ω* (issue 16's speed lever).
 
 For the canonical domains and a 300 x 200 mm room with one obstacle at the default resolution,
-and the closed-loop field of the left leg, solves once at ``tol = 1e-12`` (the reference) and at
+and the closed-loop field of the left leg, with the default scheme, solves once at ``tol = 1e-12`` (the reference) and at
 each candidate tolerance (the true relative residual the solver stops at), and prints the
 largest |g - g_ref| over all nodes, the iterations and the solve time (setup + Krylov; the same
 assembled system, so the times compare within the run). For the canonical domains also ω* =
@@ -36,13 +36,13 @@ def cases():
     from srhc_pde.domain import load_domain
     from srhc_pde.grid import classify_nodes
     from srhc_pde.operator import Discretization
-    from srhc_pde.pipeline import make_grid
+    from srhc_pde.pipeline import DEFAULT_SCHEME, make_grid
 
     model = srhc_pde.DubinsModel()
     for name in ("straight", "left", "right", "room"):
         d = load_domain(ROOM if name == "room" else name)
         grid = make_grid(d)
-        fam = Discretization(grid, classify_nodes(grid, d), model.v, model.sigma, domain=d)
+        fam = Discretization(grid, classify_nodes(grid, d), model.v, model.sigma, scheme=DEFAULT_SCHEME, domain=d)
         yield name, fam, fam.system(), grid
     left = srhc_pde.solve_field(load_domain("left"), model)
     prof = load_profile("octoroach")
