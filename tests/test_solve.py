@@ -98,3 +98,20 @@ def test_maximum_principle_violation_is_a_solver_failure(domains, model, monkeyp
     monkeypatch.setattr(pipeline, "make_solver", skewed)
     with pytest.raises(SolverError, match="maximum principle"):
         srhc_pde.solve_field(domains["straight"], model, h=5, n_theta=16)
+
+
+def test_default_stop_leaves_algebraic_error_far_below_the_schemes(domains, model):
+    """The default tolerance (a true relative residual of 1e-8) against a solve to 1e-12: g within
+    1e-5 everywhere (issue 16 asks ≤ 1e-4; the scheme's own error is ~1e-2), and the quantized ω*
+    command unchanged wherever g > 1e-3 (validation/tolerance_check.py measures the default grid)."""
+    from srhc_pde.commands import load_profile
+    from srhc_pde.grid import INTERIOR
+
+    d = domains["left"]
+    default = srhc_pde.solve_field(d, model, h=2.0, n_theta=32)
+    tight = srhc_pde.solve_field(d, model, h=2.0, n_theta=32, tol=1e-12)
+    assert default.stats["residual"] > 1e-12  # the default really stops earlier
+    assert np.max(np.abs(default.g - tight.g)) <= 1e-5
+    quantize = load_profile("octoroach").quantize
+    interior = (default.labels == INTERIOR)[..., None] & (tight.g > 1e-3)
+    assert np.array_equal(quantize(default.omega_nodes[interior]), quantize(tight.omega_nodes[interior]))
