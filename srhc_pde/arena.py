@@ -233,6 +233,11 @@ def read_map_server(yaml_path):
         raise ArenaError(f"{yaml_path}: the map has no free pixels (free_thresh {free_t:g})")
     h_px = free_px.shape[0]
     x0, y0 = 1000.0 * ox, 1000.0 * oy
+    corners = np.array([x0, y0, x0 + free_px.shape[1] * res_mm, y0 + h_px * res_mm])
+    if not (np.all(np.isfinite(corners)) and np.abs(corners).max() * 1e-9 < res_mm):
+        raise ArenaError(f"{yaml_path}: 'origin' {origin!r} with 'resolution' {res_mm / 1000:g} m/pixel puts the "
+                         f"map's corners at {corners[0]:g}, {corners[1]:g} … {corners[2]:g}, {corners[3]:g} mm, "
+                         "beyond what a pixel's size resolves; use an origin within 10^9 pixels of (0, 0)")
     # the union of the free pixels' squares, built from horizontal runs; image row 0 is the top
     boxes = []
     for r in range(h_px):

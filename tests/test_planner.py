@@ -67,6 +67,7 @@ def test_map_thresholds_count_unknown_as_occupied(tmp_path):
     ("image: room.pgm", "image: black.pgm", "no free pixels"),
     ("origin: [-0.1, 0.2, 0.0]", "origin: [0, 0, 0.5]", "yaw"),
     ("resolution: 0.005", "resolution: fine", "'resolution' must be a number"),
+    ("origin: [-0.1, 0.2, 0.0]", "origin: [1.0e+300, 0.2, 0.0]", "beyond what a pixel's size resolves"),
 ])
 def test_map_errors(tmp_path, old, new, needle):
     toml = write_map(tmp_path)
