@@ -39,7 +39,8 @@ __all__ = ["closed_loop_field", "mission_success_fields", "simulate_mission", "M
 
 
 def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np.ndarray | None = None,
-                      solver: str = "auto", **solver_options) -> Field:
+                      solver: str = "auto", *, h: float | None = None, n_theta: int | None = None,
+                      **solver_options) -> Field:
     """Success probability of a fixed command policy on one leg, as a Field (``g`` = p).
 
     Parameters
@@ -53,12 +54,26 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
         Dirichlet data on the goal (chaining: the next leg's success probability).
     commands : (nx, ny, nθ) int array, optional
         Command index per node; default the quantized ω* (:func:`node_commands`).
+    h, n_theta : optional
+        Solve on this grid instead of the field's, each node commanded as the controller commands
+        at that state (:func:`~srhc_pde.feedback.command_indices`: the quantized *interpolated*
+        ω*, the neutral command where it is undefined). The chain's sideways spread is first order
+        in h, so a finer grid predicts the same controller better near walls: at h = 0.5 mm
+        against 1 mm, 24 instead of 22 of 30 start states inside the Monte Carlo 99 % interval,
+        errors up to 0.027 instead of 0.048, at four times the unknowns
+        (``validation/closed_loop_check.py --h 0.5``).
     """
     from .operator import Discretization
     from .solve import make_solver
 
     grid, labels = field.grid, field.labels
-    cmd = node_commands(field, profile) if commands is None else np.asarray(commands, dtype=np.int64)
+    if h is not None or n_theta is not None:
+        if commands is not None:
+            raise ArgumentError("commands are given per node of the field's grid: pass commands or h / n_theta, "
+                                "not both")
+        grid, labels, cmd = _controller_on_grid(field, profile, h, n_theta)
+    else:
+        cmd = node_commands(field, profile) if commands is None else np.asarray(commands, dtype=np.int64)
     flat = cmd.ravel()
     unknowns = grid.nodes_labelled(labels, INTERIOR)
     c = flat[unknowns]
@@ -79,9 +94,25 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
     return Field(field.domain, grid, full, rate, labels, meta, kind=FieldKind.CLOSED_LOOP)
 
 
+def _controller_on_grid(field: Field, profile, h, n_theta):
+    """Grid, labels and per-node command index of the controller of ``field`` on another grid."""
+    from .feedback import command_indices
+    from .grid import classify_nodes
+    from .pipeline import make_grid
+
+    grid = make_grid(field.domain, field.grid.h if h is None else h, field.grid.n_theta if n_theta is None else n_theta)
+    labels = classify_nodes(grid, field.domain)
+    nodes = grid.nodes_labelled(labels, INTERIOR)
+    cmd = np.full(grid.size, -1, dtype=np.int64)
+    idx = command_indices(field, profile, grid.node_states(nodes))
+    cmd[nodes] = np.where(idx < 0, profile.neutral, idx)
+    return grid, labels, cmd.reshape(grid.shape)
+
+
 def mission_success_fields(legs, profile, model, **solver_options) -> list[Field]:
     """Chained closed-loop success fields, last leg first solved: ``out[i]`` is P[finish the mission
-    from leg i], with leg i's goal data taken from ``out[i + 1]``."""
+    from leg i], with leg i's goal data taken from ``out[i + 1]``. ``solver_options`` (and ``h``,
+    ``n_theta`` for a finer closed-loop grid) go to :func:`closed_loop_field`."""
     out: list[Field | None] = [None] * len(legs)
     for i in range(len(legs) - 1, -1, -1):
         goal = 1.0 if i == len(legs) - 1 else chained_goal(legs[i], Leg(out[i + 1], legs[i + 1].pose))

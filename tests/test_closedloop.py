@@ -11,6 +11,7 @@ from srhc_pde.closedloop import (
     simulate_mission,
 )
 from srhc_pde.commands import load_profile
+from srhc_pde.errors import ArgumentError
 from srhc_pde.controller import SwitchingController
 from srhc_pde.feedback import CommandFeedback
 from srhc_pde.geometry import Pose
@@ -37,6 +38,39 @@ def test_closed_loop_pde_agrees_with_monte_carlo(domains, model, profile):
     assert 0.1 < np.mean(mc.p) < 0.95, mc.p  # not a trivial all-succeed case
     bound = np.where(g > mc.p, high - mc.p, mc.p - low) + 1.5 * np.abs(g - g4)
     assert np.all(np.abs(g - mc.p) <= bound), (g, mc.p, bound)
+    # the same controller (f2's) solved on a grid twice as fine: within the interval plus its own estimate
+    fine = closed_loop_field(f2, profile, model, h=1.0).probability(q)
+    bound = np.where(fine > mc.p, high - mc.p, mc.p - low) + 1.5 * np.abs(fine - g)
+    assert np.all(np.abs(fine - mc.p) <= bound), (fine, mc.p, bound)
+
+
+def test_closed_loop_on_another_grid_commands_as_the_controller(coarse_fields, model, profile):
+    """On another grid each node gets the controller's command at that state (quantized
+    interpolated ω*); on the field's own grid, away from walls and goal (no look-ahead), that is
+    the node's own command."""
+    from srhc_pde.feedback import command_indices, node_commands
+    from srhc_pde.grid import INTERIOR
+    from srhc_pde.lookahead import needs_lookahead
+
+    f = coarse_fields["left"]
+    fine = closed_loop_field(f, profile, model, h=f.grid.h / 2)
+    assert fine.grid.h == f.grid.h / 2 and fine.grid.n_theta == f.grid.n_theta
+    nodes = fine.grid.nodes_labelled(fine.labels, INTERIOR)
+    q = fine.grid.node_states(nodes)
+    idx = command_indices(f, profile, q)
+    expected = profile.rates[np.where(idx < 0, profile.neutral, idx)]
+    assert np.array_equal(fine.omega_nodes.ravel()[nodes], expected)
+    assert 0.0 <= fine.g.min() and fine.g.max() <= 1.0
+
+    nodes = f.grid.nodes_labelled(f.labels, INTERIOR)
+    q = f.grid.node_states(nodes)
+    plain = ~needs_lookahead(f, q)
+    same = closed_loop_field(f, profile, model, h=f.grid.h)
+    assert plain.mean() > 0.5
+    assert np.array_equal(same.omega_nodes.ravel()[nodes][plain],
+                          profile.rates[node_commands(f, profile).ravel()[nodes][plain]])
+    with pytest.raises(ArgumentError, match="not both"):
+        closed_loop_field(f, profile, model, commands=node_commands(f, profile), h=1.0)
 
 
 def test_all_straight_policy_reduces_to_g(coarse_fields, model):
