@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -65,7 +66,9 @@ def read_npy(fh, shape: tuple | None = None, max_bytes: int = 1 << 31) -> np.nda
     read_header = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
     if version not in read_header:
         raise ValueError(f"unsupported .npy format version {version}")
-    got, fortran, dtype = read_header[version](fh)
+    with warnings.catch_warnings():  # a corrupt header can hold escapes Python's parser warns about
+        warnings.simplefilter("ignore", (DeprecationWarning, SyntaxWarning))
+        got, fortran, dtype = read_header[version](fh)
     if dtype.hasobject:
         raise ValueError("array of Python objects")
     if shape is not None and tuple(got) != tuple(shape):

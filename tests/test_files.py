@@ -95,3 +95,23 @@ def test_written_files_get_ordinary_permissions(tmp_path, coarse_fields):
         assert stat.S_IMODE(path.stat().st_mode) == 0o644
     finally:
         os.umask(umask)
+
+
+def test_corrupt_npy_header_is_refused_without_warnings():
+    """A header whose text holds an invalid escape (found by the long fuzz run) is refused with
+    ValueError, and Python's parser does not warn on the way."""
+    import io
+    import warnings
+
+    from srhc_pde.files import read_npy
+
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, np.zeros(3))
+    raw = buf.getvalue()
+    n = int.from_bytes(raw[8:10], "little")
+    header = raw[10:10 + n].replace(b"'descr': '<f8'", b"'descr': '\\p8'")
+    header = (header + b" " * n)[:n - 1] + b"\n"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="dtype"):
+            read_npy(io.BytesIO(raw[:10] + header + raw[10 + n:]))
