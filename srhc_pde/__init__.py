@@ -22,6 +22,7 @@ from .errors import (
     DomainError,
     FieldFileError,
     GridError,
+    HeadingResolutionWarning,
     ModelError,
     SolverError,
     SrhcError,
@@ -97,4 +98,5 @@ __all__ = [
     "GridError",
     "ModelError",
     "SolverError",
+    "HeadingResolutionWarning",
 ]

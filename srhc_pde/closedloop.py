@@ -59,9 +59,12 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
         at that state (:func:`~srhc_pde.feedback.command_indices`: the quantized *interpolated*
         ω*, the neutral command where it is undefined). The chain's sideways spread is first order
         in h, so a finer grid predicts the same controller better near walls: at h = 0.5 mm
-        against 1 mm, 24 instead of 22 of 30 start states inside the Monte Carlo 99 % interval,
-        errors up to 0.027 instead of 0.048, at four times the unknowns
-        (``validation/closed_loop_check.py --h 0.5``).
+        against 1 mm (nθ = 64), 24 instead of 22 of 30 start states inside the Monte Carlo 99 %
+        interval, errors up to 0.027 instead of 0.048, at four times the unknowns and about 30 s a
+        leg (``validation/closed_loop_check.py --finer 0.5:64``). Keep nθ with h: with too few
+        headings for h the arcs' heading interpolation outgrows the noise and the solve warns
+        (:class:`~srhc_pde.errors.HeadingResolutionWarning`; at h = 0.5 mm, nθ = 32 on 41–65 % of
+        the rows, and one start state with Monte Carlo 0.013 then reads exactly 0).
     """
     from .operator import Discretization
     from .solve import make_solver

@@ -7,7 +7,7 @@ exception is a bug: the CLI reports it as one (exit 1; the traceback with ``--de
 """
 
 __all__ = ["brief", "SrhcError", "ArgumentError", "ModelError", "DomainError", "GridError", "FieldFileError", "SolverError",
-           "read_toml", "read_number", "check_keys"]
+           "HeadingResolutionWarning", "read_toml", "read_number", "check_keys"]
 
 
 class SrhcError(ValueError):
@@ -37,6 +37,11 @@ class FieldFileError(SrhcError, OSError):
 
 class SolverError(SrhcError):
     """A linear solve that failed its own checks (residual, maximum principle)."""
+
+
+class HeadingResolutionWarning(RuntimeWarning):
+    """A discretization whose heading resolution is too coarse for its h: the solve goes on, but the
+    chain's heading variance is wrong at some nodes (not raised for multigrid coarse levels)."""
 
 
 def brief(text, limit: int = 120) -> str:

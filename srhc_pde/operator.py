@@ -27,19 +27,21 @@ Schemes
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import warnings
 from dataclasses import dataclass
 from typing import Callable, Union
 
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import ArgumentError, GridError
+from .errors import ArgumentError, GridError, HeadingResolutionWarning
 from .grid import GOAL, INTERIOR, Grid
 from .stencil import Stencil, theta_rates
 
 __all__ = ["LinearSystem", "Discretization", "SCHEMES", "SCHEME_REVISION", "assemble", "build_system", "upwind_stencil", "sweep_orderings",
-           "quadrant_ordering"]
+           "quadrant_ordering", "level_warnings"]
 
 GoalValue = Union[float, Callable[[np.ndarray], np.ndarray]]
 
@@ -265,6 +267,16 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
     return _system(blocks, unknowns, node_values)
 
 
+@contextlib.contextmanager
+def level_warnings(n_theta: int, n_theta_fine: int):
+    """Assembly of the level with ``n_theta`` headings: a coarse multigrid level only preconditions,
+    so its :class:`~srhc_pde.errors.HeadingResolutionWarning` is not the solution's and is dropped."""
+    with warnings.catch_warnings():
+        if n_theta != n_theta_fine:
+            warnings.simplefilter("ignore", HeadingResolutionWarning)
+        yield
+
+
 def sweep_orderings(grid: Grid, unknowns: np.ndarray) -> list[np.ndarray]:
     """Extra unknown orderings for transport sweeps: the lattice order with y reversed.
 
@@ -344,8 +356,9 @@ class Discretization:
                 raise ValueError(f"n_theta {nt} does not divide {self.grid.n_theta}")
             grid = dataclasses.replace(self.grid, n_theta=nt)
             c = {k: self._coarse(v, nt) for k, v in self.coef.items()}
-            self._systems[nt] = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"],
-                                             self.goal_value, self.scheme, self.domain)
+            with level_warnings(nt, self.grid.n_theta):
+                self._systems[nt] = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"],
+                                                 self.goal_value, self.scheme, self.domain)
         return self._systems[nt]
 
     def quadrant_ordering(self, n_theta: int | None = None):

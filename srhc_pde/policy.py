@@ -54,13 +54,14 @@ class PolicySystems:
     def stacked(self, n_theta: int):
         """``(V, B, system)``: every command's matrix stacked by rows ``(C·n, n)``, right-hand sides
         ``(C, n)``, and one command's LinearSystem (unknowns and Dirichlet values are shared)."""
-        from .operator import build_system
+        from .operator import build_system, level_warnings
 
         if n_theta not in self._stacked:
             grid = dataclasses.replace(self.grid, n_theta=int(n_theta))
             prof = self.profile
-            systems = [build_system(grid, self.labels, prof.speeds[c], self.sigma, prof.rates[c], self.goal_value,
-                                    self.scheme, self.domain) for c in range(len(prof.commands))]
+            with level_warnings(int(n_theta), self.n_theta):
+                systems = [build_system(grid, self.labels, prof.speeds[c], self.sigma, prof.rates[c],
+                                        self.goal_value, self.scheme, self.domain) for c in range(len(prof.commands))]
             self._stacked[n_theta] = (sp.vstack([s.A for s in systems], format="csr"),
                                       np.stack([s.b for s in systems]), systems[0])
         return self._stacked[n_theta]

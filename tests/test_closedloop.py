@@ -113,3 +113,19 @@ def test_mission_simulation_seed_and_workers(coarse_fields, model):
     assert np.all(np.diff(run["t"]) > 0)
     with pytest.raises(ValueError, match="n_runs"):
         simulate_mission(c, legs, model, (0.0, 0.0, 0.0), 0)
+
+
+def test_too_few_headings_for_h_warn(coarse_fields, model, profile):
+    """Below h ≈ Δθ²·s/(12σ²) the arcs' interpolation between headings spreads θ more than the
+    noise (the θ-diffusion is clipped at zero): the solve warns. At the field's own grid it does
+    not, and the multigrid's coarser heading levels never do (they only precondition)."""
+    import warnings
+
+    f = coarse_fields["left"]
+    with pytest.warns(srhc_pde.HeadingResolutionWarning, match="more headings"):
+        closed_loop_field(f, profile, model, h=4.0, n_theta=8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", srhc_pde.HeadingResolutionWarning)
+        # a coarse level of 8 headings at h = 4 mm would warn (80 % of its rows) if it were the solution
+        p = closed_loop_field(f, profile, model, coarsest=8)
+    assert p.meta["stats"]["levels"] == 2

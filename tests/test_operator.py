@@ -292,6 +292,12 @@ def slow_aligned(grid, labels, domain, cells, speed, sigma, omega):
     return dense_system(grid, labels, jumps_of)
 
 
+# the entry-by-entry comparisons run on tiny grids (nθ = 8, h = 10 mm), far too few headings for
+# the noise: every rule is exercised there, and the resolution warning is expected
+TINY_GRID = pytest.mark.filterwarnings("ignore::srhc_pde.errors.HeadingResolutionWarning")
+
+
+@TINY_GRID
 @pytest.mark.parametrize("omega", [0.2, -0.6])
 @pytest.mark.parametrize("cells", [1, 3])
 @pytest.mark.parametrize("name", ["left", "straight"])
@@ -306,6 +312,7 @@ def test_aligned_matches_slow_reference(domains, name, cells, omega):
     assert np.allclose(sysm.b, b_ref, rtol=1e-12, atol=1e-10)
 
 
+@TINY_GRID
 def test_aligned_varying_coefficients_match_slow_reference(domains):
     """Per-node speed and turn rate (a closed-loop policy) take the per-row arc path."""
     d = domains["right"]

@@ -9,11 +9,11 @@ beside it, Monte Carlo with the feedback sampled at 3 Hz. Prints a table and wri
 ``validation/results/closed_loop_check.json``.
 
     python validation/closed_loop_check.py [--profile meshes/profiles/octoroach_slow.toml]
-    python validation/closed_loop_check.py --finer 0.5
+    python validation/closed_loop_check.py --finer 0.5:64 0.5:32
 
-``--finer H`` also solves each closed loop on a grid of spacing H (the same controller: each node
-commanded as the controller commands at that state, ``closed_loop_field(..., h=H)``) and reports
-it against the same Monte Carlo runs as extra columns.
+``--finer H:NTHETA`` also solves each closed loop on that grid (the same controller: each node
+commanded as the controller commands at that state, ``closed_loop_field(..., h=H, n_theta=NTHETA)``)
+and reports it against the same Monte Carlo runs as extra columns.
 """
 
 from __future__ import annotations
@@ -47,18 +47,24 @@ def main(argv=None) -> int:
     p.add_argument("--runs", type=int, default=10000)
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--finer", type=float, nargs="*", default=[], metavar="H",
-                   help="also solve the closed loop at these grid spacings, mm")
+    p.add_argument("--finer", nargs="*", default=[], metavar="H:NTHETA",
+                   help="also solve the closed loop on these grids (spacing mm : headings)")
     p.add_argument("--json", default=str(ROOT / "validation" / "results" / "closed_loop_check.json"))
     args = p.parse_args(argv)
     profile = load_profile(args.profile)
     model = srhc_pde.DubinsModel()
     rows = []
+    solve_s: dict = {}
     for k, name in enumerate(("straight", "left", "right")):
         d = srhc_pde.load_domain(ROOT / "meshes" / f"{name}.toml")
         f = srhc_pde.solve_field(d, model)
         pcl = closed_loop_field(f, profile, model)
-        finer = {h: closed_loop_field(f, profile, model, h=h) for h in args.finer}
+        finer = {}
+        for level in args.finer:
+            h, nt = level.split(":")
+            t1 = time.perf_counter()
+            finer[level] = closed_loop_field(f, profile, model, h=float(h), n_theta=int(nt))
+            solve_s.setdefault(level, []).append(time.perf_counter() - t1)
         q, _ = sample_states(d, args.states, 0, np.random.default_rng(args.seed + k))
         fb = CommandFeedback(f, profile)
         t0 = time.perf_counter()
@@ -73,13 +79,13 @@ def main(argv=None) -> int:
         for i in range(len(q)):
             rows.append({"domain": name, "state": q[i].tolist(), "pde": float(pde[i]), "mc": float(cont.p[i]),
                          "mc_low99": float(lo99[i]), "mc_high99": float(hi99[i]), "inside99": bool(inside[i]),
-                         "mc_3hz": float(sampled.p[i]), "pde_finer": {str(h): float(v[i]) for h, v in at.items()}})
+                         "mc_3hz": float(sampled.p[i]), "pde_finer": {lv: float(v[i]) for lv, v in at.items()}})
         print(f"{name}: PDE inside the 99 % interval at {inside.sum()}/{len(q)} states; max |PDE - MC| "
               f"{np.abs(pde - cont.p).max():.4f}; mean MC {cont.p.mean():.3f} (3 Hz: {sampled.p.mean():.3f}); "
               f"MC {wall:.0f} s", flush=True)
-        for h, v in at.items():
-            print(f"{name}, closed loop at h = {h:g} mm: inside at {((v >= lo99) & (v <= hi99)).sum()}/{len(q)}; "
-                  f"max |PDE - MC| {np.abs(v - cont.p).max():.4f}", flush=True)
+        for level, v in at.items():
+            print(f"{name}, closed loop at h:nθ = {level}: inside at {((v >= lo99) & (v <= hi99)).sum()}/{len(q)}; "
+                  f"max |PDE - MC| {np.abs(v - cont.p).max():.4f}; {solve_s[level][-1]:.0f} s", flush=True)
     print()
     print("domain   |  x mm   y mm  θ rad |   PDE  |  MC cont [99 % CI]       | in? | MC 3 Hz")
     for r in rows:
@@ -89,12 +95,13 @@ def main(argv=None) -> int:
     frac = float(np.mean([r["inside99"] for r in rows]))
     print(f"\nPDE inside the Monte Carlo 99 % interval at {frac:.0%} of {len(rows)} start states")
     summary = {}
-    for h in args.finer:
-        v = np.array([r["pde_finer"][str(h)] for r in rows])
+    for level in args.finer:
+        v = np.array([r["pde_finer"][level] for r in rows])
         mc, lo, hi = (np.array([r[k] for r in rows]) for k in ("mc", "mc_low99", "mc_high99"))
-        summary[str(h)] = {"inside99": int(((v >= lo) & (v <= hi)).sum()), "max_error": float(np.abs(v - mc).max())}
-        print(f"closed loop at h = {h:g} mm: inside at {summary[str(h)]['inside99']}/{len(rows)}, "
-              f"max |PDE - MC| {summary[str(h)]['max_error']:.4f}")
+        summary[level] = {"inside99": int(((v >= lo) & (v <= hi)).sum()), "max_error": float(np.abs(v - mc).max()),
+                          "solve_s": solve_s[level]}
+        print(f"closed loop at h:nθ = {level}: inside at {summary[level]['inside99']}/{len(rows)}, "
+              f"max |PDE - MC| {summary[level]['max_error']:.4f}, {max(solve_s[level]):.0f} s a leg at most")
     out = {"benchmark": "closed_loop_check", "commit": _commit(), "machine": machine(), "profile": profile.name,
            "runs": args.runs, "fraction_inside99": frac, "finer": summary, "rows": rows}
     Path(args.json).write_text(json.dumps(out, indent=1))
