@@ -11,8 +11,8 @@ from srhc_pde.closedloop import (
     simulate_mission,
 )
 from srhc_pde.commands import load_profile
-from srhc_pde.errors import ArgumentError
 from srhc_pde.controller import SwitchingController
+from srhc_pde.errors import ArgumentError
 from srhc_pde.feedback import CommandFeedback
 from srhc_pde.geometry import Pose
 from srhc_pde.legs import Leg
