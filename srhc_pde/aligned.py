@@ -49,7 +49,9 @@ is O(h) per unit time and mostly along the motion. All weights are non-negative:
 the discrete maximum principle, and an exact exit probability of the chain. The noise enters as
 central θ-diffusion, rate σ²/(2Δθ²) to each neighbouring heading, less half the heading variance
 per unit time the landing's interpolation between two headings already adds (f(1 − f)Δθ² per
-jump at fraction f; clipped at zero, which at nθ = 64 happens only below h ≈ 0.25 mm), so that
+jump at fraction f; clipped at zero, which at nθ = 64 happens only below h ≈ 0.25 mm and at
+nθ = 32 at some h between 0.5 and 1 mm — on more than 1 % of the rows the scheme warns,
+:class:`~srhc_pde.errors.HeadingResolutionWarning`), so that
 the chain's heading variance is σ² per unit time rather than up to 30 % more (measured: that
 excess alone cost the closed loop up to 0.01 of success probability near walls).
 """
@@ -141,7 +143,7 @@ def aligned_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spe
     if clipped > 0.01:
         warnings.warn(f"aligned scheme: at {clipped:.0%} of the rows the landing's interpolation between headings "
                       f"spreads θ more than the noise (σ² per unit time), so the chain's heading variance is too "
-                      f"large there (Δθ = {grid.dtheta:.3g} rad against jumps of {int(cells)} × h = {grid.h:g} mm): "
+                      f"large there (Δθ = {grid.dtheta:.3g} rad, jumps of {int(cells)} cells at h = {grid.h:g} mm): "
                       "use more headings (n_theta) or a larger h", HeadingResolutionWarning, stacklevel=2)
     rates[:, w] = np.maximum(rates[:, w] - 0.5 * spread, 0.0)
     rates[:, w + 1] = np.maximum(rates[:, w + 1] - 0.5 * spread, 0.0)
