@@ -232,6 +232,9 @@ def add_mission(p):
     p.add_argument("--compare", nargs="*", default=None, metavar="PROFILE",
                    help="also compare p*, the quantized omega* and the max-success controllers per leg and for the "
                         "mission, for the mission's profile and each PROFILE given (comparison.md, .json)")
+    p.add_argument("--closed-loop-h", type=float, default=None, metavar="MM",
+                   help="grid spacing of the closed-loop PDE predictions (default: the fields'); 0.5 roughly halves "
+                        "their error near walls at about four times the time")
 
 
 def cmd_mission(args) -> int:
@@ -243,6 +246,8 @@ def cmd_mission(args) -> int:
 
     if args.runs < 1:
         raise SrhcError(f"--runs must be >= 1, got {args.runs}")
+    if args.closed_loop_h is not None and not args.closed_loop_h > 0:  # also catches nan
+        raise SrhcError(f"--closed-loop-h must be a spacing > 0 mm, got {args.closed_loop_h}")
     mission = load_mission(args.mission)
     if args.mode is not None:
         mission = dataclasses.replace(mission, mode=args.mode)
@@ -251,7 +256,7 @@ def cmd_mission(args) -> int:
     say = _progress()
     summary = evaluate_mission(mission, args.output, runs=args.runs, continuous_runs=args.continuous_runs,
                                seed=args.seed, workers=args.workers, cache_dir=args.cache, scheduler=args.scheduler,
-                               progress=say)
+                               progress=say, closed_loop_h=args.closed_loop_h)
     print(summary_markdown(summary))
     print(f"wrote {args.output}/summary.md, summary.json, figure5.png, fan.png, fan_pure_pursuit.png")
     if compare is not None:

@@ -25,25 +25,26 @@ from .purepursuit import PurePursuitController
 __all__ = ["evaluate_mission", "summary_markdown", "leg_success_pde", "mission_success_pde", "mission_monte_carlo"]
 
 
-def leg_success_pde(legs, profile, model, starts) -> list[float]:
+def leg_success_pde(legs, profile, model, starts, **grid) -> list[float]:
     """Each leg's closed-loop success probability (PDE) from its start state, the leg alone:
-    the quantized ω* controller, or a best-policy leg's own policy. One solve per distinct field."""
+    the quantized ω* controller, or a best-policy leg's own policy. One solve per distinct field;
+    ``grid`` (``h``, ``n_theta``) solves it on another grid (:func:`closed_loop_field`)."""
     solved: dict = {}
     out = []
     for leg, q in zip(legs, starts):
         if id(leg.field) not in solved:
-            solved[id(leg.field)] = closed_loop_field(leg.field, profile, model)
+            solved[id(leg.field)] = closed_loop_field(leg.field, profile, model, **grid)
         out.append(float(solved[id(leg.field)].probability(np.asarray(q)[None])[0]))
     return out
 
 
-def mission_success_pde(legs, profile, model, start_local) -> float:
+def mission_success_pde(legs, profile, model, start_local, **grid) -> float:
     """The whole mission's closed-loop success probability (PDE, legs chained) from leg 0's local
-    start state; for chained best-policy legs that is p* itself."""
+    start state; for chained best-policy legs that is p* itself. ``grid`` as in :func:`leg_success_pde`."""
     q = np.asarray(start_local)[None]
     if legs[0].field.policy is not None:
         return float(legs[0].field.probability(q)[0])
-    return float(mission_success_fields(legs, profile, model)[0].probability(q)[0])
+    return float(mission_success_fields(legs, profile, model, **grid)[0].probability(q)[0])
 
 
 def mission_monte_carlo(controller, legs, model, start, runs: int, hold_s: float, seed: int = 0,
@@ -62,7 +63,8 @@ def mission_monte_carlo(controller, legs, model, start, runs: int, hold_s: float
 
 
 def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_runs: int | None = None,
-                     seed: int = 0, workers: int = 1, cache_dir=None, progress=None, scheduler=None) -> dict:
+                     seed: int = 0, workers: int = 1, cache_dir=None, progress=None, scheduler=None,
+                     closed_loop_h: float | None = None) -> dict:
     """Run the whole evaluation and write ``out_dir/{summary.md, summary.json, figure5.png, fan.png}``.
 
     Parameters
@@ -82,6 +84,10 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
         Field cache (default: :func:`srhc_pde.cache.default_cache_dir`).
     progress : callable, optional
         Called with one-line messages.
+    closed_loop_h : float, optional
+        Grid spacing (mm) of the closed-loop PDE predictions, default the fields' own; finer is
+        more accurate near walls (first order in h) at about 1/h² the cost
+        (:func:`~srhc_pde.closedloop.closed_loop_field`).
 
     Returns
     -------
@@ -101,9 +107,11 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     hold = 1.0 / mission.feedback_hz
     starts = leg_starts(mission, legs)
 
-    say("closed-loop success probability (PDE), per leg and chained")
-    per_leg = leg_success_pde(legs, mission.profile, mission.model, starts)
-    p_mission = mission_success_pde(legs, mission.profile, mission.model, starts[0])
+    grid = {} if closed_loop_h is None else {"h": closed_loop_h}
+    say("closed-loop success probability (PDE), per leg and chained"
+        + ("" if closed_loop_h is None else f", on grids of h = {closed_loop_h:g} mm"))
+    per_leg = leg_success_pde(legs, mission.profile, mission.model, starts, **grid)
+    p_mission = mission_success_pde(legs, mission.profile, mission.model, starts[0], **grid)
     mc_sampled, mc_cont = mission_monte_carlo(ctrl, legs, mission.model, mission.start, runs, hold, seed,
                                               continuous_runs, say, workers=workers, scheduler=scheduler, record=50)
     n_cont = len(mc_cont.success)
@@ -132,6 +140,7 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
                   "grid": leg.field.grid.describe(), "scheme": leg.field.meta.get("scheme"),
                   "pde_success": per_leg[i]} for i, leg in enumerate(legs)],
         "pde_mission_success": p_mission,
+        "pde_closed_loop_h": closed_loop_h,
         "srhc_sampled": mc(mc_sampled, runs),
         "srhc_continuous": mc(mc_cont, n_cont),
         "pure_pursuit_sampled": mc(mc_pp, runs),
@@ -165,6 +174,7 @@ def summary_markdown(s: dict) -> str:
     def und(d):
         return str(d.get("undecided", 0))
 
+    cl_grid = "" if s.get("pde_closed_loop_h") is None else f", h = {s['pde_closed_loop_h']:g} mm"
     lines = [f"# Mission {s['mission']}", "",
              f"Profile `{s['profile']}`, model v = {s['model']['v']:g} mm/s, sigma = {s['model']['sigma']}, "
              f"feedback {s['feedback_hz']:g} Hz.", "",
@@ -174,7 +184,7 @@ def summary_markdown(s: dict) -> str:
              f"{und(s['srhc_sampled'])} | " + ", ".join(f"{v:.3f}" for v in s["srhc_sampled"]["legs_completed"]) + " |",
              f"| SRHC, continuous feedback (Monte Carlo) | {ci(s['srhc_continuous'])} | {und(s['srhc_continuous'])} | "
              + ", ".join(f"{v:.3f}" for v in s["srhc_continuous"]["legs_completed"]) + " |",
-             f"| SRHC, continuous feedback (closed-loop PDE, chained) | {s['pde_mission_success']:.3f} | | |",
+             f"| SRHC, continuous feedback (closed-loop PDE, chained{cl_grid}) | {s['pde_mission_success']:.3f} | | |",
              f"| pure pursuit, {s['feedback_hz']:g} Hz (Monte Carlo) | {ci(s['pure_pursuit_sampled'])} | "
              f"{und(s['pure_pursuit_sampled'])} | "
              + ", ".join(f"{v:.3f}" for v in s["pure_pursuit_sampled"]["legs_completed"]) + " |",

@@ -173,3 +173,27 @@ def test_mission_compare_bad_profile(tmp_path, capsys):
     argv = ["mission", str(_one_leg_mission(tmp_path)), "-o", str(tmp_path / "m"), "--runs", "10", "--workers", "1",
             "--cache", str(tmp_path / "cache"), "--compare", str(bad)]
     _bad(tmp_path, capsys, argv, "bad.toml")
+
+
+def test_mission_closed_loop_on_a_finer_grid(tmp_path, capsys):
+    """--closed-loop-h solves the PDE predictions on that grid (recorded, and named in the summary);
+    the chained prediction then equals the closed loop solved directly at that spacing."""
+    import json
+
+    import srhc_pde
+    from srhc_pde.closedloop import closed_loop_field
+    from srhc_pde.mission import load_mission
+
+    out = tmp_path / "m"
+    path = _one_leg_mission(tmp_path)
+    argv = ["mission", str(path), "-o", str(out), "--runs", "50", "--workers", "1", "--cache", str(tmp_path / "c"),
+            "--closed-loop-h", "2"]
+    assert main(argv) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["pde_closed_loop_h"] == 2.0 and "chained, h = 2 mm" in (out / "summary.md").read_text()
+    m = load_mission(path)
+    f = srhc_pde.solve_field(srhc_pde.load_domain(MESHES / "straight.toml"), m.model, h=4.0, n_theta=16)
+    direct = closed_loop_field(f, m.profile, m.model, h=2.0).probability([[0.0, 0.0, 0.0]])[0]
+    assert abs(s["pde_mission_success"] - direct) < 1e-6
+    assert abs(s["legs"][0]["pde_success"] - direct) < 1e-6
+    _bad(tmp_path, capsys, argv[:-1] + ["0"], "--closed-loop-h")
