@@ -56,7 +56,7 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
         Command index per node; default the quantized ω* (:func:`node_commands`).
     h, n_theta : optional
         Solve on this grid instead of the field's, each node commanded as the controller commands
-        at that state (:func:`~srhc_pde.feedback.command_indices`: the quantized *interpolated*
+        at that state (:func:`~srhc_pde.feedback.applied_commands`: the quantized *interpolated*
         ω*, the neutral command where it is undefined). The chain's sideways spread is first order
         in h, so a finer grid predicts the same controller better near walls: at h = 0.5 mm
         against 1 mm (nθ = 64), 24 instead of 22 of 30 start states inside the Monte Carlo 99 %
@@ -99,7 +99,7 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
 
 def _controller_on_grid(field: Field, profile, h, n_theta):
     """Grid, labels and per-node command index of the controller of ``field`` on another grid."""
-    from .feedback import command_indices
+    from .feedback import applied_commands
     from .grid import classify_nodes
     from .pipeline import make_grid
 
@@ -107,8 +107,7 @@ def _controller_on_grid(field: Field, profile, h, n_theta):
     labels = classify_nodes(grid, field.domain)
     nodes = grid.nodes_labelled(labels, INTERIOR)
     cmd = np.full(grid.size, -1, dtype=np.int64)
-    idx = command_indices(field, profile, grid.node_states(nodes))
-    cmd[nodes] = np.where(idx < 0, profile.neutral, idx)
+    cmd[nodes] = applied_commands(field, profile, grid.node_states(nodes))
     return grid, labels, cmd.reshape(grid.shape)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["node_commands", "command_indices", "CommandFeedback"]
+__all__ = ["node_commands", "command_indices", "applied_commands", "CommandFeedback"]
 
 
 def node_commands(field, profile) -> np.ndarray:
@@ -28,6 +28,13 @@ def command_indices(field, profile, q) -> np.ndarray:
     return profile.quantize(field.omega(q))
 
 
+def applied_commands(field, profile, q) -> np.ndarray:
+    """The command index the controller applies at local states ``q (n, 3)``: :func:`command_indices`,
+    with the profile's neutral command where that is undefined."""
+    idx = command_indices(field, profile, q)
+    return np.where(idx < 0, profile.neutral, idx)
+
+
 class CommandFeedback:
     """Picklable feedback for :func:`~srhc_pde.montecarlo.hit_probability_mc`: the command a field
     gives at the state (:func:`command_indices`) → its achieved (rate, speed); the profile's
@@ -38,6 +45,5 @@ class CommandFeedback:
         self.rates, self.speeds = profile.rates, profile.speeds
 
     def __call__(self, q):
-        idx = command_indices(self.field, self.profile, q)
-        idx = np.where(idx < 0, self.profile.neutral, idx)
+        idx = applied_commands(self.field, self.profile, q)
         return self.rates[idx], self.speeds[idx]

@@ -34,6 +34,11 @@ from bench_solve import _commit, machine  # noqa: E402
 from make_mc_reference import sample_states  # noqa: E402
 
 
+def agreement(pde, mc, low, high) -> tuple[int, float]:
+    """Start states with the PDE inside the Monte Carlo 99 % interval, and the largest |PDE − MC|."""
+    return int(((pde >= low) & (pde <= high)).sum()), float(np.abs(pde - mc).max())
+
+
 def main(argv=None) -> int:
     import srhc_pde
     from srhc_pde.closedloop import closed_loop_field
@@ -84,8 +89,9 @@ def main(argv=None) -> int:
               f"{np.abs(pde - cont.p).max():.4f}; mean MC {cont.p.mean():.3f} (3 Hz: {sampled.p.mean():.3f}); "
               f"MC {wall:.0f} s", flush=True)
         for level, v in at.items():
-            print(f"{name}, closed loop at h:nθ = {level}: inside at {((v >= lo99) & (v <= hi99)).sum()}/{len(q)}; "
-                  f"max |PDE - MC| {np.abs(v - cont.p).max():.4f}; {solve_s[level][-1]:.0f} s", flush=True)
+            n_in, worst = agreement(v, cont.p, lo99, hi99)
+            print(f"{name}, closed loop at h:nθ = {level}: inside at {n_in}/{len(q)}; max |PDE - MC| {worst:.4f}; "
+                  f"{solve_s[level][-1]:.0f} s", flush=True)
     print()
     print("domain   |  x mm   y mm  θ rad |   PDE  |  MC cont [99 % CI]       | in? | MC 3 Hz")
     for r in rows:
@@ -96,10 +102,9 @@ def main(argv=None) -> int:
     print(f"\nPDE inside the Monte Carlo 99 % interval at {frac:.0%} of {len(rows)} start states")
     summary = {}
     for level in args.finer:
-        v = np.array([r["pde_finer"][level] for r in rows])
         mc, lo, hi = (np.array([r[k] for r in rows]) for k in ("mc", "mc_low99", "mc_high99"))
-        summary[level] = {"inside99": int(((v >= lo) & (v <= hi)).sum()), "max_error": float(np.abs(v - mc).max()),
-                          "solve_s": solve_s[level]}
+        n_in, worst = agreement(np.array([r["pde_finer"][level] for r in rows]), mc, lo, hi)
+        summary[level] = {"inside99": n_in, "max_error": worst, "solve_s": solve_s[level]}
         print(f"closed loop at h:nθ = {level}: inside at {summary[level]['inside99']}/{len(rows)}, "
               f"max |PDE - MC| {summary[level]['max_error']:.4f}, {max(solve_s[level]):.0f} s a leg at most")
     out = {"benchmark": "closed_loop_check", "commit": _commit(), "machine": machine(), "profile": profile.name,
