@@ -31,9 +31,11 @@ from .field import Field
 from .geometry import Pose, Region
 from .grid import Grid
 from .model import DubinsModel
+from .patch import GoalPatch
 
 _LAZY = {
     "solve_field": "pipeline",
+    "add_goal_patch": "pipeline",
     "default_resolution": "pipeline",
     "load_mission": "mission",
     "Mission": "mission",
@@ -76,6 +78,8 @@ __all__ = [
     "Pose",
     "Region",
     "solve_field",
+    "add_goal_patch",
+    "GoalPatch",
     "default_resolution",
     "load_mission",
     "Mission",

@@ -111,7 +111,23 @@ def add_solve(p):
     p.add_argument("--n-paths", type=int, default=500, help="paths per node for --method montecarlo")
     p.add_argument("--seed", type=int, default=0, help="random seed for --method montecarlo")
     _add_workers(p, "--method montecarlo")
+    _add_goal_patch(p)
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="field file to write (.npz)")
+
+
+def _add_goal_patch(p):
+    from .patch import GoalPatch
+
+    p.add_argument("--goal-patch-h", type=float, default=None, metavar="MM",
+                   help="also solve on a finer grid around the goal (e.g. 0.25), for the probabilities near it")
+    p.add_argument("--goal-patch-margin", type=float, default=GoalPatch.margin, metavar="MM",
+                   help="the goal patch's square reaches this far beyond the goal radius")
+
+
+def _goal_patch(args):
+    from .patch import GoalPatch
+
+    return None if args.goal_patch_h is None else GoalPatch(args.goal_patch_h, args.goal_patch_margin)
 
 
 def cmd_solve(args) -> int:
@@ -121,9 +137,10 @@ def cmd_solve(args) -> int:
     out = _output_file(args.output)
     domain = load_domain(args.domain)
     if args.method == "montecarlo":
-        opts = {"n_paths": args.n_paths, "seed": args.seed, "workers": args.workers, "scheduler": args.scheduler}
+        opts = {"n_paths": args.n_paths, "seed": args.seed, "workers": args.workers, "scheduler": args.scheduler,
+                "goal_patch": _goal_patch(args)}
     else:
-        opts = {"solver": args.solver, "tol": args.tol, "scheme": args.scheme}
+        opts = {"solver": args.solver, "tol": args.tol, "scheme": args.scheme, "goal_patch": _goal_patch(args)}
     field = solve_field(domain, _model(args), args.h, args.n_theta, method=args.method, progress=_progress(),
                         **opts)
     field.save(out)
@@ -131,7 +148,15 @@ def cmd_solve(args) -> int:
     print(f"{domain.name}: h = {gr.h:g} mm, n_theta = {gr.n_theta}, {field.meta['method']} "
           f"({field.meta['scheme']}) -> {out}")
     print(_stats_table(field.stats))
+    _print_patch(field)
     return 0
+
+
+def _print_patch(field):
+    if field.patch is not None:
+        pg, spec = field.patch.grid, field.goal_patch
+        print(f"goal patch: h = {pg.h:g} mm, n_theta = {pg.n_theta}, the goal ± {spec.square(field.domain)[2]:g} mm")
+        print(_stats_table(field.patch.stats))
 
 
 # -- check ------------------------------------------------------------------------------------
@@ -178,6 +203,7 @@ def cmd_info(args) -> int:
     print(f"  g                min {f.g.min():.3g}, max {f.g.max():.3g}")
     print(f"  written by       srhc-pde {f.meta.get('package_version')}")
     print(_stats_table(f.stats))
+    _print_patch(f)
     return 0
 
 
@@ -407,17 +433,19 @@ def add_validate(p):
                    help="a bench_solve.json to show as the solver benchmark section "
                         "(validation/results/bench_solve.json in a checkout)")
     _add_workers(p, "the Monte Carlo")
+    _add_goal_patch(p)
 
 
 def cmd_validate(args) -> int:
     from .report import build_report
 
     doc = build_report(args.output, quick=args.quick, workers=args.workers, scheduler=args.scheduler,
-                       benchmark=args.benchmark, progress=_progress())
+                       benchmark=args.benchmark, progress=_progress(), goal_patch=_goal_patch(args))
     hl = doc["accuracy_per_cost"]["headline"]
-    for n, a in doc["pde_vs_mc"].items():
+    rows = list(doc["pde_vs_mc"].items()) + [(f"{n} + goal patch", a) for n, a in doc.get("pde_vs_mc_goal_patch", {}).items()]
+    for n, a in rows:
         print(f"{n:<9} RMS {a['rms_far']:.4f}  max {a['max_far']:.4f}  near-wall max {a['max_near']:.4f}  "
-              f"inside MC 99 % interval {a['inside99']:.0%}")
+              f"near-goal max {a['max_near_goal']:.4f}  inside MC 99 % interval {a['inside99']:.0%}")
     print(f"headline: 500-path Monte Carlo field {hl['cost_ratio']:,.0f}x the PDE's cost on the same grid "
           f"(RMS {hl['mc500_rms']:.4f} vs PDE {hl['pde_rms']:.4f})")
     print(f"wrote {args.output}/report.md and report.json")

@@ -39,6 +39,7 @@ from .errors import ArgumentError, FieldFileError
 from .files import array_digest, atomic_write, read_npy
 from .grid import Grid
 from .lookahead import lookahead, needs_lookahead
+from .patch import GoalPatch, covered
 
 __all__ = ["Field", "FieldKind", "G_FLOOR", "omega_from_g"]
 
@@ -94,6 +95,10 @@ class Field:
         A command index per node (-1 off the interior): best-policy fields only.
     kind : FieldKind
         Default: ``BEST_POLICY`` with a policy, else ``HIT_PROBABILITY``.
+    patch : Field, optional
+        g on a finer grid around the goal (hit-probability fields, :mod:`srhc_pde.patch`), its
+        ``meta["goal_patch"]`` the :class:`~srhc_pde.patch.GoalPatch`; :meth:`probability` reads
+        from it near the goal.
     """
 
     domain: Domain
@@ -104,6 +109,7 @@ class Field:
     meta: dict = field(default_factory=dict)
     policy: np.ndarray | None = None
     kind: FieldKind | None = None
+    patch: "Field | None" = None
 
     def __post_init__(self):
         kind = self.kind
@@ -112,6 +118,15 @@ class Field:
         kind = FieldKind(kind)
         if (kind is FieldKind.BEST_POLICY) != (self.policy is not None):
             raise ArgumentError(f"a {kind.value} field {'needs' if self.policy is None else 'has no'} policy")
+        if self.patch is not None:
+            if kind is not FieldKind.HIT_PROBABILITY or self.goal_value != 1.0:
+                raise ArgumentError(f"goal patches refine g (hit-probability fields), not a {kind.value} field")
+            try:
+                GoalPatch.from_description(self.patch.meta["goal_patch"])
+            except (KeyError, TypeError, ArgumentError) as exc:
+                raise ArgumentError(f"a field's patch must be a goal patch field (meta['goal_patch']: {exc})") from None
+            if self.patch.patch is not None:
+                raise ArgumentError("a goal patch has no patch of its own")
         object.__setattr__(self, "kind", kind)
 
     @property
@@ -168,8 +183,24 @@ class Field:
         against linear in θ; straight, already at the reference's noise floor, 0.0033 → 0.0035).
         Within a cell of a wall or of the goal the value is read by looking ahead along the
         heading (:mod:`srhc_pde.lookahead`), so the boundary's Dirichlet values do not leak in.
+        A field with a goal :attr:`patch` answers from it where the patch covers the state
+        (:func:`srhc_pde.patch.covered`, two of this grid's steps inside its square).
         """
         q = self._states(q)
+        if self.patch is not None:
+            use = covered(q[:, :2], self.patch, self.goal_patch, guard=2 * self.grid.h)
+            if use.any():
+                out = self._probability(q)
+                out[use] = self.patch.probability(q[use])
+                return out
+        return self._probability(q)
+
+    @property
+    def goal_patch(self) -> GoalPatch | None:
+        """The :class:`~srhc_pde.patch.GoalPatch` of this field's patch, or None."""
+        return None if self.patch is None else GoalPatch.from_description(self.patch.meta["goal_patch"])
+
+    def _probability(self, q: np.ndarray) -> np.ndarray:
         out = np.clip(self._interp(self.g, q, cubic_theta=True), 0.0, 1.0)
         pts = q[:, :2]
         inside = self.domain.contains(pts)
@@ -252,6 +283,9 @@ class Field:
             kind=self.kind.value,
             checksum=array_digest(b"", self._arrays()).hex(),
         )
+        if self.patch is not None:
+            meta["patch"] = {"domain": self.patch.domain.describe(), "grid": self.patch.grid.describe(),
+                             "meta": self.patch.meta}
         payload = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
 
         def write(tmp):
@@ -268,6 +302,8 @@ class Field:
         arrays = {"g": self.g, "omega": self.omega_nodes, "labels": self.labels}
         if self.policy is not None:
             arrays["policy"] = self.policy
+        if self.patch is not None:
+            arrays.update({f"patch_{k}": v for k, v in self.patch._arrays().items()})
         return arrays
 
     @classmethod
@@ -300,9 +336,20 @@ class Field:
                     grid = Grid(**meta["grid"])
                     domain = Domain.from_description(meta["domain"])
                     kind = FieldKind(meta["kind"])
+                    patch = meta.get("patch")
+                    if patch is not None:
+                        patch_grid, patch_domain = Grid(**patch["grid"]), Domain.from_description(patch["domain"])
+                        if not isinstance(patch["meta"], dict):
+                            raise TypeError("the patch's meta is not a table")
                 except (KeyError, TypeError, ValueError) as exc:
                     raise FieldFileError(f"{path}: bad field metadata ({exc})") from None
                 shapes = {"g": grid.shape, "omega": grid.shape, "labels": grid.shape[:2], "policy": grid.shape}
+                if patch is not None:
+                    shapes.update(patch_g=patch_grid.shape, patch_omega=patch_grid.shape,
+                                  patch_labels=patch_grid.shape[:2])
+                    missing = {"patch_g", "patch_omega", "patch_labels"} - members
+                    if missing:
+                        raise FieldFileError(f"{path}: the goal patch's arrays are missing ({', '.join(sorted(missing))})")
                 arrays = {}
                 for name, shape in shapes.items():
                     if name in members:
@@ -316,10 +363,13 @@ class Field:
         if meta.get("checksum") != array_digest(b"", arrays).hex():
             raise FieldFileError(f"{path}: checksum mismatch: the file is corrupted")
         g, om, labels, policy = arrays["g"], arrays["omega"], arrays["labels"], arrays.get("policy")
-        for key in ("format", "format_version", "domain", "grid", "checksum", "kind"):
-            meta.pop(key)
+        for key in ("format", "format_version", "domain", "grid", "checksum", "kind", "patch"):
+            meta.pop(key, None)
         try:
-            return cls(domain, grid, g, om, labels, meta, policy, kind)
+            if patch is not None:
+                patch = cls(patch_domain, patch_grid, arrays["patch_g"], arrays["patch_omega"], arrays["patch_labels"],
+                            patch["meta"])
+            return cls(domain, grid, g, om, labels, meta, policy, kind, patch)
         except ArgumentError as exc:
             raise FieldFileError(f"{path}: {exc}") from None
 

@@ -37,7 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import ArgumentError, GridError, HeadingResolutionWarning
-from .grid import GOAL, INTERIOR, Grid
+from .grid import GOAL, INTERIOR, WALL, Grid
 from .stencil import Stencil, theta_rates
 
 __all__ = ["LinearSystem", "Discretization", "SCHEMES", "SCHEME_REVISION", "assemble", "build_system", "upwind_stencil", "sweep_orderings",
@@ -128,13 +128,13 @@ SCHEMES: dict[str, Callable[..., Stencil]] = {"upwind": upwind_stencil, "aligned
                                               "aligned1": _aligned(1), "aligned2": _aligned(2)}
 
 
-def _goal_values(goal_value: GoalValue, states: np.ndarray) -> np.ndarray:
+def _goal_values(goal_value: GoalValue, states: np.ndarray, where: str = "goal") -> np.ndarray:
     if callable(goal_value):
         v = np.asarray(goal_value(states), dtype=float).reshape(len(states))
     else:
         v = np.full(len(states), float(goal_value))
     if not np.all(np.isfinite(v) & (v >= 0) & (v <= 1)):
-        raise ArgumentError("goal values must be probabilities in [0, 1]")
+        raise ArgumentError(f"{where} values must be probabilities in [0, 1]")
     return v
 
 
@@ -146,7 +146,7 @@ ASSEMBLY_ROWS = 1 << 18
 
 
 def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Stencil,
-             goal_value: GoalValue = 1.0) -> LinearSystem:
+             goal_value: GoalValue = 1.0, wall_value: GoalValue = 0.0) -> LinearSystem:
     """Turn a stencil of jump rates into the linear system over the interior unknowns.
 
     Parameters
@@ -160,9 +160,13 @@ def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Sten
     goal_value : float or callable
         Dirichlet value on the goal: a probability, or ``f(states (m, 3)) -> (m,)``
         (chained missions take it from the next leg's field).
+    wall_value : float or callable
+        Dirichlet value where the chain leaves D, likewise (0: the walls; a goal patch's artificial
+        edges carry the enclosing field's values, :mod:`srhc_pde.patch`).
     """
     index, node_values = _numbering(grid, labels, unknowns, goal_value)
-    return _system([_rows(index, node_values, stencil, goal_value, 0, len(unknowns))], unknowns, node_values)
+    walls = _Walls(grid, labels, wall_value)
+    return _system([_rows(index, node_values, stencil, goal_value, 0, len(unknowns), walls)], unknowns, node_values)
 
 
 def _numbering(grid: Grid, labels, unknowns, goal_value):
@@ -176,7 +180,29 @@ def _numbering(grid: Grid, labels, unknowns, goal_value):
     return index, node_values
 
 
-def _rows(index, node_values, stencil: Stencil, goal_value, first: int, n_unknowns: int):
+@dataclass(frozen=True)
+class _Walls:
+    """The Dirichlet data beyond the walls: ``value`` (float or callable of states) and which grid
+    nodes are wall nodes; :attr:`zero` when it is the constant 0 (nothing to add)."""
+
+    grid: Grid
+    labels: np.ndarray
+    value: GoalValue = 0.0
+
+    @property
+    def zero(self) -> bool:
+        return not callable(self.value) and float(self.value) == 0.0
+
+    def at_nodes(self, flat: np.ndarray) -> np.ndarray:
+        """The data at flat node indices (0 at goal nodes, whose data come from the node values)."""
+        out = np.zeros(len(flat))
+        wall = self.labels.ravel()[flat // self.grid.n_theta] == WALL
+        if wall.any():
+            out[wall] = _goal_values(self.value, self.grid.node_states(flat[wall]), "wall")
+        return out
+
+
+def _rows(index, node_values, stencil: Stencil, goal_value, first: int, n_unknowns: int, walls: _Walls):
     """The block of rows ``first, first + 1, …`` of the stencil: ``(entries per row, column indices,
     values, right-hand side)``, each row's columns sorted with duplicates summed."""
     T, R = stencil.targets, stencil.rates
@@ -187,14 +213,19 @@ def _rows(index, node_values, stencil: Stencil, goal_value, first: int, n_unknow
     interior = (col >= 0) & (R > 0)
     diag = R @ np.ones(R.shape[1])  # row sums (a matrix-vector product: 5x faster than sum(axis=1))
     rb, cb = np.nonzero((col < 0) & (R > 0))
-    b = np.bincount(rb, weights=R[rb, cb] * node_values[T[rb, cb]], minlength=n)
+    vals = node_values[T[rb, cb]]
+    if not walls.zero:
+        vals = vals + walls.at_nodes(T[rb, cb])
+    b = np.bincount(rb, weights=R[rb, cb] * vals, minlength=n)
     if stencil.exit_rates is not None and stencil.exit_rates.size:
         Re = stencil.exit_rates
         diag = diag + Re @ np.ones(Re.shape[1])
         goal = (stencil.exit_kinds == GOAL) & (Re > 0)
-        if goal.any():
+        wall = (stencil.exit_kinds != GOAL) & (Re > 0) & (not walls.zero)
+        if goal.any() or wall.any():
             vals = np.zeros(Re.shape)
             vals[goal] = _goal_values(goal_value, stencil.exit_states[goal])
+            vals[wall] = _goal_values(walls.value, stencil.exit_states[wall], "wall")
             b = b + (Re * vals) @ np.ones(Re.shape[1])
     K = R.shape[1]
     data = np.empty((n, K + 1))
@@ -226,7 +257,7 @@ def _system(blocks, unknowns, node_values) -> LinearSystem:
 
 
 def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
-                 scheme: str = "upwind", domain=None) -> LinearSystem:
+                 scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0) -> LinearSystem:
     """Assemble the system for given coefficients, :data:`ASSEMBLY_ROWS` rows at a time.
 
     Parameters
@@ -237,8 +268,8 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
         Forward speed (mm/s), noise (rad/√s) and θ-drift (rad/s): scalars or ``(n,)`` arrays
         over the interior nodes in flat-index order. A callable of the states ``(n, 3)``
         is evaluated there.
-    goal_value
-        Dirichlet data on the goal (see :func:`assemble`).
+    goal_value, wall_value
+        Dirichlet data on the goal and beyond the walls (see :func:`assemble`).
     scheme : str
         A name from :data:`SCHEMES`.
     domain : Domain, optional
@@ -258,12 +289,13 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
             value = value(states)
         coef[what] = _as_interior(value, n, what)
     index, node_values = _numbering(grid, labels, unknowns, goal_value)
+    walls = _Walls(grid, labels, wall_value)
     blocks = []
     for lo in range(0, n, ASSEMBLY_ROWS):
         part = slice(lo, lo + ASSEMBLY_ROWS)
         stencil = SCHEMES[scheme](grid, labels, unknowns[part], domain=domain,
                                   **{k: v[part] for k, v in coef.items()})
-        blocks.append(_rows(index, node_values, stencil, goal_value, lo, n))
+        blocks.append(_rows(index, node_values, stencil, goal_value, lo, n, walls))
     return _system(blocks, unknowns, node_values)
 
 
@@ -331,10 +363,10 @@ class Discretization:
     """
 
     def __init__(self, grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
-                 scheme: str = "upwind", domain=None):
+                 scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0):
         self.grid, self.labels, self.scheme, self.domain = grid, labels, scheme, domain
         self.coef = {"speed": speed, "sigma": sigma, "omega": omega}
-        self.goal_value = goal_value
+        self.goal_value, self.wall_value = goal_value, wall_value
         self._systems: dict[int, LinearSystem] = {}
 
     @property
@@ -358,7 +390,7 @@ class Discretization:
             c = {k: self._coarse(v, nt) for k, v in self.coef.items()}
             with level_warnings(nt, self.grid.n_theta):
                 self._systems[nt] = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"],
-                                                 self.goal_value, self.scheme, self.domain)
+                                                 self.goal_value, self.scheme, self.domain, self.wall_value)
         return self._systems[nt]
 
     def quadrant_ordering(self, n_theta: int | None = None):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from importlib import metadata
 
@@ -12,10 +13,11 @@ from .errors import ArgumentError, GridError, SolverError
 from .field import Field, omega_from_g
 from .grid import Grid, classify_nodes
 from .model import DubinsModel
-from .operator import SCHEMES, Discretization
+from .operator import SCHEMES, Discretization, GoalValue
+from .patch import GoalPatch, edge_values, patch_domain
 from .solve import make_solver
 
-__all__ = ["solve_field", "default_resolution", "make_grid", "DEFAULT_SCHEME", "DEFAULT_H", "DEFAULT_N_THETA", "MAX_PRINCIPLE_TOL"]
+__all__ = ["solve_field", "add_goal_patch", "goal_patch_grid", "default_resolution", "make_grid", "DEFAULT_SCHEME", "DEFAULT_H", "DEFAULT_N_THETA", "MAX_PRINCIPLE_TOL"]
 
 DEFAULT_SCHEME = "aligned"
 #: Default resolution, chosen by measurement (validation/results/bench_solve.json): the aligned
@@ -66,7 +68,7 @@ def make_grid(domain: Domain, h: float | None = None, n_theta: int | None = None
 
 def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_theta: int | None = None,
                 *, scheme: str = DEFAULT_SCHEME, solver: str = "auto", method: str = "pde", progress=None,
-                **solver_options) -> Field:
+                goal_patch: GoalPatch | None = None, **solver_options) -> Field:
     """Solve the backward Kolmogorov equation for g on one domain.
 
     Parameters
@@ -88,6 +90,9 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
         expensive by nature, it reports its projected run time through ``progress`` first.
     progress : callable, optional
         Called with a short message at each stage (the CLI prints them).
+    goal_patch : GoalPatch, optional
+        Also solve on a finer grid around the goal disc (:mod:`srhc_pde.patch`); the field's
+        :meth:`~srhc_pde.field.Field.probability` reads from it near the goal. ``method="pde"`` only.
     **solver_options
         ``tol``, ``maxiter``, ``accel``, ``direct_limit``, ``amg_options``, ``coarsest``,
         ``coarse_sweeps`` (see :class:`~srhc_pde.solve.Solver`).
@@ -109,8 +114,9 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
 
         mc_opts = {k: solver_options.pop(k) for k in ("n_paths", "dt", "seed", "workers", "scheduler")
                    if k in solver_options}
-        if solver_options:
-            raise ArgumentError(f"options {sorted(solver_options)} do not apply to method='montecarlo'")
+        if solver_options or goal_patch is not None:
+            extra = sorted(solver_options) + (["goal_patch"] if goal_patch is not None else [])
+            raise ArgumentError(f"options {extra} do not apply to method='montecarlo'")
         field = montecarlo_field(domain, model, make_grid(domain, h, n_theta), progress=progress, **mc_opts)
         field.meta["package_version"] = _version()
         return field
@@ -120,10 +126,68 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
         raise ArgumentError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
     slv = make_solver(solver, **solver_options)
     grid = make_grid(domain, h, n_theta)
+    if goal_patch is not None:  # its checks before any work
+        goal_patch_grid(domain, grid, goal_patch)
+    field = _solve_pde(domain, model, grid, scheme, slv, say)
+    return field if goal_patch is None else _add_patch(field, model, goal_patch, slv, say)
+
+
+def add_goal_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, *, solver: str = "auto",
+                   progress=None, **solver_options) -> Field:
+    """``field`` with a goal patch (:mod:`srhc_pde.patch`) solved with ``field``'s g on its edges.
+
+    Parameters
+    ----------
+    field : Field
+        A PDE hit-probability field of ``model`` (:func:`solve_field`); its scheme is the patch's.
+    model : DubinsModel
+    goal_patch : GoalPatch
+    solver, progress, **solver_options
+        As for :func:`solve_field`.
+
+    Raises
+    ------
+    ArgumentError, GridError
+        Not a plain g field, or a patch no finer than the field or too coarse for the goal.
+    """
+    if field.kind.value != "hit_probability" or field.meta.get("method") != "pde" or field.goal_value != 1.0:
+        raise ArgumentError("goal patches are solved for PDE fields of g (solve_field), not this field")
+    if field.meta.get("scheme") not in SCHEMES:
+        raise ArgumentError(f"unknown scheme {field.meta.get('scheme')!r} in the field's metadata")
+    goal_patch_grid(field.domain, field.grid, goal_patch)
+    return _add_patch(field, model, goal_patch, make_solver(solver, **solver_options), progress or (lambda msg: None))
+
+
+def goal_patch_grid(domain: Domain, grid: Grid, goal_patch: GoalPatch) -> tuple[Domain, Grid]:
+    """The domain and grid of ``goal_patch`` on ``domain`` enclosed by ``grid``, checked (no solve).
+
+    Raises
+    ------
+    ArgumentError, GridError
+        A patch no finer than ``grid``, or too coarse for the goal radius.
+    """
+    if goal_patch.h >= grid.h:
+        raise ArgumentError(f"a goal patch must be finer than the field: patch h = {goal_patch.h:g} mm, "
+                            f"field h = {grid.h:g} mm")
+    pd = patch_domain(domain, goal_patch)
+    return pd, make_grid(pd, goal_patch.h, grid.n_theta if goal_patch.n_theta is None else goal_patch.n_theta)
+
+
+def _add_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, slv, say) -> Field:
+    pd, pgrid = goal_patch_grid(field.domain, field.grid, goal_patch)
+    say(f"goal patch: h = {goal_patch.h:g} mm over the goal ± {goal_patch.square(field.domain)[2]:g} mm")
+    patch = _solve_pde(pd, model, pgrid, field.meta["scheme"], slv, say, wall_value=edge_values(field, goal_patch))
+    patch.meta["goal_patch"] = goal_patch.describe()
+    return dataclasses.replace(field, patch=patch)
+
+
+def _solve_pde(domain: Domain, model: DubinsModel, grid: Grid, scheme: str, slv, say,
+               wall_value: GoalValue = 0.0) -> Field:
+    """The PDE solve of :func:`solve_field` on one grid (``wall_value``: data beyond the walls)."""
     t0 = time.perf_counter()
     labels = classify_nodes(grid, domain)
     sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
-    family = Discretization(grid, labels, model.v, sigma, scheme=scheme, domain=domain)
+    family = Discretization(grid, labels, model.v, sigma, scheme=scheme, domain=domain, wall_value=wall_value)
     system = family.system()
     assembly_s = time.perf_counter() - t0
     n = system.A.shape[0]

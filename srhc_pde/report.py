@@ -122,7 +122,7 @@ def _controllers(quick: bool, workers: int, say, scheduler) -> dict:
 
 
 def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, scheduler=None,
-                 benchmark=None) -> dict:
+                 benchmark=None, goal_patch=None) -> dict:
     """Compute and write the report; returns the JSON document.
 
     Parameters
@@ -137,6 +137,9 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
         Run the Monte Carlo on a Dask cluster instead.
     benchmark : path, optional
         A ``bench_solve.json`` (``validation/bench_solve.py``) to show as section 5.
+    goal_patch : GoalPatch, optional
+        Also compare the default fields with this goal patch (:mod:`srhc_pde.patch`) against the
+        reference (``pde_vs_mc_goal_patch``).
     """
     from .grid import classify_nodes
     from .montecarlo import estimate_field_cost, hit_probability_mc
@@ -144,6 +147,8 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
         DEFAULT_H,
         DEFAULT_N_THETA,
         DEFAULT_SCHEME,
+        add_goal_patch,
+        goal_patch_grid,
         make_grid,
         solve_field,
     )
@@ -158,6 +163,8 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
                                                                        "scheme": DEFAULT_SCHEME}}
     domains = {n: load_domain(n) for n in DOMAINS}
     refs = {n: load_reference(n) for n in DOMAINS}
+    for d in domains.values() if goal_patch is not None else ():
+        goal_patch_grid(d, make_grid(d), goal_patch)  # a bad patch fails before any work
 
     # 1. PDE vs Monte Carlo at the default resolution
     say("PDE vs Monte Carlo at the default resolution")
@@ -171,6 +178,17 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
     _scatter(acc, refs, out / "pde_vs_mc.png")
     doc["pde_vs_mc"] = {n: {k: v for k, v in a.items() if k != "g"} | {
         "states": int(len(refs[n]["p"])), "mc_paths": int(refs[n]["n_paths"])} for n, a in acc.items()}
+    if goal_patch is not None:
+        say(f"PDE with a goal patch (h = {goal_patch.h:g} mm) vs Monte Carlo")
+        doc["goal_patch"] = goal_patch.describe()
+        doc["pde_vs_mc_goal_patch"] = {}
+        for n, d in domains.items():
+            t0 = time.perf_counter()
+            patched = add_goal_patch(fields[n], model, goal_patch)
+            a = _errors(patched, refs[n])
+            doc["pde_vs_mc_goal_patch"][n] = {k: v for k, v in a.items() if k != "g"} | {
+                "states": int(len(refs[n]["p"])), "mc_paths": int(refs[n]["n_paths"]),
+                "patch_s": time.perf_counter() - t0, "patch_unknowns": patched.patch.stats["unknowns"]}
 
     # 2. grid convergence (straight; all domains in the full report)
     say("grid convergence")
@@ -275,10 +293,17 @@ def _markdown(doc: dict) -> str:
          "| domain | states | unknowns | solve (s) | RMS far | max far | max near wall | RMS near goal | max near goal "
          "| inside 99 % (far) | inside 99 % (all) |",
          "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for n, a in doc["pde_vs_mc"].items():
-        L.append(f"| {n} | {a['states']} | {a['unknowns']:,} | {a['solve_s']:.1f} | {a['rms_far']:.4f} | "
+    rows = [(n, a["unknowns"], a["solve_s"], a) for n, a in doc["pde_vs_mc"].items()]
+    if "goal_patch" in doc:
+        rows += [(f"{n} + goal patch", a["patch_unknowns"], a["patch_s"], a) for n, a in doc["pde_vs_mc_goal_patch"].items()]
+    for n, unknowns, secs, a in rows:
+        L.append(f"| {n} | {a['states']} | {unknowns:,} | {secs:.1f} | {a['rms_far']:.4f} | "
                  f"{a['max_far']:.4f} | {a['max_near']:.4f} | {a['rms_near_goal']:.4f} | {a['max_near_goal']:.4f} | "
                  f"{a['inside99_far']:.0%} | {a['inside99']:.0%} |")
+    if "goal_patch" in doc:
+        gp = doc["goal_patch"]
+        L += ["", f"'+ goal patch': the same fields with a goal patch (h = {gp['h']:g} mm over the goal radius "
+              f"+ {gp['margin']:g} mm; its unknowns and its own solve time), read from it within the patch."]
     L += ["", "![PDE vs Monte Carlo](pde_vs_mc.png)", "", "## 2. Grid convergence", "",
           "| domain | h (mm) | RMS | fitted order in h | n_theta | RMS | fitted order in dtheta |", "|---|---|---|---|---|---|---|"]
     for n, c in doc["convergence"].items():

@@ -17,6 +17,8 @@ with this tree's, and prints the ratio of the median totals.
     python validation/bench_solve.py --domains left --levels 4:16 2:32
     python validation/bench_solve.py --levels 1:64 --schemes aligned --repeat 3 \
         --domains straight left right validation/room.toml --against /tmp/before
+    python validation/bench_solve.py --levels 1:64 --schemes aligned --goal-patch 0.25 \
+        --against . --json validation/results/bench_goal_patch.json   # the patch's cost and accuracy
 """
 
 from __future__ import annotations
@@ -35,8 +37,10 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "validation" / "results"
 
 
-def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol: float | None = None) -> dict:
-    """Solve one case in this process and return its statistics (used by the subprocess)."""
+def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol: float | None = None,
+             goal_patch: float | None = None) -> dict:
+    """Solve one case in this process and return its statistics (used by the subprocess); with
+    ``goal_patch`` (mm) the field also gets a goal patch of that spacing, timed in the total."""
     import pyamg  # noqa: F401  (imports are start-up, not solve time)
     import scipy.sparse.linalg  # noqa: F401
 
@@ -46,15 +50,21 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol:
     d = srhc_pde.load_domain(domain if domain.endswith(".toml") else ROOT / "meshes" / f"{domain}.toml")
     t0 = time.perf_counter()
     f = srhc_pde.solve_field(d, srhc_pde.DubinsModel(), h=h, n_theta=n_theta, scheme=scheme, solver=solver,
+                             goal_patch=None if goal_patch is None else srhc_pde.GoalPatch(goal_patch),
                              **({} if tol is None else {"tol": tol}))
     total = time.perf_counter() - t0
+    patch = {}
+    if f.patch is not None:
+        ps = f.patch.stats
+        patch = {"patch_h": goal_patch, "patch_unknowns": ps["unknowns"],
+                 "patch_s": ps["assembly_s"] + ps["setup_s"] + ps["solve_s"], "patch_iterations": ps["iterations"]}
     st = f.stats
     acc = {}
     if domain in ("straight", "left", "right"):
         from srhc_pde.report import _errors, load_reference
 
         acc = {k: v for k, v in _errors(f, load_reference(domain)).items() if k != "g"}
-    return {**acc,
+    return {**acc, **patch,
         "domain": Path(domain).stem, "h": h, "n_theta": n_theta, "scheme": scheme, "solver": st["method"],
         "unknowns": st["unknowns"], "nonzeros": st["nonzeros"], "assembly_s": st["assembly_s"],
         "setup_s": st["setup_s"], "solve_s": st["solve_s"], "total_s": total, "iterations": st["iterations"],
@@ -64,10 +74,11 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol:
     }
 
 
-def _run_subprocess(tree: Path, case: list, tol) -> dict | None:
+def _run_subprocess(tree: Path, case: list, tol, goal_patch=None) -> dict | None:
     """One case in a fresh process importing the package from ``tree``; None (stderr shown) on failure."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    out = subprocess.run([sys.executable, __file__, "--case", *case] + ([] if tol is None else ["--tol", str(tol)]),
+    out = subprocess.run([sys.executable, __file__, "--case", *case] + ([] if tol is None else ["--tol", str(tol)])
+                         + ([] if goal_patch is None else ["--goal-patch", str(goal_patch)]),
                          capture_output=True, text=True, env=env, cwd=tree)
     if out.returncode != 0:
         print(out.stderr, file=sys.stderr)
@@ -112,9 +123,10 @@ def machine() -> dict:
 COLUMNS = [("domain", "{:<8}"), ("scheme", "{:<8}"), ("h", "{:>4g}"), ("n_theta", "{:>4d}"), ("unknowns", "{:>10,}"),
            ("nonzeros", "{:>11,}"), ("assembly_s", "{:>8.2f}"), ("setup_s", "{:>7.2f}"), ("solve_s", "{:>7.2f}"),
            ("total_s", "{:>7.2f}"), ("iterations", "{:>5d}"), ("residual", "{:>8.1e}"), ("peak_rss_mb", "{:>8.0f}"),
-           ("rms_far", "{:>7.4f}"), ("max_far", "{:>7.4f}"), ("max_near", "{:>7.4f}"), ("max_near_goal", "{:>7.4f}")]
+           ("rms_far", "{:>7.4f}"), ("max_far", "{:>7.4f}"), ("max_near", "{:>7.4f}"), ("max_near_goal", "{:>7.4f}"),
+           ("patch_h", "{:>5g}"), ("patch_unknowns", "{:>10,}"), ("patch_s", "{:>7.2f}")]
 HEADERS = ["domain", "scheme", "h mm", "nθ", "unknowns", "nonzeros", "assembly", "set-up", "solve", "total", "its",
-           "residual", "peak MB", "RMS err", "max err", "max near", "max goal"]
+           "residual", "peak MB", "RMS err", "max err", "max near", "max goal", "patch h", "patch unknowns", "patch s"]
 
 
 def table(rows) -> str:
@@ -142,12 +154,14 @@ def main(argv=None) -> int:
     p.add_argument("--against", metavar="TREE",
                    help="source tree of another commit (e.g. a git worktree): its cases alternate with this tree's "
                         "in the same run and the table gives this tree's median total over that tree's")
+    p.add_argument("--goal-patch", type=float, default=None, metavar="MM",
+                   help="give every field a goal patch of this spacing (timed in the total; this tree only)")
     p.add_argument("--json", default=str(RESULTS / "bench_solve.json"))
     p.add_argument("--case", nargs=5, metavar=("DOMAIN", "H", "NTHETA", "SCHEME", "SOLVER"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.case:
         d, h, n, scheme, solver = args.case
-        print(json.dumps(run_case(d, float(h), int(n), scheme, solver, args.tol)))
+        print(json.dumps(run_case(d, float(h), int(n), scheme, solver, args.tol, args.goal_patch)))
         return 0
     from srhc_pde.pipeline import DEFAULT_SCHEME
 
@@ -163,7 +177,8 @@ def main(argv=None) -> int:
                 runs = {name: [] for name, _ in trees}
                 for _ in range(args.repeat):
                     for name, tree in trees:  # alternating, so both trees see the same machine load
-                        runs[name].append(_run_subprocess(tree, [domain, h, n, scheme, args.solver], args.tol))
+                        runs[name].append(_run_subprocess(tree, [domain, h, n, scheme, args.solver], args.tol,
+                                                          args.goal_patch if name == "this" else None))
                         if runs[name][-1] is None:
                             return 1
                 for name, _ in trees:
@@ -177,7 +192,7 @@ def main(argv=None) -> int:
     print(f"solver {args.solver}, {machine()}")
     print(table([r for r in rows if r["tree"] == "this"]))
     result = {"benchmark": "bench_solve", "commit": _commit(), "tol": args.tol, "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-              "machine": machine(), "repeat": args.repeat, "rows": rows}
+              "machine": machine(), "repeat": args.repeat, "goal_patch": args.goal_patch, "rows": rows}
     if args.against:
         result.update(against=str(trees[1][1]), against_commit=_commit(trees[1][1]), ratios=ratios)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -7,13 +7,14 @@ goal disc's edge, headed within ±30° of grazing it):
    the default field's value at that node;
 2. *the evaluation bound*: at the worst of those states, Monte Carlo at the nodes the field
    interpolates from, interpolated the same way (what exact node values would give);
-3. *a zoom solve*: the same scheme on a finer grid (``--h``) over D ∩ (goal ± (R + 20 mm)), with
-   the default field's g as Dirichlet data where paths cross the patch's artificial edges; its
-   near-goal errors on its own grid, and with its values written back into the default grid's
+3. *a goal patch* (:mod:`srhc_pde.patch`, ``--h``): the same scheme on a finer grid over
+   D ∩ (goal ± (R + 20 mm)), with the default field's g as Dirichlet data where paths cross the
+   patch's artificial edges; its near-goal errors as the patched field reads them, and — a
+   prototype, not the package's method — with its values written back into the default grid's
    nodes within 12 mm of the goal's edge (blended out by 18 mm), as they are and
    Richardson-extrapolated (2·g_fine − g_default).
 
-A prototype measurement, not the package's method. Writes ``validation/results/near_goal_check.json``.
+Writes ``validation/results/near_goal_check.json``.
 
     python validation/near_goal_check.py [--h 0.5 0.25]
 """
@@ -32,54 +33,7 @@ sys.path.insert(0, str(ROOT / "validation"))
 
 from bench_solve import save_result  # noqa: E402
 
-MARGIN = 20.0  # mm of patch around the goal disc
-
-
-def patch_domain(d, margin: float = MARGIN):
-    """D ∩ the square of half-side R + margin around the goal (its largest part), same goal."""
-    import shapely
-
-    from srhc_pde.domain import Domain
-    from srhc_pde.geometry import Region
-
-    (cx, cy), r = d.goal.center, d.goal.radius
-    box = shapely.box(cx - r - margin, cy - r - margin, cx + r + margin, cy + r + margin)
-    inter = shapely.Polygon(d.region.outer, list(d.region.holes)).intersection(box)
-    part = max(getattr(inter, "geoms", [inter]), key=lambda g: g.area)
-    return Domain(d.name + "-zoom", Region(np.array(part.exterior.coords[:-1]),
-                                           tuple(np.array(i.coords[:-1]) for i in part.interiors)), d.goal)
-
-
-def zoom(coarse, d, h: float, model):
-    """The patch solve with the coarse field as boundary data; returns (field on the patch, unknowns, seconds)."""
-    from srhc_pde import operator as op
-    from srhc_pde.field import Field
-    from srhc_pde.grid import INTERIOR, WALL, classify_nodes
-    from srhc_pde.pipeline import make_grid
-    from srhc_pde.solve import make_solver
-
-    t0 = time.perf_counter()
-    pd = patch_domain(d)
-    grid = make_grid(pd, h, coarse.grid.n_theta)
-    labels = classify_nodes(grid, pd)
-    unknowns = grid.nodes_labelled(labels, INTERIOR)
-    stencil = op.SCHEMES["aligned"](grid, labels, unknowns, domain=pd, speed=model.v, sigma=model.sigma, omega=0.0)
-    system = op.assemble(grid, labels, unknowns, stencil, 1.0)
-    index = np.full(grid.size, -1, dtype=np.int64)
-    index[unknowns] = np.arange(len(unknowns))
-    T, R = stencil.targets, stencil.rates
-    rb, cb = np.nonzero((index[T] < 0) & (R > 0) & (grid.node_labels(labels)[T] == WALL))
-    b = system.b + np.bincount(rb, weights=R[rb, cb] * coarse.probability(grid.node_states(T[rb, cb])),
-                               minlength=len(unknowns))
-    Re = stencil.exit_rates
-    re_, ce = np.nonzero((stencil.exit_kinds == WALL) & (Re > 0))
-    b = b + np.bincount(re_, weights=Re[re_, ce] * coarse.probability(stencil.exit_states[re_, ce]),
-                        minlength=len(unknowns))
-    fam = op.Discretization(grid, labels, model.v, model.sigma, domain=pd, scheme="aligned")
-    p, _ = make_solver("auto")(system.A, b, family=fam)
-    g = np.clip(system.full(p), 0, 1).reshape(grid.shape)
-    f = Field(pd, grid, g, np.zeros(grid.shape), labels, {"model": model.describe(), "scheme": "aligned"})
-    return f, len(unknowns), time.perf_counter() - t0
+MARGIN = 20.0  # mm of patch around the goal disc (the GoalPatch default)
 
 
 def written_back(coarse, fine, model, factor: float):
@@ -159,15 +113,17 @@ def main(argv=None) -> int:
               f"Monte Carlo at its {b['nodes']} nodes interpolated as the field does {b['interpolated_mc']:.3f}",
               flush=True)
         for h in args.h:
-            fine, n, secs = zoom(coarse, d, h, model)
-            r = {"unknowns": n, "seconds": secs, "own_grid": stats(fine.probability(q) - pq)}
+            t0 = time.perf_counter()
+            patched = srhc_pde.add_goal_patch(coarse, model, srhc_pde.GoalPatch(h, MARGIN))
+            fine, n, secs = patched.patch, patched.patch.stats["unknowns"], time.perf_counter() - t0
+            r = {"unknowns": n, "seconds": secs, "patched": stats(patched.probability(q) - pq)}
             for label, factor in (("written_back", 1.0), ("richardson", 2.0)):
                 f2 = written_back(coarse, fine, model, factor)
                 e = f2.probability(ref["states"]) - ref["p"]
                 r[label] = stats(e[goal]) | {"far_rms": float(np.sqrt(np.mean(e[far] ** 2)))}
-            row[f"zoom_h{h:g}"] = r
-            print(f"  zoom h = {h:g} mm ({n:,} unknowns, {secs:.1f} s): own grid RMS {r['own_grid']['rms']:.4f} max "
-                  f"{r['own_grid']['max']:.4f}; written back {r['written_back']['rms']:.4f} / "
+            row[f"patch_h{h:g}"] = r
+            print(f"  goal patch h = {h:g} mm ({n:,} unknowns, {secs:.1f} s): patched RMS {r['patched']['rms']:.4f} max "
+                  f"{r['patched']['max']:.4f}; written back {r['written_back']['rms']:.4f} / "
                   f"{r['written_back']['max']:.4f}; Richardson {r['richardson']['rms']:.4f} / "
                   f"{r['richardson']['max']:.4f} (far RMS {r['richardson']['far_rms']:.4f})", flush=True)
         out[name] = row

@@ -1,0 +1,125 @@
+"""Goal patches: g on a finer grid around the goal disc, for the probabilities near it.
+
+Near the goal disc g changes from the goal's value to the miss probability across the tangent
+lines from the robot to the disc within a fraction of a millimetre. At the default resolution
+(h = 1 mm) the chain's sideways numerical spread smears that layer and the bilinear evaluation
+between 1 mm nodes cannot follow it: errors up to 0.04–0.095 at states 2–15 mm from the disc's
+edge, first order in h (README, "Known limits"). A goal patch solves the same equation with the
+same scheme on a finer grid over P = D ∩ S, S the square of half-side R + ``margin`` around the
+goal (P its largest connected part). Where the chain leaves P through S's edges it takes the
+enclosing field's value there; at D's walls, 0. Values flow from downstream, so the patch's
+error at a state is its own scheme error plus the enclosing field's error at the states its
+paths leave S from, weighted by how likely they are to get there — small once the margin keeps
+the patch's edges away from the goal's sharp layers.
+
+:meth:`srhc_pde.field.Field.probability` then reads g from the patch at states in P farther than
+``guard`` from S's edges (:func:`covered`), and from the enclosing grid elsewhere. The patch
+refines g only: ω*, the controller and the robot's bundles use the enclosing field, so what is
+simulated is what flies.
+
+``patch_domain`` needs shapely (a dependency of the package, not of the robot side); the rest
+is numpy only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .domain import Domain
+from .errors import ArgumentError
+from .geometry import Region
+
+__all__ = ["GoalPatch", "patch_domain", "edge_values", "covered"]
+
+#: How far (mm) a state may be off S's edge and still count as on it (segment crossings are
+#: exact to round-off, far below this).
+EDGE_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class GoalPatch:
+    """A finer grid around the goal disc (:mod:`srhc_pde.patch`).
+
+    Attributes
+    ----------
+    h : float
+        Grid spacing of the patch, mm; finer than the enclosing field's.
+    margin : float
+        Half-side of the patch square beyond the goal radius, mm (default 20: the patch then
+        covers the states up to 18 mm from the goal's edge at the default resolution; measured
+        in ``validation/near_goal_check.py``).
+    n_theta : int, optional
+        Headings of the patch (default: the enclosing field's).
+    """
+
+    h: float
+    margin: float = 20.0
+    n_theta: int | None = None
+
+    def __post_init__(self):
+        for what in ("h", "margin"):
+            v = getattr(self, what)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
+                    or not np.isfinite(v) or v <= 0:
+                raise ArgumentError(f"goal patch {what} must be a finite number of mm > 0, got {v!r}")
+            object.__setattr__(self, what, float(v))
+
+    def describe(self) -> dict:
+        """JSON-able description (``h``, ``margin``, ``n_theta``)."""
+        return {"h": self.h, "margin": self.margin, "n_theta": self.n_theta}
+
+    @classmethod
+    def from_description(cls, d: dict) -> "GoalPatch":
+        """Inverse of :meth:`describe`."""
+        return cls(d["h"], d["margin"], d.get("n_theta"))
+
+    def square(self, domain: Domain) -> tuple[float, float, float]:
+        """``(cx, cy, half-side)`` of S for ``domain``'s goal, mm."""
+        (cx, cy), r = domain.goal.center, domain.goal.radius
+        return cx, cy, r + self.margin
+
+
+def patch_domain(domain: Domain, spec: GoalPatch) -> Domain:
+    """P: the largest connected part of D ∩ S, with D's goal (named ``<name>-goal-patch``)."""
+    import shapely
+
+    cx, cy, half = spec.square(domain)
+    box = shapely.box(cx - half, cy - half, cx + half, cy + half)
+    inter = shapely.Polygon(domain.region.outer, list(domain.region.holes)).intersection(box)
+    parts = [g for g in getattr(inter, "geoms", [inter]) if isinstance(g, shapely.Polygon) and g.area > 0]
+    goal = shapely.Point(cx, cy)
+    part = next((g for g in parts if g.contains(goal)), None)
+    if part is None:  # the goal's centre is inside D, so this would be a shapely failure
+        raise ArgumentError(f"domain {domain.name!r}: the goal patch square does not contain the goal")
+    region = Region(np.array(part.exterior.coords[:-1]), tuple(np.array(i.coords[:-1]) for i in part.interiors))
+    return Domain(f"{domain.name}-goal-patch", region, domain.goal)
+
+
+def edge_values(field, spec: GoalPatch):
+    """The patch's wall data: ``field``'s g at states on or beyond S's edges, 0 elsewhere (D's walls).
+
+    Returns a callable of states ``(m, 3)`` → ``(m,)`` for
+    :class:`~srhc_pde.operator.Discretization`'s ``wall_value``.
+    """
+    cx, cy, half = spec.square(field.domain)
+
+    def value(states: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(states))
+        edge = np.maximum(np.abs(states[:, 0] - cx), np.abs(states[:, 1] - cy)) >= half - EDGE_TOL
+        if edge.any():
+            out[edge] = np.clip(field.probability(states[edge]), 0.0, 1.0)
+        return out
+
+    return value
+
+
+def covered(points: np.ndarray, patch, spec: GoalPatch, guard: float) -> np.ndarray:
+    """Mask of ``(n, 2)`` points the patch field ``patch`` answers for: in its domain and more
+    than ``guard`` mm inside S's edges."""
+    cx, cy, half = spec.square(patch.domain)
+    p = np.asarray(points, float).reshape(-1, 2)
+    inner = np.maximum(np.abs(p[:, 0] - cx), np.abs(p[:, 1] - cy)) < half - guard
+    inner[inner] = patch.domain.contains(p[inner])
+    return inner

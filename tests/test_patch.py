@@ -1,0 +1,184 @@
+"""Goal patches: data beyond the walls, the patch solve against a global fine solve, evaluation,
+symmetry, files, bad input and the CLI."""
+
+import zipfile
+
+import numpy as np
+import pytest
+import scipy.sparse.linalg as spla
+from conftest import random_states
+
+import srhc_pde
+from srhc_pde import GoalPatch
+from srhc_pde.cli import main
+from srhc_pde.errors import ArgumentError, FieldFileError, GridError
+from srhc_pde.grid import INTERIOR, classify_nodes
+from srhc_pde.operator import build_system
+from srhc_pde.patch import covered, edge_values, patch_domain
+from srhc_pde.pipeline import make_grid
+
+PATCH = GoalPatch(1.0)  # on a 2 mm field: the tests' small grids
+
+
+@pytest.fixture(scope="module")
+def left_patched(domains, model):
+    base = srhc_pde.solve_field(domains["left"], model, h=2.0, n_theta=32)
+    return base, srhc_pde.add_goal_patch(base, model, PATCH)
+
+
+@pytest.mark.parametrize("scheme", ["upwind", "aligned"])
+def test_constant_boundary_data_give_a_constant_solution(domains, scheme):
+    """With the same value c beyond the walls and on the goal every exit is worth c: p ≡ c, which
+    checks both ways the wall data enter (wall nodes as targets, exits at crossing points)."""
+    d = domains["left"]
+    grid = make_grid(d, 4.0, 16)
+    sysm = build_system(grid, classify_nodes(grid, d), 20.0, 0.25, goal_value=0.3, wall_value=0.3,
+                        scheme=scheme, domain=d)
+    assert np.allclose(spla.spsolve(sysm.A.tocsc(), sysm.b), 0.3, atol=1e-10)
+    calls = []
+
+    def wall(q):
+        calls.append(len(q))
+        return np.full(len(q), 0.3)
+
+    sysm2 = build_system(grid, classify_nodes(grid, d), 20.0, 0.25, goal_value=0.3, wall_value=wall,
+                         scheme=scheme, domain=d)
+    assert calls and np.allclose(sysm2.b, sysm.b, atol=1e-12)
+
+
+@pytest.mark.parametrize("sigma, margin, tol", [(0.25, 20.0, 2e-3), (1.0, 6.0, 0.02)])
+def test_patch_reproduces_the_global_fine_solve(domains, sigma, margin, tol):
+    """The patch (h = 1 mm in a 2 mm field) against the same scheme solved at 1 mm everywhere, at
+    the common nodes more than 4 mm inside the patch square. With the default noise paths that
+    leave the square rarely come back (measured: 4e-4 off, and about as close with no edge data);
+    with σ = 1 and a 6 mm margin they do, and the edge data carry it (7e-3 off; 0.17 with 0 on the
+    edges), while the 2 mm field itself is 0.05–0.08 RMS off there."""
+    d = domains["left"]
+    model = srhc_pde.DubinsModel(sigma=sigma)
+    spec = GoalPatch(1.0, margin)
+    base = srhc_pde.solve_field(d, model, h=2.0, n_theta=32)
+    p = srhc_pde.add_goal_patch(base, model, spec).patch
+    fine = srhc_pde.solve_field(d, model, h=1.0, n_theta=32)
+    pg, fg = p.grid, fine.grid
+    fi, fj = np.rint(pg.x / fg.h - fg.i0).astype(int), np.rint(pg.y / fg.h - fg.j0).astype(int)
+    assert np.allclose(fg.x[fi], pg.x) and np.allclose(fg.y[fj], pg.y)
+    X, Y = np.meshgrid(pg.x, pg.y, indexing="ij")
+    (cx, cy), r = d.goal.center, d.goal.radius
+    inner = (p.labels == INTERIOR) & (fine.labels[np.ix_(fi, fj)] == INTERIOR)
+    inner &= np.maximum(np.abs(X - cx), np.abs(Y - cy)) < r + margin - 4.0
+    assert inner.sum() > 300
+    fine_g = fine.g[np.ix_(fi, fj)][inner]
+    assert np.max(np.abs(p.g[inner] - fine_g)) < tol
+    q = np.column_stack([np.repeat(X[inner], pg.n_theta), np.repeat(Y[inner], pg.n_theta),
+                         np.tile(pg.theta, int(inner.sum()))])
+    assert np.sqrt(np.mean((base.probability(q) - fine_g.ravel()) ** 2)) > 0.03
+    assert 0.0 <= p.g.min() and p.g.max() <= 1.0
+    assert p.stats["max_principle_violation"] <= 1e-7
+
+
+def test_edge_values_are_the_fields_on_and_beyond_the_square(domains, left_patched, rng):
+    base, _ = left_patched
+    d = domains["left"]
+    (cx, cy), half = d.goal.center, d.goal.radius + PATCH.margin
+    value = edge_values(base, PATCH)
+    th = rng.uniform(-np.pi, np.pi, 4)
+    q = np.array([[cx + half, cy, th[0]], [cx - 3.0, cy - half, th[1]], [cx + half + 2.0, cy + 1.0, th[2]],
+                  [cx + half - 0.5, cy, th[3]]])
+    assert np.array_equal(value(q)[:3], base.probability(q[:3])) and value(q)[3] == 0.0
+    assert base.probability(q[:3]).max() > 0.0
+
+
+def test_evaluation_reads_the_patch_only_where_it_covers(domains, left_patched, rng):
+    base, patched = left_patched
+    d = domains["left"]
+    q = random_states(d, 3000, rng)
+    use = covered(q[:, :2], patched.patch, PATCH, guard=2 * base.grid.h)
+    assert 100 < use.sum() < len(q) - 100
+    got = patched.probability(q)
+    assert np.array_equal(got[~use], base.probability(q[~use]))
+    assert np.array_equal(got[use], patched.patch.probability(q[use]))
+    (cx, cy), half = d.goal.center, d.goal.radius + PATCH.margin
+    far = np.maximum(np.abs(q[:, 0] - cx), np.abs(q[:, 1] - cy)) > half - 2 * base.grid.h
+    assert not use[far].any()
+    assert np.array_equal(patched.omega(q), base.omega(q))  # ω* (and the controller) stay the field's own
+    assert np.isnan(patched.probability([[np.nan, 0.0, 0.0]])[0])
+
+
+def test_mirror_symmetry_of_patched_fields(domains, model, rng):
+    left, right = (srhc_pde.solve_field(domains[n], model, h=2.0, n_theta=32, tol=1e-10, goal_patch=PATCH)
+                   for n in ("left", "right"))
+    (cx, cy), r = domains["left"].goal.center, domains["left"].goal.radius
+    q = random_states(domains["left"], 4000, rng)
+    q = q[np.maximum(np.abs(q[:, 0] - cx), np.abs(q[:, 1] - cy)) < r + PATCH.margin - 4.0]
+    assert len(q) > 100
+    assert np.max(np.abs(left.probability(q) - right.probability(q * [1, -1, -1]))) < 1e-8
+
+
+def test_patched_field_files_round_trip_and_detect_damage(left_patched, tmp_path, rng, domains):
+    _, patched = left_patched
+    path = patched.save(tmp_path / "f.npz")
+    back = srhc_pde.Field.load(path)
+    assert back.patch is not None and back.goal_patch == PATCH
+    q = random_states(domains["left"], 500, rng)
+    assert np.array_equal(back.probability(q), patched.probability(q))
+    assert back.patch.stats["unknowns"] == patched.patch.stats["unknowns"]
+    # a damaged patch array is caught by the one checksum; a missing one by name
+    with zipfile.ZipFile(path) as zf:
+        members = {n: zf.read(n) for n in zf.namelist()}
+    for name, change in (("patch_g.npy", lambda b: b[:-8] + np.float64(0.5).tobytes()), ("patch_g.npy", None)):
+        bad = tmp_path / f"bad_{change is None}.npz"
+        with zipfile.ZipFile(bad, "w") as zf:
+            for n, data in members.items():
+                if n != name:
+                    zf.writestr(n, data)
+                elif change is not None:
+                    zf.writestr(n, change(data))
+        with pytest.raises(FieldFileError, match=str(bad.name) + ".*(checksum|patch)"):
+            srhc_pde.Field.load(bad)
+
+
+def test_bad_patches_are_refused_before_any_work(domains, model, left_patched):
+    for bad in (dict(h=0.0), dict(h=-1.0), dict(h=float("nan")), dict(h=1.0, margin=float("inf")), dict(h="1")):
+        with pytest.raises(ArgumentError, match="goal patch (h|margin)"):
+            GoalPatch(**bad)
+    with pytest.raises(ArgumentError, match="finer than the field: patch h = 2 mm, field h = 2 mm"):
+        srhc_pde.solve_field(domains["left"], model, h=2.0, n_theta=32, goal_patch=GoalPatch(2.0))
+    with pytest.raises(GridError, match="under two grid cells"):
+        srhc_pde.solve_field(domains["left"], model, h=40.0, n_theta=8, goal_patch=GoalPatch(15.0))
+    with pytest.raises(ArgumentError, match="goal_patch"):
+        srhc_pde.solve_field(domains["left"], model, h=2.0, n_theta=32, method="montecarlo", goal_patch=PATCH)
+    base, patched = left_patched
+    with pytest.raises(ArgumentError, match="PDE fields of g"):
+        srhc_pde.add_goal_patch(srhc_pde.Field(base.domain, base.grid, base.g, base.omega_nodes, base.labels,
+                                               {"method": "montecarlo"}), model, PATCH)
+    with pytest.raises(ArgumentError, match="hit-probability"):
+        srhc_pde.Field(base.domain, base.grid, base.g, base.omega_nodes, base.labels, {}, kind="closed_loop",
+                       patch=patched.patch)
+
+
+def test_patch_domain_is_the_goals_part_of_d_in_the_square(domains):
+    d = domains["left"]
+    pd = patch_domain(d, PATCH)
+    assert pd.goal == d.goal
+    (cx, cy), half = d.goal.center, d.goal.radius + PATCH.margin
+    xmin, ymin, xmax, ymax = pd.region.bounds
+    assert xmin >= cx - half - 1e-9 and xmax <= cx + half + 1e-9 and ymin >= cy - half - 1e-9 and ymax <= cy + half + 1e-9
+    rng = np.random.default_rng(1)
+    pts = np.column_stack([rng.uniform(xmin, xmax, 5000), rng.uniform(ymin, ymax, 5000)])
+    assert np.array_equal(pd.contains(pts), d.contains(pts) & pd.contains(pts))  # P ⊂ D
+    assert pd.region.area > 0.5 * (2 * half) ** 2 * 0.5
+
+
+def test_cli_solve_and_info_with_a_goal_patch(tmp_path, capsys):
+    out = tmp_path / "f.npz"
+    assert main(["solve", "left", "--h", "2", "--n-theta", "32", "--goal-patch-h", "1", "-o", str(out)]) == 0
+    assert "goal patch: h = 1 mm" in capsys.readouterr().out
+    assert srhc_pde.Field.load(out).patch.grid.h == 1.0
+    assert main(["info", str(out)]) == 0
+    assert "goal patch: h = 1 mm, n_theta = 32" in capsys.readouterr().out
+    bad = tmp_path / "bad.npz"
+    for args in (["--goal-patch-h", "0"], ["--goal-patch-h", "2"], ["--goal-patch-h", "1", "--goal-patch-margin", "-3"]):
+        assert main(["solve", "left", "--h", "2", "--n-theta", "32", *args, "-o", str(bad)]) == 2
+        err = capsys.readouterr().err
+        assert "goal patch" in err and "Traceback" not in err
+        assert not bad.exists()
