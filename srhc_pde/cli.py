@@ -121,7 +121,7 @@ def _add_goal_patch(p):
     p.add_argument("--goal-patch-h", type=float, default=None, metavar="MM",
                    help="also solve on a finer grid around the goal (e.g. 0.25), for the probabilities near it")
     p.add_argument("--goal-patch-margin", type=float, default=GoalPatch.margin, metavar="MM",
-                   help="the goal patch's square reaches this far beyond the goal radius")
+                   help="the goal patch reaches this far beyond the goal's edge")
 
 
 def _goal_patch(args):
@@ -155,7 +155,7 @@ def cmd_solve(args) -> int:
 def _print_patch(field):
     if field.patch is not None:
         pg, spec = field.patch.grid, field.goal_patch
-        print(f"goal patch: h = {pg.h:g} mm, n_theta = {pg.n_theta}, the goal ± {spec.square(field.domain)[2]:g} mm")
+        print(f"goal patch: h = {pg.h:g} mm, n_theta = {pg.n_theta}, within {spec.margin:g} mm of the goal")
         print(_stats_table(field.patch.stats))
 
 

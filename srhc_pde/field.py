@@ -184,7 +184,7 @@ class Field:
         Within a cell of a wall or of the goal the value is read by looking ahead along the
         heading (:mod:`srhc_pde.lookahead`), so the boundary's Dirichlet values do not leak in.
         A field with a goal :attr:`patch` answers from it where the patch covers the state
-        (:func:`srhc_pde.patch.covered`, two of this grid's steps inside its square).
+        (:func:`srhc_pde.patch.covered`: two of this grid's steps inside its edge).
         """
         q = self._states(q)
         if self.patch is not None:

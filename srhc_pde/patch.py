@@ -5,15 +5,16 @@ lines from the robot to the disc within a fraction of a millimetre. At the defau
 (h = 1 mm) the chain's sideways numerical spread smears that layer and the bilinear evaluation
 between 1 mm nodes cannot follow it: errors up to 0.04–0.095 at states 2–15 mm from the disc's
 edge, first order in h (README, "Known limits"). A goal patch solves the same equation with the
-same scheme on a finer grid over P = D ∩ S, S the square of half-side R + ``margin`` around the
-goal (P its largest connected part). Where the chain leaves P through S's edges it takes the
-enclosing field's value there; at D's walls, 0. Values flow from downstream, so the patch's
-error at a state is its own scheme error plus the enclosing field's error at the states its
-paths leave S from, weighted by how likely they are to get there — small once the margin keeps
-the patch's edges away from the goal's sharp layers.
+same scheme on a finer grid over P = D ∩ S, S the disc of radius R + ``margin`` around the goal
+(a regular 64-gon inside it; P the part of D ∩ S that holds the goal). Where the chain leaves P
+through S's edge it takes the enclosing field's value there; at D's walls, 0. Values flow from
+downstream, so the patch's error at a state is its own scheme error plus the enclosing field's
+error where its paths leave S, weighted by how likely they are to get there — small once the
+margin keeps S's edge away from the goal's sharp layers (measured: with the default noise, paths
+heading out of S rarely come back, and the patch is about as accurate with 0 on S's edge).
 
 :meth:`srhc_pde.field.Field.probability` then reads g from the patch at states in P farther than
-``guard`` from S's edges (:func:`covered`), and from the enclosing grid elsewhere. The patch
+``guard`` inside S's edge (:func:`covered`), and from the enclosing grid elsewhere. The patch
 refines g only: ω*, the controller and the robot's bundles use the enclosing field, so what is
 simulated is what flies.
 
@@ -33,9 +34,11 @@ from .geometry import Region
 
 __all__ = ["GoalPatch", "patch_domain", "edge_values", "covered"]
 
-#: How far (mm) a state may be off S's edge and still count as on it (segment crossings are
+#: How far (mm) a state may be off D's walls and still count as on them (segment crossings are
 #: exact to round-off, far below this).
 EDGE_TOL = 1e-6
+#: Sides of the polygon S (its chords cut at most 0.12 % of its radius inside the circle).
+SIDES = 64
 
 
 @dataclass(frozen=True)
@@ -47,9 +50,9 @@ class GoalPatch:
     h : float
         Grid spacing of the patch, mm; finer than the enclosing field's.
     margin : float
-        Half-side of the patch square beyond the goal radius, mm (default 20: the patch then
-        covers the states up to 18 mm from the goal's edge at the default resolution; measured
-        in ``validation/near_goal_check.py``).
+        How far the patch reaches beyond the goal's edge, mm (default 20: it then answers for
+        the states up to about 18 mm from the goal's edge at the default resolution; measured in
+        ``validation/near_goal_check.py``).
     n_theta : int, optional
         Headings of the patch (default: the enclosing field's).
     """
@@ -75,41 +78,37 @@ class GoalPatch:
         """Inverse of :meth:`describe`."""
         return cls(d["h"], d["margin"], d.get("n_theta"))
 
-    def square(self, domain: Domain) -> tuple[float, float, float]:
-        """``(cx, cy, half-side)`` of S for ``domain``'s goal, mm."""
-        (cx, cy), r = domain.goal.center, domain.goal.radius
-        return cx, cy, r + self.margin
+    def radius(self, domain: Domain) -> float:
+        """The radius of S (the goal radius + margin) for ``domain``, mm."""
+        return domain.goal.radius + self.margin
 
 
 def patch_domain(domain: Domain, spec: GoalPatch) -> Domain:
-    """P: the largest connected part of D ∩ S, with D's goal (named ``<name>-goal-patch``)."""
+    """P: the part of D ∩ S that holds the goal, with D's goal (named ``<name>-goal-patch``)."""
     import shapely
 
-    cx, cy, half = spec.square(domain)
-    box = shapely.box(cx - half, cy - half, cx + half, cy + half)
-    inter = shapely.Polygon(domain.region.outer, list(domain.region.holes)).intersection(box)
+    cx, cy = domain.goal.center
+    disc = shapely.Point(cx, cy).buffer(spec.radius(domain), quad_segs=SIDES // 4)
+    inter = shapely.Polygon(domain.region.outer, list(domain.region.holes)).intersection(disc)
     parts = [g for g in getattr(inter, "geoms", [inter]) if isinstance(g, shapely.Polygon) and g.area > 0]
     goal = shapely.Point(cx, cy)
     part = next((g for g in parts if g.contains(goal)), None)
     if part is None:  # the goal's centre is inside D, so this would be a shapely failure
-        raise ArgumentError(f"domain {domain.name!r}: the goal patch square does not contain the goal")
+        raise ArgumentError(f"domain {domain.name!r}: the goal patch disc does not contain the goal")
     region = Region(np.array(part.exterior.coords[:-1]), tuple(np.array(i.coords[:-1]) for i in part.interiors))
     return Domain(f"{domain.name}-goal-patch", region, domain.goal)
 
 
-def edge_values(field, spec: GoalPatch):
-    """The patch's wall data: ``field``'s g at states on or beyond S's edges, 0 elsewhere (D's walls).
+def edge_values(field):
+    """The patch's wall data: ``field``'s g where the chain leaves the patch through S's edge (or
+    beyond it), 0 on D's walls.
 
     Returns a callable of states ``(m, 3)`` → ``(m,)`` for
     :class:`~srhc_pde.operator.Discretization`'s ``wall_value``.
     """
-    cx, cy, half = spec.square(field.domain)
-
     def value(states: np.ndarray) -> np.ndarray:
-        out = np.zeros(len(states))
-        edge = np.maximum(np.abs(states[:, 0] - cx), np.abs(states[:, 1] - cy)) >= half - EDGE_TOL
-        if edge.any():
-            out[edge] = np.clip(field.probability(states[edge]), 0.0, 1.0)
+        out = np.clip(field.probability(states), 0.0, 1.0)  # 0 outside D
+        out[field.domain.region.distance_to_boundary(states[:, :2]) <= EDGE_TOL] = 0.0
         return out
 
     return value
@@ -117,9 +116,9 @@ def edge_values(field, spec: GoalPatch):
 
 def covered(points: np.ndarray, patch, spec: GoalPatch, guard: float) -> np.ndarray:
     """Mask of ``(n, 2)`` points the patch field ``patch`` answers for: in its domain and more
-    than ``guard`` mm inside S's edges."""
-    cx, cy, half = spec.square(patch.domain)
+    than ``guard`` mm inside S's edge."""
+    (cx, cy), inscribed = patch.domain.goal.center, spec.radius(patch.domain) * np.cos(np.pi / SIDES)
     p = np.asarray(points, float).reshape(-1, 2)
-    inner = np.maximum(np.abs(p[:, 0] - cx), np.abs(p[:, 1] - cy)) < half - guard
+    inner = np.hypot(p[:, 0] - cx, p[:, 1] - cy) < inscribed - guard
     inner[inner] = patch.domain.contains(p[inner])
     return inner

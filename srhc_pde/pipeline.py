@@ -175,8 +175,8 @@ def goal_patch_grid(domain: Domain, grid: Grid, goal_patch: GoalPatch) -> tuple[
 
 def _add_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, slv, say) -> Field:
     pd, pgrid = goal_patch_grid(field.domain, field.grid, goal_patch)
-    say(f"goal patch: h = {goal_patch.h:g} mm over the goal ± {goal_patch.square(field.domain)[2]:g} mm")
-    patch = _solve_pde(pd, model, pgrid, field.meta["scheme"], slv, say, wall_value=edge_values(field, goal_patch))
+    say(f"goal patch: h = {goal_patch.h:g} mm within {goal_patch.margin:g} mm of the goal")
+    patch = _solve_pde(pd, model, pgrid, field.meta["scheme"], slv, say, wall_value=edge_values(field))
     patch.meta["goal_patch"] = goal_patch.describe()
     return dataclasses.replace(field, patch=patch)
 

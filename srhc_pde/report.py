@@ -302,8 +302,8 @@ def _markdown(doc: dict) -> str:
                  f"{a['inside99_far']:.0%} | {a['inside99']:.0%} |")
     if "goal_patch" in doc:
         gp = doc["goal_patch"]
-        L += ["", f"'+ goal patch': the same fields with a goal patch (h = {gp['h']:g} mm over the goal radius "
-              f"+ {gp['margin']:g} mm; its unknowns and its own solve time), read from it within the patch."]
+        L += ["", f"'+ goal patch': the same fields with a goal patch (h = {gp['h']:g} mm within {gp['margin']:g} mm "
+              "of the goal's edge; its unknowns and its own solve time), read from it where it covers the state."]
     L += ["", "![PDE vs Monte Carlo](pde_vs_mc.png)", "", "## 2. Grid convergence", "",
           "| domain | h (mm) | RMS | fitted order in h | n_theta | RMS | fitted order in dtheta |", "|---|---|---|---|---|---|---|"]
     for n, c in doc["convergence"].items():

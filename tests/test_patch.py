@@ -49,8 +49,8 @@ def test_constant_boundary_data_give_a_constant_solution(domains, scheme):
 @pytest.mark.parametrize("sigma, margin, tol", [(0.25, 20.0, 2e-3), (1.0, 6.0, 0.02)])
 def test_patch_reproduces_the_global_fine_solve(domains, sigma, margin, tol):
     """The patch (h = 1 mm in a 2 mm field) against the same scheme solved at 1 mm everywhere, at
-    the common nodes more than 4 mm inside the patch square. With the default noise paths that
-    leave the square rarely come back (measured: 4e-4 off, and about as close with no edge data);
+    the common nodes more than 4 mm inside the patch's edge. With the default noise paths that
+    leave the patch rarely come back (measured: 4e-4 off, and about as close with no edge data);
     with σ = 1 and a 6 mm margin they do, and the edge data carry it (7e-3 off; 0.17 with 0 on the
     edges), while the 2 mm field itself is 0.05–0.08 RMS off there."""
     d = domains["left"]
@@ -65,8 +65,8 @@ def test_patch_reproduces_the_global_fine_solve(domains, sigma, margin, tol):
     X, Y = np.meshgrid(pg.x, pg.y, indexing="ij")
     (cx, cy), r = d.goal.center, d.goal.radius
     inner = (p.labels == INTERIOR) & (fine.labels[np.ix_(fi, fj)] == INTERIOR)
-    inner &= np.maximum(np.abs(X - cx), np.abs(Y - cy)) < r + margin - 4.0
-    assert inner.sum() > 300
+    inner &= np.hypot(X - cx, Y - cy) < r + margin - 4.0
+    assert inner.sum() > 200
     fine_g = fine.g[np.ix_(fi, fj)][inner]
     assert np.max(np.abs(p.g[inner] - fine_g)) < tol
     q = np.column_stack([np.repeat(X[inner], pg.n_theta), np.repeat(Y[inner], pg.n_theta),
@@ -76,16 +76,25 @@ def test_patch_reproduces_the_global_fine_solve(domains, sigma, margin, tol):
     assert p.stats["max_principle_violation"] <= 1e-7
 
 
-def test_edge_values_are_the_fields_on_and_beyond_the_square(domains, left_patched, rng):
+def test_edge_values_are_the_fields_off_the_walls_and_0_on_them(domains, left_patched, rng):
     base, _ = left_patched
     d = domains["left"]
-    (cx, cy), half = d.goal.center, d.goal.radius + PATCH.margin
-    value = edge_values(base, PATCH)
-    th = rng.uniform(-np.pi, np.pi, 4)
-    q = np.array([[cx + half, cy, th[0]], [cx - 3.0, cy - half, th[1]], [cx + half + 2.0, cy + 1.0, th[2]],
-                  [cx + half - 0.5, cy, th[3]]])
-    assert np.array_equal(value(q)[:3], base.probability(q[:3])) and value(q)[3] == 0.0
-    assert base.probability(q[:3]).max() > 0.0
+    (cx, cy), radius = d.goal.center, PATCH.radius(d)
+    value = edge_values(base)
+    th = rng.uniform(-np.pi, np.pi, 3)
+    edge = np.array([[cx + radius, cy, th[0]], [cx, cy - radius, th[1]], [cx - radius * 0.6, cy + radius * 0.8, th[2]]])
+    assert np.array_equal(value(edge), base.probability(edge)) and base.probability(edge).max() > 0.0
+    # on D's walls the value is 0 whatever the field reads there (boundary points may count as
+    # inside D): a stand-in field worth 0.7 everywhere
+    class Flat:
+        domain = d
+
+        @staticmethod
+        def probability(q):
+            return np.full(len(q), 0.7)
+
+    on_wall = np.column_stack([d.region.edges.mean(axis=1), np.zeros(len(d.region.edges))])
+    assert np.all(edge_values(Flat)(on_wall) == 0.0) and np.all(edge_values(Flat)(edge) == 0.7)
 
 
 def test_evaluation_reads_the_patch_only_where_it_covers(domains, left_patched, rng):
@@ -97,9 +106,9 @@ def test_evaluation_reads_the_patch_only_where_it_covers(domains, left_patched, 
     got = patched.probability(q)
     assert np.array_equal(got[~use], base.probability(q[~use]))
     assert np.array_equal(got[use], patched.patch.probability(q[use]))
-    (cx, cy), half = d.goal.center, d.goal.radius + PATCH.margin
-    far = np.maximum(np.abs(q[:, 0] - cx), np.abs(q[:, 1] - cy)) > half - 2 * base.grid.h
-    assert not use[far].any()
+    (cx, cy), radius = d.goal.center, PATCH.radius(d)
+    far = np.hypot(q[:, 0] - cx, q[:, 1] - cy) > radius - 2 * base.grid.h
+    assert not use[far].any() and use[np.hypot(q[:, 0] - cx, q[:, 1] - cy) < radius - 3 * base.grid.h].all()
     assert np.array_equal(patched.omega(q), base.omega(q))  # ω* (and the controller) stay the field's own
     assert np.isnan(patched.probability([[np.nan, 0.0, 0.0]])[0])
 
@@ -109,7 +118,7 @@ def test_mirror_symmetry_of_patched_fields(domains, model, rng):
                    for n in ("left", "right"))
     (cx, cy), r = domains["left"].goal.center, domains["left"].goal.radius
     q = random_states(domains["left"], 4000, rng)
-    q = q[np.maximum(np.abs(q[:, 0] - cx), np.abs(q[:, 1] - cy)) < r + PATCH.margin - 4.0]
+    q = q[np.hypot(q[:, 0] - cx, q[:, 1] - cy) < r + PATCH.margin - 4.0]
     assert len(q) > 100
     assert np.max(np.abs(left.probability(q) - right.probability(q * [1, -1, -1]))) < 1e-8
 
@@ -156,17 +165,18 @@ def test_bad_patches_are_refused_before_any_work(domains, model, left_patched):
                        patch=patched.patch)
 
 
-def test_patch_domain_is_the_goals_part_of_d_in_the_square(domains):
+def test_patch_domain_is_the_goals_part_of_d_in_the_disc(domains):
     d = domains["left"]
     pd = patch_domain(d, PATCH)
     assert pd.goal == d.goal
-    (cx, cy), half = d.goal.center, d.goal.radius + PATCH.margin
-    xmin, ymin, xmax, ymax = pd.region.bounds
-    assert xmin >= cx - half - 1e-9 and xmax <= cx + half + 1e-9 and ymin >= cy - half - 1e-9 and ymax <= cy + half + 1e-9
+    (cx, cy), radius = d.goal.center, PATCH.radius(d)
+    assert np.hypot(*(pd.region.outer - [cx, cy]).T).max() <= radius + 1e-9
     rng = np.random.default_rng(1)
-    pts = np.column_stack([rng.uniform(xmin, xmax, 5000), rng.uniform(ymin, ymax, 5000)])
-    assert np.array_equal(pd.contains(pts), d.contains(pts) & pd.contains(pts))  # P ⊂ D
-    assert pd.region.area > 0.5 * (2 * half) ** 2 * 0.5
+    pts = np.array([cx, cy]) + rng.uniform(-radius, radius, (5000, 2))
+    inside = pd.contains(pts)
+    assert np.all(d.contains(pts[inside]))  # P ⊂ D
+    in_both = d.contains(pts) & (np.hypot(*(pts - [cx, cy]).T) < radius * np.cos(np.pi / 64))
+    assert np.array_equal(inside[in_both], np.ones(in_both.sum(), bool))  # the goal's part is all of it here
 
 
 def test_cli_solve_and_info_with_a_goal_patch(tmp_path, capsys):
