@@ -260,7 +260,8 @@ def add_mission(p):
                         "mission, for the mission's profile and each PROFILE given (comparison.md, .json)")
     p.add_argument("--closed-loop-h", type=float, default=None, metavar="MM",
                    help="grid spacing of the closed-loop PDE predictions (default: the fields'); 0.5 roughly halves "
-                        "their error near walls at about four times the time")
+                        "their error near walls at about four times the time, and the summary adds both grids' "
+                        "predictions extrapolated to h -> 0")
 
 
 def cmd_mission(args) -> int:

@@ -34,8 +34,8 @@ from .grid import INTERIOR
 from .legs import Leg, chained_goal, to_next_frame
 from .montecarlo import advance, run_tasks, wilson_interval
 
-__all__ = ["closed_loop_field", "mission_success_fields", "simulate_mission", "MissionRuns", "switch_legs",
-           "legs_in_goal"]
+__all__ = ["closed_loop_field", "mission_success_fields", "extrapolated_success", "simulate_mission", "MissionRuns",
+           "switch_legs", "legs_in_goal"]
 
 
 def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np.ndarray | None = None,
@@ -120,6 +120,29 @@ def mission_success_fields(legs, profile, model, **solver_options) -> list[Field
         goal = 1.0 if i == len(legs) - 1 else chained_goal(legs[i], Leg(out[i + 1], legs[i + 1].pose))
         out[i] = closed_loop_field(legs[i].field, profile, model, goal_value=goal, **solver_options)
     return out
+
+
+def extrapolated_success(p_fine, p_coarse, h_fine: float, h_coarse: float):
+    """Closed-loop success probabilities extrapolated to h → 0 from two grids (Richardson, first order).
+
+    The closed-loop PDE's error near walls is first order in h (the landing interpolation's
+    sideways spread; README, "Known limits"), so with the same controller solved at ``h_coarse``
+    and ``h_fine`` the leading error cancels in  p_fine + (p_fine − p_coarse) / (r − 1),
+    r = h_coarse / h_fine, clipped to [0, 1]. Measured on the 30 start states of
+    ``validation/closed_loop_check.py`` (h = 1 and 0.5 mm): largest error against 10 000-run
+    Monte Carlo 0.048 (h = 1) and 0.027 (h = 0.5) → 0.006.
+
+    Raises
+    ------
+    ArgumentError
+        ``h_fine`` not below ``h_coarse``.
+    """
+    if not 0 < h_fine < h_coarse:
+        raise ArgumentError(f"extrapolation needs 0 < h_fine < h_coarse, got h_fine = {h_fine:g} mm, "
+                            f"h_coarse = {h_coarse:g} mm")
+    r = h_coarse / h_fine
+    pf, pc = np.asarray(p_fine, float), np.asarray(p_coarse, float)
+    return np.clip(pf + (pf - pc) / (r - 1.0), 0.0, 1.0)
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .closedloop import closed_loop_field, mission_success_fields, simulate_mission
+from .closedloop import closed_loop_field, extrapolated_success, mission_success_fields, simulate_mission
 from .controller import SwitchingController
 from .files import atomic_write
 from .mission import Mission, leg_starts
@@ -87,7 +87,10 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     closed_loop_h : float, optional
         Grid spacing (mm) of the closed-loop PDE predictions, default the fields' own; finer is
         more accurate near walls (first order in h) at about 1/h² the cost
-        (:func:`~srhc_pde.closedloop.closed_loop_field`).
+        (:func:`~srhc_pde.closedloop.closed_loop_field`). Finer than the fields' (one h for all
+        legs, quantized ω*), the predictions on the fields' grid are solved too and both
+        extrapolated to h → 0 (:func:`~srhc_pde.closedloop.extrapolated_success`;
+        ``pde_extrapolated``).
 
     Returns
     -------
@@ -112,6 +115,7 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
         + ("" if closed_loop_h is None else f", on grids of h = {closed_loop_h:g} mm"))
     per_leg = leg_success_pde(legs, mission.profile, mission.model, starts, **grid)
     p_mission = mission_success_pde(legs, mission.profile, mission.model, starts[0], **grid)
+    extrapolated = _extrapolated(mission, legs, starts, closed_loop_h, per_leg, p_mission, say)
     mc_sampled, mc_cont = mission_monte_carlo(ctrl, legs, mission.model, mission.start, runs, hold, seed,
                                               continuous_runs, say, workers=workers, scheduler=scheduler, record=50)
     n_cont = len(mc_cont.success)
@@ -141,6 +145,7 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
                   "pde_success": per_leg[i]} for i, leg in enumerate(legs)],
         "pde_mission_success": p_mission,
         "pde_closed_loop_h": closed_loop_h,
+        "pde_extrapolated": extrapolated,
         "srhc_sampled": mc(mc_sampled, runs),
         "srhc_continuous": mc(mc_cont, n_cont),
         "pure_pursuit_sampled": mc(mc_pp, runs),
@@ -166,6 +171,22 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     return summary
 
 
+def _extrapolated(mission, legs, starts, closed_loop_h, per_leg, p_mission, say) -> dict | None:
+    """With a finer closed-loop grid than the fields' (one h for all legs, quantized ω*): the
+    predictions on the fields' grid too and both extrapolated to h → 0
+    (:func:`~srhc_pde.closedloop.extrapolated_success`); else None."""
+    hs = {leg.field.grid.h for leg in legs}
+    if closed_loop_h is None or mission.mode == "max_success" or len(hs) != 1 or not closed_loop_h < min(hs):
+        return None
+    h0 = hs.pop()
+    say(f"closed-loop success probability (PDE) on the fields' grid (h = {h0:g} mm), to extrapolate to h -> 0")
+    legs0 = leg_success_pde(legs, mission.profile, mission.model, starts)
+    mission0 = mission_success_pde(legs, mission.profile, mission.model, starts[0])
+    return {"from_h": [h0, closed_loop_h], "fields_grid_mission_success": mission0, "fields_grid_legs": legs0,
+            "mission_success": float(extrapolated_success(p_mission, mission0, closed_loop_h, h0)),
+            "legs": [float(v) for v in extrapolated_success(per_leg, legs0, closed_loop_h, h0)]}
+
+
 def summary_markdown(s: dict) -> str:
     """The summary table of :func:`evaluate_mission` as Markdown."""
     def ci(d):
@@ -175,6 +196,7 @@ def summary_markdown(s: dict) -> str:
         return str(d.get("undecided", 0))
 
     cl_grid = "" if s.get("pde_closed_loop_h") is None else f", h = {s['pde_closed_loop_h']:g} mm"
+    ex = s.get("pde_extrapolated")
     lines = [f"# Mission {s['mission']}", "",
              f"Profile `{s['profile']}`, model v = {s['model']['v']:g} mm/s, sigma = {s['model']['sigma']}, "
              f"feedback {s['feedback_hz']:g} Hz.", "",
@@ -185,11 +207,15 @@ def summary_markdown(s: dict) -> str:
              f"| SRHC, continuous feedback (Monte Carlo) | {ci(s['srhc_continuous'])} | {und(s['srhc_continuous'])} | "
              + ", ".join(f"{v:.3f}" for v in s["srhc_continuous"]["legs_completed"]) + " |",
              f"| SRHC, continuous feedback (closed-loop PDE, chained{cl_grid}) | {s['pde_mission_success']:.3f} | | |",
+             *([] if not ex else [f"| SRHC, continuous feedback (closed-loop PDE, chained, extrapolated to h -> 0 from "
+                                  f"h = {ex['from_h'][0]:g} and {ex['from_h'][1]:g} mm) | {ex['mission_success']:.3f} | | |"]),
              f"| pure pursuit, {s['feedback_hz']:g} Hz (Monte Carlo) | {ci(s['pure_pursuit_sampled'])} | "
              f"{und(s['pure_pursuit_sampled'])} | "
              + ", ".join(f"{v:.3f}" for v in s["pure_pursuit_sampled"]["legs_completed"]) + " |",
-             "", "| leg | domain | closed-loop PDE success from its start |", "|---|---|---|"]
-    lines += [f"| {leg['index']} | {leg['domain']} | {leg['pde_success']:.4f} |" for leg in s["legs"]]
+             "", "| leg | domain | closed-loop PDE success from its start |" + (" extrapolated to h -> 0 |" if ex else ""),
+             "|---|---|---|" + ("---|" if ex else "")]
+    lines += [f"| {leg['index']} | {leg['domain']} | {leg['pde_success']:.4f} |"
+              + (f" {ex['legs'][leg['index']]:.4f} |" if ex else "") for leg in s["legs"]]
     lines += ["", "Undecided runs are still inside a leg's domain at the Monte Carlo horizon; they count as "
               "failures in the success rate.", "", "Figures: `figure5.png` (one run: path, motor gains, x, y, theta), `fan.png` and "
               "`fan_pure_pursuit.png` (50 runs each).", ""]

@@ -196,4 +196,11 @@ def test_mission_closed_loop_on_a_finer_grid(tmp_path, capsys):
     direct = closed_loop_field(f, m.profile, m.model, h=2.0).probability([[0.0, 0.0, 0.0]])[0]
     assert abs(s["pde_mission_success"] - direct) < 1e-6
     assert abs(s["legs"][0]["pde_success"] - direct) < 1e-6
+    # and extrapolated to h -> 0 with the fields' own grid (h = 4 mm): p_2 + (p_2 - p_4) / (2 - 1)
+    ex = s["pde_extrapolated"]
+    own = closed_loop_field(f, m.profile, m.model).probability([[0.0, 0.0, 0.0]])[0]
+    assert ex["from_h"] == [4.0, 2.0] and abs(ex["fields_grid_mission_success"] - own) < 1e-6 and abs(direct - own) > 1e-3
+    assert abs(ex["mission_success"] - min(1.0, max(0.0, 2 * direct - own))) < 1e-6
+    assert abs(ex["legs"][0] - ex["mission_success"]) < 1e-9 and "extrapolated to h -> 0 from h = 4 and 2 mm" in \
+        (out / "summary.md").read_text()
     _bad(tmp_path, capsys, argv[:-1] + ["0"], "--closed-loop-h")

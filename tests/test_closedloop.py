@@ -7,6 +7,7 @@ from conftest import MESHES
 import srhc_pde
 from srhc_pde.closedloop import (
     closed_loop_field,
+    extrapolated_success,
     mission_success_fields,
     simulate_mission,
 )
@@ -129,3 +130,14 @@ def test_too_few_headings_for_h_warn(coarse_fields, model, profile):
         # a coarse level of 8 headings at h = 4 mm would warn (80 % of its rows) if it were the solution
         p = closed_loop_field(f, profile, model, coarsest=8)
     assert p.meta["stats"]["levels"] == 2
+
+
+def test_extrapolated_success_is_first_order_richardson_clipped():
+    # an error c·h cancels exactly: p_h = p + c·h at h = 1 and 0.5 (r = 2), and at 1 and 0.25 (r = 4)
+    p, c = np.array([0.9, 0.5, 0.02]), np.array([-0.05, 0.03, 0.01])
+    for hf in (0.5, 0.25):
+        assert np.allclose(extrapolated_success(p + c * hf, p + c * 1.0, hf, 1.0), p)
+    assert extrapolated_success(0.999, 0.99, 0.5, 1.0) == 1.0 and extrapolated_success(0.01, 0.03, 0.5, 1.0) == 0.0
+    for hf, hc in ((1.0, 1.0), (2.0, 1.0), (0.0, 1.0)):
+        with pytest.raises(ArgumentError, match="0 < h_fine < h_coarse"):
+            extrapolated_success(0.5, 0.5, hf, hc)

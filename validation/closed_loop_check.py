@@ -13,7 +13,9 @@ beside it, Monte Carlo with the feedback sampled at 3 Hz. Prints a table and wri
 
 ``--finer H:NTHETA`` also solves each closed loop on that grid (the same controller: each node
 commanded as the controller commands at that state, ``closed_loop_field(..., h=H, n_theta=NTHETA)``)
-and reports it against the same Monte Carlo runs as extra columns.
+and reports it against the same Monte Carlo runs as extra columns; with the default nθ, also both
+grids' values extrapolated to h → 0 (``extrapolated_success``, as ``srhc-pde mission
+--closed-loop-h`` reports them).
 """
 
 from __future__ import annotations
@@ -41,10 +43,11 @@ def agreement(pde, mc, low, high) -> tuple[int, float]:
 
 def main(argv=None) -> int:
     import srhc_pde
-    from srhc_pde.closedloop import closed_loop_field
+    from srhc_pde.closedloop import closed_loop_field, extrapolated_success
     from srhc_pde.commands import load_profile
     from srhc_pde.feedback import CommandFeedback
     from srhc_pde.montecarlo import hit_probability_mc
+    from srhc_pde.pipeline import DEFAULT_H, DEFAULT_N_THETA
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--profile", default=str(ROOT / "meshes" / "profiles" / "octoroach.toml"))
@@ -107,6 +110,15 @@ def main(argv=None) -> int:
         summary[level] = {"inside99": n_in, "max_error": worst, "solve_s": solve_s[level]}
         print(f"closed loop at h:nθ = {level}: inside at {summary[level]['inside99']}/{len(rows)}, "
               f"max |PDE - MC| {summary[level]['max_error']:.4f}, {max(solve_s[level]):.0f} s a leg at most")
+        h, nt = float(level.split(":")[0]), int(level.split(":")[1])
+        if nt == DEFAULT_N_THETA and h < DEFAULT_H:  # the same headings: extrapolate both grids to h -> 0
+            ex = extrapolated_success([r["pde_finer"][level] for r in rows], [r["pde"] for r in rows], h, DEFAULT_H)
+            for r, v in zip(rows, ex):
+                r.setdefault("pde_extrapolated", {})[level] = float(v)
+            n_in, worst = agreement(ex, mc, lo, hi)
+            summary[f"{level} extrapolated"] = {"inside99": n_in, "max_error": worst}
+            print(f"  extrapolated to h -> 0 from h = {DEFAULT_H:g} and {h:g} mm: inside at {n_in}/{len(rows)}, "
+                  f"max |PDE - MC| {worst:.4f}")
     out = {"benchmark": "closed_loop_check", "commit": _commit(), "machine": machine(), "profile": profile.name,
            "runs": args.runs, "fraction_inside99": frac, "finer": summary, "rows": rows}
     Path(args.json).write_text(json.dumps(out, indent=1))
