@@ -87,8 +87,8 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     closed_loop_h : float, optional
         Grid spacing (mm) of the closed-loop PDE predictions, default the fields' own; finer is
         more accurate near walls (first order in h) at about 1/h² the cost
-        (:func:`~srhc_pde.closedloop.closed_loop_field`). Finer than the fields' (one h for all
-        legs, quantized ω*), the predictions on the fields' grid are solved too and both
+        (:func:`~srhc_pde.closedloop.closed_loop_field`). At most 2/3 of the fields' (one h for
+        all legs, quantized ω*), the predictions on the fields' grid are solved too and both
         extrapolated to h → 0 (:func:`~srhc_pde.closedloop.extrapolated_success`;
         ``pde_extrapolated``).
 
@@ -172,12 +172,12 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
 
 
 def _extrapolated(mission, legs, starts, closed_loop_h, per_leg, p_mission, say) -> dict | None:
-    """With a finer closed-loop grid than the fields' (one h for all legs, quantized ω*): the
+    """With a closed-loop grid at most 2/3 of the fields' (one h for all legs, quantized ω*): the
     predictions on the fields' grid too and both extrapolated to h → 0
     (:func:`~srhc_pde.closedloop.extrapolated_success`); else None."""
     hs = {leg.field.grid.h for leg in legs}
-    if closed_loop_h is None or mission.mode == "max_success" or len(hs) != 1 or not closed_loop_h < min(hs):
-        return None
+    if closed_loop_h is None or mission.mode == "max_success" or len(hs) != 1 or not closed_loop_h <= min(hs) / 1.5:
+        return None  # (a ratio under 1.5 would amplify what is not first order in h by more than 2)
     h0 = hs.pop()
     say(f"closed-loop success probability (PDE) on the fields' grid (h = {h0:g} mm), to extrapolate to h -> 0")
     legs0 = leg_success_pde(legs, mission.profile, mission.model, starts)

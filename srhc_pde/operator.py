@@ -128,7 +128,7 @@ SCHEMES: dict[str, Callable[..., Stencil]] = {"upwind": upwind_stencil, "aligned
                                               "aligned1": _aligned(1), "aligned2": _aligned(2)}
 
 
-def _goal_values(goal_value: GoalValue, states: np.ndarray, where: str = "goal") -> np.ndarray:
+def _boundary_values(goal_value: GoalValue, states: np.ndarray, where: str = "goal") -> np.ndarray:
     if callable(goal_value):
         v = np.asarray(goal_value(states), dtype=float).reshape(len(states))
     else:
@@ -176,7 +176,7 @@ def _numbering(grid: Grid, labels, unknowns, goal_value):
     node_values = np.zeros(grid.size)
     goal_nodes = np.flatnonzero(grid.node_labels(labels) == GOAL)
     if len(goal_nodes):
-        node_values[goal_nodes] = _goal_values(goal_value, grid.node_states(goal_nodes))
+        node_values[goal_nodes] = _boundary_values(goal_value, grid.node_states(goal_nodes))
     return index, node_values
 
 
@@ -198,7 +198,7 @@ class _Walls:
         out = np.zeros(len(flat))
         wall = self.labels.ravel()[flat // self.grid.n_theta] == WALL
         if wall.any():
-            out[wall] = _goal_values(self.value, self.grid.node_states(flat[wall]), "wall")
+            out[wall] = _boundary_values(self.value, self.grid.node_states(flat[wall]), "wall")
         return out
 
 
@@ -224,8 +224,8 @@ def _rows(index, node_values, stencil: Stencil, goal_value, first: int, n_unknow
         wall = (stencil.exit_kinds != GOAL) & (Re > 0) & (not walls.zero)
         if goal.any() or wall.any():
             vals = np.zeros(Re.shape)
-            vals[goal] = _goal_values(goal_value, stencil.exit_states[goal])
-            vals[wall] = _goal_values(walls.value, stencil.exit_states[wall], "wall")
+            vals[goal] = _boundary_values(goal_value, stencil.exit_states[goal])
+            vals[wall] = _boundary_values(walls.value, stencil.exit_states[wall], "wall")
             b = b + (Re * vals) @ np.ones(Re.shape[1])
     K = R.shape[1]
     data = np.empty((n, K + 1))

@@ -10,7 +10,7 @@ import numpy as np
 
 from .domain import Domain
 from .errors import ArgumentError, GridError, SolverError
-from .field import Field, omega_from_g
+from .field import Field, FieldKind, omega_from_g
 from .grid import Grid, classify_nodes
 from .model import DubinsModel
 from .operator import SCHEMES, Discretization, GoalValue
@@ -150,10 +150,12 @@ def add_goal_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, *, s
     ArgumentError, GridError
         Not a plain g field, or a patch no finer than the field or too coarse for the goal.
     """
-    if field.kind.value != "hit_probability" or field.meta.get("method") != "pde" or field.goal_value != 1.0:
+    if field.kind is not FieldKind.HIT_PROBABILITY or field.meta.get("method") != "pde" or field.goal_value != 1.0:
         raise ArgumentError("goal patches are solved for PDE fields of g (solve_field), not this field")
     if field.meta.get("scheme") not in SCHEMES:
         raise ArgumentError(f"unknown scheme {field.meta.get('scheme')!r} in the field's metadata")
+    if field.meta.get("model") != model.describe():
+        raise ArgumentError(f"the field was solved for the model {field.meta.get('model')}, not {model.describe()}")
     goal_patch_grid(field.domain, field.grid, goal_patch)
     return _add_patch(field, model, goal_patch, make_solver(solver, **solver_options), progress or (lambda msg: None))
 
@@ -176,6 +178,7 @@ def goal_patch_grid(domain: Domain, grid: Grid, goal_patch: GoalPatch) -> tuple[
 def _add_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, slv, say) -> Field:
     pd, pgrid = goal_patch_grid(field.domain, field.grid, goal_patch)
     say(f"goal patch: h = {goal_patch.h:g} mm within {goal_patch.margin:g} mm of the goal")
+    field = dataclasses.replace(field, patch=None)  # a patch already there is replaced, not used
     patch = _solve_pde(pd, model, pgrid, field.meta["scheme"], slv, say, wall_value=edge_values(field))
     patch.meta["goal_patch"] = goal_patch.describe()
     return dataclasses.replace(field, patch=patch)

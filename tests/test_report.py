@@ -11,7 +11,7 @@ from srhc_pde.comparison import COLUMNS
 @pytest.mark.slow  # 2.5 minutes; CI runs the slow tests too, and validate --quick from the installed wheel
 def test_validate_quick(tmp_path, capsys):
     out = tmp_path / "rep"
-    assert main(["validate", "--quick", "-o", str(out)]) == 0
+    assert main(["validate", "--quick", "-o", str(out), "--goal-patch-h", "0.5"]) == 0
     doc = json.loads((out / "report.json").read_text())
     md = (out / "report.md").read_text()
     for name in ("straight", "left", "right"):
@@ -19,6 +19,9 @@ def test_validate_quick(tmp_path, capsys):
         assert {"rms_far", "max_far", "max_near", "inside99", "states", "unknowns", "solve_s"} <= set(a)
         assert a["states"] >= 50 and a["mc_paths"] >= 20000
         assert f"| {name} |" in md
+        gp = doc["pde_vs_mc_goal_patch"][name]  # the same fields with a 0.5 mm goal patch: its own rows
+        assert gp["patch_unknowns"] > 0 and f"| {name} + goal patch |" in md
+        assert gp["max_near_goal"] < a["max_near_goal"] and gp["rms_far"] <= a["rms_far"] + 1e-4
         assert (out / f"figure4_{name}.png").stat().st_size > 0
     c = doc["convergence"]["straight"]
     assert len(c["rms_vs_h"]) == len(c["h"]) >= 2 and "order_h" in c and "order_dtheta" in c
