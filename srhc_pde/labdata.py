@@ -269,7 +269,8 @@ def read_motive_csv(path, body: str, commands=None, label=None, up_axis=None, ga
     data = [r for r in rows[head + 1:] if r and r[0]]
     t = np.array([_float(r[1]) if len(r) > 1 else math.nan for r in data])
     cell = lambda key: np.array([_float(r[col[key]]) if col[key] < len(r) else math.nan for r in data])  # noqa: E731
-    pos = np.column_stack([cell(("Position", a)) for a in "XYZ"]) * LENGTH_MM[unit]
+    with np.errstate(over="ignore"):  # absurd positions become inf, which runs_from_samples rejects
+        pos = np.column_stack([cell(("Position", a)) for a in "XYZ"]) * LENGTH_MM[unit]
     rot = np.column_stack([cell(("Rotation", a)) for a in rot_axes])
     quat = rot if rot_type == "Quaternion" else _quaternions(rot, lambda R, v: R.from_euler(rot_type, v, degrees=True))
     xy, theta = planar_pose(pos, quat, up)
@@ -313,7 +314,8 @@ def read_vicon_csv(path, body: str, markers=None, commands=None, label=None, gap
         scale = {"mm": 1.0, "m": 1000.0, "deg": math.pi / 180, "rad": 1.0}.get(unit)
         if scale is None:
             raise LogError(f"{path}: {brief(what)} is in {brief(unit)!r}; expected mm, m, deg or rad")
-        return np.array([_float(r[j]) if j < len(r) else math.nan for r in data]) * scale
+        with np.errstate(over="ignore"):  # as for the bags
+            return np.array([_float(r[j]) if j < len(r) else math.nan for r in data]) * scale
 
     pose_section = next((s for s in ("Segments", "Objects") if s in sections), None)
     if markers is None and pose_section is not None:

@@ -234,8 +234,9 @@ def lab_files() -> dict:
 
 
 def field_and_bundle_bytes(folder, fields=None, model=None) -> tuple[bytes, bytes]:
-    """The bytes of a saved straight field and of a bundle of the straight then left legs; the
-    fields are ``fields`` or solved coarse (h = 4 mm, nθ = 16)."""
+    """The bytes of a saved straight field (with a 2 mm goal patch, so that the patch's arrays and
+    metadata are fuzzed too) and of a bundle of the straight then left legs; the fields are
+    ``fields`` or solved coarse (h = 4 mm, nθ = 16)."""
     import srhc_pde
     from srhc_pde.bundle import write_bundle
     from srhc_pde.commands import load_profile
@@ -247,7 +248,7 @@ def field_and_bundle_bytes(folder, fields=None, model=None) -> tuple[bytes, byte
     if fields is None:
         fields = {n: srhc_pde.solve_field(load_domain(n), model, h=4.0, n_theta=16) for n in ("straight", "left")}
     folder = Path(folder)
-    fields["straight"].save(folder / "f.npz")
+    srhc_pde.add_goal_patch(fields["straight"], model, srhc_pde.GoalPatch(2.0)).save(folder / "f.npz")
     legs = [Leg(fields["straight"], Pose(0.0, 0.0, 0.0)), Leg(fields["left"], Pose(200.0, 0.0, 0.0))]
     write_bundle(folder / "b.npz", legs, load_profile("octoroach"), model, (0.0, 0.0, 0.0), 3.0)
     return (folder / "f.npz").read_bytes(), (folder / "b.npz").read_bytes()

@@ -3,6 +3,7 @@ CSV of the same samples; errors name what the file holds; live poses from the mo
 
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -81,6 +82,19 @@ def test_lab_errors_name_what_the_file_holds(formats, tmp_path):
     vicon = files["Vicon CSV, Trajectories"][0][0]
     with pytest.raises(LogError, match="no marker 'octoroach:nose'.*octoroach:back, octoroach:front"):
         read_lab_logs([vicon], body="octoroach", markers=("nose", "back"), label="Straight")
+    # a position beyond float range once in mm (found by the long fuzz run): that sample is dropped
+    # like a blank one, without numpy's overflow warning
+    lines = motive.read_text().splitlines()
+    first = next(i for i, line in enumerate(lines) if line.startswith("0,"))
+    cells = lines[first].split(",")
+    cells[-3] = "1e308"
+    huge = tmp_path / "huge.csv"
+    huge.write_text("\n".join(lines[:first] + [",".join(cells)] + lines[first + 1:]) + "\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = read_lab_logs([huge], body="octoroach", label="Straight")
+    assert sum(len(r.t) for r in got) == sum(len(r.t) for r in read_lab_logs([motive], body="octoroach",
+                                                                           label="Straight")) - 1
 
 
 def test_identify_cli_reads_a_bag_and_says_what_is_missing(formats, tmp_path, capsys, monkeypatch):
