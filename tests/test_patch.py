@@ -14,7 +14,7 @@ from srhc_pde.cli import main
 from srhc_pde.errors import ArgumentError, FieldFileError, GridError
 from srhc_pde.grid import INTERIOR, classify_nodes
 from srhc_pde.operator import build_system
-from srhc_pde.patch import covered, edge_values, patch_domain
+from srhc_pde.patch import SIDES, covered, edge_values, patch_domain
 from srhc_pde.pipeline import make_grid
 
 PATCH = GoalPatch(1.0)  # on a 2 mm field: the tests' small grids
@@ -177,7 +177,7 @@ def test_patch_domain_is_the_goals_part_of_d_in_the_disc(domains):
     pts = np.array([cx, cy]) + rng.uniform(-radius, radius, (5000, 2))
     inside = pd.contains(pts)
     assert np.all(d.contains(pts[inside]))  # P ⊂ D
-    in_both = d.contains(pts) & (np.hypot(*(pts - [cx, cy]).T) < radius * np.cos(np.pi / 64))
+    in_both = d.contains(pts) & (np.hypot(*(pts - [cx, cy]).T) < radius * np.cos(np.pi / SIDES))
     assert np.array_equal(inside[in_both], np.ones(in_both.sum(), bool))  # the goal's part is all of it here
 
 
