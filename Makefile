@@ -26,6 +26,8 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python validation/bench_solve.py
+	$(BIN)/python validation/bench_solve.py --levels 1:64 --schemes aligned --goal-patch 0.25 --repeat 3 --against . \
+		--json validation/results/bench_goal_patch.json
 	$(BIN)/python validation/bench_controller.py
 	$(BIN)/python validation/bench_montecarlo.py
 	$(BIN)/python validation/bench_runtime.py
