@@ -46,13 +46,13 @@ def test_constant_boundary_data_give_a_constant_solution(domains, scheme):
     assert calls and np.allclose(sysm2.b, sysm.b, atol=1e-12)
 
 
-@pytest.mark.parametrize("sigma, margin, tol", [(0.25, 20.0, 2e-3), (1.0, 6.0, 0.02)])
+@pytest.mark.parametrize("sigma, margin, tol", [(0.25, 20.0, 2e-4), (1.0, 6.0, 0.02)])
 def test_patch_reproduces_the_global_fine_solve(domains, sigma, margin, tol):
     """The patch (h = 1 mm in a 2 mm field) against the same scheme solved at 1 mm everywhere, at
     the common nodes more than 4 mm inside the patch's edge. With the default noise paths that
-    leave the patch rarely come back (measured: 4e-4 off, and about as close with no edge data);
-    with σ = 1 and a 6 mm margin they do, and the edge data carry it (7e-3 off; 0.17 with 0 on the
-    edges), while the 2 mm field itself is 0.05–0.08 RMS off there."""
+    leave the patch rarely come back (measured: 2e-5 off, and 1e-5 with no edge data); with σ = 1
+    and a 6 mm margin they do, and the edge data carry it (7e-3 off; 0.13 with 0 on the edge),
+    while the 2 mm field itself is 0.06–0.13 RMS off there."""
     d = domains["left"]
     model = srhc_pde.DubinsModel(sigma=sigma)
     spec = GoalPatch(1.0, margin)
