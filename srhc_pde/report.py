@@ -60,6 +60,11 @@ def _errors(field, ref) -> dict:
             "inside99": float(inside.mean()), "inside99_far": float(inside[far].mean())}
 
 
+def _row(errors: dict, ref: dict) -> dict:
+    """A report row: the errors of :func:`_errors` (without the values) and the reference's size."""
+    return {k: v for k, v in errors.items() if k != "g"} | {"states": int(len(ref["p"])), "mc_paths": int(ref["n_paths"])}
+
+
 def _fit_order(hs, errs) -> float:
     return float(np.polyfit(np.log(hs), np.log(errs), 1)[0])
 
@@ -176,8 +181,7 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
         acc[n]["solve_s"] = time.perf_counter() - t0
         acc[n]["unknowns"] = fields[n].stats["unknowns"]
     _scatter(acc, refs, out / "pde_vs_mc.png")
-    doc["pde_vs_mc"] = {n: {k: v for k, v in a.items() if k != "g"} | {
-        "states": int(len(refs[n]["p"])), "mc_paths": int(refs[n]["n_paths"])} for n, a in acc.items()}
+    doc["pde_vs_mc"] = {n: _row(a, refs[n]) for n, a in acc.items()}
     if goal_patch is not None:
         say(f"PDE with a goal patch (h = {goal_patch.h:g} mm) vs Monte Carlo")
         doc["goal_patch"] = goal_patch.describe()
@@ -186,8 +190,7 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
             t0 = time.perf_counter()
             patched = add_goal_patch(fields[n], model, goal_patch)
             a = _errors(patched, refs[n])
-            doc["pde_vs_mc_goal_patch"][n] = {k: v for k, v in a.items() if k != "g"} | {
-                "states": int(len(refs[n]["p"])), "mc_paths": int(refs[n]["n_paths"]),
+            doc["pde_vs_mc_goal_patch"][n] = _row(a, refs[n]) | {
                 "patch_s": time.perf_counter() - t0, "patch_unknowns": patched.patch.stats["unknowns"]}
 
     # 2. grid convergence (straight; all domains in the full report)
