@@ -126,10 +126,9 @@ def solve_field(domain: Domain, model: DubinsModel, h: float | None = None, n_th
         raise ArgumentError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
     slv = make_solver(solver, **solver_options)
     grid = make_grid(domain, h, n_theta)
-    if goal_patch is not None:  # its checks before any work
-        goal_patch_grid(domain, grid, goal_patch)
+    where = None if goal_patch is None else goal_patch_grid(domain, grid, goal_patch)  # checked before any work
     field = _solve_pde(domain, model, grid, scheme, slv, say)
-    return field if goal_patch is None else _add_patch(field, model, goal_patch, slv, say)
+    return field if goal_patch is None else _add_patch(field, model, goal_patch, where, slv, say)
 
 
 def add_goal_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, *, solver: str = "auto",
@@ -156,8 +155,9 @@ def add_goal_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, *, s
         raise ArgumentError(f"unknown scheme {field.meta.get('scheme')!r} in the field's metadata")
     if field.meta.get("model") != model.describe():
         raise ArgumentError(f"the field was solved for the model {field.meta.get('model')}, not {model.describe()}")
-    goal_patch_grid(field.domain, field.grid, goal_patch)
-    return _add_patch(field, model, goal_patch, make_solver(solver, **solver_options), progress or (lambda msg: None))
+    where = goal_patch_grid(field.domain, field.grid, goal_patch)
+    return _add_patch(field, model, goal_patch, where, make_solver(solver, **solver_options),
+                      progress or (lambda msg: None))
 
 
 def goal_patch_grid(domain: Domain, grid: Grid, goal_patch: GoalPatch) -> tuple[Domain, Grid]:
@@ -175,8 +175,9 @@ def goal_patch_grid(domain: Domain, grid: Grid, goal_patch: GoalPatch) -> tuple[
     return pd, make_grid(pd, goal_patch.h, grid.n_theta if goal_patch.n_theta is None else goal_patch.n_theta)
 
 
-def _add_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, slv, say) -> Field:
-    pd, pgrid = goal_patch_grid(field.domain, field.grid, goal_patch)
+def _add_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, where, slv, say) -> Field:
+    """``field`` with the patch solved on ``where`` = (domain, grid) from :func:`goal_patch_grid`."""
+    pd, pgrid = where
     say(f"goal patch: h = {goal_patch.h:g} mm within {goal_patch.margin:g} mm of the goal")
     field = dataclasses.replace(field, patch=None)  # a patch already there is replaced, not used
     patch = _solve_pde(pd, model, pgrid, field.meta["scheme"], slv, say, wall_value=edge_values(field))
