@@ -1,1 +1,1 @@
-"""The canonical domains, the wall-course mission and robot profiles, shipped as package data (srhc_pde.resources)."""
+"""The canonical domains, the wall-course mission and robot profiles, shipped as package data (srhc_pde.core.resources)."""

@@ -13,12 +13,11 @@ mission and fly its controller::
 """
 
 from importlib import import_module as _import_module
-from importlib import metadata as _metadata
 
-# numpy-only modules load eagerly; the robot runtime imports the package without scipy,
+# the numpy-only core loads eagerly; the robot runtime imports the package without scipy,
 # pyamg, meshio or matplotlib, so names from heavier modules load on first use.
-from .domain import Domain, GoalDisc, load_domain
-from .errors import (
+from .core.domain import Domain, GoalDisc
+from .core.errors import (
     DomainError,
     FieldFileError,
     GridError,
@@ -27,31 +26,34 @@ from .errors import (
     SolverError,
     SrhcError,
 )
-from .field import Field
-from .geometry import Pose, Region
-from .grid import Grid
-from .model import DubinsModel
-from .patch import GoalPatch
+from .core.field import Field
+from .core.geometry import Pose, Region
+from .core.grid import Grid
+from .core.model import DubinsModel
+from .core.patch import GoalPatch
+from .core.resources import package_version
 
 _LAZY = {
-    "solve_field": "pipeline",
-    "add_goal_patch": "pipeline",
-    "default_resolution": "pipeline",
-    "load_mission": "mission",
-    "Mission": "mission",
-    "load_profile": "commands",
-    "RobotProfile": "commands",
-    "SwitchingController": "controller",
-    "Leg": "legs",
-    "hit_probability_mc": "montecarlo",
-    "simulate_mission": "closedloop",
-    "closed_loop_field": "closedloop",
-    "best_policy": "policy",
-    "load_bundle": "bundle",
-    "load_arena": "arena",
-    "Arena": "arena",
-    "plan_mission": "planner",
-    "plan_route": "planner",
+    "load_domain": "formats.domainfile",
+    "export_vtk": "formats.vtk",
+    "solve_field": "numerics.fieldsolve",
+    "add_goal_patch": "numerics.fieldsolve",
+    "default_resolution": "numerics.fieldsolve",
+    "load_mission": "missions.mission",
+    "Mission": "missions.mission",
+    "load_profile": "core.commands",
+    "RobotProfile": "core.commands",
+    "SwitchingController": "core.controller",
+    "Leg": "core.legs",
+    "hit_probability_mc": "montecarlo.fieldestimate",
+    "simulate_mission": "montecarlo.missionsim",
+    "closed_loop_field": "numerics.closedloop",
+    "best_policy": "numerics.policy",
+    "load_bundle": "core.bundle",
+    "load_arena": "planning.arena",
+    "Arena": "planning.arena",
+    "plan_mission": "planning.planner",
+    "plan_route": "planning.planner",
 }
 
 
@@ -62,16 +64,14 @@ def __getattr__(name):
         return value
     raise AttributeError(f"module 'srhc_pde' has no attribute {name!r}")
 
-try:
-    __version__ = _metadata.version("srhc-pde")
-except _metadata.PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0+unknown"
+__version__ = package_version()
 
 __all__ = [
     "__version__",
     "Domain",
     "GoalDisc",
     "load_domain",
+    "export_vtk",
     "DubinsModel",
     "Field",
     "Grid",

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from . import __version__
-from .errors import SrhcError
+from .core.errors import SrhcError
 
 __all__ = ["main"]
 
@@ -51,7 +51,7 @@ def _output_file(path) -> Path:
 
 
 def _write_text(path: Path, text: str) -> None:
-    from .files import atomic_write
+    from .core.files import atomic_write
 
     atomic_write(path, lambda tmp: tmp.write_text(text))
 
@@ -63,8 +63,8 @@ def _add_workers(p, what: str):
 
 
 def _model(args):
-    from .commands import load_profile
-    from .model import DubinsModel
+    from .core.commands import load_profile
+    from .core.model import DubinsModel
 
     v, sigma = args.v, args.sigma
     if args.profile:
@@ -90,9 +90,9 @@ def _stats_table(stats: dict) -> str:
 
 # -- solve ------------------------------------------------------------------------------------
 def add_solve(p):
-    from .operator import SCHEMES
-    from .pipeline import DEFAULT_H, DEFAULT_N_THETA, DEFAULT_SCHEME
-    from .solve import SOLVERS, Solver
+    from .numerics.assembly import SCHEMES
+    from .numerics.fieldsolve import DEFAULT_H, DEFAULT_N_THETA, DEFAULT_SCHEME
+    from .numerics.solvers import SOLVERS, Solver
 
     p.add_argument("domain", help=DOMAIN_HELP)
     p.add_argument("--h", type=float, default=DEFAULT_H, help="grid spacing, mm")
@@ -116,7 +116,7 @@ def add_solve(p):
 
 
 def _add_goal_patch(p):
-    from .patch import GoalPatch
+    from .core.patch import GoalPatch
 
     p.add_argument("--goal-patch-h", type=float, default=None, metavar="MM",
                    help="also solve on a finer grid around the goal (e.g. 0.25), for the probabilities near it")
@@ -125,14 +125,14 @@ def _add_goal_patch(p):
 
 
 def _goal_patch(args):
-    from .patch import GoalPatch
+    from .core.patch import GoalPatch
 
     return None if args.goal_patch_h is None else GoalPatch(args.goal_patch_h, args.goal_patch_margin)
 
 
 def cmd_solve(args) -> int:
-    from .domain import load_domain
-    from .pipeline import solve_field
+    from .formats.domainfile import load_domain
+    from .numerics.fieldsolve import solve_field
 
     out = _output_file(args.output)
     domain = load_domain(args.domain)
@@ -161,7 +161,7 @@ def _print_patch(field):
 
 # -- check ------------------------------------------------------------------------------------
 def add_check(p):
-    from .pipeline import DEFAULT_H, DEFAULT_N_THETA
+    from .numerics.fieldsolve import DEFAULT_H, DEFAULT_N_THETA
 
     p.add_argument("domain", help=DOMAIN_HELP)
     p.add_argument("--h", type=float, default=DEFAULT_H, help="grid spacing to check against, mm")
@@ -169,9 +169,9 @@ def add_check(p):
 
 
 def cmd_check(args) -> int:
-    from .domain import load_domain
-    from .grid import GOAL, INTERIOR, classify_nodes
-    from .pipeline import make_grid
+    from .formats.domainfile import load_domain
+    from .core.grid import GOAL, INTERIOR, classify_nodes
+    from .numerics.fieldsolve import make_grid
 
     domain = load_domain(args.domain)
     grid = make_grid(domain, args.h, args.n_theta)
@@ -192,7 +192,7 @@ def add_info(p):
 
 
 def cmd_info(args) -> int:
-    from .field import Field
+    from .core.field import Field
 
     f = Field.load(args.field)
     gr = f.grid
@@ -214,12 +214,13 @@ def add_export_vtk(p):
 
 
 def cmd_export_vtk(args) -> int:
-    from .field import Field
+    from .core.field import Field
+    from .formats.vtk import export_vtk
 
     out = _output_file(args.output)
     if out.suffix not in (".vtu", ".vtk"):
         raise SrhcError(f"{out}: VTK output must end in .vtu or .vtk")
-    Field.load(args.field).export_vtk(out)
+    export_vtk(Field.load(args.field), out)
     print(f"wrote {out}")
     return 0
 
@@ -231,7 +232,7 @@ def add_plot(p):
 
 
 def cmd_plot(args) -> int:
-    from .field import Field
+    from .core.field import Field
     from .plots import plot_field_slices
 
     out = _output_file(args.output)
@@ -243,7 +244,7 @@ def cmd_plot(args) -> int:
 
 # -- mission ----------------------------------------------------------------------------------
 def add_mission(p):
-    from .mission import MODES
+    from .core.controller import MODES
 
     p.add_argument("mission", help=MISSION_HELP)
     p.add_argument("-o", "--output", default="mission_out", metavar="DIR", help="output directory")
@@ -267,9 +268,9 @@ def add_mission(p):
 def cmd_mission(args) -> int:
     import dataclasses
 
-    from .commands import load_profile
-    from .mission import load_mission
-    from .missionrun import evaluate_mission, summary_markdown
+    from .core.commands import load_profile
+    from .missions.mission import load_mission
+    from .missions.evaluation import evaluate_mission, summary_markdown
 
     if args.runs < 1:
         raise SrhcError(f"--runs must be >= 1, got {args.runs}")
@@ -287,7 +288,7 @@ def cmd_mission(args) -> int:
     print(summary_markdown(summary))
     print(f"wrote {args.output}/summary.md, summary.json, figure5.png, fan.png, fan_pure_pursuit.png")
     if compare is not None:
-        from .comparison import compare_controllers, comparison_markdown
+        from .missions.comparison import compare_controllers, comparison_markdown
 
         doc = compare_controllers(mission, compare, runs=args.runs, seed=args.seed, workers=args.workers,
                                   cache_dir=args.cache, scheduler=args.scheduler, progress=say)
@@ -322,8 +323,8 @@ def add_plan(p):
 def cmd_plan(args) -> int:
     import math
 
-    from .arena import load_arena
-    from .planrun import plan_and_evaluate
+    from .planning.arena import load_arena
+    from .planning.evaluate import plan_and_evaluate
 
     if args.runs < 1:
         raise SrhcError(f"--runs must be >= 1, got {args.runs}")
@@ -350,16 +351,16 @@ def add_export(p):
 
 
 def cmd_export(args) -> int:
-    from .bundle import write_bundle
-    from .mission import load_mission
-    from .pipeline import _version
-    from .provision import mission_legs
+    from .core.bundle import write_bundle
+    from .missions.mission import load_mission
+    from .core.resources import package_version
+    from .missions.fields import mission_legs
 
     out = _output_file(args.output)
     mission = load_mission(args.mission)
     legs = mission_legs(mission, cache_dir=args.cache, progress=_progress())
     write_bundle(out, legs, mission.profile, mission.model, mission.start, mission.feedback_hz, mission.name,
-                 _version())
+                 package_version())
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB, {len(legs)} legs)")
     return 0
 
@@ -392,9 +393,9 @@ def add_identify(p):
 
 
 def cmd_identify(args) -> int:
-    from .commands import load_profile
-    from .identify import identify, write_profile
-    from .labdata import read_lab_logs
+    from .core.commands import load_profile
+    from .lab.identify import identify, write_profile
+    from .lab.readers import read_lab_logs
 
     for path in (args.output, args.json, args.figure):
         if path:

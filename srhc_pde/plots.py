@@ -6,19 +6,29 @@ from pathlib import Path
 
 import numpy as np
 
-from .field import Field
-from .files import atomic_write
+from .core.field import Field
+from .core.files import atomic_write
 
 __all__ = ["plot_field_slices", "plot_mission_run", "plot_mission_fan", "plot_identification", "plot_plan"]
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig, path) -> Path:
+    """Write ``fig`` as a PNG at ``path`` (atomically: whole or not at all) and close it."""
+    path = Path(path)
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    finally:
+        pyplot().close(fig)
+    return path
 
 
 def _outline(ax, domain):
@@ -46,7 +56,7 @@ def plot_field_slices(field: Field, path, headings_deg=(0.0, 90.0, -90.0), omega
     commands : list of str, optional
         Command names for the map's legend (default: indices).
     """
-    plt = _pyplot()
+    plt = pyplot()
     gr = field.grid
     X, Y = np.meshgrid(gr.x, gr.y, indexing="ij")
     rows = 2 if omega else 1
@@ -86,10 +96,7 @@ def plot_field_slices(field: Field, path, headings_deg=(0.0, 90.0, -90.0), omega
             ax.set_aspect("equal")
             ax.set_xlabel("x (mm)")
             fig.colorbar(im, ax=ax, shrink=0.8)
-    path = Path(path)
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _course(ax, legs, waypoints):
@@ -119,7 +126,7 @@ def _course(ax, legs, waypoints):
 def plot_mission_run(legs, waypoints, run: dict, profile, path, title: str = "") -> Path:
     """The paper's Figure 5 for one simulated run: the path over the course (domains, goal discs,
     waypoints), the motor gains against time, and x, y and θ against time."""
-    plt = _pyplot()
+    plt = pyplot()
     fig = plt.figure(figsize=(12, 7), constrained_layout=True)
     gs = fig.add_gridspec(3, 2, width_ratios=[1.5, 1])
     ax = fig.add_subplot(gs[:, 0])
@@ -145,35 +152,29 @@ def plot_mission_run(legs, waypoints, run: dict, profile, path, title: str = "")
     a3.plot(t, np.degrees(run["theta"][ok]), "g-")
     a3.set_ylabel("θ (deg)")
     a3.set_xlabel("t (s)")
-    path = Path(path)
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_mission_fan(legs, waypoints, runs: list, success, path, title: str = "") -> Path:
     """Simulated trajectories over the course, successes in blue and failures in red."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(9, 5), constrained_layout=True)
     _course(ax, legs, waypoints)
     for run, ok in zip(runs, success):
         m = np.isfinite(run["x"])
         ax.plot(run["x"][m], run["y"][m], "-", color="tab:blue" if ok else "tab:red", lw=0.6, alpha=0.5)
     ax.set_title(title or f"{len(runs)} simulated runs (blue: success, red: failure)")
-    path = Path(path)
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_identification(runs, res, path, seed: int = 0) -> Path:
     """The paper's Figure 1: observed open-loop paths against simulated sample paths of the
     identified model, one panel per command label, each path shifted to start at the origin
     heading +x."""
-    from .model import DubinsModel
-    from .montecarlo import simulate_open_loop
+    from .core.model import DubinsModel
+    from .montecarlo.paths import simulate_open_loop
 
-    plt = _pyplot()
+    plt = pyplot()
     labels = sorted({r.label for r in runs})
     fig, axes = plt.subplots(1, len(labels), figsize=(4.5 * len(labels), 4.2), squeeze=False, constrained_layout=True)
     rng = np.random.default_rng(seed)
@@ -195,22 +196,17 @@ def plot_identification(runs, res, path, seed: int = 0) -> Path:
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         ax.legend(fontsize=8)
-    path = Path(path)
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_plan(plan, legs, runs: list, success, path, title: str = "") -> Path:
     """A planned mission: the arena's free space (walls and obstacles), the reference path, the
     waypoints and goal discs, the leg domains, and simulated runs (blue: success, red: failure)."""
-    from .arena import polygon_parts
-
-    plt = _pyplot()
+    plt = pyplot()
     x0, y0, x1, y1 = plan.arena.bounds
     fig, ax = plt.subplots(figsize=(10, 10 * max(0.3, (y1 - y0) / max(x1 - x0, 1e-9))), constrained_layout=True)
     ax.set_facecolor("0.6")  # walls and obstacles dark, the free space light
-    for poly in polygon_parts(plan.arena.free):
+    for poly in getattr(plan.arena.free, "geoms", [plan.arena.free]):  # a Polygon or MultiPolygon
         for k, ring in enumerate((poly.exterior, *poly.interiors)):
             xy = np.asarray(ring.coords)
             ax.fill(xy[:, 0], xy[:, 1], color="white" if k == 0 else "0.6", zorder=0)
@@ -235,8 +231,5 @@ def plot_plan(plan, legs, runs: list, success, path, title: str = "") -> Path:
     ax.set_ylabel("y (mm)")
     ax.legend(loc="best", fontsize=8)
     ax.set_title(title or f"{plan.arena.name}: {len(plan.domains)} legs")
-    path = Path(path)
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 

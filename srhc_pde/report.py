@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .domain import load_domain
-from .errors import SrhcError
-from .files import atomic_write
-from .model import DubinsModel
-from .resources import reference_path
+from .formats.domainfile import load_domain
+from .core.errors import SrhcError
+from .core.files import atomic_write
+from .core.model import DubinsModel
+from .core.resources import reference_path
 
-__all__ = ["build_report", "load_reference", "DOMAINS"]
+__all__ = ["build_report", "load_reference", "reference_errors", "DOMAINS"]
 
 DOMAINS = ("straight", "left", "right")
 
@@ -41,13 +41,16 @@ def load_reference(name: str) -> dict:
     for k in ("states", "p", "low", "high", "near_wall", "near_goal"):
         ref[k] = np.array(ref[k])
     ref["far"] = ~ref["near_wall"] & ~ref["near_goal"]  # >= 5 mm from walls, not a near-goal state
-    from .montecarlo import wilson_interval
+    from .montecarlo.statistics import wilson_interval
 
     ref["low99"], ref["high99"] = wilson_interval(np.round(ref["p"] * ref["n_paths"]), ref["n_paths"], 0.99)
     return ref
 
 
-def _errors(field, ref) -> dict:
+def reference_errors(field, ref) -> dict:
+    """``field``'s errors against a Monte Carlo reference (:func:`load_reference`): RMS and max over
+    the states far from walls, max near walls, RMS and max near the goal, the share inside the
+    99 % intervals, and the field's values ``g``."""
     g = field.probability(ref["states"])
     e = g - ref["p"]
     far, near, goal = ref["far"], ref["near_wall"], ref["near_goal"]
@@ -61,7 +64,7 @@ def _errors(field, ref) -> dict:
 
 
 def _row(errors: dict, ref: dict) -> dict:
-    """A report row: the errors of :func:`_errors` (without the values) and the reference's size."""
+    """A report row: the errors of :func:`reference_errors` (without the values) and the reference's size."""
     return {k: v for k, v in errors.items() if k != "g"} | {"states": int(len(ref["p"])), "mc_paths": int(ref["n_paths"])}
 
 
@@ -70,9 +73,9 @@ def _fit_order(hs, errs) -> float:
 
 
 def _scatter(results, refs, path):
-    from .plots import _pyplot
+    from .plots import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(results), figsize=(4.3 * len(results), 4.2), constrained_layout=True)
     for ax, name in zip(np.atleast_1d(axes), results):
         ref, g = refs[name], results[name]["g"]
@@ -85,14 +88,13 @@ def _scatter(results, refs, path):
         ax.set_ylabel("PDE g")
         ax.set_title(f"{name}: RMS {results[name]['rms_far']:.4f}, max {results[name]['max_far']:.3f}")
         ax.legend(fontsize=7)
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _lines(path, series, xlabel, title, ylabel="RMS error in g vs Monte Carlo"):
-    from .plots import _pyplot
+    from .plots import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
     for label, xs, ys, style in series:
         ax.loglog(xs, ys, style, label=label)
@@ -101,18 +103,17 @@ def _lines(path, series, xlabel, title, ylabel="RMS error in g vs Monte Carlo"):
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _controllers(quick: bool, workers: int, say, scheduler) -> dict:
-    """The controller comparison (:func:`~srhc_pde.comparison.compare_controllers`) on the wall
+    """The controller comparison (:func:`~srhc_pde.missions.comparison.compare_controllers`) on the wall
     course for the default and the slow-turning profile; ``quick`` at h = 2 mm, nθ = 32."""
     import dataclasses
 
-    from .commands import load_profile
-    from .comparison import compare_controllers
-    from .mission import load_mission
+    from .core.commands import load_profile
+    from .missions.comparison import compare_controllers
+    from .missions.mission import load_mission
 
     mission = load_mission("wall_course")
     if quick:
@@ -143,12 +144,12 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
     benchmark : path, optional
         A ``bench_solve.json`` (``validation/bench_solve.py``) to show as section 5.
     goal_patch : GoalPatch, optional
-        Also compare the default fields with this goal patch (:mod:`srhc_pde.patch`) against the
+        Also compare the default fields with this goal patch (:mod:`srhc_pde.core.patch`) against the
         reference (``pde_vs_mc_goal_patch``).
     """
-    from .grid import classify_nodes
-    from .montecarlo import estimate_field_cost, hit_probability_mc
-    from .pipeline import (
+    from .core.grid import classify_nodes
+    from .montecarlo.fieldestimate import estimate_field_cost, hit_probability_mc
+    from .numerics.fieldsolve import (
         DEFAULT_H,
         DEFAULT_N_THETA,
         DEFAULT_SCHEME,
@@ -177,7 +178,7 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
     for n, d in domains.items():
         t0 = time.perf_counter()
         fields[n] = solve_field(d, model)
-        acc[n] = _errors(fields[n], refs[n])
+        acc[n] = reference_errors(fields[n], refs[n])
         acc[n]["solve_s"] = time.perf_counter() - t0
         acc[n]["unknowns"] = fields[n].stats["unknowns"]
     _scatter(acc, refs, out / "pde_vs_mc.png")
@@ -189,7 +190,7 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
         for n, d in domains.items():
             t0 = time.perf_counter()
             patched = add_goal_patch(fields[n], model, goal_patch)
-            a = _errors(patched, refs[n])
+            a = reference_errors(patched, refs[n])
             doc["pde_vs_mc_goal_patch"][n] = _row(a, refs[n]) | {
                 "patch_s": time.perf_counter() - t0, "patch_unknowns": patched.patch.stats["unknowns"]}
 
@@ -201,10 +202,10 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
     conv = {}
     series_h, series_t = [], []
     for n in conv_domains:
-        eh = [_errors(solve_field(domains[n], model, h=h, n_theta=DEFAULT_N_THETA if not quick else 32), refs[n])["rms_far"]
+        eh = [reference_errors(solve_field(domains[n], model, h=h, n_theta=DEFAULT_N_THETA if not quick else 32), refs[n])["rms_far"]
               for h in hs]
         h_fix = DEFAULT_H if not quick else 2.0
-        et = [_errors(solve_field(domains[n], model, h=h_fix, n_theta=nt), refs[n])["rms_far"] for nt in nts]
+        et = [reference_errors(solve_field(domains[n], model, h=h_fix, n_theta=nt), refs[n])["rms_far"] for nt in nts]
         conv[n] = {"h": list(hs), "rms_vs_h": eh, "order_h": _fit_order(hs, eh),
                    "n_theta": list(nts), "rms_vs_n_theta": et, "order_dtheta": _fit_order(1 / np.array(nts), et),
                    "n_theta_for_h_study": DEFAULT_N_THETA if not quick else 32, "h_for_n_theta_study": h_fix}
@@ -226,7 +227,7 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
         f = solve_field(domains[name], model, h=h, n_theta=nt)
         wall = time.perf_counter() - t0
         pde_pts.append({"h": h, "n_theta": nt, "unknowns": f.stats["unknowns"], "wall_s": wall,
-                        "rms_far": _errors(f, ref)["rms_far"]})
+                        "rms_far": reference_errors(f, ref)["rms_far"]})
     grid = make_grid(domains[name], DEFAULT_H, DEFAULT_N_THETA)
     labels = classify_nodes(grid, domains[name])
     path_counts = (50, 500) if quick else (50, 100, 500, 2000)
@@ -352,7 +353,7 @@ def _markdown(doc: dict) -> str:
                  "written by `make bench`).")
     c = doc.get("controllers")
     if c:
-        from .comparison import comparison_markdown
+        from .missions.comparison import comparison_markdown
 
         res = c["resolution"]
         where = ("the default resolution" if res["h"] is None else f"h = {res['h']:g} mm, n_theta = {res['n_theta']}")

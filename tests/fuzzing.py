@@ -149,7 +149,7 @@ def read_all(load, path):
 
 
 def _bundle_and_fields(path):
-    from srhc_pde.bundle import load_bundle
+    from srhc_pde.core.bundle import load_bundle
 
     b = load_bundle(path)
     for leg in b.legs:  # fields load late: each is valid or refused
@@ -161,12 +161,12 @@ def readers(field_bytes: bytes, bundle_bytes: bytes) -> dict:
     """``name → (strategy, read(folder, drawn) -> object or refusal)`` for every reader of the package."""
     from srhc_robot.transports import parse_pose
 
-    from srhc_pde.arena import load_arena, read_map_server
-    from srhc_pde.commands import load_profile
-    from srhc_pde.domain import load_domain, read_boundary_mesh
-    from srhc_pde.identify import read_logs
-    from srhc_pde.labdata import read_lab_logs
-    from srhc_pde.mission import load_mission
+    from srhc_pde.planning.arena import load_arena, read_map_server
+    from srhc_pde.core.commands import load_profile
+    from srhc_pde.formats.domainfile import load_domain, read_boundary_mesh
+    from srhc_pde.lab.identify import read_logs
+    from srhc_pde.lab.readers import read_lab_logs
+    from srhc_pde.missions.mission import load_mission
 
     def file(name, load):
         """Write the drawn text or bytes to ``name`` in the folder, then read it."""
@@ -238,11 +238,11 @@ def field_and_bundle_bytes(folder, fields=None, model=None) -> tuple[bytes, byte
     metadata are fuzzed too) and of a bundle of the straight then left legs; the fields are
     ``fields`` or solved coarse (h = 4 mm, nθ = 16)."""
     import srhc_pde
-    from srhc_pde.bundle import write_bundle
-    from srhc_pde.commands import load_profile
-    from srhc_pde.domain import load_domain
-    from srhc_pde.geometry import Pose
-    from srhc_pde.legs import Leg
+    from srhc_pde.core.bundle import write_bundle
+    from srhc_pde.core.commands import load_profile
+    from srhc_pde.formats.domainfile import load_domain
+    from srhc_pde.core.geometry import Pose
+    from srhc_pde.core.legs import Leg
 
     model = model or srhc_pde.DubinsModel(v=20.0, sigma=0.25)
     if fields is None:

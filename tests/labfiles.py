@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import srhc_pde
-from srhc_pde.montecarlo import simulate_open_loop
+from srhc_pde.montecarlo.paths import simulate_open_loop
 
 TRUE = {"Straight": (0.0, 20.0), "Clockwise": (-0.2, 17.0), "Counter-clockwise": (0.2, 17.0)}
 MODEL = srhc_pde.DubinsModel(20.0, 0.25)

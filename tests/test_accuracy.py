@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import srhc_pde
-from srhc_pde.montecarlo import hit_probability_mc
+from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
 from srhc_pde.report import load_reference
 
 

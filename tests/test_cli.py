@@ -40,7 +40,7 @@ def test_builtin_names(tmp_path, capsys, monkeypatch):
 
 def test_internal_error_is_not_an_input_error(tmp_path, capsys, monkeypatch):
     """A bug (an exception that is no SrhcError) exits 1 with a short message; --debug shows the traceback."""
-    import srhc_pde.pipeline as pipeline
+    import srhc_pde.numerics.fieldsolve as pipeline
 
     def broken(*a, **k):
         raise ValueError("a bug")
@@ -121,7 +121,7 @@ def test_usage_error_exit_code(capsys):
 
 def test_failed_solve_leaves_no_file(tmp_path, capsys, monkeypatch):
     """A solve that fails after starting must not leave a field file."""
-    import srhc_pde.field as field_mod
+    import srhc_pde.core.field as field_mod
 
     def boom(*a, **k):
         raise OSError(28, "No space left on device")
@@ -181,8 +181,8 @@ def test_mission_closed_loop_on_a_finer_grid(tmp_path, capsys):
     import json
 
     import srhc_pde
-    from srhc_pde.closedloop import closed_loop_field
-    from srhc_pde.mission import load_mission
+    from srhc_pde.numerics.closedloop import closed_loop_field
+    from srhc_pde.missions.mission import load_mission
 
     out = tmp_path / "m"
     path = _one_leg_mission(tmp_path)

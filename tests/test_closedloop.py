@@ -5,19 +5,15 @@ import pytest
 from conftest import MESHES
 
 import srhc_pde
-from srhc_pde.closedloop import (
-    closed_loop_field,
-    extrapolated_success,
-    mission_success_fields,
-    simulate_mission,
-)
-from srhc_pde.commands import load_profile
-from srhc_pde.controller import SwitchingController
-from srhc_pde.errors import ArgumentError
-from srhc_pde.feedback import CommandFeedback
-from srhc_pde.geometry import Pose
-from srhc_pde.legs import Leg
-from srhc_pde.montecarlo import hit_probability_mc
+from srhc_pde.numerics.closedloop import closed_loop_field, extrapolated_success, mission_success_fields
+from srhc_pde.montecarlo.missionsim import simulate_mission
+from srhc_pde.core.commands import load_profile
+from srhc_pde.core.controller import SwitchingController
+from srhc_pde.core.errors import ArgumentError
+from srhc_pde.core.feedback import CommandFeedback
+from srhc_pde.core.geometry import Pose
+from srhc_pde.core.legs import Leg
+from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
 
 
 @pytest.fixture(scope="module")
@@ -49,9 +45,9 @@ def test_closed_loop_on_another_grid_commands_as_the_controller(coarse_fields, m
     """On another grid each node gets the controller's command at that state (quantized
     interpolated ω*); on the field's own grid, away from walls and goal (no look-ahead), that is
     the node's own command."""
-    from srhc_pde.feedback import command_indices, node_commands
-    from srhc_pde.grid import INTERIOR
-    from srhc_pde.lookahead import needs_lookahead
+    from srhc_pde.core.feedback import command_indices, node_commands
+    from srhc_pde.core.grid import INTERIOR
+    from srhc_pde.core.lookahead import needs_lookahead
 
     f = coarse_fields["left"]
     fine = closed_loop_field(f, profile, model, h=f.grid.h / 2)

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from conftest import MESHES, ROOT
 
-from srhc_pde.commands import ProfileError, load_profile
-from srhc_pde.controller import SwitchingController
-from srhc_pde.geometry import Pose
-from srhc_pde.legs import Leg
-from srhc_pde.mission import MissionError, load_mission
+from srhc_pde.core.commands import ProfileError, load_profile
+from srhc_pde.core.controller import SwitchingController
+from srhc_pde.core.geometry import Pose
+from srhc_pde.core.legs import Leg
+from srhc_pde.missions.mission import MissionError, load_mission
 
 PROFILE = MESHES / "profiles" / "octoroach.toml"
 
@@ -137,11 +137,11 @@ def test_controller_imports_without_heavy_packages():
                     raise ImportError('blocked: ' + name)
         sys.meta_path.insert(0, Block())
         import numpy as np
-        from srhc_pde.controller import SwitchingController
-        from srhc_pde.legs import Leg
-        from srhc_pde.commands import load_profile
-        from srhc_pde.field import Field
-        from srhc_pde.purepursuit import PurePursuitController
+        from srhc_pde.core.controller import SwitchingController
+        from srhc_pde.core.legs import Leg
+        from srhc_pde.core.commands import load_profile
+        from srhc_pde.core.field import Field
+        from srhc_pde.core.purepursuit import PurePursuitController
         print('ok')
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
@@ -224,7 +224,9 @@ def test_mission_bad_files(tmp_path):
 
 
 def test_field_cache_is_keyed_by_scheme_revision_and_resolved_grid(tmp_path, monkeypatch, domains, model):
-    from srhc_pde import cache, operator, pipeline
+    from srhc_pde.missions import cache
+    from srhc_pde.numerics import assembly as operator
+    from srhc_pde.numerics import fieldsolve as pipeline
 
     first = cache.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
     again = cache.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
@@ -246,7 +248,7 @@ def test_field_cache_is_keyed_by_scheme_revision_and_resolved_grid(tmp_path, mon
 
 def test_cache_faults_give_a_correct_field_and_a_warning(tmp_path, domains, model):
     """A corrupted entry is solved again; a cache that cannot be written still gives the field."""
-    from srhc_pde.cache import cached_field, field_cache_path
+    from srhc_pde.missions.cache import cached_field, field_cache_path
 
     d = domains["straight"]
     good = cached_field(d, model, h=4.0, n_theta=16, cache_dir=tmp_path / "c")
@@ -268,7 +270,7 @@ def test_cache_removes_a_killed_writers_leftovers_only(tmp_path, domains, model)
     import os
     import time
 
-    from srhc_pde.cache import cached_field, field_cache_path
+    from srhc_pde.missions.cache import cached_field, field_cache_path
 
     d = domains["straight"]
     entry = field_cache_path(d, model, 4.0, 16, tmp_path)
@@ -288,11 +290,11 @@ def test_two_processes_filling_one_cache_entry(tmp_path, domains, model):
     import subprocess
     import sys
 
-    from srhc_pde.cache import cached_field, field_cache_path
-    from srhc_pde.field import Field
+    from srhc_pde.missions.cache import cached_field, field_cache_path
+    from srhc_pde.core.field import Field
 
-    code = ("import sys, hashlib\nfrom srhc_pde.cache import cached_field\nfrom srhc_pde.domain import load_domain\n"
-            "from srhc_pde.model import DubinsModel\n"
+    code = ("import sys, hashlib\nfrom srhc_pde.missions.cache import cached_field\nfrom srhc_pde.formats.domainfile import load_domain\n"
+            "from srhc_pde.core.model import DubinsModel\n"
             "f = cached_field(load_domain('straight'), DubinsModel(v=20.0, sigma=0.25), h=4.0, n_theta=16, "
             "cache_dir=sys.argv[1])\nprint(hashlib.sha256(f.g.tobytes()).hexdigest())\n")
     procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "c")], stdout=subprocess.PIPE, text=True)

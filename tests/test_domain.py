@@ -8,7 +8,7 @@ from scipy.spatial import Delaunay
 
 import srhc_pde
 from srhc_pde import DomainError, GridError, load_domain
-from srhc_pde.pipeline import make_grid
+from srhc_pde.numerics.fieldsolve import make_grid
 
 CANONICAL = {
     "straight": ([(-30, -50), (230, -50), (230, 50), (-30, 50)], (200, 0)),
@@ -118,7 +118,7 @@ def test_bad_domains(tmp_path, body, needle):
 
 def test_mesh_without_a_boundary(tmp_path):
     """Every edge shared by two cells (a triangle given twice): refused, not a numpy error (found by fuzzing)."""
-    from srhc_pde.domain import read_boundary_mesh
+    from srhc_pde.formats.domainfile import read_boundary_mesh
 
     pts = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0]])
     meshio.write(tmp_path / "dup.msh", meshio.Mesh(pts, [("triangle", np.array([[0, 1, 2], [0, 1, 2]]))]),
@@ -157,8 +157,8 @@ def test_unknown_keys_are_errors_that_name_them(tmp_path, text, needle):
 
 
 def test_unknown_keys_in_missions_and_profiles(tmp_path):
-    from srhc_pde.commands import ProfileError, load_profile
-    from srhc_pde.mission import MissionError, load_mission
+    from srhc_pde.core.commands import ProfileError, load_profile
+    from srhc_pde.missions.mission import MissionError, load_mission
 
     text = (MESHES / "profiles" / "octoroach.toml").read_text()
     (tmp_path / "p.toml").write_text(text.replace("rate = -0.6", "rte = -0.6"))

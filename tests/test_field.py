@@ -8,9 +8,9 @@ from conftest import random_states
 
 import srhc_pde
 from srhc_pde import Domain, GoalDisc
-from srhc_pde.grid import GOAL, WALL
-from srhc_pde.montecarlo import hit_probability_mc
-from srhc_pde.solve import Solver
+from srhc_pde.core.grid import GOAL, WALL
+from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
+from srhc_pde.numerics.solvers import Solver
 
 
 @pytest.mark.parametrize("name", ["straight", "left", "right"])

@@ -72,7 +72,7 @@ def test_no_pickle_in_file(tmp_path, coarse_fields):
 
 def test_vtk_round_trip(tmp_path, coarse_fields):
     f = coarse_fields["straight"]
-    out = f.export_vtk(tmp_path / "f.vtu")
+    out = srhc_pde.export_vtk(f, tmp_path / "f.vtu")
     m = meshio.read(out)
     gr = f.grid
     assert len(m.points) == gr.nx * gr.ny * (gr.n_theta + 1)
@@ -103,7 +103,7 @@ def test_corrupt_npy_header_is_refused_without_warnings():
     import io
     import warnings
 
-    from srhc_pde.files import read_npy
+    from srhc_pde.core.files import read_npy
 
     buf = io.BytesIO()
     np.lib.format.write_array(buf, np.zeros(3))

@@ -15,7 +15,7 @@ from fuzzing import READERS, field_and_bundle_bytes, one_line, readers
 from hypothesis import HealthCheck, given, settings
 
 from srhc_pde import Field, SrhcError
-from srhc_pde.bundle import load_bundle
+from srhc_pde.core.bundle import load_bundle
 
 QUICK = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 LONG = settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from srhc_pde.geometry import (
+from srhc_pde.core.geometry import (
     Pose,
     Region,
     circle_entry,

@@ -11,8 +11,8 @@ from conftest import MESHES, ROOT
 from labfiles import TRUE, all_formats, trajectories, write_bag, write_motive, write_vicon
 
 from srhc_pde.cli import main
-from srhc_pde.identify import LogError, identify
-from srhc_pde.labdata import read_lab_logs, runs_from_samples
+from srhc_pde.lab.identify import LogError, identify
+from srhc_pde.lab.readers import read_lab_logs, runs_from_samples
 
 pytest.importorskip("rosbags")
 
@@ -128,7 +128,7 @@ def test_runtime_log_of_a_flown_mission_reidentifies(tmp_path):
     identify from the runtime's own log: the labels are the commands it sent."""
     from simrobot import loopback
 
-    from srhc_pde.commands import load_profile
+    from srhc_pde.core.commands import load_profile
 
     mission = (MESHES / "wall_course.toml").read_text().replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')
     mission = mission.replace('domain = "', f'domain = "{MESHES}/') + "\n[resolution]\nh = 2.0\nn_theta = 32\n"
@@ -158,7 +158,7 @@ def test_mocap_pose_source_with_the_librarys_mock(tmp_path):
     pytest.importorskip("motioncapture")
     import math
 
-    from srhc_pde.bundle import load_bundle
+    from srhc_pde.core.bundle import load_bundle
 
     b = bundle_for_mocap(tmp_path)
     x, y, th = load_bundle(b).start

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from conftest import MESHES
 
-from srhc_pde.closedloop import simulate_mission, switch_legs
-from srhc_pde.commands import load_profile
-from srhc_pde.controller import SwitchingController
-from srhc_pde.geometry import Pose
-from srhc_pde.legs import Leg
-from srhc_pde.montecarlo import advance
+from srhc_pde.montecarlo.missionsim import simulate_mission, switch_legs
+from srhc_pde.core.commands import load_profile
+from srhc_pde.core.controller import SwitchingController
+from srhc_pde.core.geometry import Pose
+from srhc_pde.core.legs import Leg
+from srhc_pde.montecarlo.paths import advance
 
 #: heading change at the end of each canonical leg (degrees)
 TURN = {"straight": 0.0, "left": 90.0, "right": -90.0}

@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 import srhc_pde
-from srhc_pde.montecarlo import ClearanceMap, hit_probability_mc, wilson_interval
+from srhc_pde.montecarlo.paths import ClearanceMap
+from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
+from srhc_pde.montecarlo.statistics import wilson_interval
 
 TINY_NOISE = srhc_pde.DubinsModel(v=20.0, sigma=1e-6)
 

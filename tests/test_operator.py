@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from srhc_pde.grid import GOAL, INTERIOR, classify_nodes
-from srhc_pde.operator import SCHEMES, build_system
-from srhc_pde.pipeline import make_grid
+from srhc_pde.core.grid import GOAL, INTERIOR, classify_nodes
+from srhc_pde.numerics.assembly import SCHEMES, build_system
+from srhc_pde.numerics.fieldsolve import make_grid
 
 
 def sg_rate(sigma, omega, dth, direction):
@@ -133,7 +133,7 @@ def test_unknown_ordering_theta_fastest(domains):
 
 
 def test_theta_rates_limits():
-    from srhc_pde.stencil import theta_rates
+    from srhc_pde.numerics.stencil import theta_rates
 
     up, down = theta_rates(0.25, 0.0, 0.1)
     assert up == pytest.approx(0.5 * 0.25**2 / 0.01) and down == pytest.approx(up)
@@ -294,7 +294,7 @@ def slow_aligned(grid, labels, domain, cells, speed, sigma, omega):
 
 # the entry-by-entry comparisons run on tiny grids (nθ = 8, h = 10 mm), far too few headings for
 # the noise: every rule is exercised there, and the resolution warning is expected
-TINY_GRID = pytest.mark.filterwarnings("ignore::srhc_pde.errors.HeadingResolutionWarning")
+TINY_GRID = pytest.mark.filterwarnings("ignore::srhc_pde.core.errors.HeadingResolutionWarning")
 
 
 @TINY_GRID
@@ -337,7 +337,7 @@ def test_aligned_varying_coefficients_match_slow_reference(domains):
 def test_quadrant_ordering_is_the_group_major_lattice_order(domains):
     """The ordering built from the planar order and the headings equals its definition, the stable
     sort by (heading quadrant, x, y or y reversed, θ), and sweeps every transport jump downstream."""
-    from srhc_pde.operator import quadrant_ordering
+    from srhc_pde.numerics.orderings import quadrant_ordering
 
     d = domains["left"]
     grid = make_grid(d, h=5.0, n_theta=16)

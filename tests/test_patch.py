@@ -11,11 +11,12 @@ from conftest import random_states
 import srhc_pde
 from srhc_pde import GoalPatch
 from srhc_pde.cli import main
-from srhc_pde.errors import ArgumentError, FieldFileError, GridError
-from srhc_pde.grid import INTERIOR, classify_nodes
-from srhc_pde.operator import build_system
-from srhc_pde.patch import SIDES, covered, edge_values, patch_domain
-from srhc_pde.pipeline import make_grid
+from srhc_pde.core.errors import ArgumentError, FieldFileError, GridError
+from srhc_pde.core.grid import INTERIOR, classify_nodes
+from srhc_pde.numerics.assembly import build_system
+from srhc_pde.core.patch import SIDES, covered
+from srhc_pde.numerics.goalpatch import edge_values, patch_domain
+from srhc_pde.numerics.fieldsolve import make_grid
 
 PATCH = GoalPatch(1.0)  # on a 2 mm field: the tests' small grids
 

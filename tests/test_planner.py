@@ -10,11 +10,11 @@ from arenas import REQUESTS, SLALOM, wall_course_arena, write_room_map, write_sl
 from conftest import MESHES
 from PIL import Image
 
-from srhc_pde.arena import ArenaError, load_arena
+from srhc_pde.planning.arena import ArenaError, load_arena
 from srhc_pde.cli import main
-from srhc_pde.controller import SwitchingController
-from srhc_pde.mission import load_mission
-from srhc_pde.planner import PlanError, PlanSettings, plan_mission, plan_route
+from srhc_pde.core.controller import SwitchingController
+from srhc_pde.missions.mission import load_mission
+from srhc_pde.planning.planner import PlanError, PlanSettings, plan_mission, plan_route
 
 
 @pytest.fixture()
@@ -201,9 +201,9 @@ def test_mesh_arena(tmp_path):
 def test_field_solves_on_a_dask_cluster(tmp_path, slalom):
     """The planned mission's fields solved on a local Dask cluster equal the in-process solves."""
     distributed = pytest.importorskip("distributed")
-    from srhc_pde.cache import field_cache_path
-    from srhc_pde.field import Field
-    from srhc_pde.provision import solve_mission_fields
+    from srhc_pde.missions.cache import field_cache_path
+    from srhc_pde.core.field import Field
+    from srhc_pde.missions.fields import solve_mission_fields
 
     mission = plan_mission(slalom, (60.0, 300.0, 0.0), (290.0, 560.0), resolution=(5.0, 16))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,

@@ -5,14 +5,14 @@ import pytest
 from conftest import MESHES
 
 from srhc_pde import Field, SrhcError
-from srhc_pde.closedloop import closed_loop_field
-from srhc_pde.commands import CommandSpec, RobotProfile, load_profile
-from srhc_pde.controller import SwitchingController
-from srhc_pde.geometry import Pose
-from srhc_pde.legs import Leg
-from srhc_pde.montecarlo import hit_probability_mc
-from srhc_pde.operator import Discretization
-from srhc_pde.policy import PolicySystems, best_policy
+from srhc_pde.numerics.closedloop import closed_loop_field
+from srhc_pde.core.commands import CommandSpec, RobotProfile, load_profile
+from srhc_pde.core.controller import SwitchingController
+from srhc_pde.core.geometry import Pose
+from srhc_pde.core.legs import Leg
+from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
+from srhc_pde.numerics.assembly import Discretization
+from srhc_pde.numerics.policy import PolicySystems, best_policy
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from srhc_pde.cli import main
-from srhc_pde.comparison import COLUMNS
+from srhc_pde.missions.comparison import COLUMNS
 
 
 @pytest.mark.slow  # 2.5 minutes; CI runs the slow tests too, and validate --quick from the installed wheel

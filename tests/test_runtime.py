@@ -12,7 +12,7 @@ from conftest import MESHES, ROOT
 from simrobot import free_udp_port, loopback, udp_receiver
 from srhc_robot.radio import parse_xbee_tx_frame, thrust_payload, xbee_tx_frame
 
-from srhc_pde.bundle import BundleError, load_bundle
+from srhc_pde.core.bundle import BundleError, load_bundle
 from srhc_pde.cli import main as pde_main
 
 
@@ -81,7 +81,7 @@ def test_runtime_imports_without_heavy_packages():
                     raise ImportError('blocked: ' + name)
         sys.meta_path.insert(0, Block())
         import srhc_robot, srhc_robot.cli, srhc_robot.loop, srhc_robot.transports
-        from srhc_pde.bundle import load_bundle
+        from srhc_pde.core.bundle import load_bundle
         print('ok')
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
@@ -189,11 +189,11 @@ def test_bundle_keeps_what_the_controller_reads_bit_for_bit(bundle, tmp_path):
     states of every leg, boundary cells included)."""
     import dataclasses
 
-    from srhc_pde.controller import SwitchingController
-    from srhc_pde.grid import INTERIOR
-    from srhc_pde.legs import Leg
-    from srhc_pde.mission import load_mission
-    from srhc_pde.provision import mission_legs
+    from srhc_pde.core.controller import SwitchingController
+    from srhc_pde.core.grid import INTERIOR
+    from srhc_pde.core.legs import Leg
+    from srhc_pde.missions.mission import load_mission
+    from srhc_pde.missions.fields import mission_legs
 
     b = load_bundle(bundle)
     text = (MESHES / "wall_course.toml").read_text().replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')

@@ -2,11 +2,11 @@ import numpy as np
 import pytest
 
 import srhc_pde
-from srhc_pde.errors import SolverError
-from srhc_pde.grid import classify_nodes
-from srhc_pde.operator import build_system
-from srhc_pde.pipeline import make_grid
-from srhc_pde.solve import SOLVERS, make_solver
+from srhc_pde.core.errors import SolverError
+from srhc_pde.core.grid import classify_nodes
+from srhc_pde.numerics.assembly import build_system
+from srhc_pde.numerics.fieldsolve import make_grid
+from srhc_pde.numerics.solvers import SOLVERS, make_solver
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +81,7 @@ def test_solve_field_rejects_bad_inputs(domains, model):
 
 
 def test_maximum_principle_violation_is_a_solver_failure(domains, model, monkeypatch):
-    import srhc_pde.pipeline as pipeline
+    import srhc_pde.numerics.fieldsolve as pipeline
 
     real = pipeline.make_solver
 
@@ -104,8 +104,8 @@ def test_default_stop_leaves_algebraic_error_far_below_the_schemes(domains, mode
     """The default tolerance (a true relative residual of 1e-8) against a solve to 1e-12: g within
     1e-5 everywhere (issue 16 asks ≤ 1e-4; the scheme's own error is ~1e-2), and the quantized ω*
     command unchanged wherever g > 1e-3 (validation/tolerance_check.py measures the default grid)."""
-    from srhc_pde.commands import load_profile
-    from srhc_pde.grid import INTERIOR
+    from srhc_pde.core.commands import load_profile
+    from srhc_pde.core.grid import INTERIOR
 
     d = domains["left"]
     default = srhc_pde.solve_field(d, model, h=2.0, n_theta=32)

@@ -66,8 +66,8 @@ def wall_course_arena():
     """The hand-made wall course's free space: its five placed leg domains, united."""
     import shapely
 
-    from srhc_pde.arena import Arena
-    from srhc_pde.mission import load_mission
+    from srhc_pde.planning.arena import Arena
+    from srhc_pde.missions.mission import load_mission
 
     m = load_mission("wall_course")
     parts = []

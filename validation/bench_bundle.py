@@ -40,8 +40,8 @@ LENGTH, WIDTH, GOAL_AT = 350.0, 100.0, 290.0
 
 
 def corridor():
-    from srhc_pde.domain import Domain, GoalDisc
-    from srhc_pde.geometry import Region
+    from srhc_pde.core.domain import Domain, GoalDisc
+    from srhc_pde.core.geometry import Region
 
     c, s = math.cos(ANGLE), math.sin(ANGLE)
     local = np.array([[-30.0, -WIDTH / 2], [LENGTH - 30.0, -WIDTH / 2], [LENGTH - 30.0, WIDTH / 2], [-30.0, WIDTH / 2]])
@@ -50,8 +50,8 @@ def corridor():
 
 
 def chain(field, n):
-    from srhc_pde.geometry import Pose
-    from srhc_pde.legs import Leg
+    from srhc_pde.core.geometry import Pose
+    from srhc_pde.core.legs import Leg
 
     step = np.array([math.cos(ANGLE), math.sin(ANGLE)]) * GOAL_AT
     return [Leg(dataclasses.replace(field), Pose(*(k * step), 0.0), f"{k}:diagonal") for k in range(n)]
@@ -93,7 +93,7 @@ def fly_robot(bundle: Path, n_legs: int) -> dict:
 
 
 def switch_times(bundle: Path, n_legs: int, pace_s: float = 0.05) -> list[float]:
-    from srhc_pde.bundle import load_bundle
+    from srhc_pde.core.bundle import load_bundle
 
     c = load_bundle(bundle).controller()
     out = []
@@ -118,15 +118,15 @@ def version1_field(f):
 
 
 def main() -> int:
-    from srhc_pde.bundle import load_bundle, write_bundle
-    from srhc_pde.cache import cached_field
-    from srhc_pde.closedloop import simulate_mission
-    from srhc_pde.commands import load_profile
-    from srhc_pde.controller import SwitchingController
-    from srhc_pde.legs import Leg
-    from srhc_pde.mission import load_mission
-    from srhc_pde.model import DubinsModel
-    from srhc_pde.provision import mission_legs
+    from srhc_pde.core.bundle import load_bundle, write_bundle
+    from srhc_pde.missions.cache import cached_field
+    from srhc_pde.montecarlo.missionsim import simulate_mission
+    from srhc_pde.core.commands import load_profile
+    from srhc_pde.core.controller import SwitchingController
+    from srhc_pde.core.legs import Leg
+    from srhc_pde.missions.mission import load_mission
+    from srhc_pde.core.model import DubinsModel
+    from srhc_pde.missions.fields import mission_legs
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_bundle_"))
     model, profile = DubinsModel(), load_profile("octoroach")

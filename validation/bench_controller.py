@@ -24,9 +24,9 @@ from bench_solve import _commit, machine  # noqa: E402
 
 
 def main(argv=None) -> int:
-    from srhc_pde.closedloop import simulate_mission
-    from srhc_pde.controller import SwitchingController
-    from srhc_pde.mission import load_mission
+    from srhc_pde.montecarlo.missionsim import simulate_mission
+    from srhc_pde.core.controller import SwitchingController
+    from srhc_pde.missions.mission import load_mission
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--mission", default=str(ROOT / "meshes" / "wall_course.toml"))

@@ -20,7 +20,7 @@ from bench_solve import save_result  # noqa: E402
 
 def main() -> int:
     import srhc_pde
-    from srhc_pde.montecarlo import hit_probability_mc
+    from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
 
     d = srhc_pde.load_domain(ROOT / "meshes" / "straight.toml")
     m = srhc_pde.DubinsModel()

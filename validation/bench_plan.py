@@ -27,7 +27,7 @@ from bench_solve import RESULTS, save_result  # noqa: E402
 
 
 def arena_by_name(name: str, folder: Path):
-    from srhc_pde.arena import load_arena
+    from srhc_pde.planning.arena import load_arena
 
     if name == "slalom":
         return load_arena(write_slalom(folder))
@@ -39,9 +39,9 @@ def arena_by_name(name: str, folder: Path):
 
 
 def main(argv=None) -> int:
-    from srhc_pde.mission import load_mission
-    from srhc_pde.planrun import plan_and_evaluate
-    from srhc_pde.provision import solve_mission_fields
+    from srhc_pde.missions.mission import load_mission
+    from srhc_pde.planning.evaluate import plan_and_evaluate
+    from srhc_pde.missions.fields import solve_mission_fields
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=1000)

@@ -27,9 +27,9 @@ from simrobot import free_udp_port, udp_receiver  # noqa: E402
 
 
 def main() -> int:
-    from srhc_pde.closedloop import simulate_mission
-    from srhc_pde.controller import SwitchingController
-    from srhc_pde.mission import load_mission
+    from srhc_pde.montecarlo.missionsim import simulate_mission
+    from srhc_pde.core.controller import SwitchingController
+    from srhc_pde.missions.mission import load_mission
 
     tmp = Path(tempfile.mkdtemp())
     bundle = tmp / "wall_course.npz"

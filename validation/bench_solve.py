@@ -45,7 +45,7 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol:
     import scipy.sparse.linalg  # noqa: F401
 
     import srhc_pde
-    from srhc_pde import aligned  # noqa: F401
+    from srhc_pde.numerics import aligned  # noqa: F401
 
     d = srhc_pde.load_domain(domain if domain.endswith(".toml") else ROOT / "meshes" / f"{domain}.toml")
     t0 = time.perf_counter()
@@ -61,9 +61,9 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol:
     st = f.stats
     acc = {}
     if domain in ("straight", "left", "right"):
-        from srhc_pde.report import _errors, load_reference
+        from srhc_pde.report import load_reference, reference_errors
 
-        acc = {k: v for k, v in _errors(f, load_reference(domain)).items() if k != "g"}
+        acc = {k: v for k, v in reference_errors(f, load_reference(domain)).items() if k != "g"}
     return {**acc, **patch,
         "domain": Path(domain).stem, "h": h, "n_theta": n_theta, "scheme": scheme, "solver": st["method"],
         "unknowns": st["unknowns"], "nonzeros": st["nonzeros"], "assembly_s": st["assembly_s"],
@@ -163,7 +163,7 @@ def main(argv=None) -> int:
         d, h, n, scheme, solver = args.case
         print(json.dumps(run_case(d, float(h), int(n), scheme, solver, args.tol, args.goal_patch)))
         return 0
-    from srhc_pde.pipeline import DEFAULT_SCHEME
+    from srhc_pde.numerics.fieldsolve import DEFAULT_SCHEME
 
     schemes = args.schemes or list(dict.fromkeys([DEFAULT_SCHEME, "upwind"]))
     rows = []

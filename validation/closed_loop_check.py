@@ -43,11 +43,11 @@ def agreement(pde, mc, low, high) -> tuple[int, float]:
 
 def main(argv=None) -> int:
     import srhc_pde
-    from srhc_pde.closedloop import closed_loop_field, extrapolated_success
-    from srhc_pde.commands import load_profile
-    from srhc_pde.feedback import CommandFeedback
-    from srhc_pde.montecarlo import hit_probability_mc
-    from srhc_pde.pipeline import DEFAULT_H, DEFAULT_N_THETA
+    from srhc_pde.numerics.closedloop import closed_loop_field, extrapolated_success
+    from srhc_pde.core.commands import load_profile
+    from srhc_pde.core.feedback import CommandFeedback
+    from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
+    from srhc_pde.numerics.fieldsolve import DEFAULT_H, DEFAULT_N_THETA
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--profile", default=str(ROOT / "meshes" / "profiles" / "octoroach.toml"))

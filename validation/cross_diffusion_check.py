@@ -34,7 +34,7 @@ from bench_solve import save_result  # noqa: E402
 def lateral_mc(domain, model, feedback, q0, runs: int, diffusion: float, rng, dt: float = 0.01,
                t_max: float = 60.0) -> float:
     """Closed-loop success from ``q0`` with an extra lateral diffusion (see the module docstring)."""
-    from srhc_pde.montecarlo import advance
+    from srhc_pde.montecarlo.paths import advance
 
     q = np.repeat(np.asarray(q0, float)[None], runs, axis=0)
     outcome = np.full(runs, -1, dtype=np.int8)
@@ -59,8 +59,8 @@ def lateral_mc(domain, model, feedback, q0, runs: int, diffusion: float, rng, dt
 
 def main(argv=None) -> int:
     import srhc_pde
-    from srhc_pde.commands import load_profile
-    from srhc_pde.feedback import CommandFeedback
+    from srhc_pde.core.commands import load_profile
+    from srhc_pde.core.feedback import CommandFeedback
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--diffusion", type=float, nargs="+", default=[0.25, 0.5], help="mm²/s")

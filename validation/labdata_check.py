@@ -30,9 +30,9 @@ def fly_and_identify(seeds=(3, 4, 5, 6)) -> dict:
 
     from simrobot import loopback
 
-    from srhc_pde.commands import load_profile
-    from srhc_pde.identify import identify
-    from srhc_pde.labdata import read_lab_logs
+    from srhc_pde.core.commands import load_profile
+    from srhc_pde.lab.identify import identify
+    from srhc_pde.lab.readers import read_lab_logs
 
     work = Path(tempfile.mkdtemp())
     mission = (ROOT / "meshes" / "wall_course.toml").read_text()
@@ -64,8 +64,8 @@ def fly_and_identify(seeds=(3, 4, 5, 6)) -> dict:
 
 
 def main() -> int:
-    from srhc_pde.identify import identify
-    from srhc_pde.labdata import read_lab_logs
+    from srhc_pde.lab.identify import identify
+    from srhc_pde.lab.readers import read_lab_logs
 
     runs = trajectories(seed=1, n_runs=20, duration=10.0)
     rows = {}

@@ -45,7 +45,7 @@ class Landing:
     where the 4-point stencil applies (``ok``)."""
 
     def __init__(self, grid, labels, stencil):
-        from srhc_pde.grid import INTERIOR
+        from srhc_pde.core.grid import INTERIOR
 
         T, R = stencil.targets, stencil.rates
         self.w = w = T.shape[1] - 2
@@ -73,7 +73,7 @@ class Landing:
 
     def cubic_stencil(self, stencil):
         """The stencil with 4-point landings where they apply (negative weights)."""
-        from srhc_pde.stencil import Stencil
+        from srhc_pde.numerics.stencil import Stencil
 
         T, R, ok, d = stencil.targets, stencil.rates, self.ok, self.d
         targets, rates = [], []
@@ -90,7 +90,7 @@ class Landing:
     def limited_stencil(self, stencil, full):
         """The 2-point landing whose fraction gives the cubic value clipped to the bracket's range at
         the node values ``full`` (monotone); returns the stencil and the fraction of rows limited."""
-        from srhc_pde.stencil import Stencil
+        from srhc_pde.numerics.stencil import Stencil
 
         r = np.flatnonzero(self.ok)
 
@@ -111,11 +111,11 @@ class Landing:
 
 
 def assemble_any(grid, labels, unknowns, stencil):
-    """:func:`srhc_pde.operator.assemble` without the non-negativity check (goal value 1)."""
+    """:func:`srhc_pde.numerics.assembly.assemble` without the non-negativity check (goal value 1)."""
     import scipy.sparse as sp
 
-    from srhc_pde.grid import GOAL
-    from srhc_pde.operator import LinearSystem
+    from srhc_pde.core.grid import GOAL
+    from srhc_pde.numerics.assembly import LinearSystem
 
     n = len(unknowns)
     index = np.full(grid.size, -1, dtype=np.int64)
@@ -137,11 +137,11 @@ def assemble_any(grid, labels, unknowns, stencil):
 def closed_loop_variants(field, profile, model, picard_tol=1e-7, picard_max=20):
     """Node values of the closed-loop success probability: ``linear`` (the package's), ``cubic`` and
     ``limited``, with statistics."""
-    from srhc_pde.aligned import aligned_stencil
-    from srhc_pde.feedback import node_commands
-    from srhc_pde.grid import INTERIOR
-    from srhc_pde.operator import Discretization, assemble
-    from srhc_pde.solve import make_solver
+    from srhc_pde.numerics.aligned import aligned_stencil
+    from srhc_pde.core.feedback import node_commands
+    from srhc_pde.core.grid import INTERIOR
+    from srhc_pde.numerics.assembly import Discretization, assemble
+    from srhc_pde.numerics.solvers import make_solver
 
     grid, labels = field.grid, field.labels
     unknowns = grid.nodes_labelled(labels, INTERIOR)
@@ -176,8 +176,8 @@ def closed_loop_variants(field, profile, model, picard_tol=1e-7, picard_max=20):
 
 def main(argv=None) -> int:
     import srhc_pde
-    from srhc_pde.commands import load_profile
-    from srhc_pde.field import Field, FieldKind
+    from srhc_pde.core.commands import load_profile
+    from srhc_pde.core.field import Field, FieldKind
 
     check = json.loads((ROOT / "validation" / "results" / "closed_loop_check.json").read_text())
     profile = load_profile(check.get("profile", "octoroach"))

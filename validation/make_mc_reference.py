@@ -79,7 +79,7 @@ def sample_near_goal(domain, n: int, rng) -> np.ndarray:
 
 def add_near_goal(args, model, commit) -> int:
     import srhc_pde
-    from srhc_pde.montecarlo import hit_probability_mc
+    from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
 
     for k, name in enumerate(args.domains):
         path = OUT / f"mc_{name}.json"
@@ -109,7 +109,7 @@ def add_near_goal(args, model, commit) -> int:
 
 def main(argv=None) -> int:
     import srhc_pde
-    from srhc_pde.montecarlo import hit_probability_mc
+    from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--domains", nargs="+", default=["straight", "left", "right"])

@@ -7,7 +7,7 @@ goal disc's edge, headed within ±30° of grazing it):
    the default field's value at that node;
 2. *the evaluation bound*: at the worst of those states, Monte Carlo at the nodes the field
    interpolates from, interpolated the same way (what exact node values would give);
-3. *a goal patch* (:mod:`srhc_pde.patch`, ``--h``): the same scheme on a finer grid over
+3. *a goal patch* (:mod:`srhc_pde.core.patch`, ``--h``): the same scheme on a finer grid over
    D ∩ (goal ± (R + 20 mm)), with the default field's g as Dirichlet data where paths cross the
    patch's artificial edges; its near-goal errors as the patched field reads them, and — a
    prototype, not the package's method — with its values written back into the default grid's
@@ -39,8 +39,8 @@ MARGIN = 20.0  # mm of patch around the goal disc (the GoalPatch default)
 def written_back(coarse, fine, model, factor: float):
     """The default field with the patch's values (``factor`` 1) or their Richardson extrapolation
     (``factor`` 2) at its nodes within 12 mm of the goal's edge, blended out by 18 mm."""
-    from srhc_pde.field import Field, omega_from_g
-    from srhc_pde.grid import INTERIOR
+    from srhc_pde.core.field import Field, omega_from_g
+    from srhc_pde.core.grid import INTERIOR
 
     cg, fg = coarse.grid, fine.grid
     X, Y = np.meshgrid(cg.x, cg.y, indexing="ij")
@@ -61,7 +61,7 @@ def evaluation_bound(field, d, model, q, pq, workers: int) -> dict:
     """At the worst near-goal state: Monte Carlo (20 000 paths) at the nodes the field interpolates
     from there (2 × 2 planar nodes × 4 headings), interpolated as the field does — the error that
     remains with exact node values."""
-    from srhc_pde.montecarlo import hit_probability_mc
+    from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
 
     g = field.probability(q)
     s = int(np.argmax(np.abs(g - pq)))
@@ -74,7 +74,7 @@ def evaluation_bound(field, d, model, q, pq, workers: int) -> dict:
     values = field.g.copy()
     values[nodes[:, 0], nodes[:, 1], nodes[:, 2]] = mc.p
     return {"state": q[s].tolist(), "mc": float(pq[s]), "field": float(g[s]), "nodes": len(nodes),
-            "interpolated_mc": float(field._interp(values, q[s: s + 1], cubic_theta=True)[0]),
+            "interpolated_mc": float(field.grid.interpolate(values, q[s: s + 1], cubic_theta=True)[0]),
             "node_errors_max": float(np.abs(field.g[nodes[:, 0], nodes[:, 1], nodes[:, 2]] - mc.p).max())}
 
 
@@ -84,8 +84,8 @@ def stats(e):
 
 def main(argv=None) -> int:
     import srhc_pde
-    from srhc_pde.domain import load_domain
-    from srhc_pde.montecarlo import hit_probability_mc
+    from srhc_pde.formats.domainfile import load_domain
+    from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
     from srhc_pde.report import load_reference
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

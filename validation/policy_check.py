@@ -24,14 +24,15 @@ from bench_solve import save_result  # noqa: E402
 
 def main(runs: int = 4000) -> int:
     import srhc_pde
-    from srhc_pde.closedloop import closed_loop_field, simulate_mission
-    from srhc_pde.commands import load_profile
-    from srhc_pde.controller import SwitchingController
-    from srhc_pde.feedback import CommandFeedback
-    from srhc_pde.mission import load_mission
-    from srhc_pde.montecarlo import hit_probability_mc
-    from srhc_pde.policy import best_policy
-    from srhc_pde.provision import mission_legs
+    from srhc_pde.numerics.closedloop import closed_loop_field
+    from srhc_pde.montecarlo.missionsim import simulate_mission
+    from srhc_pde.core.commands import load_profile
+    from srhc_pde.core.controller import SwitchingController
+    from srhc_pde.core.feedback import CommandFeedback
+    from srhc_pde.missions.mission import load_mission
+    from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
+    from srhc_pde.numerics.policy import best_policy
+    from srhc_pde.missions.fields import mission_legs
 
     model = srhc_pde.DubinsModel()
     out = {"legs": [], "wall_course": []}

@@ -109,9 +109,9 @@ def fuzz_readers(examples: int, work: Path) -> dict:
 CHILD = """
 import sys, warnings, hashlib
 warnings.simplefilter("always")
-from srhc_pde.cache import cached_field
-from srhc_pde.domain import load_domain
-from srhc_pde.model import DubinsModel
+from srhc_pde.missions.cache import cached_field
+from srhc_pde.formats.domainfile import load_domain
+from srhc_pde.core.model import DubinsModel
 f = cached_field(load_domain("straight"), DubinsModel(v=20.0, sigma=0.25), h=4.0, n_theta=16, cache_dir=sys.argv[1])
 print(hashlib.sha256(f.g.tobytes()).hexdigest())
 """
@@ -125,9 +125,9 @@ def _child(cache_dir, preamble="", **kw) -> subprocess.Popen:
 def cache_faults(work: Path) -> dict:
     import hashlib
 
-    from srhc_pde.cache import cached_field, field_cache_path
-    from srhc_pde.domain import load_domain
-    from srhc_pde.model import DubinsModel
+    from srhc_pde.missions.cache import cached_field, field_cache_path
+    from srhc_pde.formats.domainfile import load_domain
+    from srhc_pde.core.model import DubinsModel
 
     d, model = load_domain("straight"), DubinsModel(v=20.0, sigma=0.25)
     ref = hashlib.sha256(cached_field(d, model, h=4.0, n_theta=16, cache_dir=work / "ref").g.tobytes()).hexdigest()
@@ -270,7 +270,7 @@ class Runtime:
 
 
 def in_final_goal(bundle, state) -> bool:
-    from srhc_pde.bundle import load_bundle
+    from srhc_pde.core.bundle import load_bundle
 
     b = load_bundle(bundle)
     gx, gy = b.legs[-1].goal_world()
@@ -370,7 +370,7 @@ def runtime_faults(bundle, work: Path, signals: int, seed: int, runs: int) -> di
 
 
 def soak(bundle, work: Path, minutes: float, rate: float = 500.0) -> dict:
-    from srhc_pde.bundle import load_bundle
+    from srhc_pde.core.bundle import load_bundle
 
     b = load_bundle(bundle)
     x0, y0, th0 = b.start

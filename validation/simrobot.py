@@ -6,7 +6,7 @@ numpy-only parts of srhc_pde, so it also runs in the robot's numpy-only venv (CI
 Sends its pose as ``t,x,y,theta`` datagrams at ``rate`` Hz of simulated time (``speedup`` times
 faster in wall time), receives ``t,name,left,right`` command datagrams and applies the latest
 command's achieved rate and speed (from the bundle's robot profile) to the stochastic Dubins
-car with the bundle's noise (:func:`srhc_pde.montecarlo.simulate_open_loop`). A command
+car with the bundle's noise (:func:`srhc_pde.montecarlo.paths.simulate_open_loop`). A command
 older than its run time (``run_ms`` of simulated time) lapses to Stop, as on the robot.
 
     python validation/simrobot.py --bundle B --send udp://127.0.0.1:9000 --listen udp://127.0.0.1:9001
@@ -60,7 +60,7 @@ def loopback(bundle, workdir=None, speedup: float = 10.0, seed: int = 3, python:
     runtime reported the mission complete with the robot in the final goal disc (within one
     pose period of motion).
     """
-    from srhc_pde.bundle import load_bundle
+    from srhc_pde.core.bundle import load_bundle
 
     work = Path(workdir or tempfile.mkdtemp())
     p_pose, p_cmd = free_udp_port(), free_udp_port()
@@ -109,8 +109,8 @@ def simulate(bundle, send, listen, rate=3.0, speedup=1.0, seed=0, max_t=300.0, r
     """
     from srhc_robot.transports import udp_address
 
-    from srhc_pde.bundle import load_bundle
-    from srhc_pde.montecarlo import simulate_open_loop
+    from srhc_pde.core.bundle import load_bundle
+    from srhc_pde.montecarlo.paths import simulate_open_loop
 
     b = bundle if hasattr(bundle, "legs") else load_bundle(bundle)
     prof = b.profile

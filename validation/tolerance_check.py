@@ -31,12 +31,12 @@ ROOM = ROOT / "validation" / "room.toml"
 
 def cases():
     import srhc_pde
-    from srhc_pde.closedloop import closed_loop_field
-    from srhc_pde.commands import load_profile
-    from srhc_pde.domain import load_domain
-    from srhc_pde.grid import classify_nodes
-    from srhc_pde.operator import Discretization
-    from srhc_pde.pipeline import DEFAULT_SCHEME, make_grid
+    from srhc_pde.numerics.closedloop import closed_loop_field
+    from srhc_pde.core.commands import load_profile
+    from srhc_pde.formats.domainfile import load_domain
+    from srhc_pde.core.grid import classify_nodes
+    from srhc_pde.numerics.assembly import Discretization
+    from srhc_pde.numerics.fieldsolve import DEFAULT_SCHEME, make_grid
 
     model = srhc_pde.DubinsModel()
     for name in ("straight", "left", "right", "room"):
@@ -53,9 +53,9 @@ def cases():
 def commands(system, x, grid, labels):
     """Quantized ω* command per interior node (default profile) and g there."""
     import srhc_pde
-    from srhc_pde.commands import load_profile
-    from srhc_pde.field import omega_from_g
-    from srhc_pde.grid import INTERIOR
+    from srhc_pde.core.commands import load_profile
+    from srhc_pde.core.field import omega_from_g
+    from srhc_pde.core.grid import INTERIOR
 
     g = np.clip(system.full(x), 0, 1).reshape(grid.shape)
     om = omega_from_g(g, srhc_pde.DubinsModel().sigma ** 2, grid.dtheta)
@@ -65,8 +65,8 @@ def commands(system, x, grid, labels):
 
 def main(argv=None) -> int:
 
-    from srhc_pde.closedloop import closed_loop_field
-    from srhc_pde.solve import make_solver
+    from srhc_pde.numerics.closedloop import closed_loop_field
+    from srhc_pde.numerics.solvers import make_solver
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--tols", type=float, nargs="+", default=[1e-10, 1e-8, 1e-7, 1e-6])

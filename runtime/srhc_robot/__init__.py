@@ -1,7 +1,7 @@
 """srhc_robot: the on-robot control program (``srhc-robot``).
 
 Loads a controller bundle (``srhc-pde export``), reads poses from a transport, steps the shared
-:class:`srhc_pde.controller.SwitchingController` and writes commands to a transport, with
+:class:`srhc_pde.core.controller.SwitchingController` and writes commands to a transport, with
 watchdogs that send Stop whenever it cannot trust its input. Imports numpy, the standard
 library and the numpy-only parts of srhc_pde (scipy, pyamg, meshio and matplotlib are never
 imported; pyserial only for a serial radio).

@@ -55,7 +55,7 @@ def main(argv=None) -> int:
 
 
 def _run(args, t_start) -> int:
-    from srhc_pde.bundle import BundleError, load_bundle
+    from srhc_pde.core.bundle import BundleError, load_bundle
 
     from .loop import ControlLoop
     from .transports import TransportError, open_command_sink, open_pose_source

@@ -25,8 +25,8 @@ import math
 import signal
 import time
 
-from srhc_pde.commands import STOP
-from srhc_pde.controller import Command
+from srhc_pde.core.commands import STOP
+from srhc_pde.core.controller import Command
 
 from .transports import parse_pose
 

@@ -37,7 +37,7 @@ from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
-from srhc_pde.geometry import planar_pose
+from srhc_pde.core.geometry import planar_pose
 
 from .radio import thrust_payload, xbee_tx_frame
 

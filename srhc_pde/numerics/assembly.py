@@ -1,0 +1,366 @@
+"""Monotone discretization of the backward Kolmogorov operator (DESIGN §2–§3).
+
+For the generator  L p = s(q)(cos θ, sin θ)·∇p + ω(q) ∂θ p + ½ σ(q)² ∂θθ p  on (D \\ E) × S¹,
+p = goal value on E, p = 0 outside D, every scheme here writes each interior row as
+
+    Σ_j r_j (p_j − p_i) = 0,    r_j ≥ 0,
+
+the generator of a continuous-time Markov chain on the nodes (Kushner–Dupuis). The
+matrix is then an M-matrix with zero row sums before the Dirichlet nodes are eliminated,
+the discrete maximum principle holds, and the discrete solution is exactly the probability
+that the chain reaches the goal before the walls.
+
+A *scheme* is a function ``scheme(grid, labels, unknowns, *, speed, sigma, omega, domain) -> Stencil``
+that returns the jump rates out of every interior node. Schemes are chosen by name from
+:data:`SCHEMES`; coefficients (speed, θ-drift, noise) and the goal's Dirichlet data are inputs,
+so the same assembly serves the uncontrolled field, closed-loop solves and chained missions.
+
+Schemes
+-------
+``upwind``
+    Axis-split first-order upwinding: the x jump goes to the neighbour in the direction of
+    sign(cos θ) at rate s|cos θ|/h, likewise y; θ uses the central second difference
+    (rate σ²/(2Δθ²) to each neighbour); a θ-drift ω (closed loop) enters by Scharfetter–Gummel
+    exponential fitting (:func:`theta_rates`), monotone for any ω. Consistent to first order in h
+    (second order in Δθ where ω = 0); walls and goal are the staircase of node labels.
+``aligned`` (the default, :mod:`srhc_pde.numerics.aligned`)
+    Jumps along each heading's arc to where it crosses the next grid line, interpolated there,
+    with the walls and the goal circle found on the arcs themselves (not on the node staircase).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import warnings
+from dataclasses import dataclass
+from typing import Callable, Union
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..core.errors import ArgumentError, GridError, HeadingResolutionWarning
+from ..core.grid import GOAL, INTERIOR, WALL, Grid
+from .orderings import quadrant_ordering, sweep_orderings
+from .stencil import Stencil, theta_rates
+
+__all__ = ["LinearSystem", "Discretization", "SCHEMES", "SCHEME_REVISION", "GoalValue", "assemble", "build_system",
+           "upwind_stencil", "level_warnings"]
+
+
+GoalValue = Union[float, Callable[[np.ndarray], np.ndarray]]
+
+
+@dataclass(frozen=True)
+class LinearSystem:
+    """``A p = b`` over the interior unknowns, with what is needed to rebuild the grid field.
+
+    Attributes
+    ----------
+    A : scipy.sparse.csr_matrix
+        ``(n, n)`` M-matrix, unknowns in increasing flat-index order (θ fastest).
+    b : (n,) float
+        Right-hand side carrying the eliminated Dirichlet values.
+    unknowns : (n,) int64
+        Flat grid index of each unknown.
+    node_values : (grid.size,) float
+        Dirichlet values at the non-interior nodes (0 on walls, goal data on goal nodes).
+    """
+
+    A: sp.csr_matrix
+    b: np.ndarray
+    unknowns: np.ndarray
+    node_values: np.ndarray
+
+    def full(self, p: np.ndarray) -> np.ndarray:
+        """The grid-shaped field: ``p`` at the unknowns, Dirichlet values elsewhere (flat)."""
+        out = self.node_values.copy()
+        out[self.unknowns] = p
+        return out
+
+
+def _as_interior(value, n: int, what: str) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (n,))
+    if not np.all(np.isfinite(arr)):
+        raise ArgumentError(f"{what} must be finite at every interior node")
+    return arr
+
+
+def upwind_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, speed, sigma, omega,
+                   domain=None) -> Stencil:
+    """Axis-split upwind rates (see the module docstring)."""
+    nt = grid.n_theta
+    step_x, step_y, _ = grid.strides
+    k = grid.unravel(unknowns)[2]
+    # per-heading tables, gathered by k (cheaper than trigonometry per node)
+    cos_t, sin_t = np.cos(grid.theta), np.sin(grid.theta)
+    cos_t[np.abs(cos_t) < 1e-12] = 0.0
+    sin_t[np.abs(sin_t) < 1e-12] = 0.0
+    dx_t = np.where(cos_t >= 0, step_x, -step_x)
+    dy_t = np.where(sin_t >= 0, step_y, -step_y)
+    kp_t = (np.arange(nt) + 1) % nt - np.arange(nt)
+    km_t = (np.arange(nt) - 1) % nt - np.arange(nt)
+    dth = grid.dtheta
+    targets = np.empty((len(unknowns), 4), dtype=np.int64)
+    targets[:, 0] = unknowns + dx_t[k]
+    targets[:, 1] = unknowns + dy_t[k]
+    targets[:, 2] = unknowns + kp_t[k]
+    targets[:, 3] = unknowns + km_t[k]
+    rates = np.empty((len(unknowns), 4))
+    rates[:, 0] = speed * (np.abs(cos_t) / grid.h)[k]
+    rates[:, 1] = speed * (np.abs(sin_t) / grid.h)[k]
+    rates[:, 2], rates[:, 3] = theta_rates(sigma, omega, dth)
+    return Stencil(targets, rates)
+
+
+def _aligned(cells):
+    def scheme(*args, **kwargs):
+        from .aligned import aligned_stencil
+
+        return aligned_stencil(*args, cells=cells, **kwargs)
+
+    return scheme
+
+
+#: ``aligned`` lands three lattice lines ahead (chosen by measurement against Monte Carlo:
+#: see validation/README.md); ``aligned1`` and ``aligned2`` are kept for comparison.
+# Bump when a scheme's discrete equations change: cached fields of another revision are not reused.
+# 2: the aligned scheme's θ-diffusion gives up the heading spread of its arc landings.
+# 3: grazing the goal circle is not reaching it; nodes on the circle are solved for.
+SCHEME_REVISION = 3
+
+
+SCHEMES: dict[str, Callable[..., Stencil]] = {"upwind": upwind_stencil, "aligned": _aligned(3),
+                                              "aligned1": _aligned(1), "aligned2": _aligned(2)}
+
+
+def _boundary_values(goal_value: GoalValue, states: np.ndarray, where: str = "goal") -> np.ndarray:
+    if callable(goal_value):
+        v = np.asarray(goal_value(states), dtype=float).reshape(len(states))
+    else:
+        v = np.full(len(states), float(goal_value))
+    if not np.all(np.isfinite(v) & (v >= 0) & (v <= 1)):
+        raise ArgumentError(f"{where} values must be probabilities in [0, 1]")
+    return v
+
+
+#: Rows assembled at a time by :func:`build_system`. The stencil's temporaries then stay a few MB
+#: and are reused instead of growing the process by several hundred MB, which a fresh process pays
+#: for in page faults (measured on the default left leg: 2.7 s for the stencil in one piece,
+#: 0.6–0.7 s in pieces of 2^18 rows; 2^16 rows 0.8 s).
+ASSEMBLY_ROWS = 1 << 18
+
+
+def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Stencil,
+             goal_value: GoalValue = 1.0, wall_value: GoalValue = 0.0) -> LinearSystem:
+    """Turn a stencil of jump rates into the linear system over the interior unknowns.
+
+    Parameters
+    ----------
+    grid, labels
+        The grid and its ``(nx, ny)`` node labels from :func:`~srhc_pde.core.grid.classify_nodes`.
+    unknowns : (n,) int64
+        Flat indices of the interior nodes, increasing.
+    stencil : Stencil
+        Rates out of each unknown, in the same order.
+    goal_value : float or callable
+        Dirichlet value on the goal: a probability, or ``f(states (m, 3)) -> (m,)``
+        (chained missions take it from the next leg's field).
+    wall_value : float or callable
+        Dirichlet value where the chain leaves D, likewise (0: the walls; a goal patch's artificial
+        edges carry the enclosing field's values, :mod:`srhc_pde.core.patch`).
+    """
+    index, node_values = _numbering(grid, labels, unknowns, goal_value)
+    walls = _Walls(grid, labels, wall_value)
+    return _system([_rows(index, node_values, stencil, goal_value, 0, len(unknowns), walls)], unknowns, node_values)
+
+
+def _numbering(grid: Grid, labels, unknowns, goal_value):
+    """Unknown number of every grid node (−1 if not an unknown) and the Dirichlet node values."""
+    index = np.full(grid.size, -1, dtype=np.int64)
+    index[unknowns] = np.arange(len(unknowns))
+    node_values = np.zeros(grid.size)
+    goal_nodes = np.flatnonzero(grid.node_labels(labels) == GOAL)
+    if len(goal_nodes):
+        node_values[goal_nodes] = _boundary_values(goal_value, grid.node_states(goal_nodes))
+    return index, node_values
+
+
+@dataclass(frozen=True)
+class _Walls:
+    """The Dirichlet data beyond the walls: ``value`` (float or callable of states) and which grid
+    nodes are wall nodes; :attr:`zero` when it is the constant 0 (nothing to add)."""
+
+    grid: Grid
+    labels: np.ndarray
+    value: GoalValue = 0.0
+
+    @property
+    def zero(self) -> bool:
+        return not callable(self.value) and float(self.value) == 0.0
+
+    def at_nodes(self, flat: np.ndarray) -> np.ndarray:
+        """The data at flat node indices (0 at goal nodes, whose data come from the node values)."""
+        out = np.zeros(len(flat))
+        wall = self.labels.ravel()[flat // self.grid.n_theta] == WALL
+        if wall.any():
+            out[wall] = _boundary_values(self.value, self.grid.node_states(flat[wall]), "wall")
+        return out
+
+
+def _rows(index, node_values, stencil: Stencil, goal_value, first: int, n_unknowns: int, walls: _Walls):
+    """The block of rows ``first, first + 1, …`` of the stencil: ``(entries per row, column indices,
+    values, right-hand side)``, each row's columns sorted with duplicates summed."""
+    T, R = stencil.targets, stencil.rates
+    n = len(T)
+    if np.any(R < 0):
+        raise ArgumentError("a monotone scheme needs non-negative jump rates")
+    col = index[T]
+    interior = (col >= 0) & (R > 0)
+    diag = R @ np.ones(R.shape[1])  # row sums (a matrix-vector product: 5x faster than sum(axis=1))
+    rb, cb = np.nonzero((col < 0) & (R > 0))
+    vals = node_values[T[rb, cb]]
+    if not walls.zero:
+        vals = vals + walls.at_nodes(T[rb, cb])
+    b = np.bincount(rb, weights=R[rb, cb] * vals, minlength=n)
+    if stencil.exit_rates is not None and stencil.exit_rates.size:
+        Re = stencil.exit_rates
+        diag = diag + Re @ np.ones(Re.shape[1])
+        goal = (stencil.exit_kinds == GOAL) & (Re > 0)
+        wall = (stencil.exit_kinds != GOAL) & (Re > 0) & (not walls.zero)
+        if goal.any() or wall.any():
+            vals = np.zeros(Re.shape)
+            vals[goal] = _boundary_values(goal_value, stencil.exit_states[goal])
+            vals[wall] = _boundary_values(walls.value, stencil.exit_states[wall], "wall")
+            b = b + (Re * vals) @ np.ones(Re.shape[1])
+    K = R.shape[1]
+    data = np.empty((n, K + 1))
+    data[:, 0], data[:, 1:] = diag, -R
+    cols = np.empty((n, K + 1), dtype=np.int64)
+    cols[:, 0], cols[:, 1:] = np.arange(first, first + n), col
+    keep = np.empty((n, K + 1), dtype=bool)
+    keep[:, 0], keep[:, 1:] = True, interior
+    counts = keep.view(np.uint8) @ np.ones(K + 1, np.uint8)  # entries per row (≤ K + 1)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    block = sp.csr_matrix((data[keep], cols[keep], indptr), shape=(n, n_unknowns))
+    block.sum_duplicates()  # also sorts the column indices
+    return np.diff(block.indptr), block.indices, block.data, b
+
+
+def _system(blocks, unknowns, node_values) -> LinearSystem:
+    """The LinearSystem of row blocks from :func:`_rows`, in order."""
+    n = len(unknowns)
+    nnz = sum(len(blk[1]) for blk in blocks)
+    itype = np.int32 if max(n, nnz) < 2**31 else np.int64
+    indptr = np.zeros(n + 1, dtype=itype)
+    np.cumsum(np.concatenate([blk[0] for blk in blocks]), out=indptr[1:])
+    indices = np.concatenate([blk[1] for blk in blocks]).astype(itype, copy=False)
+    data = np.concatenate([blk[2] for blk in blocks])
+    A = sp.csr_matrix((data, indices, indptr), shape=(n, n))
+    A.has_sorted_indices = True
+    return LinearSystem(A, np.concatenate([blk[3] for blk in blocks]), unknowns, node_values)
+
+
+def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
+                 scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0) -> LinearSystem:
+    """Assemble the system for given coefficients, :data:`ASSEMBLY_ROWS` rows at a time.
+
+    Parameters
+    ----------
+    grid, labels
+        Grid and node labels.
+    speed, sigma, omega
+        Forward speed (mm/s), noise (rad/√s) and θ-drift (rad/s): scalars or ``(n,)`` arrays
+        over the interior nodes in flat-index order. A callable of the states ``(n, 3)``
+        is evaluated there.
+    goal_value, wall_value
+        Dirichlet data on the goal and beyond the walls (see :func:`assemble`).
+    scheme : str
+        A name from :data:`SCHEMES`.
+    domain : Domain, optional
+        The domain the labels came from; schemes with exact boundary crossings need it.
+    """
+    if scheme not in SCHEMES:
+        raise ArgumentError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
+    unknowns = grid.nodes_labelled(labels, INTERIOR)
+    if len(unknowns) == 0:
+        raise GridError("the grid has no interior node: refine it")
+    n = len(unknowns)
+    states = None
+    coef = {}
+    for what, value in (("speed", speed), ("sigma", sigma), ("omega", omega)):
+        if callable(value):
+            states = grid.node_states(unknowns) if states is None else states
+            value = value(states)
+        coef[what] = _as_interior(value, n, what)
+    index, node_values = _numbering(grid, labels, unknowns, goal_value)
+    walls = _Walls(grid, labels, wall_value)
+    blocks = []
+    for lo in range(0, n, ASSEMBLY_ROWS):
+        part = slice(lo, lo + ASSEMBLY_ROWS)
+        stencil = SCHEMES[scheme](grid, labels, unknowns[part], domain=domain,
+                                  **{k: v[part] for k, v in coef.items()})
+        blocks.append(_rows(index, node_values, stencil, goal_value, lo, n, walls))
+    return _system(blocks, unknowns, node_values)
+
+
+@contextlib.contextmanager
+def level_warnings(n_theta: int, n_theta_fine: int):
+    """Assembly of the level with ``n_theta`` headings: a coarse multigrid level only preconditions,
+    so its :class:`~srhc_pde.core.errors.HeadingResolutionWarning` is not the solution's and is dropped."""
+    with warnings.catch_warnings():
+        if n_theta != n_theta_fine:
+            warnings.simplefilter("ignore", HeadingResolutionWarning)
+        yield
+
+
+class Discretization:
+    """One problem (grid, labels, coefficients, goal data, scheme), assembled on demand at its own
+    and at coarser heading resolutions (the angular multigrid levels).
+
+    Coefficients are scalars, callables of the states ``(n, 3)``, or arrays over the interior
+    unknowns of the full-resolution grid (flat order); arrays are injected to a coarser nθ
+    (every ``nθ / nθ_coarse``-th heading).
+    """
+
+    def __init__(self, grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
+                 scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0):
+        self.grid, self.labels, self.scheme, self.domain = grid, labels, scheme, domain
+        self.coef = {"speed": speed, "sigma": sigma, "omega": omega}
+        self.goal_value, self.wall_value = goal_value, wall_value
+        self._systems: dict[int, LinearSystem] = {}
+
+    @property
+    def n_theta(self) -> int:
+        return self.grid.n_theta
+
+    def _coarse(self, value, n_theta: int):
+        if callable(value) or np.ndim(value) == 0:
+            return value
+        arr = np.asarray(value)
+        step = self.grid.n_theta // n_theta
+        return arr.reshape(-1, self.grid.n_theta)[:, ::step].ravel()
+
+    def system(self, n_theta: int | None = None) -> LinearSystem:
+        """The assembled system at ``n_theta`` headings (default: the grid's); cached."""
+        nt = self.grid.n_theta if n_theta is None else int(n_theta)
+        if nt not in self._systems:
+            if self.grid.n_theta % nt:
+                raise ValueError(f"n_theta {nt} does not divide {self.grid.n_theta}")
+            grid = dataclasses.replace(self.grid, n_theta=nt)
+            c = {k: self._coarse(v, nt) for k, v in self.coef.items()}
+            with level_warnings(nt, self.grid.n_theta):
+                self._systems[nt] = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"],
+                                                 self.goal_value, self.scheme, self.domain, self.wall_value)
+        return self._systems[nt]
+
+    def quadrant_ordering(self, n_theta: int | None = None):
+        """:func:`quadrant_ordering` of the system at ``n_theta``."""
+        nt = self.grid.n_theta if n_theta is None else int(n_theta)
+        return quadrant_ordering(dataclasses.replace(self.grid, n_theta=nt), self.system(nt).unknowns)
+
+    def orderings(self, n_theta: int | None = None) -> list[np.ndarray]:
+        """Sweep orderings (:func:`sweep_orderings`) of the system at ``n_theta``."""
+        nt = self.grid.n_theta if n_theta is None else int(n_theta)
+        return sweep_orderings(dataclasses.replace(self.grid, n_theta=nt), self.system(nt).unknowns)

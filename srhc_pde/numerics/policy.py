@@ -1,0 +1,238 @@
+"""The best policy over the robot's actual commands: maximize the success probability.
+
+With command c moving the robot at speed s_c and turning at ω_c, the probability of reaching
+the goal before a wall under the best feedback over the finite command set solves the monotone
+HJB equation
+
+    max_c [ s_c (cos θ, sin θ)·∇p + ω_c ∂θ p ] + ½ σ² ∂θθ p = 0,   p = goal data on E, 0 on ∂D.
+
+Each command's generator is discretized by the same monotone scheme as g (rows
+Σ_j r^c_ij (p_j − p_i)), so the discrete problem is the optimal-stopping-free control of a Markov
+chain, solved by policy iteration: evaluate the current policy (one linear solve, warm-started),
+then let every node take the command whose generator row is largest at the current p (keeping
+its command on ties). Values never decrease between iterations (up to solver tolerance) and the
+iteration stops when the policy stops changing. It starts from the best policy of the grid with
+twice the spacing and half the headings (that one from the quantized ω* policy).
+
+A row of the scheme depends only on its own node's coefficients, so every command's system is
+assembled once (per heading resolution of the angular multigrid) and a policy's system is a row
+gather from them (:class:`PolicySystems`): no assembly per iteration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..core.field import Field
+
+__all__ = ["best_policy", "PolicySystems"]
+
+
+class PolicySystems:
+    """The systems of a policy over the commands, by row selection (no assembly per policy).
+
+    Every row of the monotone scheme depends only on its own node's coefficients, so the system
+    of a policy (command index per unknown) is, row by row, the system of that row's command.
+    Each command's system is assembled once per heading resolution and kept stacked; a policy's
+    system is a CSR row gather. ``system(n_theta)`` and ``quadrant_ordering(n_theta)`` make this a
+    ``family`` for the angular multigrid solver, coarse levels taking the policy injected to
+    ``n_theta`` headings as :class:`~srhc_pde.numerics.assembly.Discretization` does with coefficient arrays.
+    """
+
+    def __init__(self, grid, labels, profile, sigma, goal_value=1.0, scheme: str = "aligned", domain=None):
+        self.grid, self.n_theta, self.labels, self.profile = grid, grid.n_theta, labels, profile
+        self.sigma, self.goal_value, self.scheme, self.domain = sigma, goal_value, scheme, domain
+        self._stacked: dict[int, tuple] = {}
+        self._orderings: dict[int, tuple] = {}
+        self._current: dict[int, object] = {}
+        self.policy = None
+
+    def stacked(self, n_theta: int):
+        """``(V, B, system)``: every command's matrix stacked by rows ``(C·n, n)``, right-hand sides
+        ``(C, n)``, and one command's LinearSystem (unknowns and Dirichlet values are shared)."""
+        from .assembly import build_system, level_warnings
+
+        if n_theta not in self._stacked:
+            grid = dataclasses.replace(self.grid, n_theta=int(n_theta))
+            prof = self.profile
+            with level_warnings(int(n_theta), self.n_theta):
+                systems = [build_system(grid, self.labels, prof.speeds[c], self.sigma, prof.rates[c],
+                                        self.goal_value, self.scheme, self.domain) for c in range(len(prof.commands))]
+            self._stacked[n_theta] = (sp.vstack([s.A for s in systems], format="csr"),
+                                      np.stack([s.b for s in systems]), systems[0])
+        return self._stacked[n_theta]
+
+    def set_policy(self, policy: np.ndarray) -> None:
+        """Command index per unknown of the full-resolution system."""
+        self.policy = np.asarray(policy, dtype=np.int64)
+        self._current = {}
+
+    def gains(self, p: np.ndarray) -> np.ndarray:
+        """Every command's generator row at ``p``: ``(n, C)`` of ``b_c − A_c p``."""
+        V, B, _ = self.stacked(self.n_theta)
+        return (B - (V @ p).reshape(B.shape)).T
+
+    def system(self, n_theta: int | None = None):
+        """The current policy's LinearSystem at ``n_theta`` headings (default: the grid's)."""
+        from .assembly import LinearSystem
+
+        nt = self.n_theta if n_theta is None else int(n_theta)
+        if nt not in self._current:
+            V, B, one = self.stacked(nt)
+            pi = self._policy_at(nt)
+            n = len(pi)
+            self._current[nt] = LinearSystem(V[pi * n + np.arange(n)], B[pi, np.arange(n)], one.unknowns,
+                                             one.node_values)
+        return self._current[nt]
+
+    def _policy_at(self, nt: int) -> np.ndarray:
+        return self.policy.reshape(-1, self.n_theta)[:, :: self.n_theta // nt].ravel()
+
+    def orderings(self, n_theta: int | None = None) -> list[np.ndarray]:
+        """:func:`~srhc_pde.numerics.orderings.sweep_orderings` at ``n_theta`` (the ``sweep`` solver's)."""
+        from .orderings import sweep_orderings
+
+        nt = self.n_theta if n_theta is None else int(n_theta)
+        return sweep_orderings(dataclasses.replace(self.grid, n_theta=nt), self.stacked(nt)[2].unknowns)
+
+    def quadrant_ordering(self, n_theta: int | None = None):
+        """:func:`~srhc_pde.numerics.orderings.quadrant_ordering` at ``n_theta`` (computed once)."""
+        from .orderings import quadrant_ordering
+
+        nt = self.n_theta if n_theta is None else int(n_theta)
+        if nt not in self._orderings:
+            grid = dataclasses.replace(self.grid, n_theta=nt)
+            self._orderings[nt] = quadrant_ordering(grid, self.stacked(nt)[2].unknowns)
+        return self._orderings[nt]
+
+
+def _coarse_start(field: Field, profile, model, goal_value, progress, solver, solver_options):
+    """Initial policy from the best policy on the grid with twice the spacing and half the headings
+    (itself started from the quantized ω*: a second, coarser level saved no iterations there).
+
+    Returns the command of the nearest coarse node at every node (measured: 7 instead of 8 fine
+    iterations on the left leg against :meth:`Field.command`'s best-corner rule, which is used
+    where the nearest coarse node is not interior), the quantized ω* where both are undefined;
+    the coarse p* at every node (flat, the first solve's initial guess); and the coarse level's
+    iteration record in a list. ``(None, None, [])`` when the grid is too coarse (under 32
+    headings, or a goal under two coarse cells)."""
+    from ..core.errors import SrhcError
+    from ..core.feedback import node_commands
+    from .fieldsolve import solve_field
+
+    grid = field.grid
+    if grid.n_theta % 2 or grid.n_theta // 2 < 16:
+        return None, None, []
+    try:
+        coarse = solve_field(field.domain, model, h=2 * grid.h, n_theta=grid.n_theta // 2,
+                             scheme=field.meta.get("scheme", "aligned"))
+    except SrhcError:  # e.g. the goal would be under two coarse cells
+        return None, None, []
+    pc = best_policy(coarse, profile, model, goal_value, progress=progress, coarse_start=False, solver=solver,
+                     **solver_options)
+    q = grid.states()
+    # the nearest coarse node's command (exact where the nodes coincide); the coarse field's
+    # command rule where that node is not interior
+    cg = pc.grid
+    c = pc.policy[cg.nearest_nodes(q)].astype(np.int64)
+    off = c < 0
+    c[off] = pc.command(q[off])
+    c = c.reshape(grid.shape)
+    values = pc.probability(q)
+    pim = pc.meta["policy_iteration"]
+    levels = [{"h": coarse.grid.h, "n_theta": coarse.grid.n_theta, "iterations": pim["iterations"],
+               "changed": [r["changed"] for r in pim["history"]], "wall_s": pim["wall_s"]}]
+    return np.where(c >= 0, c, node_commands(field, profile)), values, levels
+
+
+def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20, initial=None,
+                progress=None, coarse_start: bool = True, solver: str = "auto", **solver_options) -> Field:
+    """Policy iteration for the success-maximizing command field on one leg.
+
+    Parameters
+    ----------
+    field : Field
+        The leg's solved field (grid, labels, scheme; its ω* gives the initial policy).
+    profile : RobotProfile
+    model : DubinsModel
+        Supplies σ.
+    goal_value : float or callable
+        Goal data (chaining: the next leg's p*).
+    max_iter : int
+    initial : (nx, ny, nθ) int array, optional
+        Starting policy (default: see ``coarse_start``).
+    coarse_start : bool
+        Start from the best policy on the grid with twice the spacing and half the headings
+        (measured: 7 instead of 11 iterations on the fine grid of the left leg, each the expensive kind), instead
+        of from the quantized ω*. The coarse iterations are in ``meta["policy_iteration"]["levels"]``.
+    solver : str
+        Linear solver of every policy-evaluation step, a name from :data:`srhc_pde.numerics.solvers.SOLVERS`;
+        ``solver_options`` as for :func:`~srhc_pde.numerics.solvers.make_solver`.
+
+    Returns
+    -------
+    Field
+        ``g`` = p*, ``policy`` = the optimal command index per node, ``omega_nodes`` = that
+        command's achieved rate; ``meta["policy_iteration"]`` has the iterations, the number of
+        nodes that changed command at each, and the values' monotonicity check.
+    """
+    from ..core.feedback import node_commands
+    from .solvers import make_solver
+
+    say = progress or (lambda m: None)
+    grid, labels = field.grid, field.labels
+    scheme = field.meta.get("scheme", "aligned")
+    sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
+    family = PolicySystems(grid, labels, profile, sigma, goal_value, scheme, field.domain)
+    unknowns = family.stacked(grid.n_theta)[2].unknowns
+    t0 = time.perf_counter()
+    levels, guess = [], None
+    if initial is None and coarse_start:
+        initial, guess, levels = _coarse_start(field, profile, model, goal_value, progress, solver, solver_options)
+        if initial is not None:
+            say(f"fine grid (h = {grid.h:g} mm, n_theta = {grid.n_theta}) from the coarse best policy")
+    policy = node_commands(field, profile) if initial is None else np.asarray(initial)
+    pi = policy.ravel()[unknowns].astype(np.int64)
+    pi[pi < 0] = profile.neutral
+    rows = np.arange(len(pi))
+    p = None
+    x0 = None if guess is None else guess[unknowns]
+    slv = make_solver(solver, **solver_options)
+    history = []
+    min_increase = np.inf
+    for it in range(1, max_iter + 1):
+        family.set_policy(pi)
+        system = family.system()
+        p_new, stats = slv(system.A, system.b, x0=x0 if p is None else p, family=family)
+        if p is not None:
+            min_increase = min(min_increase, float((p_new - p).min()))
+        p = p_new
+        # improvement: the command with the largest generator row (b_c − A_c p) at every node
+        gains = family.gains(p)
+        best = gains.argmax(axis=1)
+        current = gains[rows, pi]
+        tol = 1e-9 * np.maximum(1.0, np.abs(gains).max(axis=1))
+        improve = gains[rows, best] > current + tol
+        changed = int(improve.sum())
+        history.append({"iteration": it, "changed": changed, "solver_iterations": stats["iterations"],
+                        "residual": stats["residual"]})
+        say(f"policy iteration {it}: {changed:,} nodes change command")
+        if changed == 0:
+            break
+        pi = np.where(improve, best, pi)
+    full_policy = np.full(grid.size, -1, dtype=np.int8)
+    full_policy[unknowns] = pi
+    full_policy = full_policy.reshape(grid.shape)
+    g = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)
+    rate = np.where(full_policy >= 0, profile.rates[np.maximum(full_policy, 0)], 0.0)
+    meta = {"model": model.describe(), "scheme": scheme, "method": "max-success", "profile": profile.name,
+            "command_names": profile.names,
+            "stats": {**stats, "assembly_s": 0.0}, "goal_value": float(goal_value) if not callable(goal_value) else None,
+            "policy_iteration": {"iterations": len(history), "converged": history[-1]["changed"] == 0,
+                                 "history": history, "min_value_increase": min_increase, "levels": levels,
+                                 "wall_s": time.perf_counter() - t0}}
+    return Field(field.domain, grid, g, rate, labels, meta, policy=full_policy)

@@ -1,0 +1,231 @@
+"""Transport-sweep smoothing and angular multigrid for the field equations (DESIGN §4).
+
+*Sweeps.* In every scheme here a node's transport jump goes downstream only, so for the
+headings of one quadrant (signs of cos θ and sin θ) Gauss–Seidel in the matching lattice order
+solves the transport exactly. Forward and backward Gauss–Seidel in the natural order (x, y, θ
+ascending) and in the order with y reversed cover the four quadrants ("4 sweeps").
+
+*Angular multigrid.* What sweeps leave is the coupling between headings through θ-diffusion,
+which grows under refinement (the θ-jump rate σ²/Δθ² grows faster than the transport rate
+s/h). Those errors are smooth in θ, so the coarse levels keep the spatial grid and halve nθ,
+rediscretizing the operator (same scheme, injected coefficients); restriction is full
+weighting in θ and prolongation linear interpolation in θ. A V-cycle smoothing before and after
+each coarse correction with two quadrant-ordered passes (every heading swept downstream once
+per pass, a quarter of the four full sweeps) is iterated as x ← x + M(b − Ax) (GMRES with it as
+preconditioner where that contracts too little; :meth:`KrylovPreconditioner.solve`); step counts
+stay flat when h and Δθ are refined together (see validation/results/bench_solve.json).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["SweepSmoother", "QuadrantSmoother", "KrylovPreconditioner", "SweepPreconditioner", "AngularMultigrid"]
+
+
+def _gs(M, x, b):
+    from pyamg import amg_core
+
+    n = M.shape[0]
+    amg_core.gauss_seidel(M.indptr, M.indices, M.data, x, b, 0, n, 1)
+    amg_core.gauss_seidel(M.indptr, M.indices, M.data, x, b, n - 1, -1, -1)
+
+
+def permuted(A, perm):
+    """``P A Pᵀ`` for the permutation ``perm`` (new position → old index), CSR with its column
+    indices renumbered in place and left unsorted (Gauss–Seidel, its only use, does not need them
+    sorted; sorting cost a tenth of the set-up)."""
+    Ap = A[perm]  # row gather
+    inv = np.empty(len(perm), dtype=Ap.indices.dtype)
+    inv[perm] = np.arange(len(perm), dtype=Ap.indices.dtype)
+    np.take(inv, Ap.indices, out=Ap.indices, mode="clip")  # "raise" would buffer the output
+    Ap.has_sorted_indices = False
+    return Ap
+
+
+class SweepSmoother:
+    """Forward and backward Gauss–Seidel in the matrix order and in each extra ordering."""
+
+    def __init__(self, A, orderings=()):
+        A = A.tocsr()
+        A.sort_indices()
+        self.A = A
+        self.n = A.shape[0]
+        self.copies = []
+        for perm in orderings:
+            perm = np.asarray(perm, dtype=np.int64)
+            self.copies.append((perm, permuted(A, perm)))
+
+    def smooth(self, x, r, times: int = 1):
+        """``times`` rounds of all sweeps on ``A x = r``, in place; returns ``x``."""
+        for _ in range(times):
+            _gs(self.A, x, r)
+            for perm, Ap in self.copies:
+                xp, rp = x[perm], r[perm]
+                _gs(Ap, xp, rp)
+                x[perm] = xp
+        return x
+
+
+class QuadrantSmoother:
+    """Two Gauss–Seidel passes in the quadrant ordering (:func:`~srhc_pde.numerics.orderings.quadrant_ordering`):
+    each pass visits every row once, each heading quadrant in its own downstream order; the second
+    pass takes the quadrants in reverse order. A quarter of the work of the four full sweeps per
+    pass; used on the angular multigrid levels, where the coarse levels carry the θ coupling."""
+
+    def __init__(self, A, ordering, passes: int = 2):
+        from pyamg import amg_core
+
+        self._gs = amg_core.gauss_seidel
+        perm, bounds, forward = ordering
+        A = A.tocsr()
+        self.A = A
+        self.n = A.shape[0]
+        self.perm = np.asarray(perm, dtype=np.int64)
+        self.Ap = permuted(A, self.perm)
+        self.blocks = [(int(bounds[q]), int(bounds[q + 1]), bool(forward[q])) for q in range(4)
+                       if bounds[q + 1] > bounds[q]]
+        self.passes = passes
+
+    def smooth(self, x, r, times: int = 1):
+        """``times`` × ``passes`` passes on ``A x = r``, in place; returns ``x``."""
+        M, p = self.Ap, self.perm
+        xp, rp = x[p], np.ascontiguousarray(r[p])
+        for t in range(times * self.passes):
+            for lo, hi, fwd in (self.blocks if t % 2 == 0 else self.blocks[::-1]):
+                if fwd:
+                    self._gs(M.indptr, M.indices, M.data, xp, rp, lo, hi, 1)
+                else:
+                    self._gs(M.indptr, M.indices, M.data, xp, rp, hi - 1, lo - 1, -1)
+        x[p] = xp
+        return x
+
+
+class KrylovPreconditioner:
+    """A preconditioner ``apply(r)`` for ``A``, solved with by stationary iteration while it
+    contracts fast, else by restarted GMRES (scipy, restart 60)."""
+
+    A = None
+    restart = 60
+    #: the stationary iteration goes on while each step cuts the true residual at least this much
+    contraction = 0.3
+
+    def apply(self, r):  # pragma: no cover - every subclass defines it
+        raise NotImplementedError
+
+    def solve(self, b, x0, tol, maxiter, residuals):
+        """Solve ``A x = b`` to relative residual ``tol``; returns ``(x, info)`` (0 converged, > 0
+        iteration budget spent).
+
+        First the stationary iteration x ← x + M(b − A x) with this preconditioner M: one apply
+        and one product with A per step, no Krylov basis. With the angular multigrid it cuts the
+        true residual 20–30× per step, and then it needs no more steps than GMRES and about 60 %
+        of its time (left leg: 6 steps in 1.9 s against 7 iterations in 3.1 s). When a step cuts it less than
+        :attr:`contraction` (the sweeps alone, a hard closed-loop system), GMRES goes on from
+        the best iterate so far. ``residuals`` gets 1.0 and then, per step, the true relative
+        residual of the stationary steps, or the relative preconditioned residual norm GMRES
+        reports after each of its iterations.
+        """
+        import scipy.sparse.linalg as spla
+
+        A, n = self.A, self.A.shape[0]
+        bnorm = float(np.linalg.norm(b)) or 1.0
+        x = np.array(x0, dtype=float)
+        r = b - A @ x
+        first = last = float(np.linalg.norm(r)) or 1.0
+        residuals.append(1.0)
+        if last <= tol * bnorm:  # a warm start that already meets the tolerance
+            return x, 0
+        while len(residuals) <= maxiter:
+            step = x + self.apply(r)
+            r_step = b - A @ step
+            now = float(np.linalg.norm(r_step))
+            if now > self.contraction * last:
+                break
+            x, r, last = step, r_step, now
+            residuals.append(now / first)
+            if now <= tol * bnorm:
+                return x, 0
+        left = maxiter - (len(residuals) - 1)
+        if left <= 0:
+            return x, 1
+        M = spla.LinearOperator((n, n), matvec=self.apply, dtype=float)
+        x, info = spla.gmres(A, b, x0=x, rtol=tol, atol=0.0, restart=self.restart,
+                             maxiter=max(1, -(-left // self.restart)), M=M, callback=residuals.append,
+                             callback_type="pr_norm")
+        return x, int(info)
+
+
+class SweepPreconditioner(KrylovPreconditioner):
+    """GMRES preconditioned by one round of the four sweeps (no coarse levels)."""
+
+    def __init__(self, A, orderings=()):
+        self.smoother = SweepSmoother(A, orderings)
+        self.A = self.smoother.A
+
+    def apply(self, r):
+        return self.smoother.smooth(np.zeros(self.smoother.n), np.ascontiguousarray(r, dtype=float))
+
+
+class AngularMultigrid(KrylovPreconditioner):
+    """Angular multigrid V-cycle (see the module docstring) as a GMRES preconditioner.
+
+    Parameters
+    ----------
+    A : sparse matrix
+        The fine operator, unknowns ordered planar node major, θ fastest, every planar node
+        carrying all nθ headings.
+    n_theta : int
+    family
+        Has ``system(n_theta)`` (the rediscretized LinearSystem) and ``quadrant_ordering(n_theta)``.
+    coarsest : int
+        Stop halving nθ below this (and where nθ is odd).
+    coarse_sweeps : int
+        Sweep rounds on the coarsest level.
+    """
+
+    def __init__(self, A, n_theta: int, family, coarsest: int = 32, coarse_sweeps: int = 3):
+        self.levels = [(n_theta, QuadrantSmoother(A, family.quadrant_ordering(n_theta)))]
+        nt = n_theta
+        while nt % 2 == 0 and nt // 2 >= max(coarsest, 4):
+            nt //= 2
+            sysc = family.system(nt)
+            self.levels.append((nt, QuadrantSmoother(sysc.A, family.quadrant_ordering(nt))))
+        self.coarse_sweeps = coarse_sweeps
+        self.A = self.levels[0][1].A
+
+    def operator_complexity(self) -> float:
+        """Nonzeros over all levels / nonzeros of the fine level."""
+        return sum(sm.A.nnz for _, sm in self.levels) / self.levels[0][1].A.nnz
+
+    def __repr__(self):
+        rows = "\n".join(f"  {lvl:>5} | {nt:>4} | {sm.n:>10,} | {sm.A.nnz:>11,}"
+                         for lvl, (nt, sm) in enumerate(self.levels))
+        return f"AngularMultigrid\n  level |   nθ |   unknowns |    nonzeros\n{rows}"
+
+    @staticmethod
+    def _prolong(ec, nt_coarse):
+        E = ec.reshape(-1, nt_coarse)
+        F = np.empty((E.shape[0], 2 * nt_coarse))
+        F[:, 0::2] = E
+        F[:, 1::2] = 0.5 * (E + np.roll(E, -1, axis=1))
+        return F.ravel()
+
+    @staticmethod
+    def _restrict(rf, nt_fine):
+        R = rf.reshape(-1, nt_fine)
+        odd = R[:, 1::2]
+        return (0.5 * R[:, 0::2] + 0.25 * odd + 0.25 * np.roll(odd, 1, axis=1)).ravel()
+
+    def _vcycle(self, level, r):
+        nt, sm = self.levels[level]
+        x = np.zeros(len(r))
+        if level == len(self.levels) - 1:
+            return sm.smooth(x, r, self.coarse_sweeps)
+        sm.smooth(x, r)
+        ec = self._vcycle(level + 1, np.ascontiguousarray(self._restrict(r - sm.A @ x, nt)))
+        x += self._prolong(ec, nt // 2)
+        return sm.smooth(x, r)
+
+    def apply(self, r):
+        return self._vcycle(0, np.ascontiguousarray(r, dtype=float))
