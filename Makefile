@@ -25,14 +25,14 @@ test-all: $(STAMP)
 	$(BIN)/python -m pytest -q -m ''
 
 bench: $(STAMP)
-	$(BIN)/python validation/bench_solve.py
-	$(BIN)/python validation/bench_solve.py --levels 1:64 --schemes aligned --goal-patch 0.25 --repeat 3 --against . \
+	$(BIN)/python -m validation.bench_solve
+	$(BIN)/python -m validation.bench_solve --levels 1:64 --schemes aligned --goal-patch 0.25 --repeat 3 --against . \
 		--json validation/results/bench_goal_patch.json
-	$(BIN)/python validation/bench_controller.py
-	$(BIN)/python validation/bench_montecarlo.py
-	$(BIN)/python validation/bench_runtime.py
-	$(BIN)/python validation/bench_bundle.py
-	$(BIN)/python validation/bench_plan.py
+	$(BIN)/python -m validation.bench_controller
+	$(BIN)/python -m validation.bench_montecarlo
+	$(BIN)/python -m validation.bench_runtime
+	$(BIN)/python -m validation.bench_bundle
+	$(BIN)/python -m validation.bench_plan
 
 meshes: $(STAMP)
 	$(BIN)/python meshes/make_meshes.py

@@ -1,6 +1,5 @@
 """Shared fixtures: the canonical domains and a few coarse fields (solved once per session)."""
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +9,6 @@ import srhc_pde
 
 ROOT = Path(__file__).resolve().parents[1]
 MESHES = ROOT / "meshes"
-sys.path.insert(0, str(ROOT / "validation"))  # test helpers that live with the validation tools (simrobot)
 
 
 @pytest.fixture(scope="session", autouse=True)

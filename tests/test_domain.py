@@ -8,6 +8,7 @@ from scipy.spatial import Delaunay
 
 import srhc_pde
 from srhc_pde import DomainError, GridError, load_domain
+from srhc_pde.missions.mission import relocated_mission_text
 from srhc_pde.numerics.fieldsolve import make_grid
 
 CANONICAL = {
@@ -164,8 +165,7 @@ def test_unknown_keys_in_missions_and_profiles(tmp_path):
     (tmp_path / "p.toml").write_text(text.replace("rate = -0.6", "rte = -0.6"))
     with pytest.raises(ProfileError, match=r"\[\[commands\]\] 0: unknown key 'rte'; valid keys: rate"):
         load_profile(tmp_path / "p.toml")
-    m = (MESHES / "wall_course.toml").read_text().replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')
-    m = m.replace('domain = "', f'domain = "{MESHES}/')
+    m = relocated_mission_text("wall_course")
     (tmp_path / "m.toml").write_text(m.replace("heading_deg = 90.0", "heading = 90.0"))
     with pytest.raises(MissionError, match="leg 3: unknown key 'heading'; valid keys: heading_deg"):
         load_mission(tmp_path / "m.toml")

@@ -11,7 +11,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from fuzzing import READERS, field_and_bundle_bytes, one_line, readers
+from validation.fuzzing import READERS, field_and_bundle_bytes, one_line, readers
 from hypothesis import HealthCheck, given, settings
 
 from srhc_pde import Field, SrhcError

@@ -8,11 +8,12 @@ import warnings
 import numpy as np
 import pytest
 from conftest import MESHES, ROOT
-from labfiles import TRUE, all_formats, trajectories, write_bag, write_motive, write_vicon
+from validation.labfiles import TRUE, all_formats, trajectories, write_bag, write_motive, write_vicon
 
 from srhc_pde.cli import main
 from srhc_pde.lab.identify import LogError, identify
 from srhc_pde.lab.readers import read_lab_logs, runs_from_samples
+from srhc_pde.missions.mission import relocated_mission_text
 
 pytest.importorskip("rosbags")
 
@@ -126,12 +127,11 @@ def test_euler_orders_and_vicon_objects(tmp_path):
 def test_runtime_log_of_a_flown_mission_reidentifies(tmp_path):
     """Fly the wall course over loopback (simulated robot with the profile's rates, σ = 0.25), then
     identify from the runtime's own log: the labels are the commands it sent."""
-    from simrobot import loopback
+    from validation.simrobot import loopback
 
     from srhc_pde.core.commands import load_profile
 
-    mission = (MESHES / "wall_course.toml").read_text().replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')
-    mission = mission.replace('domain = "', f'domain = "{MESHES}/') + "\n[resolution]\nh = 2.0\nn_theta = 32\n"
+    mission = relocated_mission_text("wall_course", resolution=(2.0, 32))
     (tmp_path / "wc.toml").write_text(mission)
     assert main(["export", str(tmp_path / "wc.toml"), "-o", str(tmp_path / "b.npz"), "--cache",
                  str(tmp_path / "cache")]) == 0
@@ -176,8 +176,7 @@ def test_mocap_pose_source_with_the_librarys_mock(tmp_path):
 
 
 def bundle_for_mocap(tmp_path):
-    mission = (MESHES / "wall_course.toml").read_text().replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')
-    mission = mission.replace('domain = "', f'domain = "{MESHES}/') + "\n[resolution]\nh = 4.0\nn_theta = 16\n"
+    mission = relocated_mission_text("wall_course", resolution=(4.0, 16))
     (tmp_path / "wc.toml").write_text(mission)
     assert main(["export", str(tmp_path / "wc.toml"), "-o", str(tmp_path / "m.npz"), "--cache",
                  str(tmp_path / "cache")]) == 0

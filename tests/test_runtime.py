@@ -9,19 +9,19 @@ import time
 import numpy as np
 import pytest
 from conftest import MESHES, ROOT
-from simrobot import free_udp_port, loopback, udp_receiver
+from validation.simrobot import free_udp_port, loopback, udp_receiver
 from srhc_robot.radio import parse_xbee_tx_frame, thrust_payload, xbee_tx_frame
 
-from srhc_pde.core.bundle import BundleError, load_bundle
 from srhc_pde.cli import main as pde_main
+from srhc_pde.core.bundle import BundleError, load_bundle
+from srhc_pde.missions.mission import relocated_mission_text
 
 
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory):
     """The wall course at a coarse resolution (2 mm, 32 headings), exported."""
     d = tmp_path_factory.mktemp("bundle")
-    mission = (MESHES / "wall_course.toml").read_text().replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')
-    mission = mission.replace('domain = "', f'domain = "{MESHES}/') + "\n[resolution]\nh = 2.0\nn_theta = 32\n"
+    mission = relocated_mission_text("wall_course", resolution=(2.0, 32))
     mpath = d / "wc.toml"
     mpath.write_text(mission)
     out = d / "wc.npz"
@@ -192,13 +192,13 @@ def test_bundle_keeps_what_the_controller_reads_bit_for_bit(bundle, tmp_path):
     from srhc_pde.core.controller import SwitchingController
     from srhc_pde.core.grid import INTERIOR
     from srhc_pde.core.legs import Leg
-    from srhc_pde.missions.mission import load_mission
     from srhc_pde.missions.fields import mission_legs
+    from srhc_pde.missions.mission import load_mission
 
     b = load_bundle(bundle)
-    text = (MESHES / "wall_course.toml").read_text().replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')
+    text = relocated_mission_text("wall_course", resolution=(2.0, 32))
     mission_file = tmp_path / "wc.toml"
-    mission_file.write_text(text.replace('domain = "', f'domain = "{MESHES}/') + "\n[resolution]\nh = 2.0\nn_theta = 32\n")
+    mission_file.write_text(text)
     legs = mission_legs(load_mission(mission_file), cache_dir=bundle.parent / "cache")
     rng = np.random.default_rng(1)
     for k in (0, 2, 3):

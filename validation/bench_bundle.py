@@ -13,7 +13,7 @@ leg-switch time, commands against the previous bundle format, the wall course's 
   (float16 ω*, g via uint16), command by command.
 - The wall course at 3 Hz by Monte Carlo, controller over the bundle's fields, 1000 runs.
 
-    python validation/bench_bundle.py
+    python -m validation.bench_bundle
 """
 
 from __future__ import annotations
@@ -29,11 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import save_result  # noqa: E402
-from simrobot import free_udp_port, udp_receiver  # noqa: E402
+from validation.common import ROOT, save_result
+from validation.simrobot import free_udp_port, udp_receiver
 
 ANGLE = math.radians(30.0)
 LENGTH, WIDTH, GOAL_AT = 350.0, 100.0, 290.0
@@ -181,7 +179,8 @@ def main() -> int:
     save_result("bench_bundle", {"rows": rows, "leg_area_mm2": corridor().region.area,
                                  "wall_course_bundle_mb": wc.stat().st_size / 1e6,
                                  "commands_same": same, "commands_total": total, "commands_differ_at": where,
-                                 "wall_course_mc_3hz": {"p": mc.p, "ci95": [mc.low, mc.high], "runs": 1000}})
+                                 "wall_course_mc_3hz": {"p": mc.p, "ci95": [mc.low, mc.high], "runs": 1000}},
+                depends_on_scheme=False)
     return 0
 
 

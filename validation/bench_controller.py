@@ -4,7 +4,7 @@ Replays the poses of simulated runs (3 Hz samples) through the controller and ti
 with ``time.perf_counter_ns``. Prints median, 99th percentile and max, and writes
 ``validation/results/bench_controller.json``.
 
-    python validation/bench_controller.py [--poses 20000]
+    python -m validation.bench_controller [--poses 20000]
 """
 
 from __future__ import annotations
@@ -17,10 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import _commit, machine  # noqa: E402
+from validation.common import ROOT, save_result
 
 
 def main(argv=None) -> int:
@@ -51,13 +49,11 @@ def main(argv=None) -> int:
                 lat[i] = time.perf_counter_ns() - t0
             times.append(lat)
     lat_us = np.concatenate(times)[: args.poses] / 1e3
-    res = {"benchmark": "bench_controller", "commit": _commit(), "machine": machine(), "poses": int(len(lat_us)),
-           "median_us": float(np.median(lat_us)), "p99_us": float(np.percentile(lat_us, 99)),
+    res = {"poses": int(len(lat_us)), "median_us": float(np.median(lat_us)), "p99_us": float(np.percentile(lat_us, 99)),
            "max_us": float(lat_us.max())}
     print(f"SwitchingController.step over {res['poses']} poses of simulated wall-course runs:")
     print(f"  median {res['median_us']:.1f} µs   p99 {res['p99_us']:.1f} µs   max {res['max_us']:.1f} µs")
-    Path(args.json).write_text(json.dumps(res, indent=1))
-    print(f"wrote {args.json}")
+    save_result("bench_controller", res, path=args.json, depends_on_scheme=False)
     return 0
 
 

@@ -12,10 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import save_result  # noqa: E402
+from validation.common import ROOT, save_result
 
 
 def main() -> int:
@@ -34,7 +32,7 @@ def main() -> int:
               flush=True)
     print(f"speed-up with 2 workers: {rows[1]['path_steps_per_s'] / rows[0]['path_steps_per_s']:.2f}x")
     out = {"rows": rows}
-    save_result("bench_montecarlo", out)
+    save_result("bench_montecarlo", out, depends_on_scheme=False)
     return 0
 
 

@@ -7,7 +7,7 @@ closed-loop PDE and measured by Monte Carlo at 3 Hz (1000 runs, 95 % interval), 
 runs' pose samples outside the true arena (0: no run touches a wall or obstacle before it ends).
 Writes ``results/bench_plan.json`` and ``results/bench_plan_<arena>.png``.
 
-    python validation/bench_plan.py [--runs 1000] [--arenas slalom,slalom_map,wall_course]
+    python -m validation.bench_plan [--runs 1000] [--arenas slalom,slalom_map,wall_course]
 """
 
 from __future__ import annotations
@@ -19,11 +19,9 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
 
-from arenas import REQUESTS, wall_course_arena, write_room_map, write_slalom  # noqa: E402
-from bench_solve import RESULTS, save_result  # noqa: E402
+from validation.arenas import REQUESTS, wall_course_arena, write_room_map, write_slalom
+from validation.common import RESULTS, ROOT, save_result
 
 
 def arena_by_name(name: str, folder: Path):

@@ -19,11 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import save_result  # noqa: E402
-from simrobot import free_udp_port, udp_receiver  # noqa: E402
+from validation.common import ROOT, save_result
+from validation.simrobot import free_udp_port, udp_receiver
 
 
 def main() -> int:
@@ -77,7 +75,7 @@ def main() -> int:
           f"p99 {res['latency_p99_us']:.1f} µs, max {res['latency_max_us']:.0f} µs")
     print(f"  start-up {res['startup_s']:.2f} s, peak resident memory {res['peak_rss_mb']:.1f} MB, "
           f"bundle {res['bundle_mb']:.1f} MB")
-    save_result("bench_runtime", res)
+    save_result("bench_runtime", res, depends_on_scheme=False)
     return 0
 
 

@@ -13,11 +13,11 @@ The machine is shared and noisy (one case's total varies by 30 % between runs), 
 cases from another commit's source tree (``git worktree add /tmp/before <commit>``), alternating
 with this tree's, and prints the ratio of the median totals.
 
-    python validation/bench_solve.py                              # all domains, aligned and upwind
-    python validation/bench_solve.py --domains left --levels 4:16 2:32
-    python validation/bench_solve.py --levels 1:64 --schemes aligned --repeat 3 \
+    python -m validation.bench_solve                              # all domains, aligned and upwind
+    python -m validation.bench_solve --domains left --levels 4:16 2:32
+    python -m validation.bench_solve --levels 1:64 --schemes aligned --repeat 3 \
         --domains straight left right validation/room.toml --against /tmp/before
-    python validation/bench_solve.py --levels 1:64 --schemes aligned --goal-patch 0.25 \
+    python -m validation.bench_solve --levels 1:64 --schemes aligned --goal-patch 0.25 \
         --against . --json validation/results/bench_goal_patch.json   # the patch's cost and accuracy
 """
 
@@ -26,15 +26,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
 import time
 from pathlib import Path
+from validation.common import RESULTS, ROOT, commit, machine, stamp, write_json
 
-ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "validation" / "results"
 
 
 def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol: float | None = None,
@@ -44,8 +42,14 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol:
     import pyamg  # noqa: F401  (imports are start-up, not solve time)
     import scipy.sparse.linalg  # noqa: F401
 
+    import importlib
+
     import srhc_pde
-    from srhc_pde.numerics import aligned  # noqa: F401
+
+    try:  # the scheme's module, wherever the measured tree keeps it
+        importlib.import_module("srhc_pde.numerics.aligned")
+    except ImportError:
+        importlib.import_module("srhc_pde.aligned")
 
     d = srhc_pde.load_domain(domain if domain.endswith(".toml") else ROOT / "meshes" / f"{domain}.toml")
     t0 = time.perf_counter()
@@ -61,9 +65,10 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol:
     st = f.stats
     acc = {}
     if domain in ("straight", "left", "right"):
-        from srhc_pde.report import load_reference, reference_errors
+        from srhc_pde import report
 
-        acc = {k: v for k, v in reference_errors(f, load_reference(domain)).items() if k != "g"}
+        errors = getattr(report, "reference_errors", None) or getattr(report, "_errors")  # older trees: _errors
+        acc = {k: v for k, v in errors(f, report.load_reference(domain)).items() if k != "g"}
     return {**acc, **patch,
         "domain": Path(domain).stem, "h": h, "n_theta": n_theta, "scheme": scheme, "solver": st["method"],
         "unknowns": st["unknowns"], "nonzeros": st["nonzeros"], "assembly_s": st["assembly_s"],
@@ -76,8 +81,10 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol:
 
 def _run_subprocess(tree: Path, case: list, tol, goal_patch=None) -> dict | None:
     """One case in a fresh process importing the package from ``tree``; None (stderr shown) on failure."""
-    env = {**os.environ, "PYTHONPATH": str(tree)}
-    out = subprocess.run([sys.executable, __file__, "--case", *case] + ([] if tol is None else ["--tol", str(tol)])
+    # -P: no current directory in front, so ``tree``'s srhc_pde is the one measured (validation is
+    # this repository's package wherever ``tree`` has none)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(ROOT)])}
+    out = subprocess.run([sys.executable, "-P", "-m", "validation.bench_solve", "--case", *case] + ([] if tol is None else ["--tol", str(tol)])
                          + ([] if goal_patch is None else ["--goal-patch", str(goal_patch)]),
                          capture_output=True, text=True, env=env, cwd=tree)
     if out.returncode != 0:
@@ -90,34 +97,6 @@ def _median_run(runs: list, tree: str) -> dict:
     """The run with the median total time, with every run's total."""
     ordered = sorted(runs, key=lambda r: r["total_s"])
     return {**ordered[(len(ordered) - 1) // 2], "totals_s": [r["total_s"] for r in runs], "tree": tree}
-
-
-def _commit(tree: Path = ROOT) -> str:
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tree, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=tree, capture_output=True,
-                               text=True).stdout.strip()
-        return sha + ("-dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
-def save_result(name: str, doc: dict) -> Path:
-    """Write ``doc`` (with the commit and machine added) to ``validation/results/<name>.json``."""
-    doc = {"benchmark": name, "commit": _commit(), "machine": machine(), **doc}
-    path = RESULTS / f"{name}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(doc, indent=1))
-    os.replace(tmp, path)
-    print(f"wrote {path}")
-    return path
-
-
-def machine() -> dict:
-    return {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
-            "processor": platform.processor() or platform.machine()}
 
 
 COLUMNS = [("domain", "{:<8}"), ("scheme", "{:<8}"), ("h", "{:>4g}"), ("n_theta", "{:>4d}"), ("unknowns", "{:>10,}"),
@@ -191,15 +170,11 @@ def main(argv=None) -> int:
     print()
     print(f"solver {args.solver}, {machine()}")
     print(table([r for r in rows if r["tree"] == "this"]))
-    result = {"benchmark": "bench_solve", "commit": _commit(), "tol": args.tol, "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-              "machine": machine(), "repeat": args.repeat, "goal_patch": args.goal_patch, "rows": rows}
+    result = stamp("bench_solve", {"tol": args.tol, "date": time.strftime("%Y-%m-%d %H:%M:%S"), "repeat": args.repeat,
+                                   "goal_patch": args.goal_patch, "rows": rows})
     if args.against:
-        result.update(against=str(trees[1][1]), against_commit=_commit(trees[1][1]), ratios=ratios)
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(args.json).with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=1))
-    os.replace(tmp, args.json)
-    print(f"wrote {args.json}")
+        result.update(against=str(trees[1][1]), against_commit=commit(trees[1][1]), ratios=ratios)
+    write_json(args.json, result)
     if rows and "rms_far" in rows[0]:
         png = Path(args.json).with_suffix(".png")
         plot([r for r in rows if r["tree"] == "this" and "rms_far" in r], png)

@@ -8,8 +8,8 @@ random, half heading roughly toward the goal, all ≥ 5 mm from walls), ``--runs
 beside it, Monte Carlo with the feedback sampled at 3 Hz. Prints a table and writes
 ``validation/results/closed_loop_check.json``.
 
-    python validation/closed_loop_check.py [--profile meshes/profiles/octoroach_slow.toml]
-    python validation/closed_loop_check.py --finer 0.5:64 0.5:32
+    python -m validation.closed_loop_check [--profile meshes/profiles/octoroach_slow.toml]
+    python -m validation.closed_loop_check --finer 0.5:64 0.5:32
 
 ``--finer H:NTHETA`` also solves each closed loop on that grid (the same controller: each node
 commanded as the controller commands at that state, ``closed_loop_field(..., h=H, n_theta=NTHETA)``)
@@ -29,11 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import _commit, machine  # noqa: E402
-from make_mc_reference import sample_states  # noqa: E402
+from validation.common import ROOT, save_result
+from validation.make_mc_reference import sample_states
 
 
 def agreement(pde, mc, low, high) -> tuple[int, float]:
@@ -119,10 +117,8 @@ def main(argv=None) -> int:
             summary[f"{level} extrapolated"] = {"inside99": n_in, "max_error": worst}
             print(f"  extrapolated to h -> 0 from h = {DEFAULT_H:g} and {h:g} mm: inside at {n_in}/{len(rows)}, "
                   f"max |PDE - MC| {worst:.4f}")
-    out = {"benchmark": "closed_loop_check", "commit": _commit(), "machine": machine(), "profile": profile.name,
-           "runs": args.runs, "fraction_inside99": frac, "finer": summary, "rows": rows}
-    Path(args.json).write_text(json.dumps(out, indent=1))
-    print(f"wrote {args.json}")
+    save_result("closed_loop_check", {"profile": profile.name, "runs": args.runs, "fraction_inside99": frac,
+                                      "finer": summary, "rows": rows}, path=args.json)
     return 0
 
 

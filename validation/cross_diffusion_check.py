@@ -12,7 +12,7 @@ heading; a path that the added motion carries out of D counts as a wall hit, int
 hit). If the PDE's deficit is that diffusion, the perturbed Monte Carlo lands near the PDE.
 Prints a table and writes ``validation/results/cross_diffusion_check.json``.
 
-    python validation/cross_diffusion_check.py [--diffusion 0.25 0.5] [--runs 10000]
+    python -m validation.cross_diffusion_check [--diffusion 0.25 0.5] [--runs 10000]
 """
 
 from __future__ import annotations
@@ -25,10 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import save_result  # noqa: E402
+from validation.common import ROOT, save_result
 
 
 def lateral_mc(domain, model, feedback, q0, runs: int, diffusion: float, rng, dt: float = 0.01,

@@ -5,7 +5,7 @@ pose noise; ``tests/labfiles.py``), writes the same samples as the package's CSV
 bags, a bare MCAP, Motive and Vicon exports and the runtime's log, identifies from each and prints
 v, σ and the rates against the true values. Writes ``validation/results/labdata_check.json``.
 
-    python validation/labdata_check.py
+    python -m validation.labdata_check
 """
 
 from __future__ import annotations
@@ -15,12 +15,9 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
-sys.path.insert(0, str(ROOT / "tests"))
 
-from bench_solve import save_result  # noqa: E402
-from labfiles import MODEL, TRUE, all_formats, trajectories  # noqa: E402
+from validation.common import ROOT, save_result, wall_course_file
+from validation.labfiles import MODEL, TRUE, all_formats, trajectories
 
 
 def fly_and_identify(seeds=(3, 4, 5, 6)) -> dict:
@@ -28,17 +25,14 @@ def fly_and_identify(seeds=(3, 4, 5, 6)) -> dict:
     bundle's σ), then identify from the runtime's logs: the closed-loop commands are the labels."""
     import subprocess
 
-    from simrobot import loopback
+    from validation.simrobot import loopback
 
     from srhc_pde.core.commands import load_profile
     from srhc_pde.lab.identify import identify
     from srhc_pde.lab.readers import read_lab_logs
 
     work = Path(tempfile.mkdtemp())
-    mission = (ROOT / "meshes" / "wall_course.toml").read_text()
-    mission = mission.replace('profile = "profiles/', f'profile = "{ROOT}/meshes/profiles/')
-    mission = mission.replace('domain = "', f'domain = "{ROOT}/meshes/') + "\n[resolution]\nh = 2.0\nn_theta = 32\n"
-    (work / "wc.toml").write_text(mission)
+    wall_course_file(work)
     subprocess.run([sys.executable, "-m", "srhc_pde.cli", "export", str(work / "wc.toml"), "-o", str(work / "b.npz")],
                    check=True, capture_output=True)
     logs = []
@@ -89,7 +83,8 @@ def main() -> int:
     print(f"largest difference from the package CSV's v or sigma: {worst:.2e}")
     save_result("labdata_check", {"truth": {"v": MODEL.v, "sigma": MODEL.sigma, "rates": {k: r for k, (r, _) in
                                                                                             TRUE.items()}},
-                                  "formats": rows, "largest_difference_from_csv": worst, "flown": flown})
+                                  "formats": rows, "largest_difference_from_csv": worst, "flown": flown},
+                depends_on_scheme=False)
     return 0
 
 

@@ -15,7 +15,7 @@ lattice nodes bracketing each landing point by
 and compares the success probability at the start states of ``validation/results/closed_loop_check.json``
 with its Monte Carlo 99 % intervals. Writes ``validation/results/landing_check.json``.
 
-    python validation/landing_check.py
+    python -m validation.landing_check
 """
 
 from __future__ import annotations
@@ -27,10 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import save_result  # noqa: E402
+from validation.common import ROOT, save_result
 
 
 def _lagrange(t):

@@ -11,8 +11,8 @@ the commit. Runs for several minutes; the result is committed so tests and bench
 2–15 mm from the goal disc's edge and ≥ 5 mm from walls, headed within ±30° of grazing the disc
 (the tangent from the state, either side), where g changes fastest.
 
-    python validation/make_mc_reference.py [--workers 2] [--domains straight left right]
-    python validation/make_mc_reference.py --add-near-goal 24
+    python -m validation.make_mc_reference [--workers 2] [--domains straight left right]
+    python -m validation.make_mc_reference --add-near-goal 24
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from validation.common import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "validation" / "reference"
 
 

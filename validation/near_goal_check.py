@@ -16,7 +16,7 @@ goal disc's edge, headed within ±30° of grazing it):
 
 Writes ``validation/results/near_goal_check.json``.
 
-    python validation/near_goal_check.py [--h 0.5 0.25]
+    python -m validation.near_goal_check [--h 0.5 0.25]
 """
 
 from __future__ import annotations
@@ -28,10 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import save_result  # noqa: E402
+from validation.common import ROOT, save_result
 
 MARGIN = 20.0  # mm of patch around the goal disc (the GoalPatch default)
 

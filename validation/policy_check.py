@@ -16,10 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import save_result  # noqa: E402
+from validation.common import ROOT, save_result
 
 
 def main(runs: int = 4000) -> int:

@@ -1,8 +1,8 @@
 """Robustness under bad input, faults and load: every reader fuzzed, the field cache under faults,
 ``srhc-robot`` over loopback with a faulty wire, signals and a soak.
 
-    python validation/robustness.py                  # about 5 minutes: 1-minute soak
-    python validation/robustness.py --soak-minutes 10 --examples 1500
+    python -m validation.robustness                  # about 5 minutes: 1-minute soak
+    python -m validation.robustness --soak-minutes 10 --examples 1500
 
 1. **Readers** (``tests/fuzzing.py``, the inputs of ``tests/test_fuzz.py``): per reader, how many
    inputs were tried, valid, refused cleanly (an ``SrhcError`` / ``ValueError`` with a one-line
@@ -43,17 +43,14 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
-sys.path.insert(0, str(ROOT / "tests"))
 
-from bench_solve import RESULTS, _commit, save_result  # noqa: E402
-from simrobot import Faults, free_udp_port, simulate  # noqa: E402
+from validation.common import RESULTS, ROOT, commit, save_result, wall_course_file
+from validation.simrobot import Faults, free_udp_port, simulate
 
 
 # -- 1. readers -----------------------------------------------------------------------------------
 def fuzz_readers(examples: int, work: Path) -> dict:
-    from fuzzing import field_and_bundle_bytes, one_line, readers
+    from validation.fuzzing import field_and_bundle_bytes, one_line, readers
     from hypothesis import HealthCheck, given, settings
 
     def alarm(signum, frame):
@@ -197,10 +194,7 @@ def cache_faults(work: Path) -> dict:
 
 # -- 3. the runtime -------------------------------------------------------------------------------
 def export_bundle(work: Path) -> Path:
-    mission = (ROOT / "meshes" / "wall_course.toml").read_text()
-    mission = mission.replace('profile = "profiles/', f'profile = "{ROOT}/meshes/profiles/')
-    mission = mission.replace('domain = "', f'domain = "{ROOT}/meshes/') + "\n[resolution]\nh = 2.0\nn_theta = 32\n"
-    (work / "wc.toml").write_text(mission)
+    wall_course_file(work)
     bundle = work / "wc.npz"
     subprocess.run([sys.executable, "-m", "srhc_pde.cli", "export", str(work / "wc.toml"), "-o", str(bundle)],
                    check=True, capture_output=True)
@@ -429,7 +423,7 @@ def main(argv=None) -> int:
     old = RESULTS / "robustness.json"
     doc = {k: v for k, v in json.loads(old.read_text()).items() if k in ("readers", "cache", "runtime", "soak")} \
         if args.only and old.is_file() else {}
-    measured = {"commit": _commit(), "settings": vars(args)}
+    measured = {"commit": commit(), "settings": vars(args)}
     if "readers" in only:
         print(f"1. readers, {args.examples} inputs each")
         doc["readers"] = measured | {"results": fuzz_readers(args.examples, work / "readers")}
@@ -444,7 +438,7 @@ def main(argv=None) -> int:
         if "soak" in only:
             print(f"4. soak: poses at 500 Hz for {args.soak_minutes:g} min")
             doc["soak"] = measured | {"results": soak(bundle, work, args.soak_minutes)}
-    save_result("robustness", doc)
+    save_result("robustness", doc, depends_on_scheme=False)
     return 0
 
 

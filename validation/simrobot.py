@@ -9,9 +9,9 @@ command's achieved rate and speed (from the bundle's robot profile) to the stoch
 car with the bundle's noise (:func:`srhc_pde.montecarlo.paths.simulate_open_loop`). A command
 older than its run time (``run_ms`` of simulated time) lapses to Stop, as on the robot.
 
-    python validation/simrobot.py --bundle B --send udp://127.0.0.1:9000 --listen udp://127.0.0.1:9001
+    python -m validation.simrobot --bundle B --send udp://127.0.0.1:9000 --listen udp://127.0.0.1:9001
 
-:func:`loopback` (``python validation/simrobot.py --loopback --bundle B``) runs ``srhc-robot``
+:func:`loopback` (``python -m validation.simrobot --loopback --bundle B``) runs ``srhc-robot``
 from the same interpreter against this simulated robot and checks that the mission completes:
 the end-to-end test of the runtime, also what CI runs in the robot's numpy-only venv.
 """

@@ -9,7 +9,7 @@ assembled system, so the times compare within the run). For the canonical domain
 from the reference's, over all of them and over those with g > 1e-3. Writes
 ``validation/results/tolerance_check.json``.
 
-    python validation/tolerance_check.py [--tols 1e-10 1e-8 1e-7 1e-6]
+    python -m validation.tolerance_check [--tols 1e-10 1e-8 1e-7 1e-6]
 """
 
 from __future__ import annotations
@@ -21,10 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "validation"))
 
-from bench_solve import save_result  # noqa: E402
+from validation.common import ROOT, save_result
 
 ROOM = ROOT / "validation" / "room.toml"
 

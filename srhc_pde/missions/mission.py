@@ -48,7 +48,7 @@ from ..core.controller import MODES
 from ..core.errors import MissionError
 from .fields import mission_legs
 
-__all__ = ["MissionError", "MissionLeg", "Mission", "load_mission", "write_mission", "check_mission", "MODES",
+__all__ = ["MissionError", "MissionLeg", "Mission", "load_mission", "write_mission", "check_mission", "MODES", "relocated_mission_text",
            "leg_starts"]
 
 
@@ -225,6 +225,35 @@ def load_mission(path) -> Mission:
                       resolution, workspace, mode, str(path))
     check_mission(mission)
     return mission
+
+
+def relocated_mission_text(path, resolution: tuple[float, int] | None = None) -> str:
+    """The text of the mission file ``path`` (or a built-in mission's name) with its relative
+    ``profile`` and ``domain`` paths made absolute, so an edited copy can be written anywhere;
+    with ``resolution`` ``(h mm, n_theta)`` a ``[resolution]`` table is appended.
+
+    Raises
+    ------
+    MissionError
+        ``resolution`` given for a file that has a ``[resolution]`` table already.
+    """
+    import json
+    import re
+
+    path = locate(path, "mission")
+    text = path.read_text()
+
+    def absolute(m):
+        target = path.parent / m.group(2)
+        return f"{m.group(1)}{json.dumps(str(target))}" if not Path(m.group(2)).is_absolute() and target.exists() else m.group(0)
+
+    text = re.sub(r'(?m)^(\s*(?:profile|domain)\s*=\s*)"([^"]+)"', absolute, text)
+    if resolution is not None:
+        if re.search(r"(?m)^\s*\[resolution\]", text):
+            raise MissionError(f"{path}: has a [resolution] table already")
+        h, n_theta = resolution
+        text = text.rstrip("\n") + f"\n\n[resolution]\nh = {float(h)!r}\nn_theta = {int(n_theta)}\n"
+    return text
 
 
 def write_mission(mission: Mission, out_dir) -> Path:

@@ -16,6 +16,7 @@ import numpy as np
 from hypothesis import strategies as st
 
 from srhc_pde import Field, SrhcError
+from srhc_pde.missions.mission import relocated_mission_text
 
 MESHES = Path(__file__).resolve().parents[1] / "meshes"
 READERS = ("domain TOML", "arena TOML", "profile TOML", "mission TOML", "boundary mesh (.msh)", "map_server YAML",
@@ -50,8 +51,7 @@ TOKENS = ["[", "]", "=", ",", '"', "\n", "0", "-1", "1e309", "nan", "inf", "[[",
 
 def mission_text() -> str:
     """The wall course with absolute paths, so it can be written anywhere."""
-    return ((MESHES / "wall_course.toml").read_text().replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')
-            .replace('domain = "', f'domain = "{MESHES}/'))
+    return relocated_mission_text("wall_course")
 
 
 def map_image() -> bytes:
@@ -161,12 +161,12 @@ def readers(field_bytes: bytes, bundle_bytes: bytes) -> dict:
     """``name → (strategy, read(folder, drawn) -> object or refusal)`` for every reader of the package."""
     from srhc_robot.transports import parse_pose
 
-    from srhc_pde.planning.arena import load_arena, read_map_server
     from srhc_pde.core.commands import load_profile
     from srhc_pde.formats.domainfile import load_domain, read_boundary_mesh
     from srhc_pde.lab.identify import read_logs
     from srhc_pde.lab.readers import read_lab_logs
     from srhc_pde.missions.mission import load_mission
+    from srhc_pde.planning.arena import load_arena, read_map_server
 
     def file(name, load):
         """Write the drawn text or bytes to ``name`` in the folder, then read it."""
@@ -224,7 +224,7 @@ def lab_files() -> dict:
     """Small valid lab files (one 1 s run at 50 Hz): Motive, Vicon, runtime log, ROS 1 bag, bare MCAP."""
     import tempfile
 
-    from labfiles import trajectories, write_bag, write_motive, write_runtime_log, write_vicon
+    from validation.labfiles import trajectories, write_bag, write_motive, write_runtime_log, write_vicon
 
     folder = Path(tempfile.mkdtemp(prefix="fuzz-lab-"))
     runs = trajectories(seed=0, n_runs=1, duration=1.0)[:1]
@@ -240,9 +240,9 @@ def field_and_bundle_bytes(folder, fields=None, model=None) -> tuple[bytes, byte
     import srhc_pde
     from srhc_pde.core.bundle import write_bundle
     from srhc_pde.core.commands import load_profile
-    from srhc_pde.formats.domainfile import load_domain
     from srhc_pde.core.geometry import Pose
     from srhc_pde.core.legs import Leg
+    from srhc_pde.formats.domainfile import load_domain
 
     model = model or srhc_pde.DubinsModel(v=20.0, sigma=0.25)
     if fields is None:
