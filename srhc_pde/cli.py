@@ -145,7 +145,7 @@ def cmd_solve(args) -> int:
                         **opts)
     field.save(out)
     gr = field.grid
-    print(f"{domain.name}: h = {gr.h:g} mm, n_theta = {gr.n_theta}, {field.meta['method']} "
+    print(f"{domain.name}: h = {gr.h:g} mm, n_theta = {gr.n_theta}, {field.method} "
           f"({field.meta['scheme']}) -> {out}")
     print(_stats_table(field.stats))
     _print_patch(field)
@@ -198,7 +198,7 @@ def cmd_info(args) -> int:
     gr = f.grid
     print(f"{args.field}: {f.kind.value} field of domain {f.domain.name!r} (geometry {f.domain.digest()})")
     print(f"  model            {f.meta.get('model')}")
-    print(f"  scheme           {f.meta.get('scheme')}  method {f.meta.get('method')}")
+    print(f"  scheme           {f.meta.get('scheme')}  method {f.method}")
     print(f"  grid             h = {gr.h:g} mm, n_theta = {gr.n_theta}, {gr.nx} x {gr.ny} x {gr.n_theta}")
     print(f"  g                min {f.g.min():.3g}, max {f.g.max():.3g}")
     print(f"  written by       srhc-pde {f.meta.get('package_version')}")

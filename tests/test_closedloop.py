@@ -5,15 +5,16 @@ import pytest
 from conftest import MESHES
 
 import srhc_pde
-from srhc_pde.numerics.closedloop import closed_loop_field, extrapolated_success, mission_success_fields
-from srhc_pde.montecarlo.missionsim import simulate_mission
 from srhc_pde.core.commands import load_profile
 from srhc_pde.core.controller import SwitchingController
 from srhc_pde.core.errors import ArgumentError
 from srhc_pde.core.feedback import CommandFeedback
 from srhc_pde.core.geometry import Pose
+from srhc_pde.core.grid import GOAL
 from srhc_pde.core.legs import Leg
 from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
+from srhc_pde.montecarlo.missionsim import simulate_mission
+from srhc_pde.numerics.closedloop import closed_loop_field, extrapolated_success, mission_success_fields
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +93,7 @@ def test_chaining_multiplies_through(coarse_fields, model):
     assert chained[0].probability(q0)[0] <= single.probability(q0)[0] + 1e-9
     assert chained[0].goal_value is None and chained[1].goal_value == 1.0
     # at a goal node of leg 0 the value is leg 1's probability at the same world state
-    i, j = np.argwhere(f.labels == 2)[0]
+    i, j = np.argwhere(f.labels == GOAL)[0]
     q_goal = np.array([[f.grid.x[i], f.grid.y[j], 0.0]])
     assert chained[0].g[i, j, 0] == pytest.approx(chained[1].probability(q_goal - [200.0, 0.0, 0.0])[0], abs=1e-9)
 

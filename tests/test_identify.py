@@ -10,7 +10,8 @@ from conftest import ROOT
 import srhc_pde
 from srhc_pde.cli import main
 from srhc_pde.core.commands import load_profile
-from srhc_pde.lab.identify import LogError, identify, read_logs
+from srhc_pde.lab.readers import LogError, read_logs
+from srhc_pde.lab.identify import identify
 from srhc_pde.montecarlo.paths import simulate_open_loop
 
 TRUE = {"Straight": (0.0, 20.0), "Clockwise": (-0.2, 17.0), "Counter-clockwise": (0.2, 17.0)}

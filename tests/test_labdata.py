@@ -7,11 +7,12 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import MESHES, ROOT
+from conftest import ROOT
 from validation.labfiles import TRUE, all_formats, trajectories, write_bag, write_motive, write_vicon
 
 from srhc_pde.cli import main
-from srhc_pde.lab.identify import LogError, identify
+from srhc_pde.lab.readers import LogError
+from srhc_pde.lab.identify import identify
 from srhc_pde.lab.readers import read_lab_logs, runs_from_samples
 from srhc_pde.missions.mission import relocated_mission_text
 

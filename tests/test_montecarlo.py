@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 import srhc_pde
-from srhc_pde.montecarlo.paths import ClearanceMap
+from srhc_pde.core.grid import GOAL
 from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
+from srhc_pde.montecarlo.paths import ClearanceMap
 from srhc_pde.montecarlo.statistics import wilson_interval
 
 TINY_NOISE = srhc_pde.DubinsModel(v=20.0, sigma=1e-6)
@@ -102,9 +103,9 @@ def test_montecarlo_field_method(domains, model):
     d = domains["straight"]
     msgs = []
     f = srhc_pde.solve_field(d, model, h=10.0, n_theta=4, method="montecarlo", n_paths=40, progress=msgs.append)
-    assert f.meta["method"] == "montecarlo" and f.stats["n_paths"] == 40
+    assert f.method == "montecarlo" and f.stats["n_paths"] == 40
     assert "projected" in msgs[0]
-    assert f.g.min() >= 0 and f.g.max() <= 1 and np.all(f.g[f.labels == 2] == 1)
+    assert f.g.min() >= 0 and f.g.max() <= 1 and np.all(f.g[f.labels == GOAL] == 1)
     with pytest.raises(ValueError, match="valid methods"):
         srhc_pde.solve_field(d, model, method="magic")
 

@@ -160,7 +160,7 @@ def test_bad_patches_are_refused_before_any_work(domains, model, left_patched):
     base, patched = left_patched
     with pytest.raises(ArgumentError, match="PDE fields of g"):
         srhc_pde.add_goal_patch(srhc_pde.Field(base.domain, base.grid, base.g, base.omega_nodes, base.labels,
-                                               {"method": "montecarlo"}), model, PATCH)
+                                               {}, method="montecarlo"), model, PATCH)
     with pytest.raises(ArgumentError, match="solved for the model"):
         srhc_pde.add_goal_patch(base, srhc_pde.DubinsModel(sigma=0.3), PATCH)
     with pytest.raises(ArgumentError, match="hit-probability"):

@@ -6,15 +6,15 @@ import math
 import numpy as np
 import pytest
 import shapely
-from arenas import REQUESTS, SLALOM, wall_course_arena, write_room_map, write_slalom
 from conftest import MESHES
 from PIL import Image
 
-from srhc_pde.planning.arena import ArenaError, load_arena
 from srhc_pde.cli import main
 from srhc_pde.core.controller import SwitchingController
 from srhc_pde.missions.mission import load_mission
+from srhc_pde.planning.arena import ArenaError, load_arena
 from srhc_pde.planning.planner import PlanError, PlanSettings, plan_mission, plan_route
+from validation.arenas import REQUESTS, SLALOM, wall_course_arena, write_room_map, write_slalom
 
 
 @pytest.fixture()
@@ -201,8 +201,8 @@ def test_mesh_arena(tmp_path):
 def test_field_solves_on_a_dask_cluster(tmp_path, slalom):
     """The planned mission's fields solved on a local Dask cluster equal the in-process solves."""
     distributed = pytest.importorskip("distributed")
-    from srhc_pde.missions.cache import field_cache_path
     from srhc_pde.core.field import Field
+    from srhc_pde.missions.cache import field_cache_path
     from srhc_pde.missions.fields import solve_mission_fields
 
     mission = plan_mission(slalom, (60.0, 300.0, 0.0), (290.0, 560.0), resolution=(5.0, 16))

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import MESHES, ROOT
+from conftest import ROOT
 from validation.simrobot import free_udp_port, loopback, udp_receiver
 from srhc_robot.radio import parse_xbee_tx_frame, thrust_payload, xbee_tx_frame
 
@@ -209,7 +209,7 @@ def test_bundle_keeps_what_the_controller_reads_bit_for_bit(bundle, tmp_path):
         g1 = (np.round(np.clip(src.g, 0, 1) * 65535).astype(np.uint16) * np.float32(1 / 65535)).astype(np.float16)
         kept = ~np.isnan(got.g[interior][:, 0])
         assert 0 < kept.mean() < 1 and np.array_equal(got.g[interior][kept], g1[interior][kept])
-        v1 = dataclasses.replace(src, g=g1, omega_nodes=om16, meta={**src.meta, "method": "bundle"})
+        v1 = dataclasses.replace(src, g=g1, omega_nodes=om16, method="bundle")
         old = SwitchingController([Leg(v1, legs[k].pose)], b.profile)
         new = SwitchingController([Leg(got, legs[k].pose)], b.profile)
         d = src.domain

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 
-from validation.common import ROOT, save_result
+from validation.common import save_result
 from validation.simrobot import free_udp_port, udp_receiver
 
 ANGLE = math.radians(30.0)
@@ -112,7 +112,7 @@ def version1_field(f):
     """A field as the previous bundle format stored and loaded it."""
     om = np.clip(f.omega_nodes, -6e4, 6e4).astype(np.float16)
     g = (np.round(np.clip(f.g, 0, 1) * 65535).astype(np.uint16) * np.float32(1 / 65535)).astype(np.float16)
-    return dataclasses.replace(f, g=g, omega_nodes=om, meta={**f.meta, "method": "bundle"})
+    return dataclasses.replace(f, g=g, omega_nodes=om, method="bundle")
 
 
 def main() -> int:

@@ -10,10 +10,8 @@ with ``time.perf_counter_ns``. Prints median, 99th percentile and max, and write
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 

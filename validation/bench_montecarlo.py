@@ -8,7 +8,6 @@ goal), 32 768 paths each, dt = 0.01 s. Prints a table and writes
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import numpy as np
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 
 from validation.arenas import REQUESTS, wall_course_arena, write_room_map, write_slalom
-from validation.common import RESULTS, ROOT, save_result
+from validation.common import RESULTS, save_result
 
 
 def arena_by_name(name: str, folder: Path):

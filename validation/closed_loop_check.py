@@ -21,11 +21,9 @@ grids' values extrapolated to h → 0 (``extrapolated_success``, as ``srhc-pde m
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 

@@ -163,7 +163,7 @@ def readers(field_bytes: bytes, bundle_bytes: bytes) -> dict:
 
     from srhc_pde.core.commands import load_profile
     from srhc_pde.formats.domainfile import load_domain, read_boundary_mesh
-    from srhc_pde.lab.identify import read_logs
+    from srhc_pde.lab.readers import read_logs
     from srhc_pde.lab.readers import read_lab_logs
     from srhc_pde.missions.mission import load_mission
     from srhc_pde.planning.arena import load_arena, read_map_server

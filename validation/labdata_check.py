@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 
-from validation.common import ROOT, save_result, wall_course_file
+from validation.common import save_result, wall_course_file
 from validation.labfiles import MODEL, TRUE, all_formats, trajectories
 
 

@@ -24,12 +24,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 
-from validation.common import ROOT, save_result
+from validation.common import save_result
 
 MARGIN = 20.0  # mm of patch around the goal disc (the GoalPatch default)
 

@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 
-from validation.common import RESULTS, ROOT, commit, save_result, wall_course_file
+from validation.common import RESULTS, commit, save_result, wall_course_file
 from validation.simrobot import Faults, free_udp_port, simulate
 
 

@@ -234,8 +234,9 @@ class BundleLegs:
             policy[interior] = np.frombuffer(_unlzma(arrays[f"field{i}_policy"], n_int * nt),
                                              np.int8).reshape(n_int, nt)
             policy = policy.reshape(grid.shape)
-        meta = {"model": fe.get("model") or self.manifest["model"], "scheme": fe.get("scheme"), "method": "bundle"}
-        return Field(self.domain_of(i), grid, g.reshape(grid.shape), omega.reshape(grid.shape), labels, meta, policy)
+        meta = {"model": fe.get("model") or self.manifest["model"], "scheme": fe.get("scheme")}
+        return Field(self.domain_of(i), grid, g.reshape(grid.shape), omega.reshape(grid.shape), labels, meta, policy,
+                     method="bundle")
 
     def _load(self, i: int) -> Field:
         try:

@@ -90,15 +90,21 @@ class Field:
     labels : (nx, ny) int8
         Node classes (``WALL``, ``INTERIOR``, ``GOAL``).
     meta : dict
-        ``model``, ``scheme``, ``stats`` and other provenance.
+        ``model``, ``scheme``, ``stats`` and other provenance (nothing that changes behaviour).
     policy : (nx, ny, nθ) int8, optional
         A command index per node (-1 off the interior): best-policy fields only.
     kind : FieldKind
         Default: ``BEST_POLICY`` with a policy, else ``HIT_PROBABILITY``.
     patch : Field, optional
-        g on a finer grid around the goal (hit-probability fields, :mod:`srhc_pde.core.patch`), its
-        ``meta["goal_patch"]`` the :class:`~srhc_pde.core.patch.GoalPatch`; :meth:`probability` reads
-        from it near the goal.
+        g on a finer grid around the goal (hit-probability fields, :mod:`srhc_pde.core.patch`);
+        :meth:`probability` reads from it near the goal.
+    method : str
+        What computed the values: ``"pde"``, ``"montecarlo"``, ``"closed-loop"``, ``"max-success"``
+        or ``"bundle"`` (a robot bundle's float32 copy).
+    goal_value : float or None
+        The constant value on the goal (1 for g), or None when the goal data vary (chained fields).
+    goal_patch : GoalPatch, optional
+        The spec of ``patch`` (both or neither).
     """
 
     domain: Domain
@@ -110,6 +116,9 @@ class Field:
     policy: np.ndarray | None = None
     kind: FieldKind | None = None
     patch: "Field | None" = None
+    method: str = "pde"
+    goal_value: float | None = 1.0
+    goal_patch: GoalPatch | None = None
 
     def __post_init__(self):
         kind = self.kind
@@ -121,12 +130,10 @@ class Field:
         if self.patch is not None:
             if kind is not FieldKind.HIT_PROBABILITY or self.goal_value != 1.0:
                 raise ArgumentError(f"goal patches refine g (hit-probability fields), not a {kind.value} field")
-            try:
-                GoalPatch.from_description(self.patch.meta["goal_patch"])
-            except (KeyError, TypeError, ArgumentError) as exc:
-                raise ArgumentError(f"a field's patch must be a goal patch field (meta['goal_patch']: {exc})") from None
             if self.patch.patch is not None:
                 raise ArgumentError("a goal patch has no patch of its own")
+        if (self.patch is None) != (self.goal_patch is None):
+            raise ArgumentError("a field has a goal patch and its spec (goal_patch), or neither")
         object.__setattr__(self, "kind", kind)
 
     @property
@@ -149,11 +156,6 @@ class Field:
             raise ArgumentError(f"states must be an (n, 3) array of (x mm, y mm, theta rad), got shape {q.shape}")
         return q
 
-    @property
-    def goal_value(self) -> float | None:
-        """The constant value on the goal (1 for g), or None when the goal data vary (chained fields)."""
-        return self.meta.get("goal_value", 1.0)
-
     def probability(self, q) -> np.ndarray:
         """g at states ``q`` ``(n, 3)`` (local frame: x mm, y mm, θ rad) → ``(n,)``; NaN rows give NaN.
 
@@ -174,11 +176,6 @@ class Field:
                 out[use] = self.patch.probability(q[use])
                 return out
         return self._probability(q)
-
-    @property
-    def goal_patch(self) -> GoalPatch | None:
-        """The :class:`~srhc_pde.core.patch.GoalPatch` of this field's patch, or None."""
-        return None if self.patch is None else GoalPatch.from_description(self.patch.meta["goal_patch"])
 
     def _probability(self, q: np.ndarray) -> np.ndarray:
         out = np.clip(self.grid.interpolate(self.g, q, cubic_theta=True), 0.0, 1.0)
@@ -256,6 +253,8 @@ class Field:
         path = Path(path)
         meta = dict(self.meta)
         meta.update(
+            method=self.method,
+            goal_value=self.goal_value,
             format=FORMAT,
             format_version=FORMAT_VERSION,
             domain=self.domain.describe(),
@@ -265,7 +264,8 @@ class Field:
         )
         if self.patch is not None:
             meta["patch"] = {"domain": self.patch.domain.describe(), "grid": self.patch.grid.describe(),
-                             "meta": self.patch.meta}
+                             "meta": {**self.patch.meta, "method": self.patch.method,
+                                      "goal_patch": self.goal_patch.describe()}}
         payload = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
 
         def write(tmp):
@@ -316,11 +316,17 @@ class Field:
                     grid = Grid(**meta["grid"])
                     domain = Domain.from_description(meta["domain"])
                     kind = FieldKind(meta["kind"])
-                    patch = meta.get("patch")
+                    method, goal_value = str(meta.pop("method", "pde")), meta.pop("goal_value", 1.0)
+                    if goal_value is not None:
+                        goal_value = float(goal_value)
+                    patch, goal_patch = meta.get("patch"), None
                     if patch is not None:
                         patch_grid, patch_domain = Grid(**patch["grid"]), Domain.from_description(patch["domain"])
                         if not isinstance(patch["meta"], dict):
                             raise TypeError("the patch's meta is not a table")
+                        patch_meta = dict(patch["meta"])
+                        patch_method = str(patch_meta.pop("method", "pde"))
+                        goal_patch = GoalPatch.from_description(patch_meta.pop("goal_patch"))
                 except (KeyError, TypeError, ValueError) as exc:
                     raise FieldFileError(f"{path}: bad field metadata ({exc})") from None
                 shapes = {"g": grid.shape, "omega": grid.shape, "labels": grid.shape[:2], "policy": grid.shape}
@@ -348,7 +354,7 @@ class Field:
         try:
             if patch is not None:
                 patch = cls(patch_domain, patch_grid, arrays["patch_g"], arrays["patch_omega"], arrays["patch_labels"],
-                            patch["meta"])
-            return cls(domain, grid, g, om, labels, meta, policy, kind, patch)
+                            patch_meta, method=patch_method)
+            return cls(domain, grid, g, om, labels, meta, policy, kind, patch, method, goal_value, goal_patch)
         except ArgumentError as exc:
             raise FieldFileError(f"{path}: {exc}") from None

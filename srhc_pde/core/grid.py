@@ -9,6 +9,7 @@ is ``(i·ny + j)·nθ + k``.
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
@@ -16,9 +17,18 @@ import numpy as np
 
 from .errors import GridError
 
-__all__ = ["Grid", "WALL", "INTERIOR", "GOAL", "MAX_NODES", "classify_nodes"]
+__all__ = ["Grid", "NodeLabel", "WALL", "INTERIOR", "GOAL", "MAX_NODES", "classify_nodes"]
 
-WALL, INTERIOR, GOAL = 0, 1, 2
+
+class NodeLabel(enum.IntEnum):
+    """What a planar node is (the values stored in field files' ``labels``)."""
+
+    WALL = 0  #: outside D or on its boundary: g = 0
+    INTERIOR = 1  #: an unknown of the PDE
+    GOAL = 2  #: inside the goal disc: g = the goal value
+
+
+WALL, INTERIOR, GOAL = NodeLabel.WALL, NodeLabel.INTERIOR, NodeLabel.GOAL
 
 #: The largest grid accepted (nodes): far beyond what the solver fits in memory, and what a file
 #: may claim before anything is allocated for it.

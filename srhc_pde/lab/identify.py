@@ -1,9 +1,5 @@
-"""Identify v, σ and the commands' achieved rates from open-loop motion-capture logs.
-
-Log format: CSV with a header naming at least the columns ``run,t,x,y,theta,command`` (run id,
-s, mm, mm, rad, command label); ``units="m"`` reads x, y in metres, ``angles="deg"`` reads θ in
-degrees. Several runs share a file through the run column; several files are concatenated
-(run ids are prefixed by the file). Labels are free text: runs are grouped by label and labels
+"""Identify v, σ and the commands' achieved rates from open-loop runs (:class:`~srhc_pde.lab.readers.Run`,
+read by :mod:`srhc_pde.lab.readers`). Labels are free text: runs are grouped by label and labels
 that match a profile's command names update those commands.
 
 Estimators, per label (every run is one constant command):
@@ -30,99 +26,15 @@ v is the speed of the label ``Straight`` when there is one (else of the label wi
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import SrhcError, brief
+from .readers import Run
 
-__all__ = ["LogError", "Run", "read_logs", "identify", "Identification", "write_profile"]
-
-REQUIRED = ("run", "t", "x", "y", "theta", "command")
-
-
-class LogError(SrhcError):
-    """A log file that cannot be used (the message names the file, row and column)."""
-
-
-@dataclass
-class Run:
-    """One run: a label and its samples (s, mm, mm, rad)."""
-
-    run_id: str
-    label: str
-    t: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    theta: np.ndarray
-
-
-def read_logs(paths, units: str = "mm", angles: str = "rad", min_samples: int = 5) -> list[Run]:
-    """Read one or more CSV logs into runs (see the module docstring).
-
-    Raises
-    ------
-    LogError
-        Missing columns, non-numeric cells, time not increasing within a run, a run with fewer
-        than ``min_samples`` samples, or a run with several labels; naming file, row and column.
-    """
-    if units not in ("mm", "m"):
-        raise LogError(f"units must be 'mm' or 'm', got {units!r}")
-    if angles not in ("rad", "deg"):
-        raise LogError(f"angles must be 'rad' or 'deg', got {angles!r}")
-    scale = 1000.0 if units == "m" else 1.0
-    ang = math.pi / 180 if angles == "deg" else 1.0
-    runs: dict[str, dict] = {}
-    for path in [Path(p) for p in paths]:
-        if not path.is_file():
-            raise LogError(f"{path}: log file not found")
-        with open(path, newline="") as fh:
-            reader = csv.DictReader(fh)
-            header = [h.strip() for h in (reader.fieldnames or [])]
-            missing = [c for c in REQUIRED if c not in header]
-            if missing:
-                raise LogError(f"{path}: missing column(s) {', '.join(missing)}; the header must have "
-                               f"{','.join(REQUIRED)} (found {brief(','.join(header)) or 'nothing'})")
-            reader.fieldnames = header
-            for rowno, row in enumerate(reader, start=2):
-                if None in row or any(row.get(c) is None for c in REQUIRED):
-                    n = sum(v is not None for k, v in row.items() if k is not None) + len(row.get(None) or [])
-                    raise LogError(f"{path}: row {rowno} has {n} cells; the header has {len(header)} "
-                                   f"({brief(','.join(header))})")
-                key = f"{path.name}:{row['run'].strip()}"
-                vals = {}
-                for col in ("t", "x", "y", "theta"):
-                    cell = (row.get(col) or "").strip()
-                    try:
-                        v = float(cell)
-                    except ValueError:
-                        raise LogError(f"{path}: row {rowno}, column {col!r}: {cell!r} is not a number") from None
-                    if not math.isfinite(v):
-                        raise LogError(f"{path}: row {rowno}, column {col!r}: {cell!r} is not finite")
-                    vals[col] = v
-                label = (row.get("command") or "").strip()
-                r = runs.setdefault(key, {"label": label, "rows": [], "first_row": rowno, "path": path})
-                if label != r["label"]:
-                    raise LogError(f"{path}: row {rowno}: run {row['run']!r} changes command from {r['label']!r} "
-                                   f"to {label!r}; one run must hold one command")
-                if r["rows"] and vals["t"] <= r["rows"][-1][0]:
-                    raise LogError(f"{path}: row {rowno}, column 't': time {vals['t']:g} s does not increase in run "
-                                   f"{row['run']!r} (previous {r['rows'][-1][0]:g} s)")
-                r["rows"].append((vals["t"], vals["x"] * scale, vals["y"] * scale, vals["theta"] * ang))
-    out = []
-    for key, r in runs.items():
-        if len(r["rows"]) < min_samples:
-            raise LogError(f"{r['path']}: run {key.split(':', 1)[1]!r} (from row {r['first_row']}) has "
-                           f"{len(r['rows'])} samples; at least {min_samples} are needed")
-        a = np.array(r["rows"])
-        out.append(Run(key, r["label"], a[:, 0], a[:, 1], a[:, 2], np.unwrap(a[:, 3])))
-    if not out:
-        raise LogError("the logs hold no samples")
-    return out
-
+__all__ = ["identify", "Identification", "identified_profile", "write_profile"]
 
 def _increments(run: Run, gap_s: float):
     """Per-interval Δt, Δθ, Δx, Δy, mean heading, and the segment index (split at gaps)."""

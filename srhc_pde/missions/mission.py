@@ -40,7 +40,7 @@ import numpy as np
 from ..core.commands import RobotProfile, load_profile
 from ..core.domain import Domain
 from ..formats.domainfile import load_domain, read_boundary_mesh
-from ..core.errors import SrhcError, check_keys, read_number, read_toml
+from ..core.errors import check_keys, read_number, read_toml
 from ..core.geometry import Pose, Region
 from ..core.model import DubinsModel
 from ..core.resources import hint, locate

@@ -197,5 +197,5 @@ def montecarlo_field(domain, model, grid, n_paths: int = 500, dt: float = 0.01, 
              "path_steps": int(r.steps), "undecided": int(r.undecided.sum()), "solve_s": r.wall_s,
              "assembly_s": 0.0, "setup_s": 0.0, "iterations": 0, "residual": float("nan"),
              "max_half_width": float(np.max(r.high - r.low) / 2)}
-    meta = {"model": model.describe(), "scheme": "montecarlo", "stats": stats, "method": "montecarlo"}
-    return Field(domain, grid, g, omega_from_g(g, sigma2, grid.dtheta), labels, meta)
+    meta = {"model": model.describe(), "scheme": "montecarlo", "stats": stats}
+    return Field(domain, grid, g, omega_from_g(g, sigma2, grid.dtheta), labels, meta, method="montecarlo")

@@ -41,7 +41,7 @@ import scipy.sparse as sp
 
 from ..core.errors import ArgumentError, GridError, HeadingResolutionWarning
 from ..core.grid import GOAL, INTERIOR, WALL, Grid
-from .orderings import quadrant_ordering, sweep_orderings
+from .orderings import HeadingLevels
 from .stencil import Stencil, theta_rates
 
 __all__ = ["LinearSystem", "Discretization", "SCHEMES", "SCHEME_REVISION", "GoalValue", "assemble", "build_system",
@@ -315,7 +315,7 @@ def level_warnings(n_theta: int, n_theta_fine: int):
         yield
 
 
-class Discretization:
+class Discretization(HeadingLevels):
     """One problem (grid, labels, coefficients, goal data, scheme), assembled on demand at its own
     and at coarser heading resolutions (the angular multigrid levels).
 
@@ -331,10 +331,6 @@ class Discretization:
         self.goal_value, self.wall_value = goal_value, wall_value
         self._systems: dict[int, LinearSystem] = {}
 
-    @property
-    def n_theta(self) -> int:
-        return self.grid.n_theta
-
     def _coarse(self, value, n_theta: int):
         if callable(value) or np.ndim(value) == 0:
             return value
@@ -344,7 +340,7 @@ class Discretization:
 
     def system(self, n_theta: int | None = None) -> LinearSystem:
         """The assembled system at ``n_theta`` headings (default: the grid's); cached."""
-        nt = self.grid.n_theta if n_theta is None else int(n_theta)
+        nt = self.level(n_theta)
         if nt not in self._systems:
             if self.grid.n_theta % nt:
                 raise ValueError(f"n_theta {nt} does not divide {self.grid.n_theta}")
@@ -354,13 +350,3 @@ class Discretization:
                 self._systems[nt] = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"],
                                                  self.goal_value, self.scheme, self.domain, self.wall_value)
         return self._systems[nt]
-
-    def quadrant_ordering(self, n_theta: int | None = None):
-        """:func:`quadrant_ordering` of the system at ``n_theta``."""
-        nt = self.grid.n_theta if n_theta is None else int(n_theta)
-        return quadrant_ordering(dataclasses.replace(self.grid, n_theta=nt), self.system(nt).unknowns)
-
-    def orderings(self, n_theta: int | None = None) -> list[np.ndarray]:
-        """Sweep orderings (:func:`sweep_orderings`) of the system at ``n_theta``."""
-        nt = self.grid.n_theta if n_theta is None else int(n_theta)
-        return sweep_orderings(dataclasses.replace(self.grid, n_theta=nt), self.system(nt).unknowns)

@@ -82,9 +82,9 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
     stats["assembly_s"] = assembly_s
     full = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)
     rate = np.where(cmd >= 0, profile.rates[np.maximum(cmd, 0)], 0.0)
-    meta = {"model": model.describe(), "scheme": field.meta.get("scheme"), "stats": stats, "method": "closed-loop",
-            "profile": profile.name, "goal_value": float(goal_value) if not callable(goal_value) else None}
-    return Field(field.domain, grid, full, rate, labels, meta, kind=FieldKind.CLOSED_LOOP)
+    meta = {"model": model.describe(), "scheme": field.meta.get("scheme"), "stats": stats, "profile": profile.name}
+    return Field(field.domain, grid, full, rate, labels, meta, kind=FieldKind.CLOSED_LOOP, method="closed-loop",
+                 goal_value=None if callable(goal_value) else float(goal_value))
 
 
 def _controller_on_grid(field: Field, profile, h, n_theta):

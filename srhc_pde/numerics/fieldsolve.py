@@ -143,7 +143,7 @@ def add_goal_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, *, s
     ArgumentError, GridError
         Not a plain g field, or a patch no finer than the field or too coarse for the goal.
     """
-    if field.kind is not FieldKind.HIT_PROBABILITY or field.meta.get("method") != "pde" or field.goal_value != 1.0:
+    if field.kind is not FieldKind.HIT_PROBABILITY or field.method != "pde" or field.goal_value != 1.0:
         raise ArgumentError("goal patches are solved for PDE fields of g (solve_field), not this field")
     if field.meta.get("scheme") not in SCHEMES:
         raise ArgumentError(f"unknown scheme {field.meta.get('scheme')!r} in the field's metadata")
@@ -173,10 +173,9 @@ def _add_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, where, s
     """``field`` with the patch solved on ``where`` = (domain, grid) from :func:`goal_patch_grid`."""
     pd, pgrid = where
     say(f"goal patch: h = {goal_patch.h:g} mm within {goal_patch.margin:g} mm of the goal")
-    field = dataclasses.replace(field, patch=None)  # a patch already there is replaced, not used
+    field = dataclasses.replace(field, patch=None, goal_patch=None)  # a patch already there is replaced, not used
     patch = _solve_pde(pd, model, pgrid, field.meta["scheme"], slv, say, wall_value=edge_values(field))
-    patch.meta["goal_patch"] = goal_patch.describe()
-    return dataclasses.replace(field, patch=patch)
+    return dataclasses.replace(field, patch=patch, goal_patch=goal_patch)
 
 
 def _solve_pde(domain: Domain, model: DubinsModel, grid: Grid, scheme: str, slv, say,
@@ -209,6 +208,5 @@ def _solve_pde(domain: Domain, model: DubinsModel, grid: Grid, scheme: str, slv,
     stats.update(assembly_s=assembly_s, max_principle_violation=violation)
     say(f"solved in {stats['setup_s'] + stats['solve_s']:.2f} s ({stats['iterations']} iterations, "
         f"residual {stats['residual']:.1e})")
-    meta = {"model": model.describe(), "scheme": scheme, "stats": stats, "package_version": package_version(),
-            "method": "pde"}
+    meta = {"model": model.describe(), "scheme": scheme, "stats": stats, "package_version": package_version()}
     return Field(domain, grid, g, omega, labels, meta)

@@ -4,12 +4,15 @@ of motion, so the chain's jumps (downstream) are mostly already updated when a r
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Protocol
+
 import numpy as np
 
 from ..core.errors import ArgumentError
 from ..core.grid import Grid
 
-__all__ = ["sweep_orderings", "quadrant_ordering"]
+__all__ = ["sweep_orderings", "quadrant_ordering", "MultigridFamily", "HeadingLevels"]
 
 
 def sweep_orderings(grid: Grid, unknowns: np.ndarray) -> list[np.ndarray]:
@@ -54,3 +57,57 @@ def quadrant_ordering(grid: Grid, unknowns: np.ndarray) -> tuple[np.ndarray, np.
     perm = np.concatenate(parts)
     bounds = np.concatenate([[0], np.cumsum([len(q) for q in parts])])
     return perm, bounds, np.array([True, False, True, False])
+
+
+class MultigridFamily(Protocol):
+    """One problem at its own and at coarser heading resolutions: what the angular multigrid
+    (:class:`~srhc_pde.numerics.sweeps.AngularMultigrid`) and the sweep preconditioner need.
+
+    Implemented by :class:`~srhc_pde.numerics.assembly.Discretization` (one set of coefficients)
+    and :class:`~srhc_pde.numerics.policy.PolicySystems` (a policy over the commands), both
+    through :class:`HeadingLevels`.
+    """
+
+    grid: Grid
+
+    @property
+    def n_theta(self) -> int: ...
+
+    def system(self, n_theta: int | None = None):
+        """The assembled :class:`~srhc_pde.numerics.assembly.LinearSystem` at ``n_theta`` headings."""
+
+    def quadrant_ordering(self, n_theta: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def orderings(self, n_theta: int | None = None) -> list[np.ndarray]: ...
+
+
+class HeadingLevels:
+    """The orderings of a :class:`MultigridFamily`, from the unknowns of each level (computed once
+    per level). Subclasses set ``grid`` and define ``system(n_theta)``, and may override
+    :meth:`level_unknowns` when the unknowns are known without assembling the level's system."""
+
+    grid: Grid
+
+    @property
+    def n_theta(self) -> int:
+        return self.grid.n_theta
+
+    def level(self, n_theta: int | None) -> int:
+        """``n_theta``, or the grid's own heading count for None."""
+        return self.grid.n_theta if n_theta is None else int(n_theta)
+
+    def level_unknowns(self, n_theta: int) -> np.ndarray:
+        return self.system(n_theta).unknowns
+
+    def quadrant_ordering(self, n_theta: int | None = None):
+        """:func:`quadrant_ordering` of the level at ``n_theta`` (default: the grid's)."""
+        nt = self.level(n_theta)
+        cache = self.__dict__.setdefault("_quadrant_orderings", {})
+        if nt not in cache:
+            cache[nt] = quadrant_ordering(dataclasses.replace(self.grid, n_theta=nt), self.level_unknowns(nt))
+        return cache[nt]
+
+    def orderings(self, n_theta: int | None = None) -> list[np.ndarray]:
+        """Sweep orderings (:func:`sweep_orderings`) of the level at ``n_theta``."""
+        nt = self.level(n_theta)
+        return sweep_orderings(dataclasses.replace(self.grid, n_theta=nt), self.level_unknowns(nt))

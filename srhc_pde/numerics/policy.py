@@ -28,11 +28,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..core.field import Field
+from .orderings import HeadingLevels
 
 __all__ = ["best_policy", "PolicySystems"]
 
 
-class PolicySystems:
+class PolicySystems(HeadingLevels):
     """The systems of a policy over the commands, by row selection (no assembly per policy).
 
     Every row of the monotone scheme depends only on its own node's coefficients, so the system
@@ -44,10 +45,9 @@ class PolicySystems:
     """
 
     def __init__(self, grid, labels, profile, sigma, goal_value=1.0, scheme: str = "aligned", domain=None):
-        self.grid, self.n_theta, self.labels, self.profile = grid, grid.n_theta, labels, profile
+        self.grid, self.labels, self.profile = grid, labels, profile
         self.sigma, self.goal_value, self.scheme, self.domain = sigma, goal_value, scheme, domain
         self._stacked: dict[int, tuple] = {}
-        self._orderings: dict[int, tuple] = {}
         self._current: dict[int, object] = {}
         self.policy = None
 
@@ -80,7 +80,7 @@ class PolicySystems:
         """The current policy's LinearSystem at ``n_theta`` headings (default: the grid's)."""
         from .assembly import LinearSystem
 
-        nt = self.n_theta if n_theta is None else int(n_theta)
+        nt = self.level(n_theta)
         if nt not in self._current:
             V, B, one = self.stacked(nt)
             pi = self._policy_at(nt)
@@ -92,22 +92,8 @@ class PolicySystems:
     def _policy_at(self, nt: int) -> np.ndarray:
         return self.policy.reshape(-1, self.n_theta)[:, :: self.n_theta // nt].ravel()
 
-    def orderings(self, n_theta: int | None = None) -> list[np.ndarray]:
-        """:func:`~srhc_pde.numerics.orderings.sweep_orderings` at ``n_theta`` (the ``sweep`` solver's)."""
-        from .orderings import sweep_orderings
-
-        nt = self.n_theta if n_theta is None else int(n_theta)
-        return sweep_orderings(dataclasses.replace(self.grid, n_theta=nt), self.stacked(nt)[2].unknowns)
-
-    def quadrant_ordering(self, n_theta: int | None = None):
-        """:func:`~srhc_pde.numerics.orderings.quadrant_ordering` at ``n_theta`` (computed once)."""
-        from .orderings import quadrant_ordering
-
-        nt = self.n_theta if n_theta is None else int(n_theta)
-        if nt not in self._orderings:
-            grid = dataclasses.replace(self.grid, n_theta=nt)
-            self._orderings[nt] = quadrant_ordering(grid, self.stacked(nt)[2].unknowns)
-        return self._orderings[nt]
+    def level_unknowns(self, n_theta: int) -> np.ndarray:
+        return self.stacked(n_theta)[2].unknowns  # the same for every policy: no policy needed
 
 
 def _coarse_start(field: Field, profile, model, goal_value, progress, solver, solver_options):
@@ -229,10 +215,10 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
     full_policy = full_policy.reshape(grid.shape)
     g = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)
     rate = np.where(full_policy >= 0, profile.rates[np.maximum(full_policy, 0)], 0.0)
-    meta = {"model": model.describe(), "scheme": scheme, "method": "max-success", "profile": profile.name,
-            "command_names": profile.names,
-            "stats": {**stats, "assembly_s": 0.0}, "goal_value": float(goal_value) if not callable(goal_value) else None,
+    meta = {"model": model.describe(), "scheme": scheme, "profile": profile.name, "command_names": profile.names,
+            "stats": {**stats, "assembly_s": 0.0},
             "policy_iteration": {"iterations": len(history), "converged": history[-1]["changed"] == 0,
                                  "history": history, "min_value_increase": min_increase, "levels": levels,
                                  "wall_s": time.perf_counter() - t0}}
-    return Field(field.domain, grid, g, rate, labels, meta, policy=full_policy)
+    return Field(field.domain, grid, g, rate, labels, meta, policy=full_policy, method="max-success",
+                 goal_value=None if callable(goal_value) else float(goal_value))

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from ..core.errors import ArgumentError, SolverError
+from .orderings import MultigridFamily
 
 __all__ = ["Solver", "make_solver", "SOLVERS"]
 
@@ -91,7 +92,7 @@ class Solver:
         if int(self.maxiter) != self.maxiter or self.maxiter < 1:
             raise ArgumentError(f"solver maxiter must be an integer >= 1, got {self.maxiter!r}")
 
-    def resolved_name(self, n: int, family=None) -> str:
+    def resolved_name(self, n: int, family: MultigridFamily | None = None) -> str:
         """The concrete method used for ``n`` unknowns."""
         if self.name == "auto":
             if n <= self.direct_limit:
@@ -99,7 +100,7 @@ class Solver:
             return "angular" if family is not None else "sweep"
         return self.name
 
-    def setup(self, A, family=None):
+    def setup(self, A, family: MultigridFamily | None = None):
         """The preconditioner (hierarchy) for ``A``, with ``setup_s`` set on it; None for ``direct``."""
         import pyamg
 
@@ -126,7 +127,7 @@ class Solver:
         ml.setup_s = time.perf_counter() - t0
         return ml
 
-    def __call__(self, A, b, x0=None, family=None, preconditioner=None):
+    def __call__(self, A, b, x0=None, family: MultigridFamily | None = None, preconditioner=None):
         """Solve ``A x = b``.
 
         Parameters
@@ -134,7 +135,7 @@ class Solver:
         A : scipy.sparse matrix, b : (n,) array
         x0 : (n,) array, optional
             Initial guess for the iterative solvers.
-        family : Discretization, optional
+        family : MultigridFamily, optional
             The discretization ``A`` came from (:class:`~srhc_pde.numerics.assembly.Discretization`): the
             sweep orderings and θ-coarsened operators for ``sweep`` and ``angular``.
         preconditioner : optional

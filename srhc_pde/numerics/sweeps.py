@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .orderings import MultigridFamily
+
 __all__ = ["SweepSmoother", "QuadrantSmoother", "KrylovPreconditioner", "SweepPreconditioner", "AngularMultigrid"]
 
 
@@ -184,7 +186,7 @@ class AngularMultigrid(KrylovPreconditioner):
         Sweep rounds on the coarsest level.
     """
 
-    def __init__(self, A, n_theta: int, family, coarsest: int = 32, coarse_sweeps: int = 3):
+    def __init__(self, A, n_theta: int, family: MultigridFamily, coarsest: int = 32, coarse_sweeps: int = 3):
         self.levels = [(n_theta, QuadrantSmoother(A, family.quadrant_ordering(n_theta)))]
         nt = n_theta
         while nt % 2 == 0 and nt // 2 >= max(coarsest, 4):
