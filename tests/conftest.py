@@ -60,3 +60,11 @@ def random_states(domain, n, rng, margin=0.0):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="module")
+def profile():
+    """The OctoRoACH's profile (the paper's Table 1)."""
+    from srhc_pde.core.commands import load_profile
+
+    return load_profile(MESHES / "profiles" / "octoroach.toml")

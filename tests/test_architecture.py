@@ -156,6 +156,26 @@ def test_the_robot_side_imports_only_core_numpy_and_the_standard_library():
     assert _robot_violations({"srhc_pde.core.x": PACKAGE / "numerics" / "solvers.py"})
 
 
+def test_importing_the_robot_side_loads_only_what_the_boundary_allows():
+    """The same rule as above, at run time: import every core and runtime module in a fresh
+    process and list what got loaded (lazy imports elsewhere cannot hide here)."""
+    import subprocess
+
+    core = sorted(m for m in package_modules() if m.startswith("srhc_pde.core"))
+    runtime = sorted(module_name(p, RUNTIME, "srhc_robot") for p in RUNTIME.glob("*.py"))
+    code = ("import importlib, sys\n"
+            f"for m in {core + runtime!r}:\n    importlib.import_module(m)\n"
+            "print('\\n'.join(sorted(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    allowed = set(sys.stdlib_module_names) | {"numpy", "srhc_robot"}
+    loaded = out.stdout.split()
+    outside = sorted(m for m in loaded if m.split(".")[0] not in allowed | {"srhc_pde"} and not m.startswith("_"))
+    upward = sorted(m for m in loaded if m.startswith("srhc_pde.") and not m.startswith("srhc_pde.core"))
+    assert "numpy" in loaded and "srhc_pde.core.bundle" in loaded
+    assert not outside and not upward, f"loaded beyond the boundary: {outside + upward}"
+
+
 def _private_uses(paths: list[Path]) -> list[str]:
     """``from m import _name`` of another module, and ``obj._name`` where ``_name`` is defined only in
     other files (``self``/``cls`` and dunders aside)."""

@@ -3,12 +3,10 @@ import re
 import meshio
 import numpy as np
 import pytest
-from conftest import MESHES
 from scipy.spatial import Delaunay
 
 import srhc_pde
 from srhc_pde import DomainError, GridError, load_domain
-from srhc_pde.missions.mission import relocated_mission_text
 from srhc_pde.numerics.fieldsolve import make_grid
 
 CANONICAL = {
@@ -155,20 +153,3 @@ def test_unknown_keys_are_errors_that_name_them(tmp_path, text, needle):
     with pytest.raises(DomainError, match=re.escape(needle)) as exc:
         load_domain(path)
     assert "d.toml" in str(exc.value)
-
-
-def test_unknown_keys_in_missions_and_profiles(tmp_path):
-    from srhc_pde.core.commands import ProfileError, load_profile
-    from srhc_pde.missions.mission import MissionError, load_mission
-
-    text = (MESHES / "profiles" / "octoroach.toml").read_text()
-    (tmp_path / "p.toml").write_text(text.replace("rate = -0.6", "rte = -0.6"))
-    with pytest.raises(ProfileError, match=r"\[\[commands\]\] 0: unknown key 'rte'; valid keys: rate"):
-        load_profile(tmp_path / "p.toml")
-    m = relocated_mission_text("wall_course")
-    (tmp_path / "m.toml").write_text(m.replace("heading_deg = 90.0", "heading = 90.0"))
-    with pytest.raises(MissionError, match="leg 3: unknown key 'heading'; valid keys: heading_deg"):
-        load_mission(tmp_path / "m.toml")
-    (tmp_path / "m.toml").write_text(m.replace("feedback_hz", "feedback_rate"))
-    with pytest.raises(MissionError, match="unknown key 'feedback_rate'; valid keys: feedback_hz"):
-        load_mission(tmp_path / "m.toml")

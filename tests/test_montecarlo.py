@@ -51,14 +51,18 @@ def test_wilson_interval_coverage():
         assert 0.93 <= cover <= 0.97, (p, n, cover)
 
 
-def test_monte_carlo_interval_covers_pde_reference(domains, model):
-    """The estimator is unbiased at the known-answer case: independent seeds give intervals that
-    cover the 20 000-path reference at about the nominal rate."""
+def test_monte_carlo_agrees_with_the_pde_far_from_walls_and_goal(domains, model):
+    """The estimator against an independent code: the default-resolution PDE solution (max error
+    0.012 at the reference's states >= 5 mm from walls, README) at four states far from the walls
+    and the goal, each within 0.012 + the 99 % half-width of 20 000 paths (measured: |MC - PDE| <=
+    0.004 at these states). A biased exit test (a missed corner, a late goal) moves these by more."""
     d = domains["straight"]
-    q = np.array([[100.0, 0.0, 0.0]])
-    ref = hit_probability_mc(d, model, q, 20000, seed=99).p[0]
-    cover = [(lambda r: r.low[0] <= ref <= r.high[0])(hit_probability_mc(d, model, q, 400, seed=s)) for s in range(40)]
-    assert np.mean(cover) >= 0.85
+    q = np.array([[100.0, 0.0, 0.0], [60.0, 20.0, 0.3], [20.0, 0.0, -0.2], [120.0, -10.0, 0.2]])
+    pde = srhc_pde.solve_field(d, model, h=1.0, n_theta=64).probability(q)
+    mc = hit_probability_mc(d, model, q, 20000, seed=7, workers=2)
+    half99 = 2.576 * np.sqrt(mc.p * (1 - mc.p) / 20000)
+    assert np.all(np.abs(mc.p - pde) <= 0.012 + half99), (mc.p, pde)
+    assert np.all((0.05 < pde) & (pde < 0.95))  # states where g is neither 0 nor 1: the check has teeth
 
 
 def test_results_independent_of_workers(domains, model):

@@ -12,6 +12,7 @@ from PIL import Image
 from srhc_pde.cli import main
 from srhc_pde.core.controller import SwitchingController
 from srhc_pde.missions.mission import load_mission
+from srhc_pde.montecarlo.statistics import wilson_interval
 from srhc_pde.planning.arena import ArenaError, load_arena
 from srhc_pde.planning.planner import PlanError, PlanSettings, plan_mission, plan_route
 from validation.arenas import REQUESTS, SLALOM, wall_course_arena, write_room_map, write_slalom
@@ -176,7 +177,11 @@ def test_cli_plan_then_mission_files(tmp_path, capsys):
             "--n-theta", "16", "--runs", "60", "--cache", str(tmp_path / "cache")]
     assert main(argv) == 0
     doc = json.loads((out / "plan.json").read_text())
-    assert doc["montecarlo"]["runs"] == 60 and 0 <= doc["pde_mission_success"] <= 1
+    assert doc["montecarlo"]["runs"] == 60
+    # the chained PDE (continuous feedback) against the plan's own Monte Carlo at 3 Hz: not below its
+    # 99 % interval (feedback at 3 Hz does a little worse than continuous, so not above is not asked)
+    low, _ = wilson_interval(round(doc["montecarlo"]["success"] * 60), 60, 0.99)
+    assert doc["pde_mission_success"] >= low, (doc["pde_mission_success"], low)
     assert doc["montecarlo"]["recorded_samples_outside_free_space"] == 0
     assert (out / "plan.png").read_bytes()[:4] == b"\x89PNG"
     mission = load_mission(out / "mission.toml")  # what `srhc-pde mission` and `export` read
@@ -216,3 +221,23 @@ def test_field_solves_on_a_dask_cluster(tmp_path, slalom):
         assert np.max(np.abs(a.g - b.g)) < 1e-9  # the same solve to the solver tolerance (BLAS threads differ)
     again = solve_mission_fields(mission, workers=1, cache_dir=tmp_path / "b")
     assert all(v["cached"] and v["total_s"] is None for v in again.values())
+
+
+@pytest.mark.slow
+def test_planned_slow_profile_mission_success_matches_its_monte_carlo(tmp_path, slalom):
+    """Where the prediction has teeth (the slow-turning profile, success about 0.1): the chained
+    closed-loop PDE of a planned 13-leg mission inside the 99 % interval of 1000 Monte Carlo runs of
+    the same controller with continuous feedback (measured: PDE 0.0998, Monte Carlo 0.094
+    [0.073, 0.121] at h = 4 mm, 16 headings)."""
+    from srhc_pde.missions.evaluation import mission_success_pde
+    from srhc_pde.missions.mission import leg_starts
+    from srhc_pde.montecarlo.missionsim import simulate_mission
+
+    mission = plan_mission(slalom, (60.0, 300.0, 0.0), (940.0, 300.0), profile="octoroach_slow", resolution=(4.0, 16))
+    legs = mission.controller_legs(cache_dir=tmp_path)
+    p = mission_success_pde(legs, mission.profile, mission.model, leg_starts(mission, legs)[0])
+    mc = simulate_mission(SwitchingController(legs, mission.profile), legs, mission.model, mission.start, 1000,
+                          hold_s=None, seed=0, workers=2)
+    low, high = wilson_interval(round(mc.p * 1000), 1000, 0.99)
+    assert 0.02 < p < 0.5 and low <= p <= high, (p, mc.p, low, high)
+

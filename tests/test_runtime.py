@@ -3,7 +3,6 @@
 import socket
 import subprocess
 import sys
-import textwrap
 import time
 
 import numpy as np
@@ -70,22 +69,6 @@ def test_radio_packets():
     assert frame[0] == 0x7E and parse_xbee_tx_frame(frame) == (0x2052, p)
     with pytest.raises(ValueError, match="checksum"):
         parse_xbee_tx_frame(frame[:-1] + bytes([frame[-1] ^ 1]))
-
-
-def test_runtime_imports_without_heavy_packages():
-    code = textwrap.dedent("""
-        import sys
-        class Block:
-            def find_spec(self, name, path=None, target=None):
-                if name.split('.')[0] in ('scipy', 'pyamg', 'meshio', 'matplotlib', 'serial'):
-                    raise ImportError('blocked: ' + name)
-        sys.meta_path.insert(0, Block())
-        import srhc_robot, srhc_robot.cli, srhc_robot.loop, srhc_robot.transports
-        from srhc_pde.core.bundle import load_bundle
-        print('ok')
-    """)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
-    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
 
 
 def test_loopback_mission_reaches_final_goal(bundle, tmp_path):

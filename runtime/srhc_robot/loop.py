@@ -27,12 +27,12 @@ import time
 
 from srhc_pde.core.commands import STOP
 from srhc_pde.core.controller import Command
+from srhc_pde.core.runlog import LOG_COLUMNS
 
 from .transports import parse_pose
 
 __all__ = ["ControlLoop", "LOG_COLUMNS"]
 
-LOG_COLUMNS = ["wall_s", "t", "x", "y", "theta", "leg", "omega", "command", "left", "right", "reason", "latency_us"]
 
 
 class ControlLoop:
@@ -72,8 +72,7 @@ class ControlLoop:
 
     # -- output -------------------------------------------------------------------------------
     def _stop_command(self, reason: str) -> Command:
-        prof = self.controller.profile
-        return Command(STOP, prof.stop_gains, math.nan, 0.0, 0.0, self.controller.leg, self.controller.done, reason, -1)
+        return self.controller.stop_command(reason, done=self.controller.done)
 
     def _emit(self, t, pose, cmd: Command, recv_ns=None):
         try:

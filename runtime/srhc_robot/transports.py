@@ -37,6 +37,7 @@ from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
+from srhc_pde.core.errors import one_line
 from srhc_pde.core.geometry import planar_pose
 
 from .radio import thrust_payload, xbee_tx_frame
@@ -195,7 +196,7 @@ class MocapPoseSource:
         try:
             self.mc = motioncapture.connect(kind, settings)
         except Exception as exc:  # the library raises RuntimeError and others for a bad type or host
-            raise TransportError(f"{url}: cannot connect ({' '.join(str(exc).split())})") from None
+            raise TransportError(f"{url}: cannot connect ({one_line(exc)})") from None
         self.q: queue.Queue = queue.Queue()
         self.exhausted = False
         self.error = None

@@ -42,7 +42,7 @@ import numpy as np
 from .commands import RobotProfile
 from .controller import SwitchingController
 from .domain import Domain
-from .errors import SrhcError
+from .errors import SrhcError, one_line
 from .field import Field
 from .files import atomic_write, read_npy
 from .geometry import Pose
@@ -245,7 +245,7 @@ class BundleLegs:
             raise
         except Exception as exc:  # whatever a damaged zip, compressed stream or .npy header raises
             raise BundleError(f"{self.path}: field {i} is unreadable ({type(exc).__name__}: "
-                              f"{' '.join(str(exc).split())})") from None
+                              f"{one_line(exc)})") from None
 
     def field_index(self, leg: int) -> int:
         return int(self.manifest["legs"][leg]["field"])
@@ -333,7 +333,7 @@ def load_bundle(path) -> Bundle:
     except BundleError:
         raise
     except Exception as exc:  # whatever a damaged zip or .npy header raises
-        raise BundleError(f"{path}: not a readable bundle ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+        raise BundleError(f"{path}: not a readable bundle ({type(exc).__name__}: {one_line(exc)})") from None
     if hashlib.sha256(mbytes).digest() != stored:
         raise BundleError(f"{path}: checksum mismatch: the bundle is corrupted or was modified")
     try:

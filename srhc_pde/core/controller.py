@@ -178,7 +178,8 @@ class SwitchingController:
         """Forget the last pose time (the pose clock was restarted); the leg and progress stay."""
         self.last_t = -math.inf
 
-    def _stop(self, reason: str, omega: float = math.nan, done: bool = False) -> Command:
+    def stop_command(self, reason: str, omega: float = math.nan, done: bool = False) -> Command:
+        """Stop on the current leg, with ``reason`` (``done``: the mission is complete)."""
         return Command(STOP, self.profile.stop_gains, omega, 0.0, 0.0, self.leg, done, reason, -1)
 
     def _local(self, leg: int, x: float, y: float, theta: float):
@@ -192,31 +193,31 @@ class SwitchingController:
         try:
             x, y, theta, t = float(x), float(y), float(theta), float(t)
         except (TypeError, ValueError):
-            return self._stop("pose is not numeric")
+            return self.stop_command("pose is not numeric")
         if self.done:
-            return self._stop("final goal reached", omega=0.0, done=True)
+            return self.stop_command("final goal reached", omega=0.0, done=True)
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta) and math.isfinite(t)):
-            return self._stop("pose or time is not finite")
+            return self.stop_command("pose or time is not finite")
         if t < self.last_t:
-            return self._stop(f"time went backwards ({t:g} s after {self.last_t:g} s)")
+            return self.stop_command(f"time went backwards ({t:g} s after {self.last_t:g} s)")
         self.last_t = t
         while True:
             xl, yl, tl = self._local(self.leg, x, y, theta)
             try:
                 fast = self._fast_for(self.leg)
             except SrhcError as exc:  # a bundle leg that cannot be read (corrupted late): stay stopped
-                return self._stop(f"leg {self.leg} cannot be used: {exc}")
+                return self.stop_command(f"leg {self.leg} cannot be used: {exc}")
             if not fast.in_goal(xl, yl):
                 break
             if self.leg + 1 == len(self.legs):
                 self.done = True
-                return self._stop("final goal reached", omega=0.0, done=True)
+                return self.stop_command("final goal reached", omega=0.0, done=True)
             self.leg += 1
         if not fast.inside(xl, yl):
-            return self._stop(f"pose ({x:.1f}, {y:.1f}) mm is outside the domain of leg {self.leg}")
+            return self.stop_command(f"pose ({x:.1f}, {y:.1f}) mm is outside the domain of leg {self.leg}")
         omega, idx = self._command(self.leg, xl, yl, tl)
         if idx < 0:
-            return self._stop("omega* is not finite here")
+            return self.stop_command("omega* is not finite here")
         c = self.profile.commands[idx]
         return Command(c.name, c.gains, omega, c.rate, c.speed, self.leg, False, "", idx)
 

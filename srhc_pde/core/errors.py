@@ -48,9 +48,14 @@ class HeadingResolutionWarning(RuntimeWarning):
     chain's heading variance is wrong at some nodes (not raised for multigrid coarse levels)."""
 
 
+def one_line(text) -> str:
+    """``text`` (an exception, say) on one line: whitespace runs collapsed to one space."""
+    return " ".join(str(text).split())
+
+
 def brief(text, limit: int = 120) -> str:
     """``text`` on one line (whitespace runs collapsed) and at most ``limit`` characters, for messages."""
-    one = " ".join(str(text).split())
+    one = one_line(text)
     return one if len(one) <= limit else one[: limit - 1] + "…"
 
 

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .domain import Domain
-from .errors import ArgumentError, FieldFileError
+from .errors import ArgumentError, FieldFileError, one_line
 from .files import array_digest, atomic_write, read_npy
 from .grid import Grid
 from .lookahead import lookahead, needs_lookahead
@@ -345,7 +345,7 @@ class Field:
             raise
         except Exception as exc:  # whatever a damaged zip, compressed stream or .npy header raises
             raise FieldFileError(f"{path}: not a readable field file ({type(exc).__name__}: "
-                                 f"{' '.join(str(exc).split())})") from None
+                                 f"{one_line(exc)})") from None
         if meta.get("checksum") != array_digest(b"", arrays).hex():
             raise FieldFileError(f"{path}: checksum mismatch: the file is corrupted")
         g, om, labels, policy = arrays["g"], arrays["omega"], arrays["labels"], arrays.get("policy")

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.domain import Domain, GoalDisc
-from ..core.errors import DomainError, check_keys, read_toml
+from ..core.errors import DomainError, check_keys, one_line, read_toml
 from ..core.geometry import Region, signed_area
 from ..core.resources import hint, locate
 
@@ -97,7 +97,7 @@ def read_boundary_mesh(path) -> Region:
             mesh = meshio.read(path, file_format=file_format)
     except (Exception, SystemExit) as exc:  # meshio raises many types (even SystemExit) for unreadable files
         raise DomainError(f"{path}: meshio cannot read this mesh{' as gmsh' if file_format else ''} "
-                          f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+                          f"({type(exc).__name__}: {one_line(exc)})") from None
     pts = np.asarray(mesh.points, float)
     if pts.ndim != 2 or pts.shape[1] < 2 or len(pts) == 0:
         raise DomainError(f"{path}: the mesh has no points")

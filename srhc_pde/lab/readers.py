@@ -43,8 +43,9 @@ from pathlib import Path
 import numpy as np
 
 from ..core.commands import STOP
-from ..core.errors import SrhcError, brief
+from ..core.errors import SrhcError, brief, one_line
 from ..core.geometry import planar_pose
+from ..core.runlog import LOG_COLUMNS
 
 __all__ = ["LogError", "Run", "read_logs", "read_lab_logs", "read_bag", "read_motive_csv", "read_vicon_csv", "read_runtime_log", "runs_from_samples",
            "RUNTIME_INTERVAL_S"]
@@ -282,7 +283,7 @@ def read_bag(path, topic: str, command_topic=None, commands=None, label=None, ch
     except LogError:
         raise
     except Exception as exc:  # rosbags raises its own types for damaged bags
-        raise LogError(f"{path}: cannot read the bag ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+        raise LogError(f"{path}: cannot read the bag ({type(exc).__name__}: {one_line(exc)})") from None
     if conns[topic].msgtype == "tf2_msgs/msg/TFMessage" and not poses:
         raise LogError(f"{path}: no transform of child frame {child_frame!r} on {topic}; give --child-frame, one of "
                        f"{brief(', '.join(sorted(str(c) for c in children)))}")
@@ -447,7 +448,7 @@ def read_runtime_log(path, gap_s: float = RUNTIME_INTERVAL_S) -> list[Run]:
     """Runs from ``srhc-robot --log``: the commands it sent, each governing until the next pose."""
     path = Path(path)
     rows = _read_rows(path)
-    if not rows or rows[0][:8] != ["wall_s", "t", "x", "y", "theta", "leg", "omega", "command"]:
+    if not rows or tuple(rows[0][:8]) != LOG_COLUMNS[:8]:
         raise LogError(f"{path}: not an srhc-robot log (header wall_s,t,x,y,theta,leg,omega,command,…)")
     data = [r for r in rows[1:] if len(r) >= 8 and r[7] != "event"]
     cols = [np.array([_float(r[i]) for r in data]) for i in (1, 2, 3, 4)]

@@ -1,0 +1,89 @@
+"""The field cache: keys, damaged entries, killed writers, two processes on one entry."""
+
+
+import numpy as np
+import pytest
+
+
+def test_field_cache_is_keyed_by_scheme_revision_and_resolved_grid(tmp_path, monkeypatch, domains, model):
+    from srhc_pde.missions import cache
+    from srhc_pde.numerics import assembly as operator
+    from srhc_pde.numerics import fieldsolve as pipeline
+
+    first = cache.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
+    again = cache.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
+    assert np.array_equal(first.g, again.g) and len(list(tmp_path.glob("*.npz"))) == 1
+    assert again.meta["scheme_revision"] == operator.SCHEME_REVISION and again.meta["cache_key"] in str(
+        list(tmp_path.glob("*.npz"))[0])
+    monkeypatch.setattr(operator, "SCHEME_REVISION", operator.SCHEME_REVISION + 1)
+    cache.cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("*.npz"))) == 2  # solved again, not loaded from the old revision
+    # a mission without [resolution] (h, n_theta None) keys on the default it resolves to
+    monkeypatch.setattr(pipeline, "DEFAULT_H", 5.0)
+    monkeypatch.setattr(pipeline, "DEFAULT_N_THETA", 8)
+    a = cache.cached_field(domains["straight"], model, cache_dir=tmp_path)
+    monkeypatch.setattr(pipeline, "DEFAULT_H", 4.0)
+    b = cache.cached_field(domains["straight"], model, cache_dir=tmp_path)
+    assert (a.grid.h, b.grid.h) == (5.0, 4.0) and a.meta["cache_key"] != b.meta["cache_key"]
+    assert len(list(tmp_path.glob("*.npz"))) == 4
+
+
+def test_cache_faults_give_a_correct_field_and_a_warning(tmp_path, domains, model):
+    """A corrupted entry is solved again; a cache that cannot be written still gives the field."""
+    from srhc_pde.missions.cache import cached_field, field_cache_path
+
+    d = domains["straight"]
+    good = cached_field(d, model, h=4.0, n_theta=16, cache_dir=tmp_path / "c")
+    entry = field_cache_path(d, model, 4.0, 16, tmp_path / "c")
+    entry.write_bytes(entry.read_bytes()[:1000])  # a process killed mid-copy, a bad disk
+    with pytest.warns(RuntimeWarning, match="solving again"):
+        again = cached_field(d, model, h=4.0, n_theta=16, cache_dir=tmp_path / "c")
+    assert np.array_equal(again.g, good.g)
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    with pytest.warns(RuntimeWarning, match="continuing without it"):
+        unsaved = cached_field(d, model, h=4.0, n_theta=16, cache_dir=blocker / "cache")
+    assert np.array_equal(unsaved.g, good.g)
+
+
+def test_cache_removes_a_killed_writers_leftovers_only(tmp_path, domains, model):
+    """A temporary file of the entry older than an hour (a writer killed before its rename) is
+    removed when the entry is written; a younger one (a live writer's) stays."""
+    import os
+    import time
+
+    from srhc_pde.missions.cache import cached_field, field_cache_path
+
+    d = domains["straight"]
+    entry = field_cache_path(d, model, 4.0, 16, tmp_path)
+    tmp_path.mkdir(exist_ok=True)
+    old, young = (tmp_path / f".{entry.name}.{tag}.npz" for tag in ("killed", "live"))
+    old.write_bytes(b"partial")
+    young.write_bytes(b"partial")
+    os.utime(old, (time.time() - 7200, time.time() - 7200))
+    cached_field(d, model, h=4.0, n_theta=16, cache_dir=tmp_path)
+    assert entry.is_file() and not old.exists() and young.exists()
+
+
+def test_two_processes_filling_one_cache_entry(tmp_path, domains, model):
+    """Two processes solving the same entry at once both get the field a clean solve gives, and
+    the entry they leave loads as that field."""
+    import hashlib
+    import subprocess
+    import sys
+
+    from srhc_pde.core.field import Field
+    from srhc_pde.missions.cache import cached_field, field_cache_path
+
+    code = ("import sys, hashlib\nfrom srhc_pde.missions.cache import cached_field\nfrom srhc_pde.formats.domainfile import load_domain\n"
+            "from srhc_pde.core.model import DubinsModel\n"
+            "f = cached_field(load_domain('straight'), DubinsModel(v=20.0, sigma=0.25), h=4.0, n_theta=16, "
+            "cache_dir=sys.argv[1])\nprint(hashlib.sha256(f.g.tobytes()).hexdigest())\n")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "c")], stdout=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    digests = [p.communicate(timeout=300)[0].strip() for p in procs]
+    ref = cached_field(domains["straight"], model, h=4.0, n_theta=16, cache_dir=tmp_path / "ref")
+    entry = Field.load(field_cache_path(domains["straight"], model, 4.0, 16, tmp_path / "c"))
+    assert digests[0] == digests[1] == hashlib.sha256(entry.g.tobytes()).hexdigest()
+    assert np.allclose(entry.g, ref.g, rtol=0, atol=1e-9)  # BLAS threading may differ between processes
+    assert [p.name for p in (tmp_path / "c").iterdir()] == [f"{entry.domain.name}-{entry.meta['cache_key']}.npz"]
