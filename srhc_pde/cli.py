@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -161,42 +162,90 @@ def _print_patch(field):
 
 # -- check ------------------------------------------------------------------------------------
 def add_check(p):
-    from .numerics.fieldsolve import DEFAULT_H, DEFAULT_N_THETA
+    from .inputs import KINDS
 
-    p.add_argument("domain", help=DOMAIN_HELP)
-    p.add_argument("--h", type=float, default=DEFAULT_H, help="grid spacing to check against, mm")
-    p.add_argument("--n-theta", type=int, default=DEFAULT_N_THETA, help="number of headings")
+    p.add_argument("file", help="any input file: domain, arena (or a map_server YAML map), mission, profile (TOML), "
+                                "field or bundle (.npz); or a built-in domain, mission or profile name")
+    p.add_argument("--kind", choices=list(KINDS), default=None,
+                   help="read the file as this kind (default: told from what it holds)")
+    p.add_argument("--h", type=float, default=None, help="grid spacing to check a domain against, mm "
+                                                         "(default: the default resolution)")
+    p.add_argument("--n-theta", type=int, default=None, help="number of headings for a domain's grid "
+                                                             "(default: the default resolution)")
 
 
 def cmd_check(args) -> int:
-    from .formats.domainfile import load_domain
-    from .core.grid import GOAL, INTERIOR, classify_nodes
-    from .numerics.fieldsolve import make_grid
+    from .inputs import describe
 
-    domain = load_domain(args.domain)
-    grid = make_grid(domain, args.h, args.n_theta)
-    labels = classify_nodes(grid, domain)
-    r = domain.region
-    print(f"{domain.source}: domain {domain.name!r} is valid")
-    print(f"  outer boundary   {len(r.outer)} vertices, {len(r.holes)} hole(s), area {r.area:g} mm^2")
-    print(f"  goal             center {domain.goal.center}, radius {domain.goal.radius:g} mm")
-    print(f"  grid             h = {grid.h:g} mm, n_theta = {grid.n_theta}, {grid.nx} x {grid.ny} nodes")
-    print(f"  unknowns         {int((labels == INTERIOR).sum()) * grid.n_theta:,} "
-          f"({int((labels == GOAL).sum())} goal nodes per heading)")
+    print("\n".join(describe(args.file, args.kind, args.h, args.n_theta)))
     return 0
 
 
 # -- info -------------------------------------------------------------------------------------
 def add_info(p):
-    p.add_argument("field", help="field file (.npz)")
+    p.add_argument("file", help="field file or controller bundle (.npz)")
+
+
+def _npz_kind(path: Path) -> str:
+    """``"bundle"`` or ``"field"`` from an .npz's members (no record is decoded), else an error."""
+    import zipfile
+
+    if not path.is_file():
+        raise SrhcError(f"{path}: file not found")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise SrhcError(f"{path}: not a field file or bundle (not a readable .npz: {exc})") from None
+    if "manifest.npy" in names:
+        return "bundle"
+    if "meta.npy" in names:
+        return "field"
+    raise SrhcError(f"{path}: not a field file (no meta record) nor a bundle (no manifest record)")
+
+
+def _print_bundle(path: Path) -> None:
+    from .core.bundle import load_bundle
+
+    t0 = time.perf_counter()
+    b = load_bundle(path)
+    checked = b.verify()
+    verify_s = time.perf_counter() - t0
+    m = b.manifest
+    prof, model = m["profile"], m["model"]
+    x, y, th = m["start"]
+    print(f"{path}: srhc-pde bundle of mission {m.get('mission')!r} (format version {m['version']}, written by "
+          f"srhc-pde {m.get('package_version') or 'unknown'})")
+    print(f"  profile          {prof.get('name')!r}: {', '.join(c['name'] for c in prof['commands'])}")
+    print(f"  model            v = {model['v']:g} mm/s, sigma = {model['sigma']:g} rad/sqrt(s); feedback "
+          f"{m['feedback_hz']:g} Hz")
+    print(f"  start            x = {x:g} mm, y = {y:g} mm, theta = {math.degrees(th):g} deg")
+    print(f"  legs             {len(m['legs'])}, on {len(m['fields'])} distinct fields")
+    for k, le in enumerate(m["legs"]):
+        px, py, phi = le["pose"]
+        print(f"    leg {k:<3} {le.get('name', '')!r:<24} field {le['field']}, placed at ({px:g}, {py:g}) mm, "
+              f"{math.degrees(phi):g} deg")
+    for i, fe in enumerate(m["fields"]):
+        g = fe["grid"]
+        shape = f"{g['nx']} x {g['ny']} x {g['n_theta']}"
+        print(f"    field {i:<2} domain {fe['domain']['name']!r}, h = {g['h']:g} mm, n_theta = {g['n_theta']} ({shape}), "
+              f"{'best policy' if fe['policy'] else 'omega*'}, {len(fe['digests'])} records")
+    print(f"  size             {path.stat().st_size / 1e6:.2f} MB")
+    n_records = sum(len(fe["digests"]) for fe in m["fields"])
+    print(f"  checksums        verified: the manifest and all {n_records} records (SHA-256 of {checked / 1e6:.2f} MB "
+          f"stored, {verify_s:.2f} s)")
 
 
 def cmd_info(args) -> int:
     from .core.field import Field
 
-    f = Field.load(args.field)
+    path = Path(args.file)
+    if _npz_kind(path) == "bundle":
+        _print_bundle(path)
+        return 0
+    f = Field.load(path)
     gr = f.grid
-    print(f"{args.field}: {f.kind.value} field of domain {f.domain.name!r} (geometry {f.domain.digest()})")
+    print(f"{path}: {f.kind.value} field of domain {f.domain.name!r} (geometry {f.domain.digest()})")
     print(f"  model            {f.meta.get('model')}")
     print(f"  scheme           {f.meta.get('scheme')}  method {f.method}")
     print(f"  grid             h = {gr.h:g} mm, n_theta = {gr.n_theta}, {gr.nx} x {gr.ny} x {gr.n_theta}")
@@ -456,8 +505,9 @@ def cmd_validate(args) -> int:
 
 COMMANDS = {
     "solve": (add_solve, cmd_solve, "solve a domain's field g and the feedback omega*"),
-    "check": (add_check, cmd_check, "validate a domain file and show its grid"),
-    "info": (add_info, cmd_info, "describe a field file"),
+    "check": (add_check, cmd_check, "validate any input file (domain, arena, mission, profile, field, bundle) and "
+                                    "say what it holds"),
+    "info": (add_info, cmd_info, "describe a field file or a controller bundle (checksums verified)"),
     "export-vtk": (add_export_vtk, cmd_export_vtk, "export a field for ParaView"),
     "plot": (add_plot, cmd_plot, "plot g and omega* at three headings"),
     "mission": (add_mission, cmd_mission, "solve, simulate and evaluate a mission (figures and summary)"),
@@ -479,12 +529,53 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="srhc-pde", description=DESCRIPTION)
+#: Commands that run in the robot's numpy-only install (``pip install --no-deps srhc-pde``): bundles,
+#: fields and profiles are read with numpy alone.
+NUMPY_ONLY = ("check", "info")
+#: What the other commands need beyond numpy (import names).
+FULL_INSTALL = ("scipy", "pyamg", "meshio", "matplotlib", "shapely", "yaml", "PIL")
+
+
+def missing_dependencies() -> list[str]:
+    """The full install's packages that cannot be imported here (none in a full install)."""
+    import importlib.util
+
+    def absent(name: str) -> bool:
+        try:
+            return importlib.util.find_spec(name) is None
+        except (ImportError, ValueError):
+            return True
+
+    return [m for m in FULL_INSTALL if absent(m)]
+
+
+def _needs_full_install(name: str, missing: list[str]):
+    def handler(args) -> int:
+        raise SrhcError(f"needs the full install ({', '.join(missing)} missing here): pip install srhc-pde")
+
+    return handler
+
+
+def build_parser(missing: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; with ``missing`` dependencies (default: those of this install) the commands
+    that need them only say so, and ``--help`` says which commands work."""
+    missing = missing_dependencies() if missing is None else missing
+    description = DESCRIPTION
+    if missing:
+        description += (f" This is the robot's numpy-only install ({', '.join(missing)} missing): "
+                        f"{' and '.join(NUMPY_ONLY)} work here (bundles, profiles, fields); the other commands "
+                        "need the full install: pip install srhc-pde")
+    parser = argparse.ArgumentParser(prog="srhc-pde", description=description)
     parser.add_argument("--version", action="version", version=f"srhc-pde {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the full traceback of an internal error")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (add, handler, help_) in COMMANDS.items():
+        if missing and name not in NUMPY_ONLY:
+            # no options at all (not even --help): whatever follows is taken, and the handler says one line
+            p = sub.add_parser(name, help=f"{help_} [needs the full install]", add_help=False, prefix_chars="\0")
+            p.add_argument("rest", nargs="*", help=argparse.SUPPRESS)
+            p.set_defaults(handler=_needs_full_install(name, missing))
+            continue
         p = sub.add_parser(name, help=help_, description=help_, formatter_class=_HelpFormatter)
         add(p)
         p.set_defaults(handler=handler)

@@ -22,7 +22,7 @@ import numpy as np
 
 from .formats.domainfile import load_domain
 from .core.errors import SrhcError
-from .core.files import atomic_write
+from .core.files import staged_files
 from .core.model import DubinsModel
 from .core.resources import reference_path
 
@@ -129,7 +129,8 @@ def _controllers(quick: bool, workers: int, say, scheduler) -> dict:
 
 def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, scheduler=None,
                  benchmark=None, goal_patch=None) -> dict:
-    """Compute and write the report; returns the JSON document.
+    """Compute and write the report; returns the JSON document. The report's files appear in
+    ``out_dir`` together when it is done, or not at all; other files there are left alone.
 
     Parameters
     ----------
@@ -147,6 +148,12 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
         Also compare the default fields with this goal patch (:mod:`srhc_pde.core.patch`) against the
         reference (``pde_vs_mc_goal_patch``).
     """
+    with staged_files(out_dir) as stage:
+        return _build_report(stage, quick, workers, progress, scheduler, benchmark, goal_patch)
+
+
+def _build_report(out: Path, quick, workers, progress, scheduler, benchmark, goal_patch) -> dict:
+    """:func:`build_report`'s work, writing into ``out`` (the staged directory)."""
     from .core.grid import classify_nodes
     from .montecarlo.fieldestimate import estimate_field_cost, hit_probability_mc
     from .numerics.fieldsolve import (
@@ -161,8 +168,6 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
     from .plots import plot_field_slices
 
     say = progress or (lambda m: None)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     model = DubinsModel()
     t_start = time.perf_counter()
     doc: dict = {"quick": quick, "model": model.describe(), "default": {"h": DEFAULT_H, "n_theta": DEFAULT_N_THETA,
@@ -277,10 +282,8 @@ def build_report(out_dir, quick: bool = False, workers: int = 1, progress=None, 
     say("controllers on the wall course: p*, quantized omega*, max-success")
     doc["controllers"] = _controllers(quick, workers, say, scheduler)
     doc["wall_s"] = time.perf_counter() - t_start
-    text = json.dumps(doc, indent=1, default=float)
-    atomic_write(out / "report.json", lambda tmp: tmp.write_text(text))
-    md = _markdown(doc)
-    atomic_write(out / "report.md", lambda tmp: tmp.write_text(md))
+    (out / "report.json").write_text(json.dumps(doc, indent=1, default=float))
+    (out / "report.md").write_text(_markdown(doc))
     return doc
 
 

@@ -241,3 +241,28 @@ def test_planned_slow_profile_mission_success_matches_its_monte_carlo(tmp_path, 
     low, high = wilson_interval(round(mc.p * 1000), 1000, 0.99)
     assert 0.02 < p < 0.5 and low <= p <= high, (p, mc.p, low, high)
 
+
+def test_plan_checks_every_argument_first_and_writes_its_files_whole(tmp_path, capsys):
+    """A bad --h fails before any work and leaves OUT as it was; a good plan writes its own files
+    into OUT beside what the user keeps there (an eval/ folder, a bundle) and removes nothing."""
+    arena = write_slalom(tmp_path)
+    out = tmp_path / "plan"
+    args = ["plan", str(arena), "--start", "60", "300", "0", "--goal", "940", "300", "-o", str(out), "--runs", "20",
+            "--n-theta", "16", "--cache", str(tmp_path / "cache")]
+    for bad, needle in ((["--h", "-1"], "h must be"), (["--h", "50"], "goal radius"), (["--runs", "0"], "runs")):
+        assert main(args + bad) == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1, err
+        assert not out.exists() and not list(tmp_path.glob(".plan.*")), "nothing written, no scratch left"
+    (out / "eval").mkdir(parents=True)
+    (out / "eval" / "summary.md").write_text("mine")
+    (out / "bundle.npz").write_bytes(b"mine")
+    assert main(args + ["--h", "4"]) == 0
+    capsys.readouterr()
+    assert {p.name for p in out.iterdir()} == {"eval", "bundle.npz", "mission.toml", "profile.toml", "legs",
+                                               "plan.png", "plan.json"}
+    assert (out / "eval" / "summary.md").read_text() == "mine" and (out / "bundle.npz").read_bytes() == b"mine"
+    doc = json.loads((out / "plan.json").read_text())
+    assert doc["mission_file"] == str(out / "mission.toml") and load_mission(out / "mission.toml").legs
+    assert not list(tmp_path.glob(".plan.*"))
+

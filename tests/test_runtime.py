@@ -51,6 +51,9 @@ def test_bundle_round_trip_and_refusals(bundle, tmp_path):
     np.savez(tmp_path / "late.npz", **{**arrays, "field1_omega": left})
     late = load_bundle(tmp_path / "late.npz")
     with pytest.raises(BundleError, match=r"late.npz: field 1 .*checksum"):
+        late.verify()  # every record, before flying (srhc-robot and srhc-pde info run it first)
+    assert b.verify() > 0.5 * bundle.stat().st_size  # the stored bytes of every record were hashed
+    with pytest.raises(BundleError, match=r"late.npz: field 1 .*checksum"):
         late.legs[2].field
     c = late.controller()
     assert c.step(0.0, 0.0, 0.0, 0.0).index >= 0  # leg 0 (straight) is fine
@@ -60,6 +63,31 @@ def test_bundle_round_trip_and_refusals(bundle, tmp_path):
     np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
     with pytest.raises(BundleError, match="not a srhc-pde bundle"):
         load_bundle(tmp_path / "foreign.npz")
+
+
+def damaged_in_place(bundle, out, member="field1_omega.npy"):
+    """``bundle`` with one byte of ``member``'s stored data flipped (the zip's CRC no longer matches)."""
+    import zipfile
+
+    with zipfile.ZipFile(bundle) as zf:
+        info = zf.getinfo(member)
+    data = bytearray(bundle.read_bytes())
+    start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra)
+    data[start + info.compress_size // 2] ^= 0x01
+    out.write_bytes(bytes(data))
+    return out
+
+
+def test_a_damaged_bundle_is_refused_before_the_first_command(bundle, tmp_path):
+    bad = damaged_in_place(bundle, tmp_path / "bad.npz")
+    with pytest.raises(BundleError, match=r"bad.npz: field 1 is unreadable .*CRC"):
+        load_bundle(bad).verify()
+    out = subprocess.run([sys.executable, "-m", "srhc_robot.cli", "--bundle", str(bad), "--pose", "stdin",
+                          "--commands", "stdout"], input="0.0,0,0,0\n", capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and out.stdout == "", (out.returncode, out.stdout)
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "bad.npz: field 1" in lines[0] and "Traceback" not in out.stderr, out.stderr
+    assert pde_main(["info", str(bad)]) == 2
 
 
 def test_radio_packets():

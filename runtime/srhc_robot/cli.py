@@ -62,6 +62,7 @@ def _run(args, t_start) -> int:
 
     try:
         bundle = load_bundle(args.bundle)
+        bundle.verify()  # every record, before the first command: a damaged leg is refused now, not at its switch
         source = open_pose_source(args.pose)
         sink = open_command_sink(args.commands)
     except (BundleError, TransportError, ValueError, OSError) as exc:

@@ -9,9 +9,10 @@ commands, and the robot keeps only the current leg and the next in memory:
     feedback rate, robot profile, per leg its placement and the index of its field, per field
     its domain (polygon, holes, goal), grid, and the SHA-256 of each of its arrays.
 ``checksum``
-    SHA-256 of the manifest, as bytes (checked on loading; each field's arrays are checked
-    against the manifest's digests when the field is loaded, which may be late: a corrupted
-    leg is refused then, with the file and the leg named).
+    SHA-256 of the manifest, as bytes (checked on loading). Each field's stored arrays are
+    checked against the manifest's digests by :meth:`Bundle.verify` (every record, hashing the
+    stored bytes without decoding them: ``srhc-robot`` and ``srhc-pde info`` run it before
+    anything else) and again when the field is decoded.
 ``field<i>_labels``
     node classes, int8 (nx, ny).
 ``field<i>_omega``
@@ -199,10 +200,10 @@ class BundleLegs:
     def __iter__(self):
         return iter(self._legs)
 
-    def _read(self, i: int) -> Field:
+    def _stored(self, i: int) -> dict[str, np.ndarray]:
+        """Field ``i``'s stored records (still encoded), each checked against its manifest digest."""
         fe = self.manifest["fields"][i]
         grid = Grid(**fe["grid"])
-        nt = grid.n_theta
         names = [f"field{i}_labels", f"field{i}_omega", f"field{i}_g"] + ([f"field{i}_policy"] if fe["policy"] else [])
         arrays = {}
         with self._zip_lock:  # one reader of the zip file at a time
@@ -213,6 +214,23 @@ class BundleLegs:
             if _digest(a) != fe["digests"].get(name):
                 raise BundleError(f"{self.path}: field {i} ({fe['domain'].get('name')}): array {name} does not match "
                                   "its checksum: the bundle is corrupted")
+        return arrays
+
+    def verify(self, i: int) -> int:
+        """Check field ``i``'s stored records against the manifest (no decoding); returns their bytes.
+
+        Raises
+        ------
+        BundleError
+            A record that is missing, unreadable or does not match its digest, naming the field.
+        """
+        return self._guarded(i, lambda: sum(a.nbytes for a in self._stored(i).values()))
+
+    def _read(self, i: int) -> Field:
+        fe = self.manifest["fields"][i]
+        grid = Grid(**fe["grid"])
+        nt = grid.n_theta
+        arrays = self._stored(i)
         labels = arrays[f"field{i}_labels"]
         if labels.shape != grid.shape[:2]:
             raise BundleError(f"{self.path}: field {i} labels {labels.shape} do not match its grid {grid.shape}")
@@ -238,14 +256,17 @@ class BundleLegs:
         return Field(self.domain_of(i), grid, g.reshape(grid.shape), omega.reshape(grid.shape), labels, meta, policy,
                      method="bundle")
 
-    def _load(self, i: int) -> Field:
+    def _guarded(self, i: int, work):
         try:
-            return self._read(i)
+            return work()
         except BundleError:
             raise
         except Exception as exc:  # whatever a damaged zip, compressed stream or .npy header raises
             raise BundleError(f"{self.path}: field {i} is unreadable ({type(exc).__name__}: "
                               f"{one_line(exc)})") from None
+
+    def _load(self, i: int) -> Field:
+        return self._guarded(i, lambda: self._read(i))
 
     def field_index(self, leg: int) -> int:
         return int(self.manifest["legs"][leg]["field"])
@@ -307,6 +328,17 @@ class Bundle:
     def controller(self) -> SwitchingController:
         """A fresh controller over the bundle's legs."""
         return SwitchingController(self.legs, self.profile)
+
+    def verify(self) -> int:
+        """Check every field's stored records against the manifest's SHA-256 digests, hashing the
+        stored bytes (nothing is decoded); returns the bytes checked.
+
+        Raises
+        ------
+        BundleError
+            The first damaged record, naming the file and the field.
+        """
+        return sum(self.legs.verify(i) for i in range(len(self.manifest["fields"])))
 
 
 def load_bundle(path) -> Bundle:

@@ -10,15 +10,17 @@ before any data is read, so a damaged header cannot ask for gigabytes.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import shutil
 import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_write", "array_digest", "read_npy"]
+__all__ = ["atomic_write", "staged_files", "array_digest", "read_npy"]
 
 
 def atomic_write(path, write) -> None:
@@ -44,6 +46,31 @@ def atomic_write(path, write) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+@contextlib.contextmanager
+def staged_files(out_dir):
+    """A scratch directory beside ``out_dir`` for a set of files that must appear whole or not at
+    all: write them there; when the block ends without an error they move into ``out_dir`` (made if
+    needed; subfolders kept, files of the same names replaced, nothing else in ``out_dir``
+    touched), and on an error the scratch directory is removed and ``out_dir`` is left as it was.
+
+    Yields the scratch directory (a :class:`~pathlib.Path`).
+    """
+    out = Path(out_dir)
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"{out}: its parent directory {out.parent} does not exist")
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    try:
+        yield stage
+        out.mkdir(exist_ok=True)
+        for src in sorted(stage.rglob("*")):
+            if src.is_file():
+                dst = out / src.relative_to(stage)
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(src, dst)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def array_digest(header: bytes, arrays: dict) -> bytes:

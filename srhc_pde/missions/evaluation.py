@@ -18,7 +18,7 @@ import numpy as np
 from ..numerics.closedloop import closed_loop_field, extrapolated_success, mission_success_fields
 from ..montecarlo.missionsim import simulate_mission
 from ..core.controller import SwitchingController
-from ..core.files import atomic_write
+from ..core.files import staged_files
 from .mission import Mission, leg_starts
 from .fields import mission_legs
 from ..core.purepursuit import PurePursuitController
@@ -102,7 +102,8 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
 
     say = progress or (lambda m: None)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"{out}: its parent directory {out.parent} does not exist")
     t0 = time.perf_counter()
     legs = mission_legs(mission, cache_dir=cache_dir, progress=say)
     ctrl = SwitchingController(legs, mission.profile)
@@ -156,19 +157,18 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     wps = mission.waypoints
     ok = np.flatnonzero(mc_sampled.success[: len(mc_sampled.trajectories)])
     shown = int(ok[0]) if len(ok) else 0
-    if mc_sampled.trajectories:
-        plot_mission_run(legs, wps, mc_sampled.trajectories[shown], mission.profile, out / "figure5.png",
-                         title=f"{mission.name}: simulated run {shown} at {mission.feedback_hz:g} Hz "
-                               f"({'success' if mc_sampled.success[shown] else 'failure'})")
-        plot_mission_fan(legs, wps, mc_sampled.trajectories, mc_sampled.success, out / "fan.png",
-                         title=f"SRHC, {len(mc_sampled.trajectories)} runs at {mission.feedback_hz:g} Hz")
-        plot_mission_fan(legs, wps, mc_pp.trajectories, mc_pp.success, out / "fan_pure_pursuit.png",
-                         title=f"pure pursuit, {len(mc_pp.trajectories)} runs at {mission.feedback_hz:g} Hz")
-    summary["wall_s"] = time.perf_counter() - t0
-    text = json.dumps(summary, indent=1)
-    atomic_write(out / "summary.json", lambda tmp: tmp.write_text(text))
-    md = summary_markdown(summary)
-    atomic_write(out / "summary.md", lambda tmp: tmp.write_text(md))
+    with staged_files(out) as stage:  # the figures and summaries appear together, or not at all
+        if mc_sampled.trajectories:
+            plot_mission_run(legs, wps, mc_sampled.trajectories[shown], mission.profile, stage / "figure5.png",
+                             title=f"{mission.name}: simulated run {shown} at {mission.feedback_hz:g} Hz "
+                                   f"({'success' if mc_sampled.success[shown] else 'failure'})")
+            plot_mission_fan(legs, wps, mc_sampled.trajectories, mc_sampled.success, stage / "fan.png",
+                             title=f"SRHC, {len(mc_sampled.trajectories)} runs at {mission.feedback_hz:g} Hz")
+            plot_mission_fan(legs, wps, mc_pp.trajectories, mc_pp.success, stage / "fan_pure_pursuit.png",
+                             title=f"pure pursuit, {len(mc_pp.trajectories)} runs at {mission.feedback_hz:g} Hz")
+        summary["wall_s"] = time.perf_counter() - t0
+        (stage / "summary.json").write_text(json.dumps(summary, indent=1))
+        (stage / "summary.md").write_text(summary_markdown(summary))
     return summary
 
 

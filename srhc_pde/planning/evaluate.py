@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.files import atomic_write
+from ..core.errors import ArgumentError
+from ..core.files import staged_files
 
 __all__ = ["plan_and_evaluate"]
 
@@ -29,21 +30,49 @@ def plan_and_evaluate(arena, start, goal, out_dir, profile="octoroach", model=No
                       seed: int = 0, workers: int = 1, scheduler=None, cache_dir=None, resolution=(None, None),
                       feedback_hz: float = 3.0, progress=None) -> dict:
     """Plan, write, solve and evaluate (see the module docstring); returns what ``plan.json`` holds."""
-    from ..montecarlo.missionsim import simulate_mission
-    from ..core.controller import SwitchingController
-    from ..missions.mission import leg_starts, load_mission, write_mission
-    from ..missions.evaluation import mission_success_pde
-    from .planner import mission_from_plan, plan_route
-    from ..plots import plot_plan
-    from ..missions.fields import mission_legs, solve_mission_fields
+    from ..missions.mission import load_mission, write_mission
+    from ..numerics.fieldsolve import make_grid
+    from .planner import PlanSettings, mission_from_plan, plan_route
 
     say = progress or (lambda m: None)
     out = Path(out_dir)
+    if int(runs) != runs or runs < 1:
+        raise ArgumentError(f"runs must be a whole number >= 1, got {runs!r}")
+    _check_resolution(resolution, (settings or PlanSettings()).goal_radius_mm)
     plan = plan_route(arena, start, goal, settings)  # a bad request fails before anything is written
     say(f"route: {plan.path_length_mm:.0f} mm with clearance {plan.clearance_mm:g} mm, {len(plan.domains)} legs, "
         f"planned in {plan.plan_s:.2f} s")
     mission = mission_from_plan(plan, profile, model, feedback_hz=feedback_hz, resolution=resolution)
-    mission = load_mission(write_mission(mission, out))
+    for leg in mission.legs:  # every leg's grid, before any file is written
+        make_grid(leg.domain, *mission.resolution)
+    # the files appear in out_dir together at the end, or not at all
+    with staged_files(out) as stage:
+        return _solve_and_evaluate(arena, plan, load_mission(write_mission(mission, stage)), stage, out, runs, seed,
+                                   workers, scheduler, cache_dir, say)
+
+
+def _check_resolution(resolution, goal_radius: float) -> None:
+    """The fields' ``(h, n_theta)`` checked as a leg's grid will be (h, headings, the goal radius
+    against h), before the route is planned."""
+    from ..core.domain import Domain, GoalDisc
+    from ..core.geometry import Region
+    from ..numerics.fieldsolve import make_grid
+
+    r = 4 * goal_radius
+    square = Region(np.array([[-r, -r], [r, -r], [r, r], [-r, r]]))
+    make_grid(Domain("the planned legs", square, GoalDisc((0.0, 0.0), goal_radius)), *resolution)
+
+
+def _solve_and_evaluate(arena, plan, mission, stage: Path, out: Path, runs, seed, workers, scheduler, cache_dir,
+                        say) -> dict:
+    """The work of :func:`plan_and_evaluate` on the mission written in ``stage`` (which becomes ``out``)."""
+    from ..core.controller import SwitchingController
+    from ..missions.evaluation import mission_success_pde
+    from ..missions.fields import mission_legs, solve_mission_fields
+    from ..missions.mission import leg_starts
+    from ..montecarlo.missionsim import simulate_mission
+    from ..plots import plot_plan
+
     t0 = time.perf_counter()
     solves = solve_mission_fields(mission, workers=workers, scheduler=scheduler, cache_dir=cache_dir, progress=say)
     fields_s = time.perf_counter() - t0
@@ -72,9 +101,8 @@ def plan_and_evaluate(arena, start, goal, out_dir, profile="octoroach", model=No
                        "recorded_runs": len(mc.trajectories), "recorded_samples_outside_free_space": outside},
         "mission_file": str(out / "mission.toml"),
     }
-    plot_plan(plan, legs, mc.trajectories, mc.success, out / "plan.png",
+    plot_plan(plan, legs, mc.trajectories, mc.success, stage / "plan.png",
               title=f"{arena.name}: {len(legs)} legs; PDE {p_pde:.3f}, Monte Carlo {mc.p:.3f} "
                     f"[{mc.low:.3f}, {mc.high:.3f}] at {mission.feedback_hz:g} Hz")
-    text = json.dumps(doc, indent=1)
-    atomic_write(out / "plan.json", lambda tmp: tmp.write_text(text))
+    (stage / "plan.json").write_text(json.dumps(doc, indent=1))
     return doc
