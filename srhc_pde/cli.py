@@ -503,6 +503,45 @@ def cmd_validate(args) -> int:
     return 0
 
 
+# -- cache ------------------------------------------------------------------------------------
+def add_cache(p):
+    sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    for name, help_ in (("list", "the entries, least recently used first, and their total size"),
+                        ("prune", "remove entries unused for --older-than DAYS, then the least recently used beyond "
+                                  "--max-mb MB"),
+                        ("clear", "remove every entry")):
+        q = sub.add_parser(name, help=help_, description=help_, formatter_class=_HelpFormatter)
+        q.add_argument("--cache", default=None, help=CACHE_HELP)
+        if name == "prune":
+            q.add_argument("--older-than", type=float, default=None, metavar="DAYS", help="remove entries unused for "
+                                                                                          "this many days")
+            q.add_argument("--max-mb", type=float, default=None, metavar="MB", help="then keep the cache within this size")
+
+
+def cmd_cache(args) -> int:
+    from .missions.cache import MAX_MB_VARIABLE, cache_entries, default_cache_dir, max_cache_mb, prune_cache
+
+    where = Path(args.cache) if args.cache else default_cache_dir()
+    cap = max_cache_mb()
+    if args.action == "list":
+        entries = cache_entries(where)
+        now = time.time()
+        for e in entries:
+            print(f"{e.size / 1e6:8.1f} MB  used {(now - e.last_used) / 86400:6.1f} days ago  {e.path.name}")
+        print(f"{where}: {len(entries)} entries, {sum(e.size for e in entries) / 1e6:.1f} MB"
+              + (f" (capped at {cap:g} MB by {MAX_MB_VARIABLE})" if cap is not None else f" ({MAX_MB_VARIABLE} not set)"))
+        return 0
+    if args.action == "prune" and args.older_than is None and args.max_mb is None:
+        raise SrhcError("cache prune: say what to remove: --older-than DAYS, --max-mb MB or both (or use cache clear)")
+    removed, in_use = prune_cache(where, older_than_days=getattr(args, "older_than", None),
+                                  max_mb=getattr(args, "max_mb", None), everything=args.action == "clear")
+    left = cache_entries(where)
+    print(f"{where}: removed {len(removed)} entries ({sum(e.size for e in removed) / 1e6:.1f} MB); "
+          f"{len(left)} left ({sum(e.size for e in left) / 1e6:.1f} MB)"
+          + (f"; {len(in_use)} in use by another process, kept" if in_use else ""))
+    return 0
+
+
 COMMANDS = {
     "solve": (add_solve, cmd_solve, "solve a domain's field g and the feedback omega*"),
     "check": (add_check, cmd_check, "validate any input file (domain, arena, mission, profile, field, bundle) and "
@@ -515,6 +554,7 @@ COMMANDS = {
     "export": (add_export, cmd_export, "export a mission's controller bundle for the robot runtime"),
     "plan": (add_plan, cmd_plan, "plan a mission through an arena or map: path, legs, fields, predicted success"),
     "validate": (add_validate, cmd_validate, "build the validation report (PDE vs Monte Carlo, convergence, cost)"),
+    "cache": (add_cache, cmd_cache, "list, prune or clear the field cache"),
 }
 
 

@@ -1,8 +1,13 @@
 """The field cache: keys, damaged entries, killed writers, two processes on one entry."""
 
 
+import os
+import time
+
 import numpy as np
 import pytest
+
+from srhc_pde.core.errors import SrhcError
 
 
 def test_field_cache_is_keyed_by_scheme_revision_and_resolved_grid(tmp_path, monkeypatch, domains, model):
@@ -87,3 +92,84 @@ def test_two_processes_filling_one_cache_entry(tmp_path, domains, model):
     assert digests[0] == digests[1] == hashlib.sha256(entry.g.tobytes()).hexdigest()
     assert np.allclose(entry.g, ref.g, rtol=0, atol=1e-9)  # BLAS threading may differ between processes
     assert [p.name for p in (tmp_path / "c").iterdir()] == [f"{entry.domain.name}-{entry.meta['cache_key']}.npz"]
+
+
+def _entries(tmp_path, domains, model, n=3):
+    """``n`` small entries, the first the least recently used (a day apart)."""
+    from srhc_pde.missions.cache import CacheEntry, cached_field, field_cache_path
+
+    now, out = time.time(), []
+    for k, h in enumerate((8.0, 6.0, 5.0)[:n]):  # h = 8 mm first: the oldest
+        cached_field(domains["straight"], model, h=h, n_theta=8, cache_dir=tmp_path)
+        path = field_cache_path(domains["straight"], model, h, 8, tmp_path)
+        os.utime(path, (now - 86400 * (n - k), now - 86400 * (n - k)))
+        out.append(CacheEntry(path, path.stat().st_size, path.stat().st_mtime))
+    return out
+
+
+def test_cache_entries_prune_and_clear(tmp_path, domains, model):
+    from srhc_pde.missions.cache import cache_entries, cached_field, prune_cache
+
+    first, second, third = _entries(tmp_path, domains, model)
+    (tmp_path / "notes.npz").write_bytes(b"mine")  # not an entry's name: never listed, never removed
+    assert [e.path for e in cache_entries(tmp_path)] == [first.path, second.path, third.path]
+    cached_field(domains["straight"], model, h=8.0, n_theta=8, cache_dir=tmp_path)  # a use: now the most recent
+    assert [e.path for e in cache_entries(tmp_path)][-1] == first.path
+    removed, _ = prune_cache(tmp_path, older_than_days=1.5)  # second was used two days ago
+    assert [e.path for e in removed] == [second.path]
+    keep_mb = (first.size + 1) / 1e6
+    removed, _ = prune_cache(tmp_path, max_mb=keep_mb)  # least recently used go first: third, not first
+    assert [e.path for e in removed] == [third.path] and [e.path for e in cache_entries(tmp_path)] == [first.path]
+    removed, _ = prune_cache(tmp_path, everything=True)
+    assert [e.path for e in removed] == [first.path] and cache_entries(tmp_path) == []
+    assert (tmp_path / "notes.npz").read_bytes() == b"mine"
+    with pytest.raises(SrhcError, match="max_mb must be a number >= 0"):
+        prune_cache(tmp_path, max_mb=-1)
+
+
+def test_an_entry_being_read_is_never_removed(tmp_path, domains, model):
+    import fcntl
+
+    from srhc_pde.missions.cache import prune_cache
+
+    first, second, third = _entries(tmp_path, domains, model)
+    with open(first.path, "rb") as reader:  # as a reader in another process holds it
+        fcntl.flock(reader, fcntl.LOCK_SH)
+        removed, in_use = prune_cache(tmp_path, everything=True)
+    assert [e.path for e in in_use] == [first.path] and first.path.is_file()
+    assert {e.path for e in removed} == {second.path, third.path}
+
+
+def test_the_size_cap_is_enforced_when_an_entry_is_written(tmp_path, monkeypatch, domains, model):
+    from srhc_pde.missions.cache import cache_entries, cached_field
+
+    first, second, third = _entries(tmp_path, domains, model)
+    monkeypatch.setenv("SRHC_PDE_CACHE_MAX_MB", f"{(second.size + third.size + 1) / 1e6}")
+    cached_field(domains["left"], model, h=8.0, n_theta=8, cache_dir=tmp_path)  # a new entry: over the cap
+    left = cache_entries(tmp_path)
+    assert left[-1].path.name.startswith("left-") and first.path not in [e.path for e in left]
+    assert sum(e.size for e in left) <= second.size + third.size + 1
+    monkeypatch.setenv("SRHC_PDE_CACHE_MAX_MB", "lots")
+    with pytest.raises(SrhcError, match="SRHC_PDE_CACHE_MAX_MB='lots'"):
+        cached_field(domains["left"], model, h=8.0, n_theta=8, cache_dir=tmp_path)
+
+
+def test_cache_cli(tmp_path, domains, model, capsys, monkeypatch):
+    from srhc_pde.cli import main
+
+    _entries(tmp_path, domains, model)
+    assert main(["cache", "list", "--cache", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert out.count("days ago") == 3 and "3 entries" in out
+    assert main(["cache", "prune", "--cache", str(tmp_path)]) == 2
+    assert "say what to remove" in capsys.readouterr().err
+    assert main(["cache", "prune", "--older-than", "2.5", "--cache", str(tmp_path)]) == 0
+    assert "removed 1 entries" in capsys.readouterr().out
+    assert main(["cache", "clear", "--cache", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "removed 2 entries" in out and "0 left (0.0 MB)" in out
+    monkeypatch.setenv("SRHC_PDE_CACHE_MAX_MB", "-3")
+    assert main(["cache", "list", "--cache", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "must be a number of MB >= 0" in err
+
