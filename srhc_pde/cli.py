@@ -385,9 +385,12 @@ def cmd_plan(args) -> int:
     mc = doc["montecarlo"]
     print(f"{doc['arena']}: {len(doc['legs'])} legs, path {doc['path_length_mm']:.0f} mm (clearance "
           f"{doc['clearance_mm']:g} mm), planned in {doc['plan_s']:.2f} s, fields in {doc['fields_s']:.1f} s")
-    print(f"  predicted success (closed-loop PDE, chained)  {doc['pde_mission_success']:.3f}")
-    print(f"  Monte Carlo at {doc['feedback_hz']:g} Hz ({mc['runs']} runs)         {mc['success']:.3f} "
+    print(f"  predicted success (closed-loop PDE, chained, continuous feedback)  {doc['pde_mission_success']:.3f}")
+    print(f"  Monte Carlo at the mission's {doc['feedback_hz']:g} Hz feedback ({mc['runs']} runs)    {mc['success']:.3f} "
           f"[{mc['ci95'][0]:.3f}, {mc['ci95'][1]:.3f}], {mc['undecided']} undecided")
+    if not doc["profile_identified"]:
+        print(f"  note: the profile {doc['profile']!r} was never identified from this robot's logs: its turn rates and "
+              "speeds are assumptions (srhc-pde identify)")
     print(f"wrote {args.output}/mission.toml, legs/, profile.toml, plan.png, plan.json")
     return 0
 

@@ -142,8 +142,17 @@ def test_wall_course_arena_plan():
 
 
 def test_inflate_and_errors(slalom):
-    with pytest.raises(PlanError, match=r"the start \(1200, 300\) mm is outside the free space"):
+    with pytest.raises(PlanError, match=r"the start \(1200, 300\) mm is outside the arena's walls \(200.0 mm from"):
         plan_route(slalom, (1200.0, 300.0, 0.0), (940.0, 300.0))
+    with pytest.raises(PlanError, match=r"the start \(270, 200\) mm is inside an obstacle \(20.0 mm from the free"):
+        plan_route(slalom, (270.0, 200.0, 0.0), (940.0, 300.0))
+    with pytest.raises(PlanError, match=r"the goal \(990, 300\) mm is within 20 mm \(the robot's half-width, "
+                                        r"--inflate\) of a wall or obstacle \(10.0 mm away\)"):
+        plan_route(slalom.inflated(20.0), (60.0, 300.0, 0.0), (990.0, 300.0))
+    # a gap that inflating closes is named with its true width, not "not connected"
+    with pytest.raises(PlanError, match=r"gap too narrow for the robot: 100 mm wide near \(\d+, \d+\) mm, closed by "
+                                        r"inflating 55 mm each side"):
+        plan_route(slalom.inflated(55.0), (100.0, 300.0, 0.0), (900.0, 300.0))
     with pytest.raises(PlanError, match=r"the goal \(990, 300\) mm is 10.0 mm from the nearest wall"):
         plan_route(slalom, (60.0, 300.0, 0.0), (990.0, 300.0))
     # inflated by 10 mm the gaps are 80 mm wide: a plan with clearance 35 mm; by 20 mm (60 mm gaps) a
@@ -191,7 +200,7 @@ def test_cli_plan_then_mission_files(tmp_path, capsys):
     capsys.readouterr()
     assert main(["plan", str(arena), "--start", "1200", "300", "0", "--goal", "940", "300", "-o",
                  str(tmp_path / "bad")]) == 2
-    assert "outside the free space" in capsys.readouterr().err
+    assert "outside the arena's walls" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
 
 

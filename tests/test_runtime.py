@@ -65,6 +65,38 @@ def test_bundle_round_trip_and_refusals(bundle, tmp_path):
         load_bundle(tmp_path / "foreign.npz")
 
 
+def test_a_leg_switch_never_waits_for_the_next_legs_decode(bundle, monkeypatch):
+    """The next leg decodes on a background thread; while it has not finished, the step at the
+    switch answers Stop at once (it would hang here otherwise: the decode is held back), and the
+    new leg is flown as soon as it is ready."""
+    import threading
+
+    from srhc_pde.core.bundle import BundleLegs
+
+    b = load_bundle(bundle)
+    gate, real = threading.Event(), BundleLegs._read
+
+    def held_back(self, i):
+        if i == 1:  # the left leg's field (leg 2)
+            assert gate.wait(30)
+        return real(self, i)
+
+    monkeypatch.setattr(BundleLegs, "_read", held_back)
+    c = b.controller()
+    c.reset(1)  # straight leg 1: its next leg (2, left) starts decoding now and is held back
+    result = []
+    worker = threading.Thread(target=lambda: result.append(c.step(400.0, 0.0, 0.0, 1.0)), daemon=True)
+    worker.start()  # (400, 0) is leg 1's goal centre: the switch to leg 2
+    worker.join(10)
+    assert not worker.is_alive(), "the step waited for the decode"
+    cmd = result[0]
+    assert cmd.name == "Stop" and cmd.leg == 2 and "still being decoded" in cmd.reason
+    gate.set()
+    assert c.wait_ready(30)
+    cmd = c.step(410.0, 0.0, 0.0, 1.1)
+    assert cmd.index >= 0 and cmd.leg == 2
+
+
 def damaged_in_place(bundle, out, member="field1_omega.npy"):
     """``bundle`` with one byte of ``member``'s stored data flipped (the zip's CRC no longer matches)."""
     import zipfile
@@ -152,7 +184,7 @@ def test_faults_end_in_stop(bundle, tmp_path):
     assert ask("2.0,151.0,0.0,0.0") != "Stop"
     drain()
     r = rx.recvfrom(256)[0].decode().split(",")  # silence: the stale-pose watchdog answers alone
-    assert r[1] == "Stop" and r[0] == "0.000000"
+    assert r[1] == "Stop" and r[0] == "2.000000"  # stamped with the last pose's time
     assert ask("2.5,-100.0,0.0,0.0") == "Stop"  # outside the domain
     assert ask("3.0,152.0,0.0,0.0") == "Stop"  # time ok, pose back: still a jump from -100
     assert ask("3.5,153.0,0.0,0.0") != "Stop"
@@ -273,6 +305,31 @@ def test_pose_time_rules(bundle, tmp_path):
     loop.log.close()
     lines = (tmp_path / "log.csv").read_text().splitlines()
     assert len(lines) == loop.counts["log_lines"] == 1 + 5 + 3  # header, commands, events (dup, late, forward)
+
+
+def test_stops_without_a_pose_carry_the_last_pose_time(bundle, tmp_path):
+    """The stale-pose Stop and the final Stop are stamped with the last pose's time, not 0."""
+    loop, (x, y, th) = _loop(bundle, tmp_path)
+
+    class Source:
+        exhausted = False
+
+        def __init__(self):
+            self.calls = 0
+
+        def receive(self, wait):
+            self.calls += 1
+            if self.calls == 1:
+                return [f"12.5,{x},{y},{th}"], time.perf_counter_ns()
+            time.sleep(wait)
+            self.exhausted = self.calls > 3
+            return None
+
+    loop.source, loop.timeout_s = Source(), 0.05
+    loop.run(max_wall_s=5)
+    stops = [(t, cmd.reason) for t, cmd in loop.sink.sent if cmd.name == "Stop"]
+    assert any("stale pose" in r for _, r in stops) and "loop ended" in stops[-1][1]
+    assert all(t == 12.5 for t, _ in stops), stops
 
 
 def test_sigterm_while_loading_exits_cleanly(bundle, tmp_path):

@@ -74,6 +74,10 @@ class ControlLoop:
     def _stop_command(self, reason: str) -> Command:
         return self.controller.stop_command(reason, done=self.controller.done)
 
+    def _last_time(self) -> float:
+        """The last accepted pose's time (s), for a Stop no pose asked for (0 before any pose)."""
+        return self.last_pose[0] if self.last_pose is not None else 0.0
+
     def _emit(self, t, pose, cmd: Command, recv_ns=None):
         try:
             self.sink.send(t, cmd, self.run_ms)
@@ -203,14 +207,14 @@ class ControlLoop:
                     if stale_for > self.timeout_s and (last_stale_stop is None or now - last_stale_stop >= self.timeout_s):
                         self.counts["stale"] += 1
                         last_stale_stop = now
-                        self._emit(0.0, None, self._stop_command(f"stale pose: none for {stale_for:.1f} s"))
+                        self._emit(self._last_time(), None, self._stop_command(f"stale pose: none for {stale_for:.1f} s"))
                     continue
                 cmd = self.handle(*got)
                 if cmd is not None and cmd.done:
                     reason = "mission complete"
                     break
         finally:
-            self._emit(0.0, None, self._stop_command(f"loop ended: {reason}"))
+            self._emit(self._last_time(), None, self._stop_command(f"loop ended: {reason}"))
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             if self.log is not None:

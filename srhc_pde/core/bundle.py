@@ -176,18 +176,19 @@ class _BundleLeg:
 
 class BundleLegs:
     """The legs of a bundle, as a sequence; a leg's field is read (and verified) on first use, and
-    only the current leg's field and the next one's stay in memory. :meth:`prefetch` reads a leg's field
-    on a background thread, so that the switch to it costs no decoding in the control loop."""
+    only the most recent one stays here (the controller holds the current leg's and prepares the
+    next on a background thread: ``decodes_on_use``, so that no control step waits for a decode)."""
 
-    #: fields kept once used: the current leg's; a prefetched next one comes on top
+    #: fields kept once used
     keep = 1
+    #: tells :class:`~srhc_pde.core.controller.SwitchingController` to prepare legs in the background
+    decodes_on_use = True
 
     def __init__(self, path: Path, zf: zipfile.ZipFile, manifest: dict):
         self.path, self._zip, self.manifest = path, zf, manifest
-        self._lock = threading.Lock()  # the two dicts below
+        self._lock = threading.Lock()  # the dict below
         self._zip_lock = threading.Lock()
         self._fields: dict[int, Field] = {}  # field index → Field, most recent last
-        self._pending: dict[int, threading.Thread] = {}
         self._domains = {}
         self._legs = [_BundleLeg(self, k, Pose(*le["pose"]), le.get("name", "")) for k, le in enumerate(manifest["legs"])]
 
@@ -279,12 +280,8 @@ class BundleLegs:
             return self._domains[i]
 
     def field_of(self, leg: int) -> Field:
-        """The field of leg ``leg`` (loaded now, or taken from memory or a finished prefetch)."""
+        """The field of leg ``leg`` (from memory, or decoded now)."""
         i = self.field_index(leg)
-        with self._lock:
-            t = self._pending.pop(i, None)
-        if t is not None:
-            t.join()
         with self._lock:
             field = self._fields.pop(i, None)
         if field is None:
@@ -294,27 +291,6 @@ class BundleLegs:
             while len(self._fields) > self.keep:
                 self._fields.pop(next(iter(self._fields)))
         return field
-
-    def prefetch(self, leg: int) -> None:
-        """Start reading leg ``leg``'s field on a background thread (no-op if present or pending)."""
-        if not 0 <= leg < len(self._legs):
-            return
-        i = self.field_index(leg)
-
-        def work():
-            try:
-                field = self._load(i)
-            except BundleError:  # reported when the leg is used (loaded again then, and refused)
-                return
-            with self._lock:
-                self._fields.setdefault(i, field)
-
-        with self._lock:
-            if i in self._fields or i in self._pending:
-                return
-            t = threading.Thread(target=work, daemon=True, name=f"bundle-prefetch-{i}")
-            self._pending[i] = t
-        t.start()
 
 
 class Bundle:

@@ -84,6 +84,9 @@ class RobotProfile:
     notes: str = ""
     source: str = field(default="", compare=False)
     model: tuple | None = None
+    #: the rates and speeds were identified from this robot's logs (``srhc-pde identify``); a
+    #: profile that does not say so holds assumptions
+    identified: bool = False
 
     def __post_init__(self):
         where = f"robot profile {self.name!r}" + (f" ({self.source})" if self.source else "")
@@ -172,7 +175,7 @@ class RobotProfile:
 
     def describe(self) -> dict:
         """JSON-able description (also the bundle's copy of the profile)."""
-        d = {"name": self.name, "notes": self.notes, "stop_gains": list(self.stop_gains),
+        d = {"name": self.name, "notes": self.notes, "identified": self.identified, "stop_gains": list(self.stop_gains),
              "commands": [{"name": c.name, "omega_min": c.omega_min, "omega_max": c.omega_max,
                            "min_inclusive": c.min_inclusive, "max_inclusive": c.max_inclusive,
                            "gains": list(c.gains), "rate": c.rate, "speed": c.speed} for c in self.commands]}
@@ -193,7 +196,12 @@ class RobotProfile:
         def note(key):
             return [f"# {comments[key]}"] if key in comments else []
 
-        lines = [f"name = {_toml_str(self.name)}", f"notes = {_toml_str(self.notes)}", "", "[stop]",
+        lines = [] if self.identified else [
+            "# ASSUMPTION: the achieved angular rates and speeds below were NOT identified from this robot's",
+            "# logs. Replace them with `srhc-pde identify` output from open-loop runs of your robot before",
+            "# trusting success probabilities."]
+        lines += [f"name = {_toml_str(self.name)}", f"notes = {_toml_str(self.notes)}",
+                  f"identified = {str(self.identified).lower()}", "", "[stop]",
                  f"gains = [{self.stop_gains[0]}, {self.stop_gains[1]}]"]
         if self.model is not None:
             lines += ["", *note("model"), "[model]", f"v = {num(self.model[0])}  # mm/s",
@@ -226,7 +234,10 @@ class RobotProfile:
             if not isinstance(m, dict) or "v" not in m or "sigma" not in m:
                 raise ProfileError(f"{where}: [model] needs numbers v (mm/s) and sigma (rad/sqrt(s))")
             m = (m["v"], m["sigma"])
-        return cls(str(d.get("name", "profile")), cmds, tuple(stop), str(d.get("notes", "")), source, m)
+        identified = d.get("identified", False)
+        if not isinstance(identified, bool):
+            raise ProfileError(f"{where}: identified must be true or false, got {identified!r}")
+        return cls(str(d.get("name", "profile")), cmds, tuple(stop), str(d.get("notes", "")), source, m, identified)
 
 
 def _gains(value, what: str) -> tuple[int, int]:
@@ -251,7 +262,7 @@ def load_profile(path) -> RobotProfile:
     """
     path = locate(path, "profile")
     data = read_toml(path, "robot profile", ProfileError, hint("profile"))
-    check_keys(data, ("name", "notes", "stop", "commands", "model"), str(path), ProfileError)
+    check_keys(data, ("name", "notes", "identified", "stop", "commands", "model"), str(path), ProfileError)
     check_keys(data.get("stop"), ("gains",), f"{path} [stop]", ProfileError)
     check_keys(data.get("model"), ("v", "sigma"), f"{path} [model]", ProfileError)
     for i, c in enumerate(data.get("commands") or []):

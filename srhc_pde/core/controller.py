@@ -16,6 +16,7 @@ pose resumes control (reaching the final goal is the only state that stays stopp
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,34 +144,75 @@ class SwitchingController:
     """
 
     def __init__(self, legs, profile: RobotProfile):
-        # a bundle's legs load their fields on first use and can read the next one ahead
-        self._prefetch = getattr(legs, "prefetch", None)
+        # a bundle's legs decode their fields on first use: the next leg is then prepared on a
+        # background thread while the current one flies, and a step never waits for a decode
+        self._background = bool(getattr(legs, "decodes_on_use", False))
         self.legs = tuple(legs)
         if not self.legs:
             raise ArgumentError("a controller needs at least one leg")
         self.profile = profile
         self._fast: dict[int, _FastField] = {}
+        self._ready: dict[int, "_FastField | SrhcError"] = {}  # filled by the preparing threads
+        self._preparing: dict[int, threading.Thread] = {}
         self._trig = [(math.cos(leg.pose.phi), math.sin(leg.pose.phi)) for leg in self.legs]
         self.reset()
 
-    def _fast_for(self, leg: int) -> _FastField:
-        """The scalar evaluator of ``leg`` (built on first use, only the current one kept, so a
-        bundle can free the legs behind), asking a lazy leg source to read the next leg ahead."""
+    def _fast_for(self, leg: int) -> _FastField | None:
+        """The scalar evaluator of ``leg`` (only the current one kept, so a bundle can free the legs
+        behind); None while a background decode of it is still running. With background legs the
+        next leg's preparation starts when ``leg`` becomes current."""
         fast = self._fast.get(leg)
-        if fast is None:
+        if fast is not None:
+            return fast
+        if not self._background:
             fast = _FastField(self.legs[leg].field)
-            self._fast = {leg: fast}
-            if self._prefetch is not None:
-                self._prefetch(leg + 1)
+        else:
+            got = self._ready.get(leg)
+            if got is None:
+                self._prepare(leg)
+                return None
+            if isinstance(got, SrhcError):
+                raise got
+            fast = self._ready.pop(leg)
+        self._fast = {leg: fast}
+        if self._background:
+            self._prepare(leg + 1)
         return fast
 
+    def _prepare(self, leg: int) -> None:
+        """Decode ``leg``'s field and build its evaluator on a background thread (once)."""
+        if not 0 <= leg < len(self.legs) or leg in self._ready or leg in self._preparing:
+            return
+
+        def work():
+            try:
+                result = _FastField(self.legs[leg].field)
+            except SrhcError as exc:  # reported when the leg is reached
+                result = exc
+            self._ready[leg] = result
+            self._preparing.pop(leg, None)
+
+        t = threading.Thread(target=work, daemon=True, name=f"srhc-leg-{leg}")
+        self._preparing[leg] = t
+        t.start()
+
+    def wait_ready(self, timeout: float | None = None) -> bool:
+        """Wait for the current leg's field (a background decode); True when it can be flown (or
+        reported as unusable by :meth:`step`). Start-up and :meth:`reset` wait; control steps never do."""
+        t = self._preparing.get(self.leg)
+        if t is not None:
+            t.join(timeout)
+        return self.leg in self._fast or self.leg in self._ready or not self._background
+
     def reset(self, leg: int = 0) -> None:
-        """Start again from ``leg``."""
+        """Start again from ``leg`` (waiting for its field, so the first step can command it)."""
         self.leg = leg
         self.done = False
         self.last_t = -math.inf
         try:
-            self._fast_for(leg)
+            if self._fast_for(leg) is None:
+                self.wait_ready()
+                self._fast_for(leg)
         except SrhcError:
             pass  # step() reports it
 
@@ -207,6 +249,8 @@ class SwitchingController:
                 fast = self._fast_for(self.leg)
             except SrhcError as exc:  # a bundle leg that cannot be read (corrupted late): stay stopped
                 return self.stop_command(f"leg {self.leg} cannot be used: {exc}")
+            if fast is None:  # decoded in the background: Stop now rather than wait for it
+                return self.stop_command(f"leg {self.leg}'s field is still being decoded")
             if not fast.in_goal(xl, yl):
                 break
             if self.leg + 1 == len(self.legs):

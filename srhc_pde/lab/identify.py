@@ -165,7 +165,7 @@ def identified_profile(base, res: Identification):
                          f"sigma 95 % CI [{res.sigma_ci[0]:.4g}, {res.sigma_ci[1]:.4g}] rad/sqrt(s)")
     notes = f"identified from {res.runs['count']} runs; v and sigma in [model]; labels {', '.join(res.runs['labels'])}"
     profile = dataclasses.replace(base, name=f"{base.name}-identified", commands=tuple(commands), notes=notes,
-                                  source="", model=(res.v, res.sigma))
+                                  source="", model=(res.v, res.sigma), identified=True)
     return profile, comments, updated
 
 

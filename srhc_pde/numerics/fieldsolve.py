@@ -206,7 +206,7 @@ def _solve_pde(domain: Domain, model: DubinsModel, grid: Grid, scheme: str, slv,
         sigma2 = model.sigma_at(X, Y, T) ** 2
     omega = omega_from_g(g, sigma2, grid.dtheta)
     stats.update(assembly_s=assembly_s, max_principle_violation=violation)
-    say(f"solved in {stats['setup_s'] + stats['solve_s']:.2f} s ({stats['iterations']} iterations, "
-        f"residual {stats['residual']:.1e})")
+    say(f"set up and solved in {stats['setup_s'] + stats['solve_s']:.2f} s (set-up {stats['setup_s']:.2f} s, solve "
+        f"{stats['solve_s']:.2f} s; {stats['iterations']} iterations, residual {stats['residual']:.1e})")
     meta = {"model": model.describe(), "scheme": scheme, "stats": stats, "package_version": package_version()}
     return Field(domain, grid, g, omega, labels, meta)

@@ -60,6 +60,11 @@ class Arena:
     free: object
     source: str = ""
     occupied: object = field(default=None, compare=False, repr=False)
+    #: the free space before :meth:`inflated` shrank it by ``inflation_mm`` (None: not inflated)
+    uninflated: object = field(default=None, compare=False, repr=False)
+    inflation_mm: float = 0.0
+    #: the outer walls' polygon (polygon and mesh arenas): what is inside it and not free is an obstacle
+    walls: object = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         if self.free.is_empty or self.free.area <= 0:
@@ -82,7 +87,8 @@ class Arena:
         free = eroded(self.free, mm)
         if free.is_empty:
             raise ArenaError(f"{self.where}: inflating by {mm:g} mm leaves no free space")
-        return Arena(self.name, free, self.source, self.occupied)
+        return Arena(self.name, free, self.source, self.occupied, self.uninflated or self.free, self.inflation_mm + mm,
+                     self.walls)
 
     def shrunk(self, mm: float):
         """The free space less a margin of ``mm`` (a shapely geometry, possibly empty): every
@@ -162,7 +168,10 @@ def load_arena(path) -> Arena:
     if forms == ["map"]:
         free, occupied = read_map_server(path.parent / str(b["map"]))
         return Arena(name, free, str(path), occupied)
-    return Arena(name, _free_space(read_boundary(b, path), path), str(path))
+    import shapely
+
+    region = read_boundary(b, path)
+    return Arena(name, _free_space(region, path), str(path), walls=shapely.Polygon(region.outer))
 
 
 def read_map_server(yaml_path):

@@ -15,6 +15,7 @@ the recorded runs, the pose samples that fall outside the free space (a check: i
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
@@ -88,21 +89,27 @@ def _solve_and_evaluate(arena, plan, mission, stage: Path, out: Path, runs, seed
         ok = np.isfinite(run["x"])
         outside += int((~arena.contains(np.column_stack([run["x"][ok], run["y"][ok]]))).sum())
     doc = {
-        "arena": arena.name, "source": arena.source, "start": list(plan.start), "goal": list(plan.goal),
-        "profile": mission.profile.name, "model": mission.model.describe(), "feedback_hz": mission.feedback_hz,
-        "clearance_mm": plan.clearance_mm, "path": plan.path.tolist(), "path_length_mm": plan.path_length_mm,
-        "waypoints": plan.waypoints.tolist(), "plan_s": plan.plan_s, "fields_s": fields_s, "workers": workers,
+        "arena": arena.name, "source": arena.source, "inflation_mm": arena.inflation_mm,
+        "start": {"x_mm": float(plan.start[0]), "y_mm": float(plan.start[1]),
+                  "theta_deg": math.degrees(float(plan.start[2]))},
+        "goal": {"x_mm": float(plan.goal[0]), "y_mm": float(plan.goal[1])},
+        "profile": mission.profile.name, "profile_identified": mission.profile.identified,
+        "model": {"v_mm_s": mission.model.v, "sigma_rad_sqrt_s": mission.model.sigma}, "feedback_hz": mission.feedback_hz,
+        "clearance_mm": plan.clearance_mm, "path_mm": plan.path.tolist(), "path_length_mm": plan.path_length_mm,
+        "waypoints_mm": plan.waypoints.tolist(), "plan_s": plan.plan_s, "fields_s": fields_s, "workers": workers,
         "legs": [{"index": i, "domain": leg.field.domain.name, "area_mm2": leg.field.domain.region.area,
                   "unknowns": leg.field.stats.get("unknowns"), "solve_s": solves[leg.field.domain.name]["total_s"],
                   "from_cache": solves[leg.field.domain.name]["cached"]} for i, leg in enumerate(legs)],
         "pde_mission_success": p_pde,
-        "montecarlo": {"runs": runs, "success": mc.p, "ci95": [mc.low, mc.high], "undecided": mc.undecided,
+        "pde_feedback": "continuous",  # the chained closed-loop PDE assumes feedback at every instant
+        "montecarlo": {"runs": runs, "feedback_hz": mission.feedback_hz, "success": mc.p, "ci95": [mc.low, mc.high],
+                       "undecided": mc.undecided,
                        "legs_completed": [float(np.mean(mc.legs_done > i)) for i in range(len(legs))],
                        "recorded_runs": len(mc.trajectories), "recorded_samples_outside_free_space": outside},
         "mission_file": str(out / "mission.toml"),
     }
     plot_plan(plan, legs, mc.trajectories, mc.success, stage / "plan.png",
-              title=f"{arena.name}: {len(legs)} legs; PDE {p_pde:.3f}, Monte Carlo {mc.p:.3f} "
-                    f"[{mc.low:.3f}, {mc.high:.3f}] at {mission.feedback_hz:g} Hz")
+              title=f"{arena.name}: {len(legs)} legs; PDE (continuous feedback) {p_pde:.3f}, Monte Carlo at "
+                    f"{mission.feedback_hz:g} Hz {mc.p:.3f} [{mc.low:.3f}, {mc.high:.3f}]")
     (stage / "plan.json").write_text(json.dumps(doc, indent=1))
     return doc

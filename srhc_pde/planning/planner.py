@@ -154,12 +154,33 @@ def reference_path(free, start, goal) -> np.ndarray | None:
 def _check_endpoint(arena: Arena, p, what: str, need: float) -> float:
     d = arena.distance_to_walls(p)
     if not arena.contains(np.array([p[:2]]))[0]:
-        raise PlanError(f"{arena.where}: the {what} ({p[0]:g}, {p[1]:g}) mm is outside the free space "
-                        f"(nearest wall {float(arena.free.boundary.distance(_point(p))):.1f} mm away)")
+        raise PlanError(f"{arena.where}: the {what} ({p[0]:g}, {p[1]:g}) mm is {_where_outside(arena, p)}")
     if d < need:
         raise PlanError(f"{arena.where}: the {what} ({p[0]:g}, {p[1]:g}) mm is {d:.1f} mm from the nearest wall; "
                         f"the planner needs at least {need:g} mm (more than the goal radius)")
     return d
+
+
+def _where_outside(arena: Arena, p) -> str:
+    """Where a point outside the free space is: inside an obstacle, within the inflation of a wall,
+    or outside the walls (with how far the free space is)."""
+    import shapely
+
+    pt = _point(p)
+    away = f"{float(arena.free.distance(pt)):.1f} mm from the free space"
+    original = arena.uninflated if arena.uninflated is not None else arena.free
+    if arena.uninflated is not None and original.covers(pt):
+        return (f"within {arena.inflation_mm:g} mm (the robot's half-width, --inflate) of a wall or obstacle "
+                f"({float(original.boundary.distance(pt)):.1f} mm away)")
+    if arena.occupied is not None:  # a map: its own verdict
+        x0, y0, x1, y1 = arena.bounds
+        if x0 <= p[0] <= x1 and y0 <= p[1] <= y1 and bool(arena.occupied(np.array([p[:2]], float))[0]):
+            return f"inside an obstacle (occupied or unknown map cells; {away})"
+    elif arena.walls is not None and arena.walls.covers(pt):
+        return f"inside an obstacle ({away})"
+    elif arena.walls is None and any(shapely.Polygon(part.exterior).covers(pt) for part in polygon_parts(original)):
+        return f"inside an obstacle ({away})"
+    return f"outside the arena's walls ({away})"
 
 
 def _point(p):
@@ -225,6 +246,14 @@ def _plan_path(arena: Arena, start, goal, settings: PlanSettings) -> tuple[np.nd
             return path[keep], c
     # why not: unreachable at any clearance, or only through a gap narrower than 2 x the least clearance
     if reference_path(arena.shrunk(1e-3), start, goal) is None:
+        if arena.uninflated is not None:  # open before inflating: a gap the robot's half-width closes
+            true = Arena(arena.name, arena.uninflated, arena.source)
+            if reference_path(true.shrunk(1e-3), start, goal) is not None:
+                p, width = _bottleneck(true, reference_path(true.shrunk(1e-3), start, goal))
+                raise PlanError(f"{arena.where}: every path passes a gap too narrow for the robot: {width:.0f} mm wide "
+                                f"near ({p[0]:.0f}, {p[1]:.0f}) mm, closed by inflating {arena.inflation_mm:g} mm "
+                                f"each side (the robot's half-width); the planner needs "
+                                f"{2 * (need + arena.inflation_mm):g} mm there")
         part = [p for p in polygon_parts(arena.free) if p.covers(_point(goal))]
         where = f"the goal's part of the free space (bounds {tuple(round(v) for v in part[0].bounds)} mm)" if part \
             else "the goal"
