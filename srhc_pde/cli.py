@@ -442,11 +442,15 @@ def add_identify(p):
     lab.add_argument("--commands", default=None, metavar="FILE",
                      help="command labels as t_start,t_end,command intervals (formats without a command column)")
     lab.add_argument("--label", default=None, help="one command label for the whole of each file")
+    lab.add_argument("--heading-offset", type=float, default=None, metavar="DEG",
+                     help="add this to every measured heading: the angle from the tracked body's x axis to the "
+                          "robot's forward direction (default: refuse when the straight runs travel more than "
+                          "10 degrees off their measured heading, naming the offset to give)")
 
 
 def cmd_identify(args) -> int:
     from .core.commands import load_profile
-    from .lab.identify import identify, write_profile
+    from .lab.identify import MAX_HEADING_OFFSET_DEG, heading_offset, identify, with_heading_offset, write_profile
     from .lab.readers import read_lab_logs
 
     for path in (args.output, args.json, args.figure):
@@ -457,9 +461,20 @@ def cmd_identify(args) -> int:
     runs = read_lab_logs(args.logs, topic=args.topic, command_topic=args.command_topic, child_frame=args.child_frame,
                          commands=args.commands, label=args.label, body=args.body, markers=markers,
                          up_axis=args.up_axis, units=args.units, angles=args.angles, gap_s=args.gap)
+    if args.heading_offset is not None:
+        if not math.isfinite(args.heading_offset):
+            raise SrhcError(f"--heading-offset must be a finite number of degrees, got {args.heading_offset!r}")
+        runs = with_heading_offset(runs, math.radians(args.heading_offset))
+    off, straight, n = heading_offset(runs)
+    if args.heading_offset is None and abs(math.degrees(off)) > MAX_HEADING_OFFSET_DEG:
+        raise SrhcError(f"the {straight!r} runs travel {math.degrees(off):.1f} degrees off their measured heading "
+                        f"({n} sample intervals): the tracked body's x axis is not the robot's forward direction; "
+                        f"run again with --heading-offset {math.degrees(off):.1f}")
     res = identify(runs, gap_s=args.gap)
     updated = write_profile(args.output, base, res)
     print(f"{len(runs)} runs, labels {', '.join(res.runs['labels'])}")
+    given = "" if args.heading_offset is None else f" after --heading-offset {args.heading_offset:g}"
+    print(f"  heading: the {straight!r} runs travel {math.degrees(off):+.2f} degrees off the measured heading{given}")
     print(f"  v     = {res.v:8.3f} mm/s     95 % CI [{res.v_ci[0]:.3f}, {res.v_ci[1]:.3f}]  "
           f"(from {res.runs['speed_from']!r})")
     print(f"  sigma = {res.sigma:8.4f} rad/sqrt(s) 95 % CI [{res.sigma_ci[0]:.4f}, {res.sigma_ci[1]:.4f}]")

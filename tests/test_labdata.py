@@ -8,7 +8,8 @@ import warnings
 import numpy as np
 import pytest
 from conftest import ROOT
-from validation.labfiles import TRUE, all_formats, trajectories, write_bag, write_motive, write_vicon
+from validation.labfiles import (TRUE, all_formats, trajectories, write_bag, write_motive, write_motive_121, write_vicon,
+                                 write_vicon_tracker)
 
 from srhc_pde.cli import main
 from srhc_pde.lab.readers import LogError
@@ -123,6 +124,51 @@ def test_euler_orders_and_vicon_objects(tmp_path):
         got = read_lab_logs([path], label="Straight", **opts)
         for a, b in zip(ref, got):
             assert np.allclose(a.theta, b.theta, atol=1e-9) and np.allclose(a.x, b.x, atol=1e-6)
+
+
+def test_vendor_layouts_motive_121_and_vicon_tracker_names(tmp_path):
+    """A Motive 1.21 export (BOM, CRLF, unlabelled Type/Name/ID rows) is read by position; a Vicon
+    Tracker object named ``Global Angle QBii:QBii`` answers to ``--body QBii``; both give the
+    samples of the 1.23 layout."""
+    runs = trajectories(seed=5, n_runs=1, duration=4.0)
+    ref = read_lab_logs([write_motive(tmp_path / "q.csv", runs)], body="octoroach", label="Straight")
+    old = write_motive_121(tmp_path / "old.csv", runs)
+    assert old.read_bytes()[:3] == b"\xef\xbb\xbf" and b"\r\n" in old.read_bytes()
+    tracker = write_vicon_tracker(tmp_path / "tracker.csv", runs)
+    for path, body in ((old, "octoroach"), (tracker, "QBii"), (tracker, "Global Angle QBii")):
+        got = read_lab_logs([path], body=body, label="Straight")
+        assert len(got) == len(ref)
+        for a, b in zip(ref, got):
+            assert np.allclose(a.theta, b.theta, atol=1e-6) and np.allclose(a.x, b.x, atol=1e-3)
+    with pytest.raises(LogError, match="no rigid body 'robot'; the export holds octoroach, wand"):
+        read_lab_logs([old], body="robot", label="Straight")
+    with pytest.raises(LogError, match="no subject 'QB' in Objects; the export holds Global Angle QBii:QBii"):
+        read_lab_logs([tracker], body="QB", label="Straight")
+
+
+def test_identify_finds_a_rigid_body_turned_off_the_direction_of_travel(tmp_path, capsys):
+    """A body whose x axis is 90 degrees off the robot's forward direction: identify refuses and
+    names the offset it measured; with --heading-offset it identifies the true rates and speeds."""
+    runs = trajectories(seed=6, n_runs=2, duration=8.0)
+    commands = tmp_path / "commands.csv"
+    commands.write_text("t_start,t_end,command\n" + "".join(f"{t[0] - 1e-6},{t[-1] + 1e-6},{lab}\n"
+                                                             for lab, t, *_ in runs))
+    turned = write_motive_121(tmp_path / "turned.csv", runs, heading_offset_deg=90.0)
+    args = ["identify", str(turned), "--body", "octoroach", "--commands", str(commands), "-o", str(tmp_path / "P.toml")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "travel 90." in err and "--heading-offset 90." in err and err.count("\n") == 1, err
+    assert not (tmp_path / "P.toml").exists()
+    assert main(args + ["--heading-offset", "90"]) == 0
+    out = capsys.readouterr().out
+    assert "travel +0.0" in out or "travel -0.0" in out
+    from srhc_pde.core.commands import load_profile
+
+    prof = load_profile(tmp_path / "P.toml")
+    assert prof.identified and abs(prof.model[0] - 20.0) < 1.0
+    rates = {c.name: c.rate for c in prof.commands}
+    for lab, (rate, _) in TRUE.items():
+        assert abs(rates[lab] - rate) < 0.15, (lab, rates[lab], rate)
 
 
 def test_runtime_log_of_a_flown_mission_reidentifies(tmp_path):

@@ -1,6 +1,7 @@
 """The robot runtime: bundles, radio packets, the control loop over loopback UDP."""
 
 import socket
+import math
 import subprocess
 import sys
 import time
@@ -305,6 +306,21 @@ def test_pose_time_rules(bundle, tmp_path):
     loop.log.close()
     lines = (tmp_path / "log.csv").read_text().splitlines()
     assert len(lines) == loop.counts["log_lines"] == 1 + 5 + 3  # header, commands, events (dup, late, forward)
+
+
+def test_the_heading_offset_turns_every_pose(bundle, tmp_path):
+    """``--heading-offset`` (as identify measures it) is added to each pose's heading before the step."""
+    from srhc_robot.loop import ControlLoop
+
+    b = load_bundle(bundle)
+    plain, turned = b.controller(), b.controller()
+    loop = ControlLoop(turned, None, _Sink(), heading_offset=math.radians(30.0))
+    cmd = loop.handle(["1.0,20.0,5.0,-0.2"], 0)
+    expect = plain.step(20.0, 5.0, -0.2 + math.radians(30.0), 1.0)
+    assert cmd.omega == expect.omega and cmd.name == expect.name
+    r = subprocess.run([sys.executable, "-m", "srhc_robot.cli", "--bundle", str(bundle), "--pose", "stdin", "--commands",
+                        "stdout", "--heading-offset", "nan"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--heading-offset must be a finite number" in r.stderr
 
 
 def test_stops_without_a_pose_carry_the_last_pose_time(bundle, tmp_path):

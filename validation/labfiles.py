@@ -175,6 +175,53 @@ def write_vicon(path, runs, section="Segments", rate=50.0):
     return path
 
 
+def write_motive_121(path, runs, heading_offset_deg=0.0):
+    """A Motive 1.21 export as that version writes it: a UTF-8 BOM, CRLF line ends, and Type, Name
+    and ID rows whose first two cells are blank (no row labels); the rigid body ``octoroach``
+    (quaternions, y up, metres) beside ``wand``. With ``heading_offset_deg`` the body's x axis is
+    turned that far from the robot's forward direction (the recorded heading is the true one minus it)."""
+    cols = 7
+    off = math.radians(heading_offset_deg)
+    with open(path, "w", newline="", encoding="utf-8-sig") as fh:
+        w = csv.writer(fh, lineterminator="\r\n")
+        w.writerow(["Format Version", "1.21", "Take Name", "Take 2019-03-01", "Capture Frame Rate", "50.000000",
+                    "Export Frame Rate", "50.000000", "Capture Start Time", "2019-03-01 10.00.00.000 AM",
+                    "Total Frames in Take", "0", "Total Exported Frames", "0", "Rotation Type", "Quaternion",
+                    "Length Units", "Meters", "Coordinate Space", "Global"])
+        w.writerow([])
+        w.writerow(["", ""] + ["Rigid Body"] * (2 * cols))
+        w.writerow(["", ""] + ["wand"] * cols + ["octoroach"] * cols)
+        w.writerow(["", ""] + ["2"] * cols + ["1"] * cols)
+        w.writerow(["", ""] + (["Rotation"] * 4 + ["Position"] * 3) * 2)
+        w.writerow(["Frame", "Time (Seconds)"] + (["X", "Y", "Z", "W", "X", "Y", "Z"]) * 2)
+        frame = 0
+        for lab, t, x, y, th in runs:
+            for ti, xi, yi, thi in zip(t, x, y, th):
+                body = thi - off
+                rot = [0.0, math.sin(body / 2), 0.0, math.cos(body / 2)]
+                w.writerow([frame, f"{ti:.6f}"] + ["0"] * cols + [f"{v:.10f}" for v in rot + [xi / 1000, 0.01, -yi / 1000]])
+                frame += 1
+            w.writerow([frame, f"{t[-1] + 1.0:.6f}"] + [""] * (2 * cols))
+            frame += 1
+    return path
+
+
+def write_vicon_tracker(path, runs, name="QBii", rate=100.0):
+    """A Vicon Tracker 3 export: an ``Objects`` section whose object is named ``Global Angle
+    NAME:NAME``, as Tracker names them, with CRLF line ends."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\r\n")
+        w.writerow(["Objects"])
+        w.writerow([f"{rate:g}"])
+        w.writerow(["", "", f"Global Angle {name}:{name}", "", "", "", "", ""])
+        w.writerow(["Frame", "Sub Frame", "RX", "RY", "RZ", "TX", "TY", "TZ"])
+        w.writerow(["", "", "deg", "deg", "deg", "mm", "mm", "mm"])
+        for lab, t, x, y, th in runs:
+            for ti, xi, yi, thi in zip(t, x, y, th):
+                w.writerow([int(round(ti * rate)), 0] + [f"{v:.9f}" for v in (0.0, 0.0, math.degrees(thi), xi, yi, 10.0)])
+    return path
+
+
 def write_runtime_log(path, runs):
     """The runtime's log of the runs: each sample a row with its run's command, then a Stop row at
     the run's last sample (the robot stopped there), and an event row between runs."""

@@ -10,6 +10,7 @@ arguments, an unreadable bundle or an unusable transport.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import time
@@ -30,6 +31,9 @@ def build_parser():
     p.add_argument("--max-speed", type=float, default=None,
                    help="fastest plausible motion for the jump check, mm/s (default 2x the profile's fastest command)")
     p.add_argument("--max-wall", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--heading-offset", type=float, default=0.0, metavar="DEG",
+                   help="add this to every pose's heading, degrees: the angle from the tracked body's x axis to the "
+                        "robot's forward direction (as srhc-pde identify reports it; default 0)")
     return p
 
 
@@ -60,6 +64,10 @@ def _run(args, t_start) -> int:
     from .loop import ControlLoop
     from .transports import TransportError, open_command_sink, open_pose_source
 
+    if not math.isfinite(args.heading_offset):
+        print(f"srhc-robot: error: --heading-offset must be a finite number of degrees, got {args.heading_offset!r}",
+              file=sys.stderr)
+        return 2
     try:
         bundle = load_bundle(args.bundle)
         bundle.verify()  # every record, before the first command: a damaged leg is refused now, not at its switch
@@ -71,7 +79,7 @@ def _run(args, t_start) -> int:
     controller = bundle.controller()
     max_speed = args.max_speed if args.max_speed is not None else 2.0 * float(max(bundle.profile.speeds))
     loop = ControlLoop(controller, source, sink, log_path=args.log, timeout_s=args.timeout, max_speed=max_speed,
-                       run_ms=args.run_ms)
+                       run_ms=args.run_ms, heading_offset=math.radians(args.heading_offset))
     print(f"srhc-robot: {bundle.manifest.get('mission')!r}, {len(bundle.legs)} legs, ready in "
           f"{time.perf_counter() - t_start:.2f} s; poses from {args.pose}, commands to {args.commands}",
           file=sys.stderr, flush=True)

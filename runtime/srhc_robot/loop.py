@@ -57,8 +57,10 @@ class ControlLoop:
     """
 
     def __init__(self, controller, source, sink, log_path=None, timeout_s: float = 1.0, max_speed: float = 40.0,
-                 jump_slack: float = 10.0, run_ms: int = 500, reorder_window_s: float = 1.0):
+                 jump_slack: float = 10.0, run_ms: int = 500, reorder_window_s: float = 1.0,
+                 heading_offset: float = 0.0):
         self.controller, self.source, self.sink = controller, source, sink
+        self.heading_offset = float(heading_offset)  # rad, added to every pose's heading
         self.timeout_s, self.max_speed, self.jump_slack, self.run_ms = timeout_s, max_speed, jump_slack, run_ms
         self.reorder_window_s = reorder_window_s
         self.log = open(log_path, "a", buffering=1) if log_path else None
@@ -111,7 +113,8 @@ class ControlLoop:
         poses = []
         for line in lines:
             try:
-                poses.append(parse_pose(line))
+                t, x, y, th = parse_pose(line)
+                poses.append((t, x, y, th + self.heading_offset))
             except ValueError as exc:
                 self.counts["malformed"] += 1
                 self._log_event(f"malformed pose datagram ignored ({exc}): {line.strip()[:60]!r}")

@@ -34,7 +34,12 @@ import numpy as np
 
 from .readers import Run
 
-__all__ = ["identify", "Identification", "identified_profile", "write_profile"]
+__all__ = ["identify", "Identification", "identified_profile", "write_profile", "heading_offset", "with_heading_offset",
+           "MAX_HEADING_OFFSET_DEG"]
+
+#: Straight runs that travel further than this off their measured heading make identify refuse
+#: (the tracked body's x axis is not the robot's forward direction: give --heading-offset).
+MAX_HEADING_OFFSET_DEG = 10.0
 
 def _increments(run: Run, gap_s: float):
     """Per-interval Δt, Δθ, Δx, Δy, mean heading, and the segment index (split at gaps)."""
@@ -142,6 +147,43 @@ def identify(runs: list[Run], gap_s: float = 1.0, bootstrap: int = 400, seed: in
     return Identification(float(commands[straight]["speed"]), commands[straight]["speed_ci"], float(sigma),
                           ci([b[1] for b in boot]), commands,
                           {"count": len(runs), "labels": sorted(labels), "speed_from": straight})
+
+
+def with_heading_offset(runs: list[Run], offset_rad: float) -> list[Run]:
+    """``runs`` with ``offset_rad`` added to every heading (the robot's forward direction is the
+    tracked body's x axis turned by the offset)."""
+    import dataclasses
+
+    return [dataclasses.replace(r, theta=r.theta + offset_rad) for r in runs]
+
+
+def heading_offset(runs: list[Run]) -> tuple[float, str, int]:
+    """The angle from the measured heading to the direction of travel in the straight runs
+    (label ``Straight``, else the label whose heading turns least): the circular mean, weighted by
+    distance, of atan2(Δy, Δx) − θ̄ over each sample interval. Returns ``(offset rad in (−π, π],
+    label, intervals used)``; 0 when the runs hardly move."""
+    labels = {r.label for r in runs}
+    if "Straight" in labels:
+        label = "Straight"
+    else:
+        def turn(lab):
+            rs = [r for r in runs if r.label == lab]
+            return abs(sum(r.theta[-1] - r.theta[0] for r in rs)) / max(sum(r.t[-1] - r.t[0] for r in rs), 1e-9)
+        label = min(sorted(labels), key=turn)
+    c = s = 0.0
+    n = 0
+    for r in runs:
+        if r.label != label:
+            continue
+        dx, dy = np.diff(r.x), np.diff(r.y)
+        mean_heading = r.theta[:-1] + 0.5 * np.diff(r.theta)
+        step = np.hypot(dx, dy)
+        ok = np.isfinite(step) & (step > 0)
+        off = np.arctan2(dy[ok], dx[ok]) - mean_heading[ok]
+        c += float(np.sum(step[ok] * np.cos(off)))
+        s += float(np.sum(step[ok] * np.sin(off)))
+        n += int(ok.sum())
+    return (math.atan2(s, c) if n else 0.0), label, n
 
 
 def identified_profile(base, res: Identification):

@@ -134,6 +134,8 @@ def read_logs(paths, units: str = "mm", angles: str = "rad", min_samples: int = 
 
 
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+#: The asset types a Motive export's Type row names.
+MOTIVE_TYPES = ("Rigid Body", "Rigid Body Marker", "Marker", "Bone", "Bone Marker")
 VICON_SECTIONS = ("Trajectories", "Segments", "Objects", "Model Outputs", "Joints", "Devices")
 LENGTH_MM = {"meters": 1000.0, "metres": 1000.0, "m": 1000.0, "centimeters": 10.0, "cm": 10.0,
              "millimeters": 1.0, "mm": 1.0}
@@ -335,8 +337,14 @@ def read_motive_csv(path, body: str, commands=None, label=None, up_axis=None, ga
     up = (up_axis or meta.get("Up Axis") or "Y").lower()
     if up not in ("x", "y", "z"):
         raise LogError(f"{path}: the up axis must be x, y or z, got {brief(up)!r}")
-    find = {r[1]: r for r in rows[1:] if len(r) > 1 and r[1] in ("Type", "Name")}
     head = next((i for i, r in enumerate(rows) if r and r[0] == "Frame"), None)
+    find = {r[1]: r for r in rows[1:head] if len(r) > 1 and r[1] in ("Type", "Name")}
+    if ("Type" not in find or "Name" not in find) and head is not None:
+        # Motive 1.21 and older: the rows carry no Type/Name labels; the Type row is the first one
+        # naming asset types, the Name row the next
+        typed = [i for i in range(1, head) if any(c in MOTIVE_TYPES for c in rows[i])]
+        if typed and typed[0] + 1 < head:
+            find = {"Type": rows[typed[0]], "Name": rows[typed[0] + 1]}
     if "Type" not in find or "Name" not in find or head is None or head < 1:
         raise LogError(f"{path}: the Motive header rows Type, Name and 'Frame,Time (Seconds),…' were not found")
     types, names, kinds, axes = find["Type"], find["Name"], rows[head - 1], rows[head]
@@ -381,6 +389,12 @@ def _vicon_sections(rows):
     return out
 
 
+def _vicon_subject(owner: str) -> str:
+    """The subject a Vicon column belongs to: ``octoroach:octoroach`` (Nexus) and ``Global Angle
+    QBii:QBii`` (Tracker's object names) are ``octoroach`` and ``QBii``."""
+    return owner.removeprefix("Global Angle ").split(":")[0]
+
+
 def read_vicon_csv(path, body: str, markers=None, commands=None, label=None, gap_s: float = 1.0) -> list[Run]:
     """Runs of ``body`` from a Vicon Nexus or Tracker CSV export (see the module docstring)."""
     path = Path(path)
@@ -407,7 +421,7 @@ def read_vicon_csv(path, body: str, markers=None, commands=None, label=None, gap
     pose_section = next((s for s in ("Segments", "Objects") if s in sections), None)
     if markers is None and pose_section is not None:
         rate, owner, cols, units, data = columns(pose_section)
-        mine = [j for j, o in enumerate(owner) if o == body or o.split(":")[0] == body]
+        mine = [j for j, o in enumerate(owner) if body in (_vicon_subject(o), o.split(":")[0], o)]
         if not mine:
             raise LogError(f"{path}: no subject {body!r} in {pose_section}; the export holds "
                            f"{brief(', '.join(sorted(set(o for o in owner if o)))) or 'none'} (choose one with --body)")
