@@ -59,7 +59,7 @@ def _decode_times(bundle: Path) -> list[dict]:
     rows = []
     for i, fe in enumerate(b.manifest["fields"]):
         t0 = time.perf_counter()
-        f = b.legs._load(i)
+        f = b.legs.decode(i)
         rows.append({"field": i, "domain": fe["domain"]["name"], "nodes": int(f.g.size),
                      "decode_s": time.perf_counter() - t0})
     return rows

@@ -266,7 +266,8 @@ class BundleLegs:
             raise BundleError(f"{self.path}: field {i} is unreadable ({type(exc).__name__}: "
                               f"{one_line(exc)})") from None
 
-    def _load(self, i: int) -> Field:
+    def decode(self, i: int) -> Field:
+        """Field ``i``, read, verified and decoded now (not kept: :meth:`field_of` keeps it)."""
         return self._guarded(i, lambda: self._read(i))
 
     def field_index(self, leg: int) -> int:
@@ -285,7 +286,7 @@ class BundleLegs:
         with self._lock:
             field = self._fields.pop(i, None)
         if field is None:
-            field = self._load(i)
+            field = self.decode(i)
         with self._lock:
             self._fields[i] = field  # most recent last
             while len(self._fields) > self.keep:
