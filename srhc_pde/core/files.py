@@ -1,10 +1,10 @@
 """Writing files safely and checksumming arrays (numpy and the standard library only).
 
 :func:`atomic_write` is how every output file of the package is written: readers never see a
-half-written file and a failed write leaves none behind. :func:`array_digest` is the one
-checksum of field files and controller bundles: SHA-256 over a header and each named array's
-name, dtype, shape and bytes, so swapped, retyped or reshaped arrays fail it as well as
-flipped bits. :func:`read_npy` reads an array member of such a file with its header checked
+half-written file and a failed write leaves none behind. :func:`array_digest` is the
+checksum of field files: SHA-256 over a header and each named array's name, dtype, shape and
+bytes, so swapped, retyped or reshaped arrays fail it as well as flipped bits (bundles carry
+their own per-record digests, :mod:`srhc_pde.core.bundle`). :func:`read_npy` reads an array member of such a file with its header checked
 before any data is read, so a damaged header cannot ask for gigabytes.
 """
 

@@ -66,7 +66,8 @@ def mission_monte_carlo(controller, legs, model, start, runs: int, hold_s: float
 def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_runs: int | None = None,
                      seed: int = 0, workers: int = 1, cache_dir=None, progress=None, scheduler=None,
                      closed_loop_h: float | None = None) -> dict:
-    """Run the whole evaluation and write ``out_dir/{summary.md, summary.json, figure5.png, fan.png}``.
+    """Run the whole evaluation and write ``out_dir/{summary.md, summary.json, figure5.png, fan.png,
+    fan_pure_pursuit.png}`` (together at the end, or not at all).
 
     Parameters
     ----------

@@ -32,8 +32,8 @@ class MonteCarloResult:
     p, low, high : (m,) arrays
         Estimate and Wilson 95 % interval.
     hits, undecided : (m,) int arrays
-        Paths that reached the goal; paths still inside D \\ E at the time horizon (counted in
-        neither hits nor misses' favour: they are reported, and count as not hitting in ``p``).
+        Paths that reached the goal; paths still inside D \\ E at the time horizon (reported
+        here, and counted as not hitting in ``p``).
     n_paths : int
     steps : int
         Path-steps simulated in total.

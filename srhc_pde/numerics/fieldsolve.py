@@ -23,7 +23,8 @@ __all__ = ["solve_field", "add_goal_patch", "goal_patch_grid", "default_resoluti
 DEFAULT_SCHEME = "aligned"
 #: Default resolution, chosen by measurement (validation/results/bench_solve.json): the aligned
 #: scheme at h = 1 mm, nθ = 64 meets RMS ≤ 0.008 and max ≤ 0.04 against the Monte Carlo
-#: reference on all three canonical domains in about 5 s each.
+#: reference on all three canonical domains (about 3 s a solve on this project's 2-core machines:
+#: validation/results/bench_solve_layout.json).
 DEFAULT_H = 1.0
 DEFAULT_N_THETA = 64
 #: Round-off allowance for 0 ≤ g ≤ 1, plus ten times the solver's tolerance (the algebraic error it
