@@ -11,6 +11,7 @@ from conftest import MESHES, ROOT
 
 from srhc_pde.cli import build_parser, main
 from srhc_pde.inputs import FileKindError, describe, recognise
+from srhc_pde.missions.mission import relocated_mission_text
 from validation.arenas import write_room_map, write_slalom
 
 
@@ -19,9 +20,7 @@ def files(tmp_path_factory, coarse_fields):
     d = tmp_path_factory.mktemp("inputs")
     field = coarse_fields["left"].save(d / "left.npz")
     bundle = d / "wc.npz"
-    (d / "wc.toml").write_text((MESHES / "wall_course.toml").read_text()
-                               .replace('profile = "profiles/', f'profile = "{MESHES}/profiles/')
-                               .replace('domain = "', f'domain = "{MESHES}/') + "\n[resolution]\nh = 4.0\nn_theta = 16\n")
+    (d / "wc.toml").write_text(relocated_mission_text("wall_course", resolution=(4.0, 16)))
     assert main(["export", str(d / "wc.toml"), "-o", str(bundle), "--cache", str(d / "cache")]) == 0
     room = write_room_map(d)
     return {"domain": MESHES / "left.toml", "arena": write_slalom(d), "map_arena": room,
