@@ -94,7 +94,7 @@ def _fly(bundle: Path, rate: float, tree: Path, work: Path) -> dict:
 
 def paced(args) -> int:
     tmp = Path(tempfile.mkdtemp())
-    bundles = _paced_bundles(tmp)
+    bundles = {k: v for k, v in _paced_bundles(tmp).items() if k in args.missions}
     trees = [("this", ROOT)] + ([("against", Path(args.against).resolve())] if args.against else [])
     decode = {name: _decode_times(b) for name, b in bundles.items()}
     for name, rows in decode.items():
@@ -114,7 +114,7 @@ def paced(args) -> int:
     save_result("bench_runtime_paced", {"rows": rows, "decode": decode,
                                         "against": str(trees[1][1]) if args.against else None,
                                         "against_commit": commit(trees[1][1]) if args.against else None},
-                depends_on_scheme=False)
+                path=args.json, depends_on_scheme=False)
     return 0
 
 
@@ -125,6 +125,9 @@ def main(argv=None) -> int:
     p.add_argument("--paced", action="store_true", help="real-time flights at --rates (see the module docstring)")
     p.add_argument("--rates", type=float, nargs="+", default=[3.0, 20.0, 50.0])
     p.add_argument("--against", metavar="TREE", help="another commit's source tree for --paced")
+    p.add_argument("--missions", nargs="+", choices=["wall_course", "slalom"], default=["wall_course", "slalom"],
+                   help="the missions flown by --paced")
+    p.add_argument("--json", default=None, help="where --paced writes (default results/bench_runtime_paced.json)")
     args = p.parse_args(argv)
     if args.paced:
         return paced(args)
