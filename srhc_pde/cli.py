@@ -186,24 +186,6 @@ def add_info(p):
     p.add_argument("file", help="field file or controller bundle (.npz)")
 
 
-def _npz_kind(path: Path) -> str:
-    """``"bundle"`` or ``"field"`` from an .npz's members (no record is decoded), else an error."""
-    import zipfile
-
-    if not path.is_file():
-        raise SrhcError(f"{path}: file not found")
-    try:
-        with zipfile.ZipFile(path) as zf:
-            names = set(zf.namelist())
-    except (zipfile.BadZipFile, OSError) as exc:
-        raise SrhcError(f"{path}: not a field file or bundle (not a readable .npz: {exc})") from None
-    if "manifest.npy" in names:
-        return "bundle"
-    if "meta.npy" in names:
-        return "field"
-    raise SrhcError(f"{path}: not a field file (no meta record) nor a bundle (no manifest record)")
-
-
 def _print_bundle(path: Path) -> None:
     from .core.bundle import load_bundle
 
@@ -238,11 +220,15 @@ def _print_bundle(path: Path) -> None:
 
 def cmd_info(args) -> int:
     from .core.field import Field
+    from .inputs import recognise
 
-    path = Path(args.file)
-    if _npz_kind(path) == "bundle":
+    kind, path = recognise(args.file)
+    if kind == "bundle":
         _print_bundle(path)
         return 0
+    if kind != "field":
+        raise SrhcError(f"{path}: a {kind} file; info describes field files and bundles (srhc-pde check describes "
+                        "every kind)")
     f = Field.load(path)
     gr = f.grid
     print(f"{path}: {f.kind.value} field of domain {f.domain.name!r} (geometry {f.domain.digest()})")

@@ -32,7 +32,6 @@ def plan_and_evaluate(arena, start, goal, out_dir, profile="octoroach", model=No
                       feedback_hz: float = 3.0, progress=None) -> dict:
     """Plan, write, solve and evaluate (see the module docstring); returns what ``plan.json`` holds."""
     from ..missions.mission import load_mission, write_mission
-    from ..numerics.fieldsolve import make_grid
     from .planner import PlanSettings, mission_from_plan, plan_route
 
     say = progress or (lambda m: None)
@@ -44,8 +43,6 @@ def plan_and_evaluate(arena, start, goal, out_dir, profile="octoroach", model=No
     say(f"route: {plan.path_length_mm:.0f} mm with clearance {plan.clearance_mm:g} mm, {len(plan.domains)} legs, "
         f"planned in {plan.plan_s:.2f} s")
     mission = mission_from_plan(plan, profile, model, feedback_hz=feedback_hz, resolution=resolution)
-    for leg in mission.legs:  # every leg's grid, before any file is written
-        make_grid(leg.domain, *mission.resolution)
     # the files appear in out_dir together at the end, or not at all
     with staged_files(out) as stage:
         return _solve_and_evaluate(arena, plan, load_mission(write_mission(mission, stage)), stage, out, runs, seed,
