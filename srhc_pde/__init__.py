@@ -67,6 +67,8 @@ _LAZY = {
     "Arena": "planning.arena",
     "plan_mission": "planning.planner",
     "plan_route": "planning.planner",
+    "Replanner": "planning.replanner",
+    "fly_in_arena": "montecarlo.arenarun",
 }
 
 
@@ -123,6 +125,8 @@ __all__ = [
     "Arena",
     "plan_mission",
     "plan_route",
+    "Replanner",
+    "fly_in_arena",
     "SrhcError",
     "DomainError",
     "FieldFileError",

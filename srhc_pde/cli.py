@@ -33,6 +33,8 @@ DOMAIN_HELP = "domain TOML file, or a built-in domain: straight, left, right"
 PROFILE_HELP = "robot profile TOML file, or a built-in profile: octoroach, octoroach_slow"
 MISSION_HELP = "mission TOML file, or the built-in mission wall_course"
 CACHE_HELP = "field cache directory (default $SRHC_PDE_CACHE, else ~/.cache/srhc_pde)"
+INFLATE_HELP = ("keep the tracked point MM off walls and obstacles (default: the profile's half_width_mm; 0: the "
+                "paper's point robot)")
 
 
 def _eprint(msg: str) -> None:
@@ -343,8 +345,7 @@ def add_plan(p):
                    help="start pose: mm, mm, degrees")
     p.add_argument("--goal", nargs=2, type=float, required=True, metavar=("X", "Y"), help="goal point, mm")
     p.add_argument("--profile", default="octoroach", help=PROFILE_HELP)
-    p.add_argument("--inflate", type=float, default=0.0, metavar="MM",
-                   help="shrink the free space by the robot's half-width (0: the paper's point robot)")
+    p.add_argument("--inflate", type=float, default=None, metavar="MM", help=INFLATE_HELP)
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory")
     p.add_argument("--runs", type=int, default=1000, help="Monte Carlo runs at the mission's feedback rate")
     p.add_argument("--seed", type=int, default=0, help="Monte Carlo seed")
@@ -358,14 +359,16 @@ def add_plan(p):
 def cmd_plan(args) -> int:
     import math
 
-    from .planning.arena import load_arena
+    from .core.commands import load_profile
+    from .planning.arena import half_width, load_arena
     from .planning.evaluate import plan_and_evaluate
 
     if args.runs < 1:
         raise SrhcError(f"--runs must be >= 1, got {args.runs}")
-    arena = load_arena(args.arena).inflated(args.inflate)
+    profile = load_profile(args.profile)
+    arena = load_arena(args.arena).inflated(half_width(profile, args.inflate))
     x, y, th = args.start
-    doc = plan_and_evaluate(arena, (x, y, math.radians(th)), tuple(args.goal), args.output, profile=args.profile,
+    doc = plan_and_evaluate(arena, (x, y, math.radians(th)), tuple(args.goal), args.output, profile=profile,
                             runs=args.runs, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                             cache_dir=args.cache, resolution=(args.h, args.n_theta), progress=_progress())
     mc = doc["montecarlo"]

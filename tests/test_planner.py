@@ -13,7 +13,7 @@ from srhc_pde.cli import main
 from srhc_pde.core.controller import SwitchingController
 from srhc_pde.missions.mission import load_mission
 from srhc_pde.montecarlo.statistics import wilson_interval
-from srhc_pde.planning.arena import ArenaError, load_arena
+from srhc_pde.planning.arena import Arena, ArenaError, load_arena
 from srhc_pde.planning.planner import PlanError, PlanSettings, plan_mission, plan_route
 from validation.arenas import REQUESTS, SLALOM, wall_course_arena, write_room_map, write_slalom
 
@@ -141,6 +141,30 @@ def test_wall_course_arena_plan():
     assert plan.clearance_mm >= 45.0  # the course is 100 mm wide: the path keeps to its middle
 
 
+def test_open_floor_legs_take_standard_shapes_and_use_the_room():
+    """Legs in open floor are one rectangle in their own frame (one field for all), wherever and in
+    whichever direction they lie; near a wall the domain is clipped but still uses the room."""
+    room = Arena("open", shapely.box(0, 0, 2000, 1000))
+    settings = PlanSettings()
+    a = plan_route(room, (100.0, 500.0, 0.0), (1900.0, 500.0))
+    b = plan_route(room, (150.0, 300.0, 0.0), (1850.0, 850.0))  # moved and turned
+    check_plan(a), check_plan(b)
+    for plan in (a, b):
+        shapes = {leg.domain.digest() for leg in plan.legs[:-1]}
+        assert len(shapes) == 1 and plan.legs[0].domain.name == f"corridor-{settings.leg_width_mm:g}x200"
+        wide = plan.legs[0].domain.region
+        assert np.ptp(wide.outer[:, 1]) == settings.leg_width_mm  # the full width: wider than the canonical 100 mm
+    assert a.legs[0].domain.digest() == b.legs[0].domain.digest()
+    # along a wall: clipped to the free space, a shape of its own, still holding both goal discs
+    c = plan_route(room, (100.0, 60.0, 0.0), (1900.0, 60.0))
+    check_plan(c)
+    assert c.legs[0].domain.digest() != a.legs[0].domain.digest()
+    assert np.ptp(c.domains[0].region.outer[:, 1]) == pytest.approx(60.0 + settings.leg_width_mm / 2, abs=0.51)  # simplified inwards by <= 0.5 mm
+    # planned twice, a clipped leg hashes alike (its leg-frame vertices are rounded)
+    assert [leg.domain.digest() for leg in plan_route(room, (100.0, 60.0, 0.0), (1900.0, 60.0)).legs] == \
+        [leg.domain.digest() for leg in c.legs]
+
+
 def test_inflate_and_errors(slalom):
     with pytest.raises(PlanError, match=r"the start \(1200, 300\) mm is outside the arena's walls \(200.0 mm from"):
         plan_route(slalom, (1200.0, 300.0, 0.0), (940.0, 300.0))
@@ -171,8 +195,13 @@ def test_inflate_and_errors(slalom):
 
 
 def test_plan_mission_is_a_mission_the_controller_flies(slalom):
-    mission = plan_mission(slalom, (60.0, 300.0, 0.0), (940.0, 300.0), profile="octoroach", resolution=(4.0, 16))
-    assert len(mission.legs) >= 8 and all(leg.pose.phi == 0.0 for leg in mission.legs)
+    mission = plan_mission(slalom, (60.0, 300.0, 0.0), (940.0, 300.0), profile="octoroach", inflate=0,
+                           resolution=(4.0, 16))
+    plan = plan_route(slalom, (60.0, 300.0, 0.0), (940.0, 300.0))
+    assert len(mission.legs) >= 8 and np.allclose(mission.waypoints, plan.waypoints, atol=1e-9)
+    # each leg in its own frame: x along the chord
+    chords = np.diff(plan.waypoints, axis=0)
+    assert np.allclose([leg.pose.phi for leg in mission.legs], np.arctan2(chords[:, 1], chords[:, 0]))
     ctrl = SwitchingController.from_mission(mission)
     cmd = ctrl.step(60.0, 300.0, math.radians(30.0), 0.0)
     assert cmd.index >= 0 and cmd.leg == 0
@@ -182,7 +211,7 @@ def test_cli_plan_then_mission_files(tmp_path, capsys):
     arena = tmp_path / "slalom.toml"
     arena.write_text(SLALOM)
     out = tmp_path / "plan"
-    argv = ["plan", str(arena), "--start", "60", "300", "0", "--goal", "940", "300", "-o", str(out), "--h", "4",
+    argv = ["plan", str(arena), "--start", "60", "300", "0", "--goal", "940", "300", "-o", str(out), "--inflate", "0", "--h", "4",
             "--n-theta", "16", "--runs", "60", "--cache", str(tmp_path / "cache")]
     assert main(argv) == 0
     doc = json.loads((out / "plan.json").read_text())
@@ -219,7 +248,7 @@ def test_field_solves_on_a_dask_cluster(tmp_path, slalom):
     from srhc_pde.missions.cache import field_cache_path
     from srhc_pde.missions.fields import solve_mission_fields
 
-    mission = plan_mission(slalom, (60.0, 300.0, 0.0), (290.0, 560.0), resolution=(5.0, 16))
+    mission = plan_mission(slalom, (60.0, 300.0, 0.0), (290.0, 560.0), inflate=0, resolution=(5.0, 16))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                   host="127.0.0.1") as cluster:
         remote = solve_mission_fields(mission, scheduler=cluster.scheduler_address, cache_dir=tmp_path / "a")
@@ -242,7 +271,8 @@ def test_planned_slow_profile_mission_success_matches_its_monte_carlo(tmp_path, 
     from srhc_pde.missions.mission import leg_starts
     from srhc_pde.montecarlo.missionsim import simulate_mission
 
-    mission = plan_mission(slalom, (60.0, 300.0, 0.0), (940.0, 300.0), profile="octoroach_slow", resolution=(4.0, 16))
+    mission = plan_mission(slalom, (60.0, 300.0, 0.0), (940.0, 300.0), profile="octoroach_slow", inflate=0,
+                           resolution=(4.0, 16))
     legs = mission.controller_legs(cache_dir=tmp_path)
     p = mission_success_pde(legs, mission.profile, mission.model, leg_starts(mission, legs)[0])
     mc = simulate_mission(SwitchingController(legs, mission.profile), legs, mission.model, mission.start, 1000,
@@ -256,7 +286,7 @@ def test_plan_checks_every_argument_first_and_writes_its_files_whole(tmp_path, c
     into OUT beside what the user keeps there (an eval/ folder, a bundle) and removes nothing."""
     arena = write_slalom(tmp_path)
     out = tmp_path / "plan"
-    args = ["plan", str(arena), "--start", "60", "300", "0", "--goal", "940", "300", "-o", str(out), "--runs", "20",
+    args = ["plan", str(arena), "--start", "60", "300", "0", "--goal", "940", "300", "-o", str(out), "--inflate", "0", "--runs", "20",
             "--n-theta", "16", "--cache", str(tmp_path / "cache")]
     for bad, needle in ((["--h", "-1"], "h must be"), (["--h", "50"], "goal radius"), (["--runs", "0"], "runs")):
         assert main(args + bad) == 2
@@ -275,3 +305,23 @@ def test_plan_checks_every_argument_first_and_writes_its_files_whole(tmp_path, c
     assert doc["mission_file"] == str(out / "mission.toml") and load_mission(out / "mission.toml").legs
     assert not list(tmp_path.glob(".plan.*"))
 
+
+
+def test_the_robot_half_width_keeps_plans_off_walls_by_default():
+    """A 60 mm door is no route for the OctoRoACH (about 60 mm wide): the profile's half-width
+    (30 mm) inflates the arena by default; inflate=0 plans for the tracked point as the paper does."""
+    from srhc_pde.core.commands import load_profile
+
+    assert load_profile("octoroach").half_width_mm == 30.0 == load_profile("octoroach_slow").half_width_mm
+    wall = shapely.box(480, 0, 520, 600).difference(shapely.box(470, 270, 530, 330))  # a 60 mm door at y = 300
+    door = Arena("door", shapely.box(0, 0, 1000, 600).difference(wall))
+    with pytest.raises(PlanError, match=r"gap too narrow for the robot: 60 mm wide .* inflating 30 mm each side"):
+        plan_mission(door, (100.0, 300.0, 0.0), (900.0, 300.0))
+    mission = plan_mission(door, (100.0, 300.0, 0.0), (900.0, 300.0), inflate=0, resolution=(4.0, 16))
+    assert len(mission.legs) >= 4
+    # with room for the body, the legs keep the tracked point 30 mm off the walls
+    roomy = Arena("roomy", shapely.box(0, 0, 1000, 600))
+    plan = plan_route(roomy.inflated(30.0), (100.0, 300.0, 0.0), (900.0, 100.0))
+    for dom in plan.domains:
+        poly = shapely.Polygon(dom.region.outer)
+        assert roomy.free.boundary.distance(poly) >= 30.0 - 1e-6

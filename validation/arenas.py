@@ -6,6 +6,9 @@ ROS map_server map, and the wall course rebuilt as an arena.
 - ``slalom_map``: the same room drawn at 5 mm/pixel (walls one pixel thick, a 50 x 50 mm patch
   of unknown), origin (-0.1, 0.2) m.
 - ``wall_course``: the union of the hand-made wall course's five placed leg domains.
+- ``clutter``: the re-planning benchmark's room: an L of 1.6 m x 1.2 m (the horizontal arm 600 mm
+  deep) with two boxes and a round obstacle; from the top of the vertical arm to the end of the
+  horizontal one. ``CLUTTER_BLOCKS`` are the obstacles that appear across its planned route.
 """
 
 from __future__ import annotations
@@ -21,10 +24,24 @@ holes = [[[250, 0], [290, 0], [290, 500], [250, 500]], [[480, 100], [520, 100], 
          [[710, 0], [750, 0], [750, 500], [710, 500]]]
 """
 SLALOM_OBSTACLES = ((250, 0, 290, 500), (480, 100, 520, 600), (710, 0, 750, 500))
+CLUTTER = """name = "clutter"
+[boundary]
+polygon = [[0, 0], [1600, 0], [1600, 600], [800, 600], [800, 1200], [0, 1200]]
+holes = [[[200, 500], [450, 500], [450, 700], [200, 700]], [[1000, 160], [1200, 160], [1200, 380], [1000, 380]],
+         [[690, 250], [674, 310], [630, 354], [570, 370], [510, 354], [466, 310], [450, 250], [466, 190],
+          [510, 146], [570, 130], [630, 146], [674, 190]]]
+"""
 #: start pose (mm, mm, rad) and goal (mm) of the benchmark runs, per arena
-REQUESTS = {"slalom": ((60.0, 300.0, 0.0), (940.0, 300.0)),
+REQUESTS = {"clutter": ((150.0, 1050.0, -1.5707963267948966), (1450.0, 300.0)),
+            "slalom": ((60.0, 300.0, 0.0), (940.0, 300.0)),
             "slalom_map": ((-40.0, 500.0, 0.0), (840.0, 500.0)),
             "wall_course": ((0.0, 0.0, 0.0), (830.0, 230.0))}
+
+
+def write_clutter(folder) -> Path:
+    path = Path(folder) / "clutter.toml"
+    path.write_text(CLUTTER)
+    return path
 
 
 def write_slalom(folder) -> Path:

@@ -43,7 +43,7 @@ def main(argv=None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=1000)
-    p.add_argument("--arenas", default=",".join(REQUESTS))
+    p.add_argument("--arenas", default="slalom,slalom_map,wall_course")
     args = p.parse_args(argv)
     rows = []
     for name in args.arenas.split(","):

@@ -41,7 +41,8 @@ def _paced_bundles(tmp: Path) -> dict[str, Path]:
     from srhc_pde.planning.planner import plan_mission
     from validation.arenas import write_slalom
 
-    slalom = plan_mission(load_arena(write_slalom(tmp)), (60.0, 300.0, 0.0), (940.0, 300.0), profile="octoroach")
+    slalom = plan_mission(load_arena(write_slalom(tmp)), (60.0, 300.0, 0.0), (940.0, 300.0), profile="octoroach",
+                          inflate=0)
     missions = {"wall_course": ROOT / "meshes" / "wall_course.toml", "slalom": write_mission(slalom, tmp / "slalom")}
     out = {}
     for name, mission in missions.items():

@@ -3,6 +3,7 @@
 numpy and the standard library only (the robot runtime imports this). A profile is TOML::
 
     name = "octoroach"
+    half_width_mm = 30.0     # optional: the body's room sideways of the tracked point (planning)
     [[commands]]
     name = "Straight"
     omega_min = -0.0625      # rad/s; -inf / inf for open ends
@@ -87,6 +88,9 @@ class RobotProfile:
     #: the rates and speeds were identified from this robot's logs (``srhc-pde identify``); a
     #: profile that does not say so holds assumptions
     identified: bool = False
+    #: the room (mm) the robot's body needs sideways of the tracked point: the planner keeps the
+    #: tracked point this far from walls and obstacles unless told otherwise (None: not given, 0 mm)
+    half_width_mm: float | None = None
 
     def __post_init__(self):
         where = f"robot profile {self.name!r}" + (f" ({self.source})" if self.source else "")
@@ -132,6 +136,15 @@ class RobotProfile:
             if not (math.isfinite(v) and v > 0 and math.isfinite(sigma) and sigma > 0):
                 raise ProfileError(f"{where}: [model] v and sigma must be finite and > 0, got v = {v}, sigma = {sigma}")
             object.__setattr__(self, "model", (v, sigma))
+        if self.half_width_mm is not None:
+            try:
+                hw = float(self.half_width_mm)
+            except (TypeError, ValueError):
+                hw = math.nan
+            if isinstance(self.half_width_mm, bool) or not (math.isfinite(hw) and hw >= 0):
+                raise ProfileError(f"{where}: half_width_mm must be a finite number of mm >= 0, "
+                                   f"got {self.half_width_mm!r}")
+            object.__setattr__(self, "half_width_mm", hw)
 
     @property
     def names(self) -> list[str]:
@@ -181,6 +194,8 @@ class RobotProfile:
                            "gains": list(c.gains), "rate": c.rate, "speed": c.speed} for c in self.commands]}
         if self.model is not None:
             d["model"] = {"v": self.model[0], "sigma": self.model[1]}
+        if self.half_width_mm is not None:
+            d["half_width_mm"] = self.half_width_mm
         return d
 
     def to_toml(self, comments: dict | None = None) -> str:
@@ -201,7 +216,10 @@ class RobotProfile:
             "# logs. Replace them with `srhc-pde identify` output from open-loop runs of your robot before",
             "# trusting success probabilities."]
         lines += [f"name = {_toml_str(self.name)}", f"notes = {_toml_str(self.notes)}",
-                  f"identified = {str(self.identified).lower()}", "", "[stop]",
+                  f"identified = {str(self.identified).lower()}"]
+        if self.half_width_mm is not None:
+            lines += [f"half_width_mm = {num(self.half_width_mm)}  # the body's room sideways of the tracked point"]
+        lines += ["", "[stop]",
                  f"gains = [{self.stop_gains[0]}, {self.stop_gains[1]}]"]
         if self.model is not None:
             lines += ["", *note("model"), "[model]", f"v = {num(self.model[0])}  # mm/s",
@@ -237,7 +255,8 @@ class RobotProfile:
         identified = d.get("identified", False)
         if not isinstance(identified, bool):
             raise ProfileError(f"{where}: identified must be true or false, got {identified!r}")
-        return cls(str(d.get("name", "profile")), cmds, tuple(stop), str(d.get("notes", "")), source, m, identified)
+        return cls(str(d.get("name", "profile")), cmds, tuple(stop), str(d.get("notes", "")), source, m, identified,
+                   d.get("half_width_mm"))
 
 
 def _gains(value, what: str) -> tuple[int, int]:
@@ -262,7 +281,7 @@ def load_profile(path) -> RobotProfile:
     """
     path = locate(path, "profile")
     data = read_toml(path, "robot profile", ProfileError, hint("profile"))
-    check_keys(data, ("name", "notes", "identified", "stop", "commands", "model"), str(path), ProfileError)
+    check_keys(data, ("name", "notes", "identified", "half_width_mm", "stop", "commands", "model"), str(path), ProfileError)
     check_keys(data.get("stop"), ("gains",), f"{path} [stop]", ProfileError)
     check_keys(data.get("model"), ("v", "sigma"), f"{path} [model]", ProfileError)
     for i, c in enumerate(data.get("commands") or []):

@@ -56,6 +56,10 @@ class Command:
         Why the command is Stop (empty otherwise).
     index : int
         Command index in the profile, -1 for Stop.
+    replan_s : float
+        Seconds this step spent re-planning (a :class:`~srhc_pde.planning.replanner.Replanner`'s
+        blocking controller; 0.0 when none ran), so that a simulator can charge it as time
+        standing still.
     """
 
     name: str
@@ -67,6 +71,7 @@ class Command:
     done: bool = False
     reason: str = ""
     index: int = -1
+    replan_s: float = 0.0
 
 
 class _FastField:

@@ -31,7 +31,8 @@ import numpy as np
 from ..core.errors import SrhcError, check_keys, read_number, read_toml
 from ..core.geometry import Region
 
-__all__ = ["ArenaError", "Arena", "load_arena", "read_map_server", "polygon_parts", "eroded", "MAP_SIMPLIFY_MM"]
+__all__ = ["ArenaError", "Arena", "load_arena", "read_map_server", "polygon_parts", "eroded", "MAP_SIMPLIFY_MM",
+           "half_width"]
 
 #: How far (mm) the map's pixel staircase may be straightened, always towards the free side.
 MAP_SIMPLIFY_MM = 2.0
@@ -108,6 +109,14 @@ class Arena:
 
         pts = np.asarray(points, float).reshape(-1, 2)
         return shapely.contains_xy(self.free, pts[:, 0], pts[:, 1])
+
+
+def half_width(profile, inflate: float | None = None) -> float:
+    """How far (mm) the planner keeps the tracked point off walls: ``inflate`` when given, else the
+    profile's ``half_width_mm`` (0 when the profile does not give one)."""
+    if inflate is not None:
+        return float(inflate)
+    return float(profile.half_width_mm or 0.0)
 
 
 def eroded(geom, mm: float, quad_segs: int = 4):

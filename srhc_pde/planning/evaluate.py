@@ -9,7 +9,9 @@ writes ``plan.png`` and ``plan.json``.
 
 A simulated run fails when it leaves its leg's domain; the domains lie inside the arena's free
 space, so no run can touch a wall or an obstacle before it fails. ``plan.json`` also counts, in
-the recorded runs, the pose samples that fall outside the free space (a check: it must be 0).
+the recorded runs, the pose samples that fall outside the true free space (a check: it must be
+0) and those nearer a wall than the half-width the plan was inflated by (also 0: the domains lie
+in the inflated free space).
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ def _solve_and_evaluate(arena, plan, mission, stage: Path, out: Path, runs, seed
     from ..missions.mission import leg_starts
     from ..montecarlo.missionsim import simulate_mission
     from ..plots import plot_plan
+    from .arena import Arena
 
     t0 = time.perf_counter()
     solves = solve_mission_fields(mission, workers=workers, scheduler=scheduler, cache_dir=cache_dir, progress=say)
@@ -81,10 +84,14 @@ def _solve_and_evaluate(arena, plan, mission, stage: Path, out: Path, runs, seed
     say(f"Monte Carlo: {runs} runs at {mission.feedback_hz:g} Hz feedback")
     mc = simulate_mission(SwitchingController(legs, mission.profile), legs, mission.model, mission.start, runs,
                           hold_s=1.0 / mission.feedback_hz, seed=seed, workers=workers, scheduler=scheduler, record=50)
-    outside = 0
+    # the recorded runs against the true arena (the tracked point), and against the half-width
+    true = Arena(arena.name, arena.uninflated, arena.source) if arena.uninflated is not None else arena
+    outside = closer = 0
     for run in mc.trajectories:
         ok = np.isfinite(run["x"])
-        outside += int((~arena.contains(np.column_stack([run["x"][ok], run["y"][ok]]))).sum())
+        xy = np.column_stack([run["x"][ok], run["y"][ok]])
+        outside += int((~true.contains(xy)).sum())
+        closer += int((~arena.contains(xy)).sum())
     doc = {
         "arena": arena.name, "source": arena.source, "inflation_mm": arena.inflation_mm,
         "start": {"x_mm": float(plan.start[0]), "y_mm": float(plan.start[1]),
@@ -102,7 +109,8 @@ def _solve_and_evaluate(arena, plan, mission, stage: Path, out: Path, runs, seed
         "montecarlo": {"runs": runs, "feedback_hz": mission.feedback_hz, "success": mc.p, "ci95": [mc.low, mc.high],
                        "undecided": mc.undecided,
                        "legs_completed": [float(np.mean(mc.legs_done > i)) for i in range(len(legs))],
-                       "recorded_runs": len(mc.trajectories), "recorded_samples_outside_free_space": outside},
+                       "recorded_runs": len(mc.trajectories), "recorded_samples_outside_free_space": outside,
+                       "recorded_samples_within_half_width": closer},
         "mission_file": str(out / "mission.toml"),
     }
     plot_plan(plan, legs, mc.trajectories, mc.success, stage / "plan.png",

@@ -13,9 +13,10 @@ when asked):
    clear of the walls, a leg ending wherever the path turns sharply, successive waypoints more
    than 2ε apart (the paper's condition, with a margin).
 3. :func:`leg_domains` — for the segment q_{i−1} → q_i, the part of the free space within
-   ``leg_width_mm / 2`` of it that contains it (obstacles inside become holes): a domain in the
-   world frame whose goal disc E_i sits at q_i. It contains E_{i−1} and E_i because the path's
-   clearance exceeds ε.
+   ``leg_width_mm / 2`` of it (and 2ε beyond its ends) that contains it (obstacles inside become
+   holes): a domain in the leg's own frame (x along the segment, its goal disc E_i at the end)
+   placed by a pose. It contains E_{i−1} and E_i because the path's clearance exceeds ε. In open
+   floor a leg is a standard rectangle, so legs of one length share a solved field.
 
 Deterministic: the same arena and request give the same plan.
 """
@@ -33,7 +34,7 @@ from ..core.domain import Domain, GoalDisc
 from ..core.geometry import Region
 
 __all__ = ["PlanSettings", "Plan", "PlanError", "plan_route", "plan_mission", "mission_from_plan", "reference_path",
-           "place_waypoints", "leg_domains"]
+           "place_waypoints", "leg_domains", "leg_domain", "world_domain"]
 
 
 class PlanError(ArenaError):
@@ -49,9 +50,14 @@ class PlanSettings:
     goal_radius_mm : float
         ε of every goal disc (the canonical legs' 20 mm).
     leg_width_mm : float
-        Width of a leg's corridor (the canonical legs are 100 mm wide: room for the noise).
+        The most room a leg's domain takes across its chord (the canonical legs are 100 mm wide);
+        walls and obstacles clip it where they are nearer.
     max_leg_mm : float
-        Longest leg.
+        Longest leg (its chord).
+    leg_step_mm : float
+        A leg's domain is as long as its chord rounded up to a multiple of this (its start lies
+        on the axis inside the domain), so that legs in open floor take a few standard shapes
+        and share their fields.
     clearances_mm : tuple
         Path clearances tried, widest first; the narrowest must exceed ε.
     sharp_turn_deg : float
@@ -62,17 +68,19 @@ class PlanSettings:
     """
 
     goal_radius_mm: float = 20.0
-    leg_width_mm: float = 100.0
+    leg_width_mm: float = 140.0
     max_leg_mm: float = 200.0
+    leg_step_mm: float = 20.0
     clearances_mm: tuple = (50.0, 45.0, 40.0, 35.0, 30.0, 25.0)
     sharp_turn_deg: float = 45.0
     chord_clearance_mm: float = 25.0
 
     def __post_init__(self):
         eps = self.goal_radius_mm
-        if not (eps > 0 and self.leg_width_mm > 2 * eps and self.max_leg_mm > 3 * eps):
-            raise PlanError(f"plan settings: need goal radius > 0, leg width > 2 x radius and max leg > 3 x radius, "
-                            f"got {eps:g}, {self.leg_width_mm:g}, {self.max_leg_mm:g} mm")
+        if not (eps > 0 and self.leg_width_mm > 2 * eps and self.max_leg_mm > 3 * eps and self.leg_step_mm > 0):
+            raise PlanError(f"plan settings: need goal radius > 0, leg width > 2 x radius, max leg > 3 x radius and "
+                            f"leg step > 0, got {eps:g}, {self.leg_width_mm:g}, {self.max_leg_mm:g}, "
+                            f"{self.leg_step_mm:g} mm")
         if not self.clearances_mm or min(self.clearances_mm) <= eps:
             raise PlanError(f"plan settings: every path clearance must exceed the goal radius {eps:g} mm, "
                             f"got {self.clearances_mm}")
@@ -93,8 +101,14 @@ class Plan:
     clearance_mm: float
     path: np.ndarray
     waypoints: np.ndarray
-    domains: tuple
+    #: :class:`~srhc_pde.missions.mission.MissionLeg` per leg: a domain in its leg frame and its placement
+    legs: tuple
     plan_s: float
+
+    @property
+    def domains(self) -> tuple:
+        """The legs' domains placed in the world frame."""
+        return tuple(world_domain(leg) for leg in self.legs)
 
     @property
     def path_length_mm(self) -> float:
@@ -280,7 +294,7 @@ def place_waypoints(path: np.ndarray, arena: Arena, settings: PlanSettings, clea
     no chord meets all that (a tight turn in a narrow passage), the turn limit is dropped, then
     the clearance lowered to just over the goal radius and the spacing to just over 2ε. Successive waypoints are more than
     ``min_spacing_mm`` apart (the paper's 2ε, with a margin); a final stretch shorter than that is
-    merged into the previous leg.
+    merged into the previous leg, or shared with it where merging would exceed ``max_leg_mm``.
     """
     import shapely
 
@@ -326,23 +340,62 @@ def place_waypoints(path: np.ndarray, arena: Arena, settings: PlanSettings, clea
                             f"(the path turns too sharply, or its clearance is under the chord clearance "
                             f"{settings.chord_clearance_mm:g} mm)")
         chosen.append(int(good[-1]))
-    wps = pts[chosen]
-    if len(wps) > 2 and np.hypot(*(wps[-1] - wps[-2])) < settings.min_spacing_mm:
-        wps = np.vstack([wps[:-2], wps[-1:]])
-    return wps
+    if len(chosen) > 2 and np.hypot(*(pts[chosen[-1]] - pts[chosen[-2]])) < settings.min_spacing_mm:
+        # a final stretch too short for a leg: merged into the previous leg when that stays within
+        # max_leg_mm, else the last two legs share the stretch (the waypoint between them halfway)
+        a, end = chosen[-3], chosen[-1]
+        mid = (a + end) // 2
+        ok = _segments_inside(regions[0], pts[[a, mid]], pts[[mid, end]]).all()
+        if np.hypot(*(pts[end] - pts[a])) > settings.max_leg_mm and ok:
+            chosen[-2] = mid
+        else:
+            del chosen[-2]
+    return pts[chosen]
 
 
-def leg_domains(arena: Arena, waypoints: np.ndarray, settings: PlanSettings) -> list[Domain]:
-    """One domain per leg (see the module docstring), in the world frame."""
+def leg_domain(free, a, b, settings: PlanSettings, name: str, where: str = "the plan", heading_step: float = 0.0):
+    """The leg from ``a`` to ``b`` (mm) in ``free`` (a shapely geometry): a
+    :class:`~srhc_pde.missions.mission.MissionLeg` whose domain is in its own leg frame.
+
+    The leg frame has its x axis along a → b and its origin ``L`` behind ``b``, where ``L`` is
+    the chord |ab| rounded up to a multiple of ``leg_step_mm``; its goal disc sits at ``(L, 0)``.
+    The domain is the part of ``free`` that holds the chord within the corridor
+    ``[-2ε, L + 2ε] × [-w/2, w/2]`` (``w = leg_width_mm``). Where nothing clips the corridor the
+    domain is the corridor itself, the same polygon for every leg of that length, so such legs
+    share one field (the field cache is keyed in the leg frame); clipped domains have their
+    vertices rounded to 1e-6 mm in the leg frame, so that the same leg planned again hashes alike.
+
+    ``heading_step`` (rad, 0: none) rounds the leg's heading to a multiple of it; the goal stays
+    at ``b`` and ``a`` then lies near the axis rather than on it (a recovery leg from a pose, so
+    that nearby poses share a leg).
+    """
     import shapely
+    from shapely import affinity
 
-    out = []
-    for i, (a, b) in enumerate(zip(waypoints[:-1], waypoints[1:])):
-        seg = shapely.LineString([a, b])
-        corridor = seg.buffer(settings.leg_width_mm / 2, quad_segs=4)
-        parts = [p for p in polygon_parts(corridor.intersection(arena.free)) if p.covers(seg)]
+    from ..core.geometry import Pose
+    from ..missions.mission import MissionLeg
+
+    a, b = np.asarray(a[:2], float), np.asarray(b[:2], float)
+    chord = float(np.hypot(*(b - a)))
+    step = settings.leg_step_mm
+    length = max(step, math.ceil(chord / step - 1e-9) * step)
+    phi = math.atan2(*(b - a)[::-1])
+    if heading_step > 0:
+        phi = round(phi / heading_step) * heading_step
+    c, s = math.cos(phi), math.sin(phi)
+    pose = Pose(float(b[0] - length * c), float(b[1] - length * s), phi)
+    eps, half = settings.goal_radius_mm, settings.leg_width_mm / 2
+    corridor = shapely.box(-2 * eps, -half, length + 2 * eps, half)
+    # the free space in the leg frame: x' = c (x - x0) + s (y - y0), y' = -s (x - x0) + c (y - y0)
+    local = affinity.affine_transform(free, [c, s, -s, c, -(c * pose.x + s * pose.y), s * pose.x - c * pose.y])
+    a_local = pose.to_local(np.array([[a[0], a[1], 0.0]]))[0, :2]
+    seg = shapely.LineString([a_local, (length, 0.0)])
+    if local.buffer(1e-9).covers(corridor):
+        poly = corridor
+    else:
+        parts = [p for p in polygon_parts(corridor.intersection(local)) if p.covers(seg)]
         if not parts:
-            raise PlanError(f"{arena.where}: leg {i} from ({a[0]:.0f}, {a[1]:.0f}) to ({b[0]:.0f}, {b[1]:.0f}) mm "
+            raise PlanError(f"{where}: the leg from ({a[0]:.0f}, {a[1]:.0f}) to ({b[0]:.0f}, {b[1]:.0f}) mm "
                             "leaves the free space")
         poly = parts[0]
         # fewer vertices, moving the boundary inwards only (never into an obstacle)
@@ -350,10 +403,27 @@ def leg_domains(arena: Arena, waypoints: np.ndarray, settings: PlanSettings) -> 
         simple = max(polygon_parts(simple), key=lambda p: p.area) if not simple.is_empty else poly
         if simple.covers(seg):
             poly = simple
-        region = Region(np.asarray(poly.exterior.coords)[:-1], tuple(np.asarray(h.coords)[:-1] for h in poly.interiors))
-        out.append(Domain(f"{arena.name}-leg{i:02d}", region, GoalDisc((float(b[0]), float(b[1])),
-                                                                        settings.goal_radius_mm)))
-    return out
+        poly = shapely.set_precision(poly.buffer(-2e-6, join_style="mitre"), 1e-6)
+        poly = max(polygon_parts(poly), key=lambda p: p.area)
+    region = Region(np.asarray(poly.exterior.coords)[:-1], tuple(np.asarray(h.coords)[:-1] for h in poly.interiors))
+    domain = Domain(name, region, GoalDisc((float(length), 0.0), eps))
+    if poly is corridor:  # a standard shape: named for its size, shared by every leg of that size
+        domain = Domain(f"corridor-{settings.leg_width_mm:g}x{length:g}", region, domain.goal)
+    return MissionLeg(domain, pose, "")
+
+
+def leg_domains(arena: Arena, waypoints: np.ndarray, settings: PlanSettings) -> list:
+    """The legs between successive waypoints (:func:`leg_domain` in the arena's free space)."""
+    return [leg_domain(arena.free, a, b, settings, f"{arena.name}-leg{i:02d}", arena.where)
+            for i, (a, b) in enumerate(zip(waypoints[:-1], waypoints[1:]))]
+
+
+def world_domain(leg):
+    """A leg's domain placed in the world (a :class:`~srhc_pde.core.domain.Domain`, for plots and checks)."""
+    d = leg.domain
+    region = Region(leg.pose.points_to_world(d.region.outer), tuple(leg.pose.points_to_world(h) for h in d.region.holes))
+    center = leg.pose.points_to_world(np.array([d.goal.center]))[0]
+    return Domain(d.name, region, GoalDisc((float(center[0]), float(center[1])), d.goal.radius))
 
 
 def plan_route(arena: Arena, start, goal, settings: PlanSettings | None = None) -> Plan:
@@ -372,8 +442,8 @@ def plan_route(arena: Arena, start, goal, settings: PlanSettings | None = None) 
     goal = tuple(float(v) for v in goal[:2])
     path, clearance = _plan_path(arena, start, goal, settings)
     waypoints = place_waypoints(path, arena, settings, clearance)
-    domains = leg_domains(arena, waypoints, settings)
-    return Plan(arena, start, goal, clearance, path, waypoints, tuple(domains), time.perf_counter() - t0)
+    legs = leg_domains(arena, waypoints, settings)
+    return Plan(arena, start, goal, clearance, path, waypoints, tuple(legs), time.perf_counter() - t0)
 
 
 def mission_from_plan(plan: Plan, profile="octoroach", model=None, name: str | None = None,
@@ -385,14 +455,13 @@ def mission_from_plan(plan: Plan, profile="octoroach", model=None, name: str | N
     fields (None: the default). The mission passes :func:`~srhc_pde.missions.mission.check_mission`.
     """
     from ..core.commands import RobotProfile, load_profile
-    from ..core.geometry import Pose
-    from ..missions.mission import Mission, MissionLeg, check_mission
+    from ..missions.mission import Mission, check_mission
     from ..core.model import DubinsModel
 
     prof = profile if isinstance(profile, RobotProfile) else load_profile(profile)
     if model is None:
         model = DubinsModel(*(prof.model or (20.0, 0.25)))
-    legs = tuple(MissionLeg(d, Pose(0.0, 0.0, 0.0), "") for d in plan.domains)
+    legs = plan.legs
     mission = Mission(name or f"{plan.arena.name}-plan", plan.start, model, prof, legs, float(feedback_hz),
                       tuple(resolution), None, "omega", "")
     check_mission(mission)
@@ -400,9 +469,16 @@ def mission_from_plan(plan: Plan, profile="octoroach", model=None, name: str | N
 
 
 def plan_mission(arena: Arena, start, goal, profile="octoroach", model=None, settings: PlanSettings | None = None,
-                 **mission_options):
-    """Plan a route (:func:`plan_route`) and return the mission that flies it (:func:`mission_from_plan`,
-    which takes ``mission_options``: name, feedback_hz, resolution): the same Mission that
+                 inflate: float | None = None, **mission_options):
+    """Plan a route (:func:`plan_route`) through ``arena`` inflated by the robot's half-width
+    (``inflate`` mm, default the profile's ``half_width_mm``; 0 plans for the tracked point as the
+    paper's model does) and return the mission that flies it (:func:`mission_from_plan`, which
+    takes ``mission_options``: name, feedback_hz, resolution): the same Mission that
     :func:`~srhc_pde.missions.mission.load_mission` returns, flown by
     :meth:`SwitchingController.from_mission <srhc_pde.core.controller.SwitchingController.from_mission>`."""
-    return mission_from_plan(plan_route(arena, start, goal, settings), profile, model, **mission_options)
+    from ..core.commands import RobotProfile, load_profile
+    from .arena import half_width
+
+    prof = profile if isinstance(profile, RobotProfile) else load_profile(profile)
+    planned = arena.inflated(half_width(prof, inflate))
+    return mission_from_plan(plan_route(planned, start, goal, settings), prof, model, **mission_options)

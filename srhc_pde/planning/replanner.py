@@ -1,0 +1,590 @@
+"""Re-planning in flight: the receding horizon of the paper's §3 (DESIGN §12).
+
+A :class:`Replanner` holds the true arena (with obstacles added and removed while the robot
+flies), the goal, the robot's profile and model, and the fields it has solved. Its
+:meth:`~Replanner.controller` flies a plan like
+:class:`~srhc_pde.core.controller.SwitchingController` and re-plans
+
+- from the robot's pose when it leaves its leg's domain other than through the goal disc (leaving
+  into the next leg's domain is a switch): a *recovery* leg from the pose rejoins the still-valid
+  rest of the plan at the farthest waypoint one leg can reach, its domain taken from the true
+  free space around the pose, so that a pose nearer a wall than the planning clearance can still
+  start one; a pose from which no command can clear the walls (:meth:`Replanner.clears`) ends
+  the run with a Stop that says so;
+- at each waypoint reached, the rest of the route: when the arena changed since the last plan
+  (``replan="on_change"``) or always (``"every_waypoint"``, the paper's receding horizon). The
+  rest is planned from the waypoint; where the arena did not change the route it would give
+  (the same shortest path), the old legs are kept as they are;
+- at once, from the pose, when an arena change reaches the current leg's domain (after the
+  half-width); a change that reaches only later legs re-plans them while the robot flies on.
+
+Legs are planned in their own frames (:func:`~srhc_pde.planning.planner.leg_domain`), so the
+field of a domain congruent to one already solved — the same leg-frame polygon to 1e-6 mm, as
+every leg of one length in open floor is — costs no solve: the fields are kept in memory (the
+last :data:`MEMORY_FIELDS`) and in the field cache on disk.
+
+With ``blocking=True`` every re-plan finishes inside ``step`` and its seconds are reported as
+:attr:`Command.replan_s <srhc_pde.core.controller.Command.replan_s>` (for simulation); otherwise
+re-plans run on a background thread (the solves on local processes or a Dask cluster) and the
+controller commands Stop only while the robot has no valid leg.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..core.commands import RobotProfile, load_profile
+from ..core.controller import Command, SwitchingController
+from ..core.errors import ArgumentError, SrhcError
+from ..core.legs import Leg
+from ..core.model import DubinsModel
+from .arena import Arena, ArenaError, eroded, half_width, polygon_parts
+from .planner import PlanError, PlanSettings, leg_domain, plan_route
+
+__all__ = ["Replanner", "ReplanController", "REPLAN_MODES", "CLEAR_STRAIGHT_MM", "MEMORY_FIELDS", "RECOVERY_HEADING_STEP",
+           "RECOVERY_LATTICE_MM"]
+
+#: When the controller re-plans the rest of the route at a waypoint.
+REPLAN_MODES = ("on_change", "every_waypoint")
+#: How far a straight command must keep clear of the walls to count as clearing them (mm).
+CLEAR_STRAIGHT_MM = 40.0
+#: A recovery leg's heading is a multiple of this (rad) and its room near the pose is taken around
+#: the nearest point of a lattice this fine (mm): nearby recoveries share a leg and its field.
+RECOVERY_HEADING_STEP = math.radians(5.0)
+RECOVERY_LATTICE_MM = 10.0
+#: Fields a re-planner keeps in memory (about 30–40 MB each at the default resolution).
+MEMORY_FIELDS = 24
+
+
+@dataclass(frozen=True)
+class _Placed:
+    """A leg of the current plan: the controller's leg and its domain in the world (shapely)."""
+
+    leg: Leg
+    world: object
+
+
+def _solve_job(job):
+    from ..missions.cache import solve_cached
+
+    domain, model, h, n_theta = job
+    return solve_cached(domain, model, h, n_theta)
+
+
+class Replanner:
+    """Plans, and re-plans in flight, a route to ``goal`` through ``arena`` (see the module docstring).
+
+    Parameters
+    ----------
+    arena : Arena
+        The true arena (walls and obstacles as they are).
+    goal : (x, y)
+        The final goal, mm.
+    profile : RobotProfile, str or path
+        The robot's command table (a built-in name, a file, or a profile).
+    model : DubinsModel, optional
+        Default: the profile's identified ``[model]``, else 20 mm/s and σ = 0.25.
+    settings : PlanSettings, optional
+    inflate : float, optional
+        How far (mm) plans keep the tracked point off walls and obstacles; default the profile's
+        half-width, 0 for the point robot of the paper's model.
+    cache_dir : path, optional
+        The field cache (default: the package's).
+    workers, scheduler
+        Where new fields are solved: local processes, or a Dask scheduler.
+    resolution : (h, n_theta)
+        The fields' resolution (None: the default).
+    """
+
+    def __init__(self, arena: Arena, goal, profile="octoroach", model=None, settings: PlanSettings | None = None,
+                 inflate: float | None = None, cache_dir=None, workers: int = 1, scheduler=None,
+                 resolution=(None, None)):
+        self.profile = profile if isinstance(profile, RobotProfile) else load_profile(profile)
+        self.model = model if model is not None else DubinsModel(*(self.profile.model or (20.0, 0.25)))
+        self.settings = settings or PlanSettings()
+        self.inflate = half_width(self.profile, inflate)
+        if not (math.isfinite(self.inflate) and self.inflate >= 0):
+            raise ArenaError(f"{arena.where}: inflate must be a finite number of mm >= 0, got {inflate!r}")
+        self.goal = (float(goal[0]), float(goal[1]))
+        self.cache_dir, self.workers, self.scheduler = cache_dir, workers, scheduler
+        self.resolution = tuple(resolution)
+        self._lock = threading.RLock()
+        self._base = arena
+        self._added: dict[str, object] = {}
+        self._next_id = 0
+        self._version = 0
+        self._blocked: list[tuple[int, object]] = []  # (version, region a change took from the plans)
+        self._free_cache: tuple | None = None
+        self._fields: OrderedDict = OrderedDict()
+        #: counts: fields solved, fields found in memory or on disk, recovery and rest re-plans
+        self.counts = {"solved": 0, "reused": 0, "recoveries": 0, "rest_replans": 0}
+
+    # -- the arena ------------------------------------------------------------------------------
+    @property
+    def version(self) -> int:
+        """Incremented by every :meth:`update_arena`."""
+        return self._version
+
+    def free(self):
+        """``(true free space, planning free space)`` as they are now (shapely geometries): the
+        arena less the added obstacles, and that shrunk by the half-width."""
+        with self._lock:
+            if self._free_cache is None or self._free_cache[0] != self._version:
+                import shapely
+
+                true = self._base.free
+                if self._added:
+                    true = true.difference(shapely.unary_union(list(self._added.values())))
+                planning = eroded(true, self.inflate) if self.inflate > 0 else true
+                shapely.prepare(true)
+                self._free_cache = (self._version, true, planning)
+            return self._free_cache[1], self._free_cache[2]
+
+    def arena(self) -> Arena:
+        """The planning arena now: the true free space less the added obstacles, inflated."""
+        true, planning = self.free()
+        if planning.is_empty:
+            raise PlanError(f"{self._base.where}: no free space is left after the changes and the "
+                            f"{self.inflate:g} mm half-width")
+        return Arena(self._base.name, planning, self._base.source, uninflated=true if self.inflate else None,
+                     inflation_mm=self.inflate)
+
+    def update_arena(self, add=None, remove=None, replace=None) -> list[str]:
+        """Change the arena; callable at any time, also from another thread.
+
+        Parameters
+        ----------
+        add : mapping or list, optional
+            Obstacles to add: ``{id: polygon}`` (vertices in mm), or a list of polygons (ids
+            assigned). A polygon is a sequence of ``(x, y)`` vertices or a shapely geometry.
+        remove : list of str, optional
+            Ids of added obstacles to remove (the arena's own walls and holes have none).
+        replace : Arena, optional
+            A whole new arena (e.g. from a new map_server map); the added obstacles are dropped.
+
+        Returns
+        -------
+        list of str
+            The ids of the obstacles added.
+
+        Raises
+        ------
+        ArenaError
+            A polygon that is not a valid area, an id already in use, an unknown id to remove.
+        """
+        import shapely
+
+        items = list(add.items()) if isinstance(add, dict) else [(None, p) for p in (add or [])]
+        polys = []
+        for key, p in items:
+            poly = p if hasattr(p, "geom_type") else shapely.Polygon(np.asarray(p, float).reshape(-1, 2))
+            if not poly.is_valid or poly.area <= 0:
+                raise ArenaError(f"obstacle {key or len(polys)}: not a valid polygon with an area (vertices in mm), "
+                                 f"got {p!r}")
+            polys.append((None if key is None else str(key), poly))
+        with self._lock:
+            for key in remove or []:
+                if str(key) not in self._added:
+                    raise ArenaError(f"no added obstacle has the id {key!r}; the ids are: "
+                                     f"{', '.join(self._added) or 'none'} (the arena's own walls cannot be removed)")
+            for key, _ in polys:
+                if key is not None and key in self._added:
+                    raise ArenaError(f"an obstacle with the id {key!r} is already there; remove it first")
+            old_true, _ = self.free()
+            if replace is not None:
+                self._base, self._added = replace, {}
+            for key in remove or []:
+                del self._added[str(key)]
+            ids = []
+            for key, poly in polys:
+                if key is None:
+                    while f"obstacle-{self._next_id}" in self._added:
+                        self._next_id += 1
+                    key = f"obstacle-{self._next_id}"
+                self._added[key] = poly
+                ids.append(key)
+            self._version += 1
+            new_true, _ = self.free()
+            lost = old_true.difference(new_true)
+            if not lost.is_empty:
+                self._blocked.append((self._version, lost.buffer(self.inflate) if self.inflate else lost))
+            return ids
+
+    def blocked_since(self, version: int):
+        """The region (shapely) that arena changes after ``version`` took from the free space,
+        grown by the half-width; None when none did."""
+        import shapely
+
+        with self._lock:
+            parts = [region for v, region in self._blocked if v > version]
+        return shapely.unary_union(parts) if parts else None
+
+    def in_free_space(self, x: float, y: float) -> bool:
+        """The tracked point ``(x, y)`` is in the true free space now."""
+        import shapely
+
+        true, _ = self.free()
+        return bool(shapely.contains_xy(true, x, y))
+
+    def covering_obstacle(self, x: float, y: float) -> str | None:
+        """The id of an added obstacle covering ``(x, y)``, else None."""
+        import shapely
+
+        with self._lock:
+            return next((k for k, p in self._added.items() if p.covers(shapely.Point(x, y))), None)
+
+    # -- fields ---------------------------------------------------------------------------------
+    def _placed(self, mission_legs, names) -> list[_Placed]:
+        """Fields for planned legs (memory, disk cache, else solved together), placed in the world."""
+        from ..missions.cache import cached, field_cache_path
+
+        h, n_theta = self.resolution
+        paths = [field_cache_path(m.domain, self.model, h, n_theta, self.cache_dir) for m in mission_legs]
+        todo = {}
+        for m, path in zip(mission_legs, paths):
+            if path in self._fields:
+                self._fields.move_to_end(path)
+            elif path.is_file():
+                self._remember(path, cached(path, lambda: None))
+            elif path not in todo:
+                todo[path] = (m.domain, self.model, h, n_theta)
+        self.counts["reused"] += len(paths) - len(todo)
+        if todo:
+            from ..parallel import run_tasks
+
+            for path, field in zip(todo, run_tasks(_solve_job, list(todo.values()), self.workers, self.scheduler)):
+                self._remember(path, cached(path, lambda field=field: field))
+            self.counts["solved"] += len(todo)
+        return [_Placed(Leg(self._fields[path], m.pose, name), _world_polygon(m))
+                for m, path, name in zip(mission_legs, paths, names)]
+
+    def _remember(self, path, field) -> None:
+        self._fields[path] = field
+        self._fields.move_to_end(path)
+        while len(self._fields) > MEMORY_FIELDS:
+            self._fields.popitem(last=False)
+
+    # -- planning -------------------------------------------------------------------------------
+    def plan(self, start) -> list[_Placed]:
+        """A whole route from ``start`` (x, y mm, θ rad) to the goal through the arena as it is now."""
+        plan = plan_route(self.arena(), start, self.goal, self.settings)
+        return self._placed(plan.legs, [f"{self._version}:{m.domain.name}" for m in plan.legs])
+
+    def rest(self, legs: list[_Placed], i: int) -> list[_Placed]:
+        """The route on from the goal of ``legs[i]`` (a waypoint just reached): the old legs after
+        it where they are still valid and the arena gives the same shortest path, else a new plan."""
+        start = legs[i].leg.goal_world()
+        plan = plan_route(self.arena(), (start[0], start[1], 0.0), self.goal, self.settings)
+        old = legs[i + 1:]
+        old_wps = np.array([leg.leg.goal_world() for leg in old])
+        if len(old) == len(plan.legs) and np.allclose(old_wps, plan.waypoints[1:], atol=1.0):
+            return old
+        self.counts["rest_replans"] += 1
+        return self._placed(plan.legs, [f"{self._version}:{m.domain.name}" for m in plan.legs])
+
+    def recovery(self, pose, legs: list[_Placed], i: int) -> list[_Placed]:
+        """From a pose off the plan (``legs[i]`` being flown): one leg to the farthest goal of
+        ``legs[i:]`` it can reach, then the rest of the plan; else a whole new route from the pose.
+
+        The recovery leg's domain is cut from the planning free space and, within
+        ``half-width + 2ε`` of the pose, the true free space (so a pose nearer the walls than
+        the planning clearance still starts a leg).
+
+        Raises
+        ------
+        PlanError
+            The pose is not in the free space, or no route leads on from it.
+        """
+        import shapely
+
+        x, y = float(pose[0]), float(pose[1])
+        true, planning = self.free()
+        if not shapely.contains_xy(true, x, y):
+            raise PlanError(f"the pose ({x:.1f}, {y:.1f}) mm is not in the free space")
+        s = self.settings
+        eps = s.goal_radius_mm
+        # the room near the pose: the true free space around the nearest point of a lattice, so
+        # that recoveries from nearby poses (to the same waypoint, in nearly the same direction)
+        # get the same domain and share its field
+        cx, cy = (RECOVERY_LATTICE_MM * round(v / RECOVERY_LATTICE_MM) for v in (x, y))
+        near = shapely.Point(cx, cy).buffer(self.inflate + 2 * eps, quad_segs=8).intersection(true)
+        room = shapely.unary_union([planning, near])
+        self.counts["recoveries"] += 1
+        p = np.array([x, y])
+        for j in range(len(legs) - 1, i - 1, -1):
+            g = np.array(legs[j].leg.goal_world())
+            chord = float(np.hypot(*(g - p)))
+            if not s.min_spacing_mm < chord <= s.max_leg_mm:
+                continue
+            try:
+                m = leg_domain(room, p, g, s, f"{self._base.name}-recovery", heading_step=RECOVERY_HEADING_STEP)
+            except PlanError:
+                continue
+            local = m.pose.to_local(np.array([[x, y, 0.0]]))[0]
+            d = m.domain
+            if not d.contains(local[None, :2])[0] or d.region.distance_to_boundary(
+                    np.array([d.goal.center]))[0] <= eps:
+                continue
+            return self._placed([m], [f"{self._version}:{d.name}"]) + legs[j + 1:]
+        # no single leg rejoins the plan: a whole route from the pose through the room around it
+        arena = Arena(self._base.name, room, self._base.source)
+        plan = plan_route(arena, (x, y, float(pose[2])), self.goal, self.settings)
+        return self._placed(plan.legs, [f"{self._version}:{m.domain.name}" for m in plan.legs])
+
+    def clears(self, pose) -> bool:
+        """Whether some command of the profile, held without noise, keeps the tracked point in the
+        true free space from ``pose`` while it turns the robot half round (a straight command: for
+        :data:`CLEAR_STRAIGHT_MM`): False means no command can clear the walls from there."""
+        import shapely
+
+        true, _ = self.free()
+        x, y, th = (float(v) for v in pose)
+        for c in self.profile.commands:
+            if abs(c.rate) > 1e-9:
+                n = max(8, int(math.pi / abs(c.rate) * c.speed))  # a point every mm of the arc
+                a = th + np.linspace(0.0, math.copysign(math.pi, c.rate), n)
+                rad = c.speed / c.rate
+                px, py = x + rad * (np.sin(a) - math.sin(th)), y - rad * (np.cos(a) - math.cos(th))
+            else:
+                d = np.linspace(0.0, CLEAR_STRAIGHT_MM, int(CLEAR_STRAIGHT_MM) + 1)
+                px, py = x + d * math.cos(th), y + d * math.sin(th)
+            if shapely.contains_xy(true, px, py).all():
+                return True
+        return False
+
+    def controller(self, start_pose, blocking: bool = False, replan: str = "on_change") -> "ReplanController":
+        """A controller flying the plan from ``start_pose`` ``(x_mm, y_mm, theta_rad)`` and
+        re-planning as the module docstring says; ``replan`` is one of :data:`REPLAN_MODES`."""
+        return ReplanController(self, start_pose, blocking, replan)
+
+
+def _world_polygon(mission_leg):
+    import shapely
+
+    d, pose = mission_leg.domain, mission_leg.pose
+    return shapely.Polygon(pose.points_to_world(d.region.outer), [pose.points_to_world(h) for h in d.region.holes])
+
+
+class ReplanController:
+    """Flies a :class:`Replanner`'s plan and re-plans in flight (see the module docstring).
+
+    ``step(x, y, theta, t) -> Command`` and ``reset()`` as
+    :class:`~srhc_pde.core.controller.SwitchingController`. ``legs`` is the current plan and
+    ``leg`` the index flown in it; ``replans`` counts the re-plans that changed the plan;
+    ``events`` lists ``(t, what)`` for switches, exits, re-plans and stops; ``ended`` says why a
+    run ended without reaching the goal ("" while it goes on).
+    """
+
+    def __init__(self, replanner: Replanner, start_pose, blocking: bool = False, replan: str = "on_change"):
+        if replan not in REPLAN_MODES:
+            raise ArgumentError(f"replan must be one of {', '.join(REPLAN_MODES)}, got {replan!r}")
+        self.replanner = replanner
+        self.start_pose = tuple(float(v) for v in start_pose)
+        self.blocking = bool(blocking)
+        self.replan = replan
+        self.profile = replanner.profile
+        self._pool = None if self.blocking else ThreadPoolExecutor(1, thread_name_prefix="srhc-replan")
+        self._initial = None
+        self.reset()
+
+    # -- state ----------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to the plan made for the start pose and the arena as it is now."""
+        r = self.replanner
+        version = r.version
+        if self._initial is None or self._initial[0] != version:
+            self._initial = (version, r.plan(self.start_pose))
+        self._set_plan(self._initial[1], version)
+        self.done = False
+        self.ended = ""
+        self.last_t = -math.inf
+        self.replans = 0
+        self.events: list[tuple[float, str]] = []
+        self._pending = None  # (kind, origin leg, future) of a background re-plan
+        self._ready_rest = None  # (origin leg, plan) computed in the background, for the waypoint
+        self._wait_free = False  # the pose was not free: re-plan from it once it is
+
+    def _set_plan(self, legs: list, version: int) -> None:
+        self.legs = list(legs)
+        self._ctrl = SwitchingController([p.leg for p in self.legs], self.profile)
+        self._version = version
+        self._changed = False  # the arena changed since this plan was made
+        self._invalid: set[int] = set()  # legs an arena change reached
+
+    @property
+    def leg(self) -> int:
+        return self._ctrl.leg
+
+    def _stop(self, reason: str, replan_s: float = 0.0, done: bool = False) -> Command:
+        c = self._ctrl.stop_command(reason, omega=0.0 if done else math.nan, done=done)
+        return replace(c, replan_s=replan_s)
+
+    def _end(self, t: float, why: str, replan_s: float) -> Command:
+        self.ended = why
+        self.events.append((t, why))
+        return self._stop(why, replan_s)
+
+    # -- re-planning ----------------------------------------------------------------------------
+    def _submit(self, kind: str, origin: int, work) -> None:
+        if self._pending is None:
+            self._pending = (kind, origin, self._pool.submit(_guarded, work))
+
+    def _adopt(self, result, t: float, what: str, version: int) -> str | None:
+        """Fly ``result`` from its first leg (counted as a re-plan unless it is the old rest);
+        the error's message if the re-plan failed."""
+        if isinstance(result, str):
+            return result
+        old_rest = len(result) <= len(self.legs) and all(a is b for a, b in zip(result, self.legs[-len(result):]))
+        self._set_plan(result, version)
+        if not old_rest:
+            self.replans += 1
+            self.events.append((t, what))
+        return None
+
+    def _recover(self, x, y, theta, t, version, result, spent) -> Command | None:
+        """Adopt a recovery plan; a Stop that ends the run when there is none, or when no command
+        can clear the walls from the pose."""
+        if not self.replanner.clears((x, y, theta)):
+            return self._end(t, f"no command can clear the walls from ({x:.1f}, {y:.1f}) mm heading "
+                                f"{math.degrees(theta):.0f} deg", spent())
+        err = self._adopt(result, t, f"recovery from ({x:.1f}, {y:.1f}) mm", version)
+        if err is not None:
+            return self._end(t, f"no route: {err}", spent())
+        return None
+
+    # -- control --------------------------------------------------------------------------------
+    def step(self, x: float, y: float, theta: float, t: float) -> Command:
+        """The command for the pose ``(x mm, y mm, θ rad)`` at time ``t`` (s). Never raises."""
+        t0 = time.perf_counter()
+
+        def spent():
+            return time.perf_counter() - t0 if self.blocking else 0.0
+
+        try:
+            x, y, theta, t = float(x), float(y), float(theta), float(t)
+        except (TypeError, ValueError):
+            return self._stop("pose is not numeric")
+        try:
+            return self._step(x, y, theta, t, spent)
+        except SrhcError as exc:  # never raise in the control loop
+            return self._stop(f"re-planning failed: {exc}", spent())
+
+    def _step(self, x, y, theta, t, spent) -> Command:
+        if self.done:
+            return self._stop("final goal reached", done=True)
+        if self.ended:
+            return self._stop(self.ended)
+        if not all(math.isfinite(v) for v in (x, y, theta, t)):
+            return self._stop("pose or time is not finite")
+        if t < self.last_t:
+            return self._stop(f"time went backwards ({t:g} s after {self.last_t:g} s)")
+        self.last_t = t
+        r = self.replanner
+        version = r.version
+        need_pose = self._wait_free and r.in_free_space(x, y)
+        if version != self._version:  # the arena changed: which legs did it reach?
+            blocked = r.blocked_since(self._version)
+            self._version, self._changed = version, True
+            if blocked is not None:
+                for k in range(self.leg, len(self.legs)):
+                    if self.legs[k].world.intersection(blocked).area > 1e-6:
+                        self._invalid.add(k)
+            if self.leg in self._invalid:
+                need_pose = True
+                self.events.append((t, f"an arena change reached leg {self.leg}, the one being flown"))
+            elif not self.blocking:  # the later legs re-planned while the robot flies on
+                self._submit("rest", self.leg, lambda legs=self.legs, i=self.leg: r.rest(legs, i))
+        if self._pending is not None and self._pending[2].done():
+            kind, origin, fut = self._pending
+            self._pending = None
+            if kind == "pose":
+                stop = self._recover(x, y, theta, t, version, fut.result(), spent)
+                if stop is not None:
+                    return stop
+                need_pose = False
+            elif origin == self.leg:
+                self._ready_rest = (origin, fut.result())
+            elif origin == self.leg - 1 and not isinstance(fut.result(), str):
+                first = fut.result()[0].leg  # the robot has passed the waypoint: adopt it if it is on its leg
+                if first.field.domain.contains(first.pose.to_local(np.array([[x, y, theta]]))[:, :2])[0]:
+                    self._adopt(fut.result(), t, f"re-planned the rest from waypoint {origin}", version)
+        if not r.in_free_space(x, y):
+            self._wait_free = True
+            ob = r.covering_obstacle(x, y)
+            if ob is not None:
+                return self._stop(f"obstacle {ob!r} covers the robot at ({x:.1f}, {y:.1f}) mm: waiting for it to "
+                                  "be removed", spent())
+            return self._stop(f"pose ({x:.1f}, {y:.1f}) mm is inside a wall or obstacle", spent())
+        self._wait_free = False
+        if self._pending is not None and self._pending[0] == "pose":
+            return self._stop(f"re-planning from ({x:.1f}, {y:.1f}) mm")
+        i = self.leg
+        cur = self.legs[i].leg
+        q = cur.pose.to_local(np.array([[x, y, theta]]))
+        dom = cur.field.domain
+        if not need_pose and not dom.goal.contains(q[:, :2])[0] and not dom.contains(q[:, :2])[0]:
+            if i + 1 < len(self.legs) and i + 1 not in self._invalid:
+                nxt = self.legs[i + 1].leg
+                if nxt.field.domain.contains(nxt.pose.to_local(np.array([[x, y, theta]]))[:, :2])[0]:
+                    self._ctrl.leg = i + 1  # leaving into the next leg's domain is a switch, not a re-plan
+                    self.events.append((t, f"left leg {i} into leg {i + 1}'s domain"))
+                    return self._fly(x, y, theta, t, spent)
+            self.events.append((t, f"left leg {i}'s domain at ({x:.1f}, {y:.1f}) mm"))
+            need_pose = True
+        if need_pose:
+            legs, pose = self.legs, (x, y, theta)
+            if self.blocking:
+                stop = self._recover(x, y, theta, t, version, _guarded(lambda: r.recovery(pose, legs, i)), spent)
+                if stop is not None:
+                    return stop
+            else:
+                self._pending = None  # a recovery replaces any pending re-plan of the rest
+                self._ready_rest = None
+                self._submit("pose", i, lambda: r.recovery(pose, legs, i))
+                return self._stop(f"re-planning from ({x:.1f}, {y:.1f}) mm")
+        return self._fly(x, y, theta, t, spent)
+
+    def _fly(self, x, y, theta, t, spent) -> Command:
+        before = self.leg
+        cmd = self._ctrl.step(x, y, theta, t)
+        if cmd.done:
+            self.done = True
+            self.events.append((t, "final goal reached"))
+            return replace(cmd, replan_s=spent())
+        if cmd.leg > before:  # waypoints reached: the receding horizon
+            i = cmd.leg - 1
+            self.events.append((t, f"waypoint {i} reached"))
+            r, version = self.replanner, self.replanner.version
+            wanted = self.replan == "every_waypoint" or self._changed
+            result = None
+            if self._ready_rest is not None and self._ready_rest[0] == i:
+                result = self._ready_rest[1]
+            elif wanted and self.blocking:
+                result = _guarded(lambda: r.rest(self.legs, i))
+            elif wanted:
+                self._submit("rest", i, lambda legs=self.legs: r.rest(legs, i))
+            self._ready_rest = None
+            if result is not None:
+                err = self._adopt(result, t, f"re-planned the rest from waypoint {i}", version)
+                if err is not None:
+                    return self._end(t, f"no route: {err}", spent())
+                cmd = self._ctrl.step(x, y, theta, t)
+        if self.leg in self._invalid:  # only while a background re-plan is on its way
+            return self._stop(f"leg {self.leg} was invalidated by an arena change: waiting for the re-planned route",
+                              spent())
+        return replace(cmd, replan_s=spent())
+
+
+def _guarded(work):
+    """``work()``, or the message of the SrhcError it raised (a failed re-plan is an answer)."""
+    try:
+        return work()
+    except SrhcError as exc:
+        return str(exc)
