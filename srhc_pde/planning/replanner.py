@@ -42,7 +42,7 @@ import numpy as np
 
 from ..core.commands import RobotProfile, load_profile
 from ..core.controller import Command, SwitchingController
-from ..core.errors import ArgumentError, SrhcError
+from ..core.errors import ArgumentError, DomainError, SrhcError
 from ..core.legs import Leg
 from ..core.model import DubinsModel
 from .arena import Arena, ArenaError, eroded, half_width, polygon_parts
@@ -291,7 +291,9 @@ class Replanner:
 
     def recovery(self, pose, legs: list[_Placed], i: int) -> list[_Placed]:
         """From a pose off the plan (``legs[i]`` being flown): one leg to the farthest goal of
-        ``legs[i:]`` it can reach, then the rest of the plan; else a whole new route from the pose.
+        ``legs[i:]`` it can reach, then the rest of the plan; else two legs through a point on the
+        way to such a goal; else a leg to the nearest point well clear of the walls and a whole
+        new route from there (or from the pose).
 
         The recovery leg's domain is cut from the planning free space and, within
         ``half-width + 2ε`` of the pose, the true free space (so a pose nearer the walls than
@@ -318,25 +320,69 @@ class Replanner:
         room = shapely.unary_union([planning, near])
         self.counts["recoveries"] += 1
         p = np.array([x, y])
-        for j in range(len(legs) - 1, i - 1, -1):
-            g = np.array(legs[j].leg.goal_world())
-            chord = float(np.hypot(*(g - p)))
-            if not s.min_spacing_mm < chord <= s.max_leg_mm:
-                continue
+        name = f"{self._base.name}-recovery"
+
+        def leg(a, b, free, holds_a: bool):
+            """The leg a → b in ``free`` if it holds a (the pose, or a waypoint's disc) and b's disc."""
             try:
-                m = leg_domain(room, p, g, s, f"{self._base.name}-recovery", heading_step=RECOVERY_HEADING_STEP)
-            except PlanError:
-                continue
-            local = m.pose.to_local(np.array([[x, y, 0.0]]))[0]
+                m = leg_domain(free, a, b, s, name, heading_step=RECOVERY_HEADING_STEP)
+            except (PlanError, DomainError):  # no such leg, or its goal disc is not inside it
+                return None
             d = m.domain
-            if not d.contains(local[None, :2])[0] or d.region.distance_to_boundary(
-                    np.array([d.goal.center]))[0] <= eps:
+            ends = m.pose.to_local(np.array([[a[0], a[1], 0.0], [b[0], b[1], 0.0]]))[:, :2]
+            clear = d.region.distance_to_boundary(ends)
+            ok = d.contains(ends[:1])[0] and (clear[0] > eps or not holds_a) and clear[1] > eps
+            return m if ok else None
+
+        def fits(a, b):
+            return s.min_spacing_mm < float(np.hypot(*(np.asarray(b) - a))) <= s.max_leg_mm
+
+        goals = [(j, np.array(legs[j].leg.goal_world())) for j in range(len(legs) - 1, i - 1, -1)]
+        # one leg to the farthest goal of the plan it reaches
+        for j, g in goals:
+            m = leg(p, g, room, False) if fits(p, g) else None
+            if m is not None:
+                return self._placed([m], [f"{self._version}:{m.domain.name}"]) + legs[j + 1:]
+        # two legs, through a point on the way to a goal
+        for j, g in goals:
+            if not float(np.hypot(*(g - p))) <= 2 * s.max_leg_mm:
                 continue
-            return self._placed([m], [f"{self._version}:{d.name}"]) + legs[j + 1:]
-        # no single leg rejoins the plan: a whole route from the pose through the room around it
-        arena = Arena(self._base.name, room, self._base.source)
-        plan = plan_route(arena, (x, y, float(pose[2])), self.goal, self.settings)
+            for frac in (0.5, 0.4, 0.6, 0.3, 0.7):
+                mid = p + frac * (g - p)
+                a = leg(p, mid, room, False) if fits(p, mid) else None
+                b = leg(mid, g, planning, True) if a is not None and fits(mid, g) else None
+                if b is not None:
+                    return self._placed([a, b], [f"{self._version}:{a.domain.name}"] * 2) + legs[j + 1:]
+        # a leg to the nearest point well clear of the walls, then a whole new route from there
+        arena = self.arena()
+        clear = arena.shrunk(max(s.clearances_mm))
+        if not clear.is_empty:
+            from shapely.ops import nearest_points
+
+            mid = np.asarray(nearest_points(shapely.Point(x, y), clear)[1].coords[0])
+            a = leg(p, mid, room, False) if fits(p, mid) else None
+            if a is not None:
+                plan = plan_route(arena, (mid[0], mid[1], 0.0), self.goal, s)
+                return self._placed([a, *plan.legs], [f"{self._version}:{m.domain.name}" for m in (a, *plan.legs)])
+        plan = plan_route(arena, (x, y, float(pose[2])), self.goal, s)
         return self._placed(plan.legs, [f"{self._version}:{m.domain.name}" for m in plan.legs])
+
+    def cut_off(self, point) -> str | None:
+        """Why no route can lead from ``point`` (x, y mm; in the free space) to the goal in the
+        planning free space now (naming where it is cut), or None when one may."""
+        import shapely
+
+        true, planning = self.free()
+        gx, gy = self.goal
+        near = shapely.Point(float(point[0]), float(point[1])).buffer(self.inflate + 2 * self.settings.goal_radius_mm)
+        room = shapely.unary_union([planning, near.intersection(true)])
+        part = [q for q in polygon_parts(room) if q.covers(shapely.Point(gx, gy))]
+        if not part:
+            return f"the goal ({gx:g}, {gy:g}) mm is not in the free space now (less the half-width)"
+        if not part[0].buffer(1e-6).covers(shapely.Point(float(point[0]), float(point[1]))):
+            return (f"the goal's part of the free space (bounds {tuple(round(v) for v in part[0].bounds)} mm) is not "
+                    f"connected to ({point[0]:.0f}, {point[1]:.0f}) mm")
+        return None
 
     def clears(self, pose) -> bool:
         """Whether some command of the profile, held without noise, keeps the tracked point in the
@@ -379,7 +425,9 @@ class ReplanController:
     :class:`~srhc_pde.core.controller.SwitchingController`. ``legs`` is the current plan and
     ``leg`` the index flown in it; ``replans`` counts the re-plans that changed the plan;
     ``events`` lists ``(t, what)`` for switches, exits, re-plans and stops; ``ended`` says why a
-    run ended without reaching the goal ("" while it goes on).
+    run ended without reaching the goal ("" while it goes on): a pose from which no command
+    clears the walls. Without a route to the goal (a change cut it off) the controller Stops with
+    "no route: …" until a later change of the arena, then re-plans from the pose.
     """
 
     def __init__(self, replanner: Replanner, start_pose, blocking: bool = False, replan: str = "on_change"):
@@ -410,6 +458,7 @@ class ReplanController:
         self._pending = None  # (kind, origin leg, future) of a background re-plan
         self._ready_rest = None  # (origin leg, plan) computed in the background, for the waypoint
         self._wait_free = False  # the pose was not free: re-plan from it once it is
+        self._no_route = None  # (arena version, reason) while no route leads to the goal
 
     def _set_plan(self, legs: list, version: int) -> None:
         self.legs = list(legs)
@@ -456,16 +505,23 @@ class ReplanController:
                                 f"{math.degrees(theta):.0f} deg", spent())
         err = self._adopt(result, t, f"recovery from ({x:.1f}, {y:.1f}) mm", version)
         if err is not None:
-            return self._end(t, f"no route: {err}", spent())
+            return self._wait(t, err, version, spent())
         return None
+
+    def _wait(self, t: float, err: str, version: int, replan_s: float) -> Command:
+        """Stop for want of a route, until the arena changes again (a later change may reopen it)."""
+        self._no_route = (version, f"no route: {err}")
+        self.events.append((t, self._no_route[1]))
+        return self._stop(self._no_route[1], replan_s)
 
     # -- control --------------------------------------------------------------------------------
     def step(self, x: float, y: float, theta: float, t: float) -> Command:
         """The command for the pose ``(x mm, y mm, θ rad)`` at time ``t`` (s). Never raises."""
         t0 = time.perf_counter()
+        self._ran = False  # a blocking re-plan ran in this step
 
         def spent():
-            return time.perf_counter() - t0 if self.blocking else 0.0
+            return time.perf_counter() - t0 if self._ran else 0.0
 
         try:
             x, y, theta, t = float(x), float(y), float(theta), float(t)
@@ -481,6 +537,10 @@ class ReplanController:
             return self._stop("final goal reached", done=True)
         if self.ended:
             return self._stop(self.ended)
+        if self._no_route is not None:  # waiting for a change that reopens a route
+            if self._no_route[0] == self.replanner.version:
+                return self._stop(self._no_route[1])
+            self._no_route, self._wait_free = None, True  # then re-plan from the pose
         if not all(math.isfinite(v) for v in (x, y, theta, t)):
             return self._stop("pose or time is not finite")
         if t < self.last_t:
@@ -496,6 +556,9 @@ class ReplanController:
                 for k in range(self.leg, len(self.legs)):
                     if self.legs[k].world.intersection(blocked).area > 1e-6:
                         self._invalid.add(k)
+            cut = r.cut_off((x, y)) if r.in_free_space(x, y) else None
+            if cut is not None:
+                return self._wait(t, cut, version, 0.0)
             if self.leg in self._invalid:
                 need_pose = True
                 self.events.append((t, f"an arena change reached leg {self.leg}, the one being flown"))
@@ -541,6 +604,7 @@ class ReplanController:
         if need_pose:
             legs, pose = self.legs, (x, y, theta)
             if self.blocking:
+                self._ran = True
                 stop = self._recover(x, y, theta, t, version, _guarded(lambda: r.recovery(pose, legs, i)), spent)
                 if stop is not None:
                     return stop
@@ -567,6 +631,7 @@ class ReplanController:
             if self._ready_rest is not None and self._ready_rest[0] == i:
                 result = self._ready_rest[1]
             elif wanted and self.blocking:
+                self._ran = True
                 result = _guarded(lambda: r.rest(self.legs, i))
             elif wanted:
                 self._submit("rest", i, lambda legs=self.legs: r.rest(legs, i))
@@ -574,7 +639,7 @@ class ReplanController:
             if result is not None:
                 err = self._adopt(result, t, f"re-planned the rest from waypoint {i}", version)
                 if err is not None:
-                    return self._end(t, f"no route: {err}", spent())
+                    return self._wait(t, err, version, spent())
                 cmd = self._ctrl.step(x, y, theta, t)
         if self.leg in self._invalid:  # only while a background re-plan is on its way
             return self._stop(f"leg {self.leg} was invalidated by an arena change: waiting for the re-planned route",
@@ -583,8 +648,8 @@ class ReplanController:
 
 
 def _guarded(work):
-    """``work()``, or the message of the SrhcError it raised (a failed re-plan is an answer)."""
+    """``work()``, or the message of the ArenaError (PlanError) it raised: no route is an answer."""
     try:
         return work()
-    except SrhcError as exc:
+    except ArenaError as exc:
         return str(exc)

@@ -1,0 +1,182 @@
+"""The re-planner (issue 27): recovery from the pose, the rest of the route at waypoints, arena
+changes, the leg-frame field cache, and its controller's contract (never raises, Stop with a reason)."""
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+
+from srhc_pde.core.controller import SwitchingController
+from srhc_pde.montecarlo.arenarun import fly_in_arena
+from srhc_pde.planning.arena import Arena, ArenaError
+from srhc_pde.planning.replanner import Replanner
+
+RES = (4.0, 16)  # coarse: every solve a fraction of a second
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("replan-cache")
+
+
+def room():
+    """A 1200 x 600 mm room with a box in the middle of its lower half."""
+    return Arena("room", shapely.box(0, 0, 1200, 600).difference(shapely.box(500, 0, 700, 250)))
+
+
+def replanner(cache, **kw):
+    return Replanner(room(), (1100.0, 300.0), profile=kw.pop("profile", "octoroach"), resolution=RES, cache_dir=cache,
+                     **kw)
+
+
+def in_leg(leg, x, y):
+    q = leg.pose.to_local(np.array([[x, y, 0.0]]))
+    return bool(leg.field.domain.contains(q[:, :2])[0])
+
+
+def test_plan_keeps_the_half_width_and_reuses_leg_frame_fields(cache):
+    r = replanner(cache)
+    ctrl = r.controller((100.0, 300.0, 0.0), blocking=True)
+    true, planning = r.free()
+    assert r.inflate == 30.0  # the profile's half-width
+    for p in ctrl.legs:
+        assert true.boundary.distance(p.world) >= 30.0 - 1e-6 or p.world.within(planning.buffer(1e-6))
+    # the same route moved rigidly (start and goal 40 mm up): the standard legs cost no solve
+    solved = r.counts["solved"]
+    moved = Replanner(Arena("room", shapely.box(0, 0, 1200, 600).difference(shapely.box(500, -40, 700, 210))),
+                      (1100.0, 300.0), resolution=RES, cache_dir=cache)
+    moved.controller((100.0, 300.0, 0.0), blocking=True)
+    standard = [p for p in ctrl.legs if p.leg.field.domain.name.startswith("corridor-")]
+    assert standard and moved.counts["solved"] <= len(ctrl.legs) - len({p.leg.field.domain.digest() for p in standard})
+    assert r.counts["solved"] == solved
+
+
+def test_leaving_the_leg_replans_from_the_pose_and_leaving_into_the_next_is_a_switch(cache):
+    r = replanner(cache)
+    ctrl = r.controller((100.0, 300.0, 0.0), blocking=True)
+    first = ctrl.legs[0].leg
+    # off the first leg's domain, in open floor: Stop-free re-plan from the pose, charged as replan_s
+    x, y = 200.0, 300.0 + 70.0 + 15.0
+    assert not in_leg(first, x, y) and r.in_free_space(x, y)
+    cmd = ctrl.step(x, y, 0.0, 0.0)
+    assert cmd.index >= 0 and cmd.replan_s > 0 and ctrl.replans == 1, cmd
+    assert in_leg(ctrl.legs[0].leg, x, y)
+    assert any("left leg 0" in what for _, what in ctrl.events)
+    # the next step on the new leg: no re-plan, nothing charged
+    cmd = ctrl.step(x + 1.0, y, 0.0, 0.5)
+    assert cmd.replan_s == 0.0 and ctrl.replans == 1
+    # from the start again, a pose outside leg 0 but inside leg 1 (not its goal): a switch
+    ctrl.reset()
+    l0, l1 = ctrl.legs[0].leg, ctrl.legs[1].leg
+    pts = [(x, y) for x in np.arange(0, 1200, 5.0) for y in np.arange(0, 600, 5.0)
+           if in_leg(l1, x, y) and not in_leg(l0, x, y) and not l0.field.domain.goal.contains(
+               l0.pose.to_local(np.array([[x, y, 0.0]]))[:, :2])[0] and r.in_free_space(x, y)
+           and not l1.field.domain.goal.contains(l1.pose.to_local(np.array([[x, y, 0.0]]))[:, :2])[0]]
+    assert pts
+    cmd = ctrl.step(*pts[0], l1.pose.phi, 1.0)
+    assert cmd.leg == 1 and cmd.index >= 0 and ctrl.replans == 0
+
+
+def test_a_pose_near_a_wall_starts_a_recovery_and_a_hopeless_one_ends_the_run(cache):
+    r = replanner(cache)
+    ctrl = r.controller((100.0, 300.0, 0.0), blocking=True)
+    # 12 mm from the top wall (the planning keeps 30 + 25 mm), heading along it: a recovery leg
+    cmd = ctrl.step(300.0, 588.0, 0.0, 0.0)
+    assert cmd.index >= 0 and ctrl.replans == 1 and not ctrl.ended, cmd
+    # 3 mm from the wall heading into it: no command clears it; the run ends with a Stop that says so
+    ctrl.reset()
+    cmd = ctrl.step(300.0, 597.0, math.radians(80.0), 0.0)
+    assert cmd.index < 0 and "no command can clear the walls" in cmd.reason and ctrl.ended
+    assert ctrl.step(300.0, 597.0, math.radians(80.0), 0.5).reason == cmd.reason  # stays ended, no loop
+    # touching a wall: Stop with the reason
+    ctrl.reset()
+    cmd = ctrl.step(600.0, 100.0, 0.0, 0.0)
+    assert cmd.index < 0 and "inside a wall or obstacle" in cmd.reason
+
+
+def test_arena_changes_replan_later_legs_or_stop_and_replan_now(cache):
+    r = replanner(cache)
+    ctrl = r.controller((100.0, 300.0, 0.0), blocking=True)
+    last = ctrl.legs[-2].world
+    # an obstacle across a later leg: the rest is re-planned at the next waypoint, around it
+    box = shapely.box(*last.centroid.buffer(25).bounds)
+    ids = r.update_arena(add=[box])
+    assert ids == ["obstacle-0"]
+    cmd = ctrl.step(100.0, 300.0, 0.0, 0.0)
+    assert cmd.index >= 0 and ctrl.replans == 0  # the current leg is still valid: flown on
+    wp0 = ctrl.legs[0].leg.goal_world()
+    cmd = ctrl.step(wp0[0], wp0[1], 0.0, 1.0)  # the first waypoint reached
+    assert ctrl.replans == 1 and cmd.replan_s > 0
+    grown = box.buffer(30.0)
+    assert all(p.world.intersection(grown).area < 1e-6 for p in ctrl.legs)
+    # an obstacle over the current leg ahead of the robot: re-planned from the pose at once
+    x, y = wp0[0] + 5.0, wp0[1]
+    ahead = shapely.box(*shapely.Point(ctrl.legs[0].leg.goal_world()).buffer(15).bounds)
+    r.update_arena(add={"box": ahead})
+    cmd = ctrl.step(x, y, 0.0, 2.0)
+    assert ctrl.replans == 2 and cmd.replan_s > 0
+    assert all(p.world.intersection(ahead.buffer(30.0)).area < 1e-6 for p in ctrl.legs)
+    # bad changes: clear errors, nothing changed
+    version = r.version
+    with pytest.raises(ArenaError, match="no added obstacle has the id 'nope'.*obstacle-0, box"):
+        r.update_arena(remove=["nope"])
+    with pytest.raises(ArenaError, match="already there"):
+        r.update_arena(add={"box": [(0, 0), (10, 0), (10, 10)]})
+    with pytest.raises(ArenaError, match="not a valid polygon"):
+        r.update_arena(add=[[(0, 0), (10, 10), (10, 0), (0, 10)]])
+    assert r.version == version
+
+
+def test_an_obstacle_over_the_robot_and_a_goal_cut_off(cache):
+    r = replanner(cache)
+    ctrl = r.controller((100.0, 300.0, 0.0), blocking=True)
+    r.update_arena(add={"person": shapely.Point(100.0, 300.0).buffer(40.0)})
+    cmd = ctrl.step(100.0, 300.0, 0.0, 0.0)
+    assert cmd.index < 0 and "obstacle 'person' covers the robot" in cmd.reason
+    r.update_arena(remove=["person"])
+    cmd = ctrl.step(100.0, 300.0, 0.0, 0.5)
+    assert cmd.index >= 0, cmd
+    # a wall across the room cuts the goal off: Stop "no route", keep listening, go on when reopened
+    r.update_arena(add={"wall": shapely.box(850, 0, 870, 600)})
+    cmd = ctrl.step(101.0, 300.0, 0.0, 1.0)
+    assert cmd.index < 0 and cmd.reason.startswith("no route:") and "not connected" in cmd.reason
+    assert ctrl.step(101.0, 300.0, 0.0, 1.5).reason == cmd.reason and not ctrl.ended
+    r.update_arena(remove=["wall"])
+    assert ctrl.step(101.0, 300.0, 0.0, 2.0).index >= 0
+
+
+def test_background_replanning_stops_only_while_there_is_no_valid_leg(cache):
+    import time
+
+    r = replanner(cache)
+    ctrl = r.controller((100.0, 300.0, 0.0), blocking=False)
+    x, y = 200.0, 300.0 + 70.0 + 15.0
+    cmd = ctrl.step(x, y, 0.0, 0.0)
+    assert cmd.index < 0 and cmd.reason.startswith("re-planning") and cmd.replan_s == 0.0
+    t, deadline = 0.0, time.monotonic() + 60
+    while cmd.index < 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+        t += 0.05
+        cmd = ctrl.step(x, y, 0.0, t)
+    assert cmd.index >= 0 and ctrl.replans == 1 and cmd.replan_s == 0.0
+
+
+def test_every_waypoint_keeps_an_unchanged_plan_and_recovery_flies_home(cache):
+    """The paper's receding horizon re-plans at every waypoint: in an unchanged arena it finds the same
+    route and keeps the legs (no solve); simulated runs with the slow profile reach the goal."""
+    r = replanner(cache, profile="octoroach_slow")
+    ctrl = r.controller((100.0, 300.0, 0.0), blocking=True, replan="every_waypoint")
+    fixed = SwitchingController([p.leg for p in ctrl.legs], r.profile)
+    true, _ = r.free()
+    rng = np.random.default_rng(1)
+    ok_replan, ok_fixed = [], []
+    for _ in range(12):
+        ctrl.reset()
+        out = fly_in_arena(ctrl, (100.0, 300.0, 0.0), r.model.sigma, true, 1 / 3, rng, 400.0)
+        ok_replan.append(out.success)
+        assert out.reason != "touched" or not out.success
+        ok_fixed.append(fly_in_arena(fixed, (100.0, 300.0, 0.0), r.model.sigma, true, 1 / 3, rng, 400.0,
+                                     end_on_stop=True).success)
+    assert r.counts["rest_replans"] == 0  # unchanged arena: the same route, legs kept
+    assert sum(ok_replan) >= sum(ok_fixed) and sum(ok_replan) >= 9, (ok_replan, ok_fixed)
