@@ -167,7 +167,15 @@ def test_every_waypoint_keeps_an_unchanged_plan_and_recovery_flies_home(cache):
     route and keeps the legs (no solve); simulated runs with the slow profile reach the goal."""
     r = replanner(cache, profile="octoroach_slow")
     ctrl = r.controller((100.0, 300.0, 0.0), blocking=True, replan="every_waypoint")
-    fixed = SwitchingController([p.leg for p in ctrl.legs], r.profile)
+    # through every waypoint of the plan: each re-plan of the rest finds the same route, keeps its legs
+    solved, legs = r.counts["solved"], list(ctrl.legs)
+    for k, p in enumerate(legs[:-1]):
+        gx, gy = p.leg.goal_world()
+        cmd = ctrl.step(gx, gy, p.leg.pose.phi, float(k))
+        assert cmd.index >= 0 and cmd.replan_s > 0, cmd  # the rest was re-planned ...
+        assert ctrl.legs[ctrl.leg] is legs[k + 1]  # ... and is the same legs
+    assert ctrl.replans == 0 and r.counts["rest_replans"] == 0 and r.counts["solved"] == solved
+    fixed = SwitchingController([p.leg for p in legs], r.profile)
     true, _ = r.free()
     rng = np.random.default_rng(1)
     ok_replan, ok_fixed = [], []
@@ -178,5 +186,4 @@ def test_every_waypoint_keeps_an_unchanged_plan_and_recovery_flies_home(cache):
         assert out.reason != "touched" or not out.success
         ok_fixed.append(fly_in_arena(fixed, (100.0, 300.0, 0.0), r.model.sigma, true, 1 / 3, rng, 400.0,
                                      end_on_stop=True).success)
-    assert r.counts["rest_replans"] == 0  # unchanged arena: the same route, legs kept
     assert sum(ok_replan) >= sum(ok_fixed) and sum(ok_replan) >= 9, (ok_replan, ok_fixed)

@@ -49,7 +49,8 @@ from .arena import Arena, ArenaError, eroded, half_width, polygon_parts
 from .planner import PlanError, PlanSettings, leg_domain, plan_route
 
 __all__ = ["Replanner", "ReplanController", "REPLAN_MODES", "CLEAR_STRAIGHT_MM", "MEMORY_FIELDS", "RECOVERY_HEADING_STEP",
-           "RECOVERY_LATTICE_MM"]
+           "RECOVERY_LATTICE_MM",
+           "RECOVERY_NEAR_MM", "RECOVERY_MARGIN_MM"]
 
 #: When the controller re-plans the rest of the route at a waypoint.
 REPLAN_MODES = ("on_change", "every_waypoint")
@@ -59,6 +60,10 @@ CLEAR_STRAIGHT_MM = 40.0
 #: the nearest point of a lattice this fine (mm): nearby recoveries share a leg and its field.
 RECOVERY_HEADING_STEP = math.radians(5.0)
 RECOVERY_LATTICE_MM = 10.0
+#: A recovery leg may use the true free space (less a margin) this near that lattice point (mm):
+#: room for a pose inside the half-width band, without leading the robot on towards the wall.
+RECOVERY_NEAR_MM = 30.0
+RECOVERY_MARGIN_MM = 5.0
 #: Fields a re-planner keeps in memory (about 30–40 MB each at the default resolution).
 MEMORY_FIELDS = 24
 
@@ -284,20 +289,23 @@ class Replanner:
         plan = plan_route(self.arena(), (start[0], start[1], 0.0), self.goal, self.settings)
         old = legs[i + 1:]
         old_wps = np.array([leg.leg.goal_world() for leg in old])
-        if len(old) == len(plan.legs) and np.allclose(old_wps, plan.waypoints[1:], atol=1.0):
+        # the same route to within a quarter of the goal radius (the path is sampled every 2 mm
+        # from wherever it starts): the old legs, solved and valid, are kept
+        if len(old) == len(plan.legs) and np.allclose(old_wps, plan.waypoints[1:], atol=self.settings.goal_radius_mm / 4):
             return old
         self.counts["rest_replans"] += 1
         return self._placed(plan.legs, [f"{self._version}:{m.domain.name}" for m in plan.legs])
 
-    def recovery(self, pose, legs: list[_Placed], i: int) -> list[_Placed]:
+    def recovery(self, pose, legs: list[_Placed], i: int, invalid=()) -> list[_Placed]:
         """From a pose off the plan (``legs[i]`` being flown): one leg to the farthest goal of
         ``legs[i:]`` it can reach, then the rest of the plan; else two legs through a point on the
         way to such a goal; else a leg to the nearest point well clear of the walls and a whole
-        new route from there (or from the pose).
+        new route from there (or from the pose). The plan is rejoined only after the last leg
+        in ``invalid`` (indices of legs an arena change reached).
 
         The recovery leg's domain is cut from the planning free space and, within
-        ``half-width + 2ε`` of the pose, the true free space (so a pose nearer the walls than
-        the planning clearance still starts a leg).
+        :data:`RECOVERY_NEAR_MM` of the pose, the true free space less :data:`RECOVERY_MARGIN_MM`
+        (so a pose nearer the walls than the planning clearance still starts a leg).
 
         Raises
         ------
@@ -316,7 +324,7 @@ class Replanner:
         # that recoveries from nearby poses (to the same waypoint, in nearly the same direction)
         # get the same domain and share its field
         cx, cy = (RECOVERY_LATTICE_MM * round(v / RECOVERY_LATTICE_MM) for v in (x, y))
-        near = shapely.Point(cx, cy).buffer(self.inflate + 2 * eps, quad_segs=8).intersection(true)
+        near = shapely.Point(cx, cy).buffer(RECOVERY_NEAR_MM, quad_segs=8).intersection(eroded(true, RECOVERY_MARGIN_MM))
         room = shapely.unary_union([planning, near])
         self.counts["recoveries"] += 1
         p = np.array([x, y])
@@ -337,7 +345,8 @@ class Replanner:
         def fits(a, b):
             return s.min_spacing_mm < float(np.hypot(*(np.asarray(b) - a))) <= s.max_leg_mm
 
-        goals = [(j, np.array(legs[j].leg.goal_world())) for j in range(len(legs) - 1, i - 1, -1)]
+        first = max([i, *(k for k in invalid if k >= i)])  # the legs after it are all still valid
+        goals = [(j, np.array(legs[j].leg.goal_world())) for j in range(len(legs) - 1, first - 1, -1)]
         # one leg to the farthest goal of the plan it reaches
         for j, g in goals:
             m = leg(p, g, room, False) if fits(p, g) else None
@@ -359,7 +368,8 @@ class Replanner:
         if not clear.is_empty:
             from shapely.ops import nearest_points
 
-            mid = np.asarray(nearest_points(shapely.Point(x, y), clear)[1].coords[0])
+            away = clear.difference(shapely.Point(x, y).buffer(1.1 * s.min_spacing_mm))
+            mid = np.asarray(nearest_points(shapely.Point(x, y), away)[1].coords[0]) if not away.is_empty else p
             a = leg(p, mid, room, False) if fits(p, mid) else None
             if a is not None:
                 plan = plan_route(arena, (mid[0], mid[1], 0.0), self.goal, s)
@@ -602,16 +612,17 @@ class ReplanController:
             self.events.append((t, f"left leg {i}'s domain at ({x:.1f}, {y:.1f}) mm"))
             need_pose = True
         if need_pose:
-            legs, pose = self.legs, (x, y, theta)
+            legs, pose, invalid = self.legs, (x, y, theta), tuple(self._invalid)
             if self.blocking:
                 self._ran = True
-                stop = self._recover(x, y, theta, t, version, _guarded(lambda: r.recovery(pose, legs, i)), spent)
+                stop = self._recover(x, y, theta, t, version, _guarded(lambda: r.recovery(pose, legs, i, invalid)),
+                                     spent)
                 if stop is not None:
                     return stop
             else:
                 self._pending = None  # a recovery replaces any pending re-plan of the rest
                 self._ready_rest = None
-                self._submit("pose", i, lambda: r.recovery(pose, legs, i))
+                self._submit("pose", i, lambda: r.recovery(pose, legs, i, invalid))
                 return self._stop(f"re-planning from ({x:.1f}, {y:.1f}) mm")
         return self._fly(x, y, theta, t, spent)
 

@@ -1,0 +1,257 @@
+"""Re-planning benchmark (issue 27): recovery, changed arenas and re-plan latency, judged against
+the true arena.
+
+The room is ``clutter`` (``validation/arenas.py``: an L-shaped 1.6 m x 1.2 m room with two boxes
+and a round obstacle), flown by the slow-turning profile ``octoroach_slow`` with its 30 mm
+half-width, 3 Hz feedback, blocking re-plans (charged as time standing still), at the default
+resolution unless ``--h``/``--n-theta`` say otherwise. Every run is judged against the TRUE arena:
+the tracked point touching a wall or an obstacle (also one that appeared) fails it, as do not
+being at the goal within 3x the fixed plan's median time to goal and more than 20 re-plans.
+
+1. **recovery** — the plan flown without re-planning (a SwitchingController that stops for good
+   when the robot leaves its leg) and with the re-planner (``replan="on_change"``).
+2. **changed** — an 80 mm box appears across the planned route (on the leg between the L's
+   corner and the second box), (a) while the robot is on leg 1, (b) while it is on the leg the
+   box blocks, in its first quarter, the box's centre 3/4 of the leg's chord (about 150 mm)
+   ahead of it; with and without re-planning. Runs entering the new box are counted.
+3. **latency** — every re-plan's seconds (the step's ``replan_s``: the route, the domains and any
+   solve), split by whether it solved a new leg shape or reused solved fields only. Encoding and
+   transfer to a robot are not included (no ground station link yet).
+
+Runs are spread over ``--workers`` processes (each its own Replanner; the field cache on disk is
+shared). Writes ``validation/results/bench_replan.json``.
+
+    python -m validation.bench_replan                     # 400 + 2 x 200 runs, about 30 min
+    python -m validation.bench_replan --runs 60 --changed-runs 30 --h 4 --n-theta 16   # a quick look
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from validation.arenas import REQUESTS, write_clutter
+from validation.common import save_result
+
+HZ = 3.0
+BOX_MM = 80.0
+BLOCKED_LEG = 5
+MAX_REPLANS = 20
+
+
+def _replanner(cfg):
+    from srhc_pde.planning.arena import load_arena
+    from srhc_pde.planning.planner import PlanSettings
+    from srhc_pde.planning.replanner import Replanner
+
+    arena = load_arena(write_clutter(tempfile.mkdtemp(prefix="bench_replan_")))
+    settings = PlanSettings(leg_width_mm=cfg["width"]) if cfg.get("width") else None
+    return Replanner(arena, REQUESTS["clutter"][1], profile=cfg["profile"], settings=settings, cache_dir=cfg["cache"],
+                     resolution=cfg["resolution"])
+
+
+def _chord(base, k: int):
+    """Start and goal (mm) of leg ``k`` of a plan: the previous waypoint and its own goal."""
+    a = np.array(base[k - 1].leg.goal_world() if k else REQUESTS["clutter"][0][:2])
+    return a, np.array(base[k].leg.goal_world())
+
+
+def _box_at(base, k: int, frac: float):
+    """An 80 mm box centred on leg ``k``'s chord, ``frac`` of the way from its start to its goal."""
+    import shapely
+
+    a, b = _chord(base, k)
+    c = a + frac * (b - a)
+    return shapely.box(c[0] - BOX_MM / 2, c[1] - BOX_MM / 2, c[0] + BOX_MM / 2, c[1] + BOX_MM / 2)
+
+
+def _runs(args):
+    """One worker's share: ``(cfg, kind, seeds)`` → list of per-run records."""
+    import shapely
+
+    from srhc_pde.core.controller import SwitchingController
+    from srhc_pde.montecarlo.arenarun import fly_in_arena
+
+    cfg, kind, seeds = args
+    r = _replanner(cfg)
+    start = REQUESTS["clutter"][0]
+    out = []
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        replanning = kind.endswith("replan")
+        ctrl = r.controller(start, blocking=True) if replanning else None
+        base = ctrl.legs if ctrl is not None else r.plan(start)
+        fixed = None if replanning else SwitchingController([p.leg for p in base], r.profile)
+        flown = ctrl if replanning else fixed
+        scenario = kind.split(":")[0]
+        state = {"box": None, "entered": False, "latency": [], "solved": r.counts["solved"]}
+
+        def on_step(t, q, cmd, state=state):
+            solved = r.counts["solved"]
+            if cmd.replan_s > 0:
+                state["latency"].append((cmd.replan_s, solved > state["solved"]))
+            state["solved"] = solved
+            if state["box"] is None and scenario in ("earlier", "blocked"):
+                leg = cmd.leg if ctrl is None else _plan_index(ctrl, base)
+                if scenario == "earlier" and leg == 1:
+                    state["box"] = _box_at(base, BLOCKED_LEG, 0.5)
+                elif scenario == "blocked" and leg == BLOCKED_LEG:
+                    a, b = _chord(base, BLOCKED_LEG)
+                    frac = float(np.dot(q[:2] - a, b - a) / np.dot(b - a, b - a))
+                    if frac < 0.25:  # ahead of the robot (its centre 0.75 of the chord ahead), never over it
+                        state["box"] = _box_at(base, BLOCKED_LEG, max(frac, 0.0) + 0.75)
+                if state["box"] is not None:
+                    state["box_id"] = r.update_arena(add=[state["box"]])[0]
+                    state["box_t"] = t
+            if state["box"] is not None and state["box"].covers(shapely.Point(q[0], q[1])):
+                state["entered"] = True
+
+        outcome = fly_in_arena(flown, start, r.model.sigma, lambda: r.free()[0], 1.0 / HZ, rng, cfg["t_max"],
+                               on_step=on_step, end_on_stop=not replanning)
+        replans = ctrl.replans if ctrl is not None else 0
+        true = r.free()[0]
+        near = float(shapely.distance(true.boundary, shapely.points(outcome.path[:, :2])).min())
+        entered = state["entered"] or (outcome.reason == "touched" and state["box"] is not None
+                                       and state["box"].buffer(1.0).covers(shapely.Point(*outcome.path[-1, :2])))
+        out.append({"seed": int(seed), "success": bool(outcome.success and replans <= MAX_REPLANS),
+                    "reason": outcome.reason if replans <= MAX_REPLANS else "over 20 re-plans",
+                    "time_s": outcome.time_s, "replans": replans, "replan_s": outcome.replan_s,
+                    "latency": state["latency"], "entered_new_obstacle": bool(entered),
+                    "box_appeared": state["box"] is not None, "closest_wall_mm": near})
+        if state.get("box_id"):
+            r.update_arena(remove=[state["box_id"]])
+    return out, dict(r.counts)
+
+
+def _plan_index(ctrl, base) -> int:
+    """Which leg of the original plan the robot flies: the current leg if it is one of them, else
+    -1 (a recovery leg)."""
+    cur = ctrl.legs[ctrl.leg]
+    return next((k for k, p in enumerate(base) if p is cur), -1)
+
+
+def _spread(cfg, kind, runs, workers, seed0):
+    seeds = np.arange(seed0, seed0 + runs)
+    parts = [(cfg, kind, list(seeds[k::workers])) for k in range(workers)]
+    with ProcessPoolExecutor(workers) as pool:
+        results = list(pool.map(_runs, parts))
+    rows = sorted((row for part, _ in results for row in part), key=lambda row: row["seed"])
+    counts = {key: sum(c[key] for _, c in results) for key in results[0][1]}
+    return rows, counts
+
+
+def summary(rows, half_width: float) -> dict:
+    from srhc_pde.montecarlo.statistics import wilson_interval
+
+    n = len(rows)
+    k = sum(row["success"] for row in rows)
+    lo, hi = wilson_interval(k, n)
+    times = [row["time_s"] for row in rows if row["success"]]
+    reasons = {}
+    for row in rows:
+        key = row["reason"].split(":")[0]
+        reasons[key] = reasons.get(key, 0) + 1
+    return {"runs": n, "success": k / n, "ci95": [lo, hi], "median_time_to_goal_s": float(np.median(times)) if times else None,
+            "reasons": reasons, "entered_new_obstacle": sum(row["entered_new_obstacle"] for row in rows),
+            "box_appeared": sum(row["box_appeared"] for row in rows),
+            "replans_mean": float(np.mean([row["replans"] for row in rows])),
+            "success_with_half_width": sum(row["success"] and row["closest_wall_mm"] >= half_width for row in rows) / n}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=int, default=400, help="recovery runs, each with and without re-planning")
+    p.add_argument("--changed-runs", type=int, default=200, help="runs per changed-arena scenario and controller")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--h", type=float, default=None)
+    p.add_argument("--n-theta", type=int, default=None)
+    p.add_argument("--width", type=float, default=None, help="PlanSettings.leg_width_mm (default: the default)")
+    p.add_argument("--profile", default="octoroach_slow")
+    p.add_argument("--sections", default="recovery,changed")
+    p.add_argument("--cache", default=None, help="field cache (default: a fresh one)")
+    p.add_argument("--output", default=None, help="result file (default validation/results/bench_replan.json)")
+    args = p.parse_args(argv)
+    from srhc_pde.planning.planner import PlanSettings
+
+    cache = args.cache or tempfile.mkdtemp(prefix="bench_replan_cache_")
+    cfg = {"profile": args.profile, "cache": cache, "resolution": (args.h, args.n_theta), "width": args.width,
+           "t_max": math.inf}
+    t0 = time.perf_counter()
+    r = _replanner(cfg)
+    tp = time.perf_counter()
+    plan = r.plan(REQUESTS["clutter"][0])
+    first_plan_s = time.perf_counter() - tp
+    print(f"plan: {len(plan)} legs, fields in {first_plan_s:.1f} s ({r.counts['solved']} solved)", flush=True)
+    doc = {"arena": "clutter", "profile": args.profile, "half_width_mm": r.inflate, "feedback_hz": HZ,
+           "resolution": list(cfg["resolution"]),
+           "leg_width_mm": args.width or PlanSettings().leg_width_mm, "legs": len(plan),
+           "first_plan_s": first_plan_s, "workers": args.workers, "sections": {}}
+    # the time limit: 3x the fixed plan's median time to goal
+    fixed, _ = _spread({**cfg, "t_max": 1e4}, "recovery:fixed", args.runs, args.workers, 0)
+    times = [row["time_s"] for row in fixed if row["success"]]
+    t_max = 3.0 * float(np.median(times)) if times else 3.0 * 1e3
+    cfg["t_max"] = t_max
+    doc["t_max_s"] = t_max
+    lat = []
+    if "recovery" in args.sections:
+        t1 = time.perf_counter()
+        rows, counts = _spread(cfg, "recovery:replan", args.runs, args.workers, 0)
+        doc["sections"]["recovery"] = {"fixed": summary(fixed, r.inflate), "replan": summary(rows, r.inflate),
+                                       "replan_counts": counts, "wall_s": time.perf_counter() - t1}
+        lat += [x for row in rows for x in row["latency"]]
+        print(f"recovery: fixed {doc['sections']['recovery']['fixed']['success']:.3f}, re-planning "
+              f"{doc['sections']['recovery']['replan']['success']:.3f} ({time.perf_counter() - t1:.0f} s)", flush=True)
+    if "changed" in args.sections:
+        doc["sections"]["changed"] = {}
+        for scenario in ("earlier", "blocked"):
+            t1 = time.perf_counter()
+            entry = {}
+            for who in ("fixed", "replan"):
+                rows, counts = _spread(cfg, f"{scenario}:{who}", args.changed_runs, args.workers, 10_000)
+                entry[who] = summary(rows, r.inflate)
+                if who == "replan":
+                    entry["replan_counts"] = counts
+                    lat += [x for row in rows for x in row["latency"]]
+            entry["wall_s"] = time.perf_counter() - t1
+            doc["sections"]["changed"][scenario] = entry
+            print(f"changed ({scenario}): fixed {entry['fixed']['success']:.3f} entered {entry['fixed']['entered_new_obstacle']}, "
+                  f"re-planning {entry['replan']['success']:.3f} entered {entry['replan']['entered_new_obstacle']} "
+                  f"({entry['wall_s']:.0f} s)", flush=True)
+    new = [s for s, solved in lat if solved]
+    reused = [s for s, solved in lat if not solved]
+
+    def pct(v):
+        return {"n": len(v), "p50_s": float(np.percentile(v, 50)) if v else None,
+                "p95_s": float(np.percentile(v, 95)) if v else None}
+
+    doc["latency"] = {"new_leg_shape": pct(new), "reused_fields_only": pct(reused),
+                      "includes": "route, leg domains, field solves or loads; not encoding or transfer (no station link)"}
+    doc["wall_s"] = time.perf_counter() - t0
+    print()
+    print(f"{'section':<18} {'controller':<8} {'runs':>5} {'success [95 %]':>24} {'median t s':>10} {'entered':>7} "
+          f"{'w/ half-width':>13}")
+    for name, sec in doc["sections"].items():
+        entries = {name: sec} if name == "recovery" else {f"changed/{k}": v for k, v in sec.items()}
+        for label, entry in entries.items():
+            for who in ("fixed", "replan"):
+                s = entry[who]
+                med = f"{s['median_time_to_goal_s']:.0f}" if s["median_time_to_goal_s"] else "-"
+                print(f"{label:<18} {who:<8} {s['runs']:>5} {s['success']:>8.3f} [{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}] "
+                      f"{med:>10} {s['entered_new_obstacle']:>7} {s['success_with_half_width']:>13.3f}")
+    for k, v in doc["latency"].items():
+        if isinstance(v, dict) and v["n"]:
+            print(f"latency {k}: n {v['n']}, p50 {v['p50_s']:.2f} s, p95 {v['p95_s']:.2f} s")
+    print(f"total {doc['wall_s']:.0f} s")
+    save_result("bench_replan", doc, path=args.output)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
