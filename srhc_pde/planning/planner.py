@@ -353,7 +353,8 @@ def place_waypoints(path: np.ndarray, arena: Arena, settings: PlanSettings, clea
     return pts[chosen]
 
 
-def leg_domain(free, a, b, settings: PlanSettings, name: str, where: str = "the plan", heading_step: float = 0.0):
+def leg_domain(free, a, b, settings: PlanSettings, name: str, where: str = "the plan", heading_step: float = 0.0,
+               back_mm: float | None = None):
     """The leg from ``a`` to ``b`` (mm) in ``free`` (a shapely geometry): a
     :class:`~srhc_pde.missions.mission.MissionLeg` whose domain is in its own leg frame.
 
@@ -367,7 +368,8 @@ def leg_domain(free, a, b, settings: PlanSettings, name: str, where: str = "the 
 
     ``heading_step`` (rad, 0: none) rounds the leg's heading to a multiple of it; the goal stays
     at ``b`` and ``a`` then lies near the axis rather than on it (a recovery leg from a pose, so
-    that nearby poses share a leg).
+    that nearby poses share a leg). ``back_mm`` (default 2ε) is how far the corridor reaches
+    behind the leg's origin (a recovery leg gives a robot facing away from its goal room to turn).
     """
     import shapely
     from shapely import affinity
@@ -385,7 +387,8 @@ def leg_domain(free, a, b, settings: PlanSettings, name: str, where: str = "the 
     c, s = math.cos(phi), math.sin(phi)
     pose = Pose(float(b[0] - length * c), float(b[1] - length * s), phi)
     eps, half = settings.goal_radius_mm, settings.leg_width_mm / 2
-    corridor = shapely.box(-2 * eps, -half, length + 2 * eps, half)
+    back = 2 * eps if back_mm is None else float(back_mm)
+    corridor = shapely.box(-back, -half, length + 2 * eps, half)
     # the free space in the leg frame: x' = c (x - x0) + s (y - y0), y' = -s (x - x0) + c (y - y0)
     local = affinity.affine_transform(free, [c, s, -s, c, -(c * pose.x + s * pose.y), s * pose.x - c * pose.y])
     a_local = pose.to_local(np.array([[a[0], a[1], 0.0]]))[0, :2]
@@ -408,7 +411,8 @@ def leg_domain(free, a, b, settings: PlanSettings, name: str, where: str = "the 
     region = Region(np.asarray(poly.exterior.coords)[:-1], tuple(np.asarray(h.coords)[:-1] for h in poly.interiors))
     domain = Domain(name, region, GoalDisc((float(length), 0.0), eps))
     if poly is corridor:  # a standard shape: named for its size, shared by every leg of that size
-        domain = Domain(f"corridor-{settings.leg_width_mm:g}x{length:g}", region, domain.goal)
+        size = f"{settings.leg_width_mm:g}x{length:g}" + ("" if back == 2 * eps else f"b{back:g}")
+        domain = Domain(f"corridor-{size}", region, domain.goal)
     return MissionLeg(domain, pose, "")
 
 

@@ -303,7 +303,8 @@ class Replanner:
         new route from there (or from the pose). The plan is rejoined only after the last leg
         in ``invalid`` (indices of legs an arena change reached).
 
-        The recovery leg's domain is cut from the planning free space and, within
+        The recovery leg's domain reaches a tightest-turn diameter further behind its start than a
+        planned leg (its chord shorter by as much), and is cut from the planning free space and, within
         :data:`RECOVERY_NEAR_MM` of the pose, the true free space less :data:`RECOVERY_MARGIN_MM`
         (so a pose nearer the walls than the planning clearance still starts a leg).
 
@@ -330,10 +331,17 @@ class Replanner:
         p = np.array([x, y])
         name = f"{self._base.name}-recovery"
 
+        # the first recovery leg reaches a turning circle's diameter further back than a planned
+        # leg (room for a robot facing away from its goal), and its chord is shorter by as much
+        turn = self.turn_diameter_mm()
+        back = 2 * eps + turn
+        longest = max(s.max_leg_mm - turn, 1.5 * s.min_spacing_mm)
+
         def leg(a, b, free, holds_a: bool):
             """The leg a → b in ``free`` if it holds a (the pose, or a waypoint's disc) and b's disc."""
             try:
-                m = leg_domain(free, a, b, s, name, heading_step=RECOVERY_HEADING_STEP)
+                m = leg_domain(free, a, b, s, name, heading_step=RECOVERY_HEADING_STEP,
+                               back_mm=None if holds_a else back)
             except (PlanError, DomainError):  # no such leg, or its goal disc is not inside it
                 return None
             d = m.domain
@@ -342,8 +350,8 @@ class Replanner:
             ok = d.contains(ends[:1])[0] and (clear[0] > eps or not holds_a) and clear[1] > eps
             return m if ok else None
 
-        def fits(a, b):
-            return s.min_spacing_mm < float(np.hypot(*(np.asarray(b) - a))) <= s.max_leg_mm
+        def fits(a, b, first=True):
+            return s.min_spacing_mm < float(np.hypot(*(np.asarray(b) - a))) <= (longest if first else s.max_leg_mm)
 
         first = max([i, *(k for k in invalid if k >= i)])  # the legs after it are all still valid
         goals = [(j, np.array(legs[j].leg.goal_world())) for j in range(len(legs) - 1, first - 1, -1)]
@@ -354,12 +362,12 @@ class Replanner:
                 return self._placed([m], [f"{self._version}:{m.domain.name}"]) + legs[j + 1:]
         # two legs, through a point on the way to a goal
         for j, g in goals:
-            if not float(np.hypot(*(g - p))) <= 2 * s.max_leg_mm:
+            if not float(np.hypot(*(g - p))) <= longest + s.max_leg_mm:
                 continue
             for frac in (0.5, 0.4, 0.6, 0.3, 0.7):
                 mid = p + frac * (g - p)
                 a = leg(p, mid, room, False) if fits(p, mid) else None
-                b = leg(mid, g, planning, True) if a is not None and fits(mid, g) else None
+                b = leg(mid, g, planning, True) if a is not None and fits(mid, g, first=False) else None
                 if b is not None:
                     return self._placed([a, b], [f"{self._version}:{a.domain.name}"] * 2) + legs[j + 1:]
         # a leg to the nearest point well clear of the walls, then a whole new route from there
@@ -376,6 +384,11 @@ class Replanner:
                 return self._placed([a, *plan.legs], [f"{self._version}:{m.domain.name}" for m in (a, *plan.legs)])
         plan = plan_route(arena, (x, y, float(pose[2])), self.goal, s)
         return self._placed(plan.legs, [f"{self._version}:{m.domain.name}" for m in plan.legs])
+
+    def turn_diameter_mm(self) -> float:
+        """The diameter of the profile's tightest turn (mm): the room a robot needs to turn round."""
+        radii = [c.speed / abs(c.rate) for c in self.profile.commands if abs(c.rate) > 1e-9]
+        return 2 * min(radii) if radii else 0.0
 
     def cut_off(self, point) -> str | None:
         """Why no route can lead from ``point`` (x, y mm; in the free space) to the goal in the
