@@ -384,6 +384,56 @@ def cmd_plan(args) -> int:
     return 0
 
 
+# -- station ----------------------------------------------------------------------------------
+def add_station(p):
+    p.add_argument("arena", help="arena TOML file (walls and obstacles, a mesh, or a ROS map_server map)")
+    p.add_argument("--start", nargs=3, type=float, required=True, metavar=("X", "Y", "THETA_DEG"),
+                   help="the start pose the robot's bundle was planned from: mm, mm, degrees")
+    p.add_argument("--goal", nargs=2, type=float, required=True, metavar=("X", "Y"), help="goal point, mm")
+    p.add_argument("--listen", default="tcp://127.0.0.1:8750", metavar="tcp://HOST:PORT",
+                   help="where srhc-robot --station connects (loopback unless told otherwise)")
+    p.add_argument("--changes", default=None, metavar="udp://HOST:PORT",
+                   help="where arena-change datagrams (JSON: add, remove, replace) arrive")
+    p.add_argument("--profile", default="octoroach", help=PROFILE_HELP)
+    p.add_argument("--inflate", type=float, default=None, metavar="MM", help=INFLATE_HELP)
+    p.add_argument("-o", "--output", default=None, metavar="LOGDIR", help="write station.jsonl (every pose, event, "
+                   "change and message) here")
+    p.add_argument("--key", default=None, metavar="FILE", help="shared key: every link message signed (HMAC-SHA256) "
+                   "and checked; give srhc-robot the same file")
+    p.add_argument("--h", type=float, default=None, help="grid spacing of new fields, mm (default: the default "
+                   "resolution; the bundle's fields must have been solved at the same)")
+    p.add_argument("--n-theta", type=int, default=None, help="headings of new fields (default: the default resolution)")
+    p.add_argument("--max-wall", type=float, default=None, help="stop after this many seconds")
+    _add_workers(p, "new fields")
+    p.add_argument("--cache", default=None, help=CACHE_HELP)
+
+
+def cmd_station(args) -> int:
+    import math
+
+    from .core.link import read_key
+    from .planning.arena import load_arena
+    from .planning.replanner import Replanner
+    from .station import Station, address
+
+    listen = address(args.listen, "tcp")
+    changes = address(args.changes, "udp") if args.changes else None
+    key = read_key(args.key) if args.key else None
+    replanner = Replanner(load_arena(args.arena), tuple(args.goal), profile=args.profile, inflate=args.inflate,
+                          cache_dir=args.cache, workers=args.workers, scheduler=args.scheduler,
+                          resolution=(args.h, args.n_theta))
+    x, y, th = args.start
+    say = _progress()
+    say(f"planning from ({x:g}, {y:g}) to ({args.goal[0]:g}, {args.goal[1]:g}) mm (half-width {replanner.inflate:g} mm)")
+    station = Station(replanner, (x, y, math.radians(th)), listen, changes, key, args.output, say=say)
+    say(f"listening on tcp://{station.address[0]}:{station.address[1]}"
+        + (f", arena changes on udp://{changes[0]}:{changes[1]}" if changes else "")
+        + (", messages signed" if key else ""))
+    reason = station.run(args.max_wall)
+    print(f"station: {reason}; " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in station.counts.items()))
+    return 0
+
+
 # -- export -----------------------------------------------------------------------------------
 def add_export(p):
     p.add_argument("mission", help=MISSION_HELP)
@@ -560,6 +610,8 @@ COMMANDS = {
     "identify": (add_identify, cmd_identify, "identify v, sigma and command rates from open-loop logs"),
     "export": (add_export, cmd_export, "export a mission's controller bundle for the robot runtime"),
     "plan": (add_plan, cmd_plan, "plan a mission through an arena or map: path, legs, fields, predicted success"),
+    "station": (add_station, cmd_station, "ground station: re-plan in flight and stream new legs to srhc-robot "
+                                          "--station"),
     "validate": (add_validate, cmd_validate, "build the validation report (PDE vs Monte Carlo, convergence, cost)"),
     "cache": (add_cache, cmd_cache, "list, prune or clear the field cache"),
 }

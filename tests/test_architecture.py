@@ -17,7 +17,7 @@ VALIDATION = REPO / "validation"
 #: what the robot imports (numpy and the standard library only); ``plots`` and ``parallel`` are
 #: services the layers above use; ``report`` and ``cli`` are the faces.
 LAYERS = ("core", "formats", "parallel", "montecarlo", "numerics", "plots", "missions", "planning", "lab",
-          "inputs", "report", "cli")
+          "station", "inputs", "report", "cli")
 #: What the robot side may import besides ``srhc_pde.core``, numpy and the standard library: the
 #: optional transport extras, only inside the runtime's transports.
 ROBOT_EXTRAS = {"transports": {"serial", "motioncapture"}}

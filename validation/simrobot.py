@@ -100,12 +100,13 @@ class Faults:
 
 
 def simulate(bundle, send, listen, rate=3.0, speedup=1.0, seed=0, max_t=300.0, run_ms=500, faults=Faults(),
-             finished=None) -> dict:
+             finished=None, patience: int = 3, track=None) -> dict:
     """Fly the simulated robot against a runtime: poses to ``send``, commands from ``listen``.
 
     Ends after ``max_t`` simulated seconds, when ``finished()`` says so, or when the runtime
-    answered three consecutive delivered poses with Stop or not at all (outside a sink outage).
-    Returns the final state and what was sent and received.
+    answered ``patience`` consecutive delivered poses with Stop or not at all (outside a sink
+    outage). ``track``, a list, receives ``(t, x, y, theta)`` of every pose. Returns the final
+    state and what was sent and received.
     """
     from srhc_robot.transports import udp_address
 
@@ -139,6 +140,8 @@ def simulate(bundle, send, listen, rate=3.0, speedup=1.0, seed=0, max_t=300.0, r
         elif not outage and inp is None:
             inp = bind()
         stamp = t + sum(d for at, d in faults.clock_jumps if t >= at)
+        if track is not None:
+            track.append((t, float(q[0, 0]), float(q[0, 1]), float(q[0, 2])))
         line = f"{stamp:.6f},{q[0, 0]:.4f},{q[0, 1]:.4f},{q[0, 2]:.6f}".encode()
         if faults.burst_at is not None and faults.burst_at <= t < faults.burst_at + period:
             for i in range(faults.burst):
@@ -183,7 +186,7 @@ def simulate(bundle, send, listen, rate=3.0, speedup=1.0, seed=0, max_t=300.0, r
             q = simulate_open_loop(q, c.rate, c.speed, b.model, period, rng, dt=dt)[1][:, -1]
         if delivered and not outage and started:
             unanswered = 0 if answered else unanswered + 1
-            if unanswered >= 3:
+            if unanswered >= patience:
                 break
         t += period
         time.sleep(max(0.0, wall_next - time.monotonic()))

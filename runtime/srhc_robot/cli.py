@@ -1,6 +1,7 @@
 """``srhc-robot``: run an exported controller bundle on the robot.
 
     srhc-robot --bundle BUNDLE --pose udp://HOST:PORT --commands udp://HOST:PORT [--log FILE]
+               [--station tcp://HOST:PORT [--key FILE]]
 
 Exit codes: 0 when the mission completed (or the input ended, or a signal stopped it, after
 sending Stop; a signal before the loop starts ends it before any command is sent), 2 for bad
@@ -31,6 +32,10 @@ def build_parser():
     p.add_argument("--max-speed", type=float, default=None,
                    help="fastest plausible motion for the jump check, mm/s (default 2x the profile's fastest command)")
     p.add_argument("--max-wall", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--station", default=None, metavar="tcp://HOST:PORT",
+                   help="the ground station (srhc-pde station): report poses and events, fly the legs it sends; "
+                        "without an answer the robot flies the bundle alone")
+    p.add_argument("--key", default=None, metavar="FILE", help="the station link's shared key (HMAC-SHA256)")
     p.add_argument("--heading-offset", type=float, default=0.0, metavar="DEG",
                    help="add this to every pose's heading, degrees: the angle from the tracked body's x axis to the "
                         "robot's forward direction (as srhc-pde identify reports it; default 0)")
@@ -76,7 +81,22 @@ def _run(args, t_start) -> int:
     except (BundleError, TransportError, ValueError, OSError) as exc:
         print(f"srhc-robot: error: {exc}", file=sys.stderr)
         return 2
-    controller = bundle.controller()
+    link = None
+    if args.station:
+        from srhc_pde.core.link import LinkError, read_key
+
+        from .station import LinkedController, StationLink
+
+        try:
+            key = read_key(args.key) if args.key else None
+            link = StationLink(args.station, bundle, key, log=lambda line: print(f"srhc-robot: {line}", file=sys.stderr,
+                                                                                  flush=True))
+        except (LinkError, TransportError) as exc:
+            print(f"srhc-robot: error: {exc}", file=sys.stderr)
+            return 2
+        controller = LinkedController(bundle, link)
+    else:
+        controller = bundle.controller()
     max_speed = args.max_speed if args.max_speed is not None else 2.0 * float(max(bundle.profile.speeds))
     loop = ControlLoop(controller, source, sink, log_path=args.log, timeout_s=args.timeout, max_speed=max_speed,
                        run_ms=args.run_ms, heading_offset=math.radians(args.heading_offset))
@@ -86,6 +106,10 @@ def _run(args, t_start) -> int:
     reason = loop.run(max_wall_s=args.max_wall)
     source.close()
     sink.close()
+    if link is not None:
+        link.close()
+        print("srhc-robot: station link: " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in link.counts.items()),
+              file=sys.stderr, flush=True)
     counts = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in loop.counts.items())
     print(f"srhc-robot: {reason}; {counts}; leg {controller.leg}, done {controller.done}", file=sys.stderr, flush=True)
     return 0

@@ -494,6 +494,18 @@ class ReplanController:
     def leg(self) -> int:
         return self._ctrl.leg
 
+    @property
+    def upcoming(self):
+        """``(i, legs)``: the rest of the route re-planned in the background from the goal of
+        ``legs[i]``, to be flown from that waypoint on (None when there is none)."""
+        ready = self._ready_rest
+        return ready if ready is not None and not isinstance(ready[1], str) else None
+
+    @property
+    def invalidated(self) -> set:
+        """Indices in :attr:`legs` of legs an arena change reached."""
+        return set(self._invalid)
+
     def _stop(self, reason: str, replan_s: float = 0.0, done: bool = False) -> Command:
         c = self._ctrl.stop_command(reason, omega=0.0 if done else math.nan, done=done)
         return replace(c, replan_s=replan_s)
