@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from validation.arenas import REQUESTS, write_clutter
-from validation.common import save_result
+from validation.common import commit, save_result
 
 HZ = 3.0
 BOX_MM = 80.0
@@ -180,6 +180,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from srhc_pde.planning.planner import PlanSettings
 
+    measured = commit()  # the code that runs (the file is stamped when it is written, maybe later)
     cache = args.cache or tempfile.mkdtemp(prefix="bench_replan_cache_")
     cfg = {"profile": args.profile, "cache": cache, "resolution": (args.h, args.n_theta), "width": args.width,
            "t_max": math.inf}
@@ -249,6 +250,7 @@ def main(argv=None) -> int:
         if isinstance(v, dict) and v["n"]:
             print(f"latency {k}: n {v['n']}, p50 {v['p50_s']:.2f} s, p95 {v['p95_s']:.2f} s")
     print(f"total {doc['wall_s']:.0f} s")
+    doc["measured_commit"] = measured
     save_result("bench_replan", doc, path=args.output)
     return 0
 

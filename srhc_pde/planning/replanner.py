@@ -479,7 +479,7 @@ class ReplanController:
         self.replans = 0
         self.events: list[tuple[float, str]] = []
         self._pending = None  # (kind, origin leg, future) of a background re-plan
-        self._ready_rest = None  # (origin leg, plan) computed in the background, for the waypoint
+        self._ready_rest = None  # (origin leg, plan, arena version) computed in the background, for the waypoint
         self._wait_free = False  # the pose was not free: re-plan from it once it is
         self._no_route = None  # (arena version, reason) while no route leads to the goal
 
@@ -499,7 +499,7 @@ class ReplanController:
         """``(i, legs)``: the rest of the route re-planned in the background from the goal of
         ``legs[i]``, to be flown from that waypoint on (None when there is none)."""
         ready = self._ready_rest
-        return ready if ready is not None and not isinstance(ready[1], str) else None
+        return ready[:2] if ready is not None and not isinstance(ready[1], str) else None
 
     @property
     def invalidated(self) -> set:
@@ -517,8 +517,9 @@ class ReplanController:
 
     # -- re-planning ----------------------------------------------------------------------------
     def _submit(self, kind: str, origin: int, work) -> None:
+        """Start a background re-plan (one at a time), remembering the arena version it plans for."""
         if self._pending is None:
-            self._pending = (kind, origin, self._pool.submit(_guarded, work))
+            self._pending = (kind, origin, self._pool.submit(_guarded, work), self.replanner.version)
 
     def _adopt(self, result, t: float, what: str, version: int) -> str | None:
         """Fly ``result`` from its first leg (counted as a re-plan unless it is the old rest);
@@ -600,19 +601,20 @@ class ReplanController:
             elif not self.blocking:  # the later legs re-planned while the robot flies on
                 self._submit("rest", self.leg, lambda legs=self.legs, i=self.leg: r.rest(legs, i))
         if self._pending is not None and self._pending[2].done():
-            kind, origin, fut = self._pending
+            # a plan is adopted with the arena version it was made for: later changes are checked against it
+            kind, origin, fut, planned_for = self._pending
             self._pending = None
             if kind == "pose":
-                stop = self._recover(x, y, theta, t, version, fut.result(), spent)
+                stop = self._recover(x, y, theta, t, planned_for, fut.result(), spent)
                 if stop is not None:
                     return stop
                 need_pose = False
             elif origin == self.leg:
-                self._ready_rest = (origin, fut.result())
+                self._ready_rest = (origin, fut.result(), planned_for)
             elif origin == self.leg - 1 and not isinstance(fut.result(), str):
                 first = fut.result()[0].leg  # the robot has passed the waypoint: adopt it if it is on its leg
                 if first.field.domain.contains(first.pose.to_local(np.array([[x, y, theta]]))[:, :2])[0]:
-                    self._adopt(fut.result(), t, f"re-planned the rest from waypoint {origin}", version)
+                    self._adopt(fut.result(), t, f"re-planned the rest from waypoint {origin}", planned_for)
         if not r.in_free_space(x, y):
             self._wait_free = True
             ob = r.covering_obstacle(x, y)
@@ -665,7 +667,7 @@ class ReplanController:
             wanted = self.replan == "every_waypoint" or self._changed
             result = None
             if self._ready_rest is not None and self._ready_rest[0] == i:
-                result = self._ready_rest[1]
+                _, result, version = self._ready_rest
             elif wanted and self.blocking:
                 self._ran = True
                 result = _guarded(lambda: r.rest(self.legs, i))
