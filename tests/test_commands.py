@@ -61,3 +61,22 @@ def test_bad_profiles_name_the_command(tmp_path, ranges, needle):
     p.write_text(_profile_text(ranges))
     with pytest.raises(ProfileError, match=needle):
         load_profile(p)
+
+
+def test_half_width_round_trips_and_bad_values_are_named(tmp_path):
+    from srhc_pde.core.commands import RobotProfile
+
+    prof = load_profile("octoroach")
+    assert prof.half_width_mm == 30.0
+    (tmp_path / "p.toml").write_text(prof.to_toml())
+    again = load_profile(tmp_path / "p.toml")
+    assert again == prof and again.half_width_mm == 30.0
+    assert RobotProfile.from_description(prof.describe()).half_width_mm == 30.0
+    old = prof.describe()
+    del old["half_width_mm"]  # a bundle written before profiles carried it
+    assert RobotProfile.from_description(old).half_width_mm is None
+    for bad in ("-1", "inf", '"wide"', "true"):
+        text = prof.to_toml().replace("half_width_mm = 30.0", f"half_width_mm = {bad}")
+        (tmp_path / "bad.toml").write_text(text)
+        with pytest.raises(ProfileError, match="half_width_mm must be a finite number of mm >= 0"):
+            load_profile(tmp_path / "bad.toml")

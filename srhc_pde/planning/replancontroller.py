@@ -1,0 +1,278 @@
+"""The re-planning controller: flies a :class:`~srhc_pde.planning.replanner.Replanner`'s plan and
+re-plans in flight (the rules are the replanner module's docstring).
+
+It steps like :class:`~srhc_pde.core.controller.SwitchingController` (a new one for each plan it
+adopts) and never raises in the control loop. Blocking, a re-plan runs inside ``step`` and its
+seconds are the command's ``replan_s``; otherwise on one background thread, the plan adopted with
+the arena version it was made for (so a change during the re-plan is checked again).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+
+import numpy as np
+
+from ..core.controller import Command, SwitchingController
+from ..core.errors import ArgumentError, SrhcError
+from .arena import ArenaError
+
+__all__ = ["ReplanController", "REPLAN_MODES"]
+
+#: When the controller re-plans the rest of the route at a waypoint.
+REPLAN_MODES = ("on_change", "every_waypoint")
+
+
+class ReplanController:
+    """Flies a :class:`Replanner`'s plan and re-plans in flight (see the module docstring).
+
+    ``step(x, y, theta, t) -> Command`` and ``reset()`` as
+    :class:`~srhc_pde.core.controller.SwitchingController`. ``legs`` is the current plan and
+    ``leg`` the index flown in it; ``replans`` counts the re-plans that changed the plan;
+    ``events`` lists ``(t, what)`` for switches, exits, re-plans and stops; ``ended`` says why a
+    run ended without reaching the goal ("" while it goes on): a pose from which no command
+    clears the walls. Without a route to the goal (a change cut it off) the controller Stops with
+    "no route: …" until a later change of the arena, then re-plans from the pose.
+    """
+
+    def __init__(self, replanner, start_pose, blocking: bool = False, replan: str = "on_change"):
+        if replan not in REPLAN_MODES:
+            raise ArgumentError(f"replan must be one of {', '.join(REPLAN_MODES)}, got {replan!r}")
+        self.replanner = replanner
+        self.start_pose = tuple(float(v) for v in start_pose)
+        self.blocking = bool(blocking)
+        self.replan = replan
+        self.profile = replanner.profile
+        self._pool = None if self.blocking else ThreadPoolExecutor(1, thread_name_prefix="srhc-replan")
+        self._initial = None
+        self.reset()
+
+    # -- state ----------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to the plan made for the start pose and the arena as it is now."""
+        r = self.replanner
+        version = r.version
+        if self._initial is None or self._initial[0] != version:
+            self._initial = (version, r.plan(self.start_pose))
+        self._set_plan(self._initial[1], version)
+        self.done = False
+        self.ended = ""
+        self.last_t = -math.inf
+        self.replans = 0
+        self.events: list[tuple[float, str]] = []
+        self._pending = None  # (kind, origin leg, future) of a background re-plan
+        self._ready_rest = None  # (origin leg, plan, arena version) computed in the background, for the waypoint
+        self._wait_free = False  # the pose was not free: re-plan from it once it is
+        self._no_route = None  # (arena version, reason) while no route leads to the goal
+
+    def _set_plan(self, legs: list, version: int) -> None:
+        self.legs = list(legs)
+        self._ctrl = SwitchingController([p.leg for p in self.legs], self.profile)
+        self._version = version
+        self._changed = False  # the arena changed since this plan was made
+        self._invalid: set[int] = set()  # legs an arena change reached
+
+    @property
+    def leg(self) -> int:
+        return self._ctrl.leg
+
+    @property
+    def upcoming(self):
+        """``(i, legs)``: the rest of the route re-planned in the background from the goal of
+        ``legs[i]``, to be flown from that waypoint on (None when there is none)."""
+        ready = self._ready_rest
+        return ready[:2] if ready is not None and not isinstance(ready[1], str) else None
+
+    @property
+    def invalidated(self) -> set:
+        """Indices in :attr:`legs` of legs an arena change reached."""
+        return set(self._invalid)
+
+    def _stop(self, reason: str, replan_s: float = 0.0, done: bool = False) -> Command:
+        c = self._ctrl.stop_command(reason, omega=0.0 if done else math.nan, done=done)
+        return replace(c, replan_s=replan_s)
+
+    def _end(self, t: float, why: str, replan_s: float) -> Command:
+        self.ended = why
+        self.events.append((t, why))
+        return self._stop(why, replan_s)
+
+    # -- re-planning ----------------------------------------------------------------------------
+    def _submit(self, kind: str, origin: int, work) -> None:
+        """Start a background re-plan (one at a time), remembering the arena version it plans for."""
+        if self._pending is None:
+            self._pending = (kind, origin, self._pool.submit(_guarded, work), self.replanner.version)
+
+    def _adopt(self, result, t: float, what: str, version: int) -> str | None:
+        """Fly ``result`` from its first leg (counted as a re-plan unless it is the old rest);
+        the error's message if the re-plan failed."""
+        if isinstance(result, str):
+            return result
+        old_rest = len(result) <= len(self.legs) and all(a is b for a, b in zip(result, self.legs[-len(result):]))
+        self._set_plan(result, version)
+        if not old_rest:
+            self.replans += 1
+            self.events.append((t, what))
+        return None
+
+    def _recover(self, x, y, theta, t, version, result, spent) -> Command | None:
+        """Adopt a recovery plan; a Stop that ends the run when there is none, or when no command
+        can clear the walls from the pose."""
+        if not self.replanner.clears((x, y, theta)):
+            return self._end(t, f"no command can clear the walls from ({x:.1f}, {y:.1f}) mm heading "
+                                f"{math.degrees(theta):.0f} deg", spent())
+        err = self._adopt(result, t, f"recovery from ({x:.1f}, {y:.1f}) mm", version)
+        if err is not None:
+            return self._wait(t, err, version, spent())
+        return None
+
+    def _wait(self, t: float, err: str, version: int, replan_s: float) -> Command:
+        """Stop for want of a route, until the arena changes again (a later change may reopen it)."""
+        self._no_route = (version, f"no route: {err}")
+        self.events.append((t, self._no_route[1]))
+        return self._stop(self._no_route[1], replan_s)
+
+    # -- control --------------------------------------------------------------------------------
+    def step(self, x: float, y: float, theta: float, t: float) -> Command:
+        """The command for the pose ``(x mm, y mm, θ rad)`` at time ``t`` (s). Never raises."""
+        t0 = time.perf_counter()
+        self._ran = False  # a blocking re-plan ran in this step
+
+        def spent():
+            return time.perf_counter() - t0 if self._ran else 0.0
+
+        try:
+            x, y, theta, t = float(x), float(y), float(theta), float(t)
+        except (TypeError, ValueError):
+            return self._stop("pose is not numeric")
+        try:
+            return self._step(x, y, theta, t, spent)
+        except SrhcError as exc:  # never raise in the control loop
+            return self._stop(f"re-planning failed: {exc}", spent())
+
+    def _step(self, x, y, theta, t, spent) -> Command:
+        if self.done:
+            return self._stop("final goal reached", done=True)
+        if self.ended:
+            return self._stop(self.ended)
+        if self._no_route is not None:  # waiting for a change that reopens a route
+            if self._no_route[0] == self.replanner.version:
+                return self._stop(self._no_route[1])
+            self._no_route, self._wait_free = None, True  # then re-plan from the pose
+        if not all(math.isfinite(v) for v in (x, y, theta, t)):
+            return self._stop("pose or time is not finite")
+        if t < self.last_t:
+            return self._stop(f"time went backwards ({t:g} s after {self.last_t:g} s)")
+        self.last_t = t
+        r = self.replanner
+        version = r.version
+        need_pose = self._wait_free and r.in_free_space(x, y)
+        if version != self._version:  # the arena changed: which legs did it reach?
+            blocked = r.blocked_since(self._version)
+            self._version, self._changed = version, True
+            if blocked is not None:
+                for k in range(self.leg, len(self.legs)):
+                    if self.legs[k].world.intersection(blocked).area > 1e-6:
+                        self._invalid.add(k)
+            cut = r.cut_off((x, y)) if r.in_free_space(x, y) else None
+            if cut is not None:
+                return self._wait(t, cut, version, 0.0)
+            if self.leg in self._invalid:
+                need_pose = True
+                self.events.append((t, f"an arena change reached leg {self.leg}, the one being flown"))
+            elif not self.blocking:  # the later legs re-planned while the robot flies on
+                self._submit("rest", self.leg, lambda legs=self.legs, i=self.leg: r.rest(legs, i))
+        if self._pending is not None and self._pending[2].done():
+            # a plan is adopted with the arena version it was made for: later changes are checked against it
+            kind, origin, fut, planned_for = self._pending
+            self._pending = None
+            if kind == "pose":
+                stop = self._recover(x, y, theta, t, planned_for, fut.result(), spent)
+                if stop is not None:
+                    return stop
+                need_pose = False
+            elif origin == self.leg:
+                self._ready_rest = (origin, fut.result(), planned_for)
+            elif origin == self.leg - 1 and not isinstance(fut.result(), str):
+                first = fut.result()[0].leg  # the robot has passed the waypoint: adopt it if it is on its leg
+                if first.field.domain.contains(first.pose.to_local(np.array([[x, y, theta]]))[:, :2])[0]:
+                    self._adopt(fut.result(), t, f"re-planned the rest from waypoint {origin}", planned_for)
+        if not r.in_free_space(x, y):
+            self._wait_free = True
+            ob = r.covering_obstacle(x, y)
+            if ob is not None:
+                return self._stop(f"obstacle {ob!r} covers the robot at ({x:.1f}, {y:.1f}) mm: waiting for it to "
+                                  "be removed", spent())
+            return self._stop(f"pose ({x:.1f}, {y:.1f}) mm is inside a wall or obstacle", spent())
+        self._wait_free = False
+        if self._pending is not None and self._pending[0] == "pose":
+            return self._stop(f"re-planning from ({x:.1f}, {y:.1f}) mm")
+        i = self.leg
+        cur = self.legs[i].leg
+        q = cur.pose.to_local(np.array([[x, y, theta]]))
+        dom = cur.field.domain
+        if not need_pose and not dom.goal.contains(q[:, :2])[0] and not dom.contains(q[:, :2])[0]:
+            if i + 1 < len(self.legs) and i + 1 not in self._invalid:
+                nxt = self.legs[i + 1].leg
+                if nxt.field.domain.contains(nxt.pose.to_local(np.array([[x, y, theta]]))[:, :2])[0]:
+                    self._ctrl.leg = i + 1  # leaving into the next leg's domain is a switch, not a re-plan
+                    self.events.append((t, f"left leg {i} into leg {i + 1}'s domain"))
+                    return self._fly(x, y, theta, t, spent)
+            self.events.append((t, f"left leg {i}'s domain at ({x:.1f}, {y:.1f}) mm"))
+            need_pose = True
+        if need_pose:
+            legs, pose, invalid = self.legs, (x, y, theta), tuple(self._invalid)
+            if self.blocking:
+                self._ran = True
+                stop = self._recover(x, y, theta, t, version, _guarded(lambda: r.recovery(pose, legs, i, invalid)),
+                                     spent)
+                if stop is not None:
+                    return stop
+            else:
+                self._pending = None  # a recovery replaces any pending re-plan of the rest
+                self._ready_rest = None
+                self._submit("pose", i, lambda: r.recovery(pose, legs, i, invalid))
+                return self._stop(f"re-planning from ({x:.1f}, {y:.1f}) mm")
+        return self._fly(x, y, theta, t, spent)
+
+    def _fly(self, x, y, theta, t, spent) -> Command:
+        before = self.leg
+        cmd = self._ctrl.step(x, y, theta, t)
+        if cmd.done:
+            self.done = True
+            self.events.append((t, "final goal reached"))
+            return replace(cmd, replan_s=spent())
+        if cmd.leg > before:  # waypoints reached: the receding horizon
+            i = cmd.leg - 1
+            self.events.append((t, f"waypoint {i} reached"))
+            r, version = self.replanner, self.replanner.version
+            wanted = self.replan == "every_waypoint" or self._changed
+            result = None
+            if self._ready_rest is not None and self._ready_rest[0] == i:
+                _, result, version = self._ready_rest
+            elif wanted and self.blocking:
+                self._ran = True
+                result = _guarded(lambda: r.rest(self.legs, i))
+            elif wanted:
+                self._submit("rest", i, lambda legs=self.legs: r.rest(legs, i))
+            self._ready_rest = None
+            if result is not None:
+                err = self._adopt(result, t, f"re-planned the rest from waypoint {i}", version)
+                if err is not None:
+                    return self._wait(t, err, version, spent())
+                cmd = self._ctrl.step(x, y, theta, t)
+        if self.leg in self._invalid:  # only while a background re-plan is on its way
+            return self._stop(f"leg {self.leg} was invalidated by an arena change: waiting for the re-planned route",
+                              spent())
+        return replace(cmd, replan_s=spent())
+
+
+def _guarded(work):
+    """``work()``, or the message of the ArenaError (PlanError) it raised: no route is an answer."""
+    try:
+        return work()
+    except ArenaError as exc:
+        return str(exc)
