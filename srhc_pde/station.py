@@ -195,8 +195,7 @@ class Station:
             self._record("hello", mission=head.get("mission"), matches_plan=False)
             self._send_plan(sock, legs[self.ctrl.leg:], "now")
             self._sent = [id(p) for p in legs]
-        self.say(f"robot connected: bundle {head.get('mission')!r}, {len(robot_ids)} legs"
-                 f"{'' if self._sent and robot_keys else ''}")
+        self.say(f"robot connected: bundle {head.get('mission')!r}, {len(robot_ids)} legs")
 
     def _pose(self, sock, head: dict) -> None:
         self.counts["poses"] += 1
