@@ -43,7 +43,7 @@ from ..core.errors import DomainError
 from ..core.legs import Leg
 from ..core.model import DubinsModel
 from .arena import Arena, ArenaError, eroded, half_width, polygon_parts
-from .planner import PlanError, PlanSettings, leg_domain, plan_route
+from .planner import PlanError, PlanSettings, leg_domain, plan_route, world_domain
 
 __all__ = ["Replanner", "PlacedLeg", "CLEAR_STRAIGHT_MM", "MEMORY_FIELDS", "RECOVERY_HEADING_STEP",
            "RECOVERY_LATTICE_MM", "RECOVERY_NEAR_MM", "RECOVERY_MARGIN_MM"]
@@ -432,7 +432,8 @@ class Replanner:
 
 
 def _world_polygon(mission_leg):
+    """The leg's domain placed in the world (:func:`~srhc_pde.planning.planner.world_domain`), as shapely."""
     import shapely
 
-    d, pose = mission_leg.domain, mission_leg.pose
-    return shapely.Polygon(pose.points_to_world(d.region.outer), [pose.points_to_world(h) for h in d.region.holes])
+    region = world_domain(mission_leg).region
+    return shapely.Polygon(region.outer, list(region.holes))
