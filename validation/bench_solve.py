@@ -8,6 +8,10 @@ to 0.007, so RMS errors near 0.003 are at its noise floor): RMS and max error at
 JSON (with the commit and machine it measured) to ``validation/results/bench_solve.json`` and
 a plot of error against unknowns and against seconds to ``validation/results/bench_solve.png``.
 
+"total" is solve_field's wall time in the fresh process (assembly, set-up, solve, checks, and any
+import it makes itself, such as numba's); "process" is the whole subprocess as the parent timed it
+(interpreter start, every import, reading the domain, exit).
+
 The machine is shared and noisy (one case's total varies by 30 % between runs), so for timing
 ``--repeat N`` runs each case N times and keeps the median, and ``--against TREE`` runs the same
 cases from another commit's source tree (``git worktree add /tmp/before <commit>``), alternating
@@ -84,13 +88,15 @@ def _run_subprocess(tree: Path, case: list, tol, goal_patch=None) -> dict | None
     # -P: no current directory in front, so ``tree``'s srhc_pde is the one measured (validation is
     # this repository's package wherever ``tree`` has none)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(ROOT)])}
+    t0 = time.perf_counter()
     out = subprocess.run([sys.executable, "-P", "-m", "validation.bench_solve", "--case", *case] + ([] if tol is None else ["--tol", str(tol)])
                          + ([] if goal_patch is None else ["--goal-patch", str(goal_patch)]),
                          capture_output=True, text=True, env=env, cwd=tree)
     if out.returncode != 0:
         print(out.stderr, file=sys.stderr)
         return None
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    # the whole process: interpreter start, imports, domain file, solve, exit
+    return {**json.loads(out.stdout.strip().splitlines()[-1]), "process_s": time.perf_counter() - t0}
 
 
 def _median_run(runs: list, tree: str) -> dict:
@@ -101,10 +107,11 @@ def _median_run(runs: list, tree: str) -> dict:
 
 COLUMNS = [("domain", "{:<8}"), ("scheme", "{:<8}"), ("h", "{:>4g}"), ("n_theta", "{:>4d}"), ("unknowns", "{:>10,}"),
            ("nonzeros", "{:>11,}"), ("assembly_s", "{:>8.2f}"), ("setup_s", "{:>7.2f}"), ("solve_s", "{:>7.2f}"),
-           ("total_s", "{:>7.2f}"), ("iterations", "{:>5d}"), ("residual", "{:>8.1e}"), ("peak_rss_mb", "{:>8.0f}"),
+           ("total_s", "{:>7.2f}"), ("process_s", "{:>7.2f}"), ("iterations", "{:>5d}"), ("residual", "{:>8.1e}"), ("peak_rss_mb", "{:>8.0f}"),
            ("rms_far", "{:>7.4f}"), ("max_far", "{:>7.4f}"), ("max_near", "{:>7.4f}"), ("max_near_goal", "{:>7.4f}"),
            ("patch_h", "{:>5g}"), ("patch_unknowns", "{:>10,}"), ("patch_s", "{:>7.2f}")]
-HEADERS = ["domain", "scheme", "h mm", "nθ", "unknowns", "nonzeros", "assembly", "set-up", "solve", "total", "its",
+HEADERS = ["domain", "scheme", "h mm", "nθ", "unknowns", "nonzeros", "assembly", "set-up", "solve", "total", "process",
+           "its",
            "residual", "peak MB", "RMS err", "max err", "max near", "max goal", "patch h", "patch unknowns", "patch s"]
 
 

@@ -57,12 +57,14 @@ class LinearSystem:
 
     Attributes
     ----------
-    A : scipy.sparse.csr_matrix
-        ``(n, n)`` M-matrix, unknowns in increasing flat-index order (θ fastest).
+    A : scipy.sparse.csr_matrix or StencilOperator
+        ``(n, n)`` M-matrix, unknowns in increasing flat-index order (θ fastest); or, from
+        :func:`build_operator`, the matrix-free :class:`~srhc_pde.numerics.matrixfree.StencilOperator`
+        in its sweep layout.
     b : (n,) float
         Right-hand side carrying the eliminated Dirichlet values.
     unknowns : (n,) int64
-        Flat grid index of each unknown.
+        Flat grid index of each unknown (increasing, except in a StencilOperator's sweep layout).
     node_values : (grid.size,) float
         Dirichlet values at the non-interior nodes (0 on walls, goal data on goal nodes).
     """
@@ -172,7 +174,8 @@ def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Sten
     """
     index, node_values = _numbering(grid, labels, unknowns, goal_value)
     walls = _Walls(grid, labels, wall_value)
-    return _system([_rows(index, node_values, stencil, goal_value, 0, len(unknowns), walls)], unknowns, node_values)
+    rows = np.arange(len(unknowns))
+    return _system([_rows(index, node_values, stencil, goal_value, rows, len(unknowns), walls)], unknowns, node_values)
 
 
 def _numbering(grid: Grid, labels, unknowns, goal_value):
@@ -208,8 +211,8 @@ class _Walls:
         return out
 
 
-def _rows(index, node_values, stencil: Stencil, goal_value, first: int, n_unknowns: int, walls: _Walls):
-    """The block of rows ``first, first + 1, …`` of the stencil: ``(entries per row, column indices,
+def _rows(index, node_values, stencil: Stencil, goal_value, rows: np.ndarray, n_unknowns: int, walls: _Walls):
+    """The block of the stencil's rows, the unknowns ``rows``: ``(entries per row, column indices,
     values, right-hand side)``, each row's columns sorted with duplicates summed."""
     T, R = stencil.targets, stencil.rates
     n = len(T)
@@ -237,7 +240,7 @@ def _rows(index, node_values, stencil: Stencil, goal_value, first: int, n_unknow
     data = np.empty((n, K + 1))
     data[:, 0], data[:, 1:] = diag, -R
     cols = np.empty((n, K + 1), dtype=np.int64)
-    cols[:, 0], cols[:, 1:] = np.arange(first, first + n), col
+    cols[:, 0], cols[:, 1:] = rows, col
     keep = np.empty((n, K + 1), dtype=bool)
     keep[:, 0], keep[:, 1:] = True, interior
     counts = keep.view(np.uint8) @ np.ones(K + 1, np.uint8)  # entries per row (≤ K + 1)
@@ -301,8 +304,55 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
         part = slice(lo, lo + ASSEMBLY_ROWS)
         stencil = SCHEMES[scheme](grid, labels, unknowns[part], domain=domain,
                                   **{k: v[part] for k, v in coef.items()})
-        blocks.append(_rows(index, node_values, stencil, goal_value, lo, n, walls))
+        blocks.append(_rows(index, node_values, stencil, goal_value, np.arange(lo, min(lo + ASSEMBLY_ROWS, n)), n, walls))
     return _system(blocks, unknowns, node_values)
+
+
+def build_operator(grid: Grid, labels: np.ndarray, speed: float, sigma: float, goal_value: GoalValue = 1.0,
+                   scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0) -> LinearSystem | None:
+    """The system of :func:`build_system` for constant coefficients and no θ-drift, with ``A`` a
+    :class:`~srhc_pde.numerics.matrixfree.StencilOperator` (only the rows near the walls and the
+    goal assembled); None where no row is regular (:func:`~srhc_pde.numerics.matrixfree.regular_rows`)."""
+    from .matrixfree import StencilOperator, regular_rows
+
+    if scheme not in SCHEMES:
+        raise ArgumentError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
+    unknowns = grid.nodes_labelled(labels, INTERIOR)
+    nt, n = grid.n_theta, len(unknowns)
+    pflat = unknowns[::nt] // nt
+    if n == 0 or len(pflat) * nt != n:
+        return None
+    heading = np.arange(nt)
+
+    def stencil(ranks):
+        return SCHEMES[scheme](grid, labels, (pflat[ranks][:, None] * nt + heading).ravel(), domain=domain,
+                               speed=_as_interior(speed, len(ranks) * nt, "speed"),
+                               sigma=_as_interior(sigma, len(ranks) * nt, "sigma"), omega=np.zeros(len(ranks) * nt))
+
+    regular, table, nnz_row = regular_rows(grid, labels, pflat, domain, stencil)
+    if table is None:
+        return None
+    index, node_values = _numbering(grid, labels, unknowns, goal_value)
+    walls = _Walls(grid, labels, wall_value)
+    irr = np.flatnonzero(~regular)
+    b = np.zeros(n)
+    counts, indices, data = [np.zeros(1, dtype=np.int64)], [], []
+    step = max(1, (ASSEMBLY_ROWS // 4) // nt)  # planar nodes a block: a quarter of build_system's rows (peak memory)
+    for lo in range(0, len(irr), step):
+        ranks = irr[lo:lo + step]
+        rows = (ranks[:, None] * nt + heading).ravel()
+        c, i, v, rhs = _rows(index, node_values, stencil(ranks), goal_value, rows, n, walls)
+        counts.append(c)
+        indices.append(i.astype(np.int64, copy=False))
+        data.append(v)
+        b[rows] = rhs
+    first = np.full(len(pflat), -1, dtype=np.int64)
+    first[irr] = np.arange(len(irr)) * nt
+    indptr = np.cumsum(np.concatenate(counts))
+    ind = np.concatenate(indices) if indices else np.zeros(0, dtype=np.int64)
+    nnz = int(len(ind) + np.count_nonzero(regular) * nnz_row.sum())
+    A = StencilOperator(grid, pflat, table, first, (indptr, ind, np.concatenate(data) if data else np.zeros(0)), nnz)
+    return LinearSystem(A, A.layout(b), unknowns[A.perm], node_values)
 
 
 @contextlib.contextmanager
@@ -322,11 +372,23 @@ class Discretization(HeadingLevels):
     Coefficients are scalars, callables of the states ``(n, 3)``, or arrays over the interior
     unknowns of the full-resolution grid (flat order); arrays are injected to a coarser nθ
     (every ``nθ / nθ_coarse``-th heading).
+
+    ``matrix_free``: assemble only the rows near the walls and the goal and apply the others from
+    per-heading tables (:mod:`srhc_pde.numerics.matrixfree`). Default: where the coefficients are
+    constants with no θ-drift and numba is installed; False assembles every row (:func:`build_system`).
     """
 
     def __init__(self, grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
-                 scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0):
+                 scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0, matrix_free: bool | None = None):
         self.grid, self.labels, self.scheme, self.domain = grid, labels, scheme, domain
+        constant = all(not callable(v) and np.ndim(v) == 0 for v in (speed, sigma, omega)) and float(omega) == 0.0
+        if matrix_free is None:
+            from .matrixfree import available
+
+            matrix_free = constant and domain is not None and available()
+        elif matrix_free and not constant:
+            raise ArgumentError("the matrix-free operator needs constant speed and sigma and no omega")
+        self.matrix_free = bool(matrix_free)
         self.coef = {"speed": speed, "sigma": sigma, "omega": omega}
         self.goal_value, self.wall_value = goal_value, wall_value
         self._systems: dict[int, LinearSystem] = {}
@@ -347,6 +409,10 @@ class Discretization(HeadingLevels):
             grid = dataclasses.replace(self.grid, n_theta=nt)
             c = {k: self._coarse(v, nt) for k, v in self.coef.items()}
             with level_warnings(nt, self.grid.n_theta):
-                self._systems[nt] = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"],
-                                                 self.goal_value, self.scheme, self.domain, self.wall_value)
+                system = build_operator(grid, self.labels, c["speed"], c["sigma"], self.goal_value, self.scheme,
+                                        self.domain, self.wall_value) if self.matrix_free else None
+                if system is None:
+                    system = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"], self.goal_value,
+                                          self.scheme, self.domain, self.wall_value)
+                self._systems[nt] = system
         return self._systems[nt]

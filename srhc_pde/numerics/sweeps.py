@@ -18,6 +18,8 @@ stay flat when h and Δθ are refined together (see validation/results/bench_sol
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from .orderings import MultigridFamily
@@ -169,6 +171,26 @@ class SweepPreconditioner(KrylovPreconditioner):
         return self.smoother.smooth(np.zeros(self.smoother.n), np.ascontiguousarray(r, dtype=float))
 
 
+def _natural(A, v):
+    """``v`` in the order of the assembled unknowns (a matrix-free level keeps its own layout)."""
+    return A.natural(v) if hasattr(A, "natural") else v
+
+
+def _layout(A, v):
+    """Inverse of :func:`_natural`."""
+    return A.layout(v) if hasattr(A, "layout") else v
+
+
+def _level_smoother(A, family: MultigridFamily, n_theta: int):
+    """The quadrant-ordered smoother of one level: matrix-free for a
+    :class:`~srhc_pde.numerics.matrixfree.StencilOperator`, else on a reordered copy of ``A``."""
+    from .matrixfree import StencilOperator, StencilSmoother
+
+    if isinstance(A, StencilOperator):
+        return StencilSmoother(A, dataclasses.replace(family.grid, n_theta=n_theta))
+    return QuadrantSmoother(A, family.quadrant_ordering(n_theta))
+
+
 class AngularMultigrid(KrylovPreconditioner):
     """Angular multigrid V-cycle (see the module docstring) as a GMRES preconditioner.
 
@@ -187,12 +209,11 @@ class AngularMultigrid(KrylovPreconditioner):
     """
 
     def __init__(self, A, n_theta: int, family: MultigridFamily, coarsest: int = 32, coarse_sweeps: int = 3):
-        self.levels = [(n_theta, QuadrantSmoother(A, family.quadrant_ordering(n_theta)))]
+        self.levels = [(n_theta, _level_smoother(A, family, n_theta))]
         nt = n_theta
         while nt % 2 == 0 and nt // 2 >= max(coarsest, 4):
             nt //= 2
-            sysc = family.system(nt)
-            self.levels.append((nt, QuadrantSmoother(sysc.A, family.quadrant_ordering(nt))))
+            self.levels.append((nt, _level_smoother(family.system(nt).A, family, nt)))
         self.coarse_sweeps = coarse_sweeps
         self.A = self.levels[0][1].A
 
@@ -225,8 +246,10 @@ class AngularMultigrid(KrylovPreconditioner):
         if level == len(self.levels) - 1:
             return sm.smooth(x, r, self.coarse_sweeps)
         sm.smooth(x, r)
-        ec = self._vcycle(level + 1, np.ascontiguousarray(self._restrict(r - sm.A @ x, nt)))
-        x += self._prolong(ec, nt // 2)
+        coarse = self.levels[level + 1][1]
+        rc = _layout(coarse.A, self._restrict(_natural(sm.A, r - sm.A @ x), nt))
+        ec = self._vcycle(level + 1, np.ascontiguousarray(rc))
+        x += _layout(sm.A, self._prolong(_natural(coarse.A, ec), nt // 2))
         return sm.smooth(x, r)
 
     def apply(self, r):
