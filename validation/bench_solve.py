@@ -9,7 +9,7 @@ JSON (with the commit and machine it measured) to ``validation/results/bench_sol
 a plot of error against unknowns and against seconds to ``validation/results/bench_solve.png``.
 
 "total" is solve_field's wall time in the fresh process (assembly, set-up, solve, checks, and any
-import it makes itself, such as numba's); "process" is the whole subprocess as the parent timed it
+import it makes itself); "process" is the whole subprocess as the parent timed it
 (interpreter start, every import, reading the domain, exit).
 
 The machine is shared and noisy (one case's total varies by 30 % between runs), so for timing

@@ -57,14 +57,13 @@ class LinearSystem:
 
     Attributes
     ----------
-    A : scipy.sparse.csr_matrix or StencilOperator
-        ``(n, n)`` M-matrix, unknowns in increasing flat-index order (θ fastest); or, from
-        :func:`build_operator`, the matrix-free :class:`~srhc_pde.numerics.matrixfree.StencilOperator`
-        in its sweep layout.
+    A : scipy.sparse.csr_matrix
+        ``(n, n)`` M-matrix, unknowns in increasing flat-index order (θ fastest), or in the sweep
+        order of :func:`build_table_system`.
     b : (n,) float
         Right-hand side carrying the eliminated Dirichlet values.
     unknowns : (n,) int64
-        Flat grid index of each unknown (increasing, except in a StencilOperator's sweep layout).
+        Flat grid index of each unknown (increasing, except in the sweep order).
     node_values : (grid.size,) float
         Dirichlet values at the non-interior nodes (0 on walls, goal data on goal nodes).
     """
@@ -308,12 +307,23 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
     return _system(blocks, unknowns, node_values)
 
 
-def build_operator(grid: Grid, labels: np.ndarray, speed: float, sigma: float, goal_value: GoalValue = 1.0,
-                   scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0) -> LinearSystem | None:
-    """The system of :func:`build_system` for constant coefficients and no θ-drift, with ``A`` a
-    :class:`~srhc_pde.numerics.matrixfree.StencilOperator` (only the rows near the walls and the
-    goal assembled); None where no row is regular (:func:`~srhc_pde.numerics.matrixfree.regular_rows`)."""
-    from .matrixfree import StencilOperator, regular_rows
+def build_table_system(grid: Grid, labels: np.ndarray, speed: float, sigma: float, goal_value: GoalValue = 1.0,
+                       scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0):
+    """The system of :func:`build_system` for constant coefficients and no θ-drift, in the sweep
+    (quadrant) order, with its regular rows written from per-heading tables
+    (:mod:`srhc_pde.numerics.tablerows`).
+
+    Returns
+    -------
+    system : LinearSystem or None
+        Rows, columns, ``b`` and ``unknowns`` in the order of ``ordering``; None where no row is
+        regular (then use :func:`build_system`).
+    ordering : tuple
+        ``(perm, bounds, forward)`` of :func:`~srhc_pde.numerics.orderings.quadrant_ordering` for
+        the assembled unknowns: ``perm`` maps a position here to the assembled unknown number.
+    """
+    from .orderings import quadrant_ordering
+    from .tablerows import regular_rows, table_matrix
 
     if scheme not in SCHEMES:
         raise ArgumentError(f"unknown scheme {scheme!r}; valid schemes: {', '.join(sorted(SCHEMES))}")
@@ -321,22 +331,23 @@ def build_operator(grid: Grid, labels: np.ndarray, speed: float, sigma: float, g
     nt, n = grid.n_theta, len(unknowns)
     pflat = unknowns[::nt] // nt
     if n == 0 or len(pflat) * nt != n:
-        return None
+        return None, None
     heading = np.arange(nt)
 
     def stencil(ranks):
+        m = len(ranks) * nt
         return SCHEMES[scheme](grid, labels, (pflat[ranks][:, None] * nt + heading).ravel(), domain=domain,
-                               speed=_as_interior(speed, len(ranks) * nt, "speed"),
-                               sigma=_as_interior(sigma, len(ranks) * nt, "sigma"), omega=np.zeros(len(ranks) * nt))
+                               speed=_as_interior(speed, m, "speed"), sigma=_as_interior(sigma, m, "sigma"),
+                               omega=np.zeros(m))
 
-    regular, table, nnz_row = regular_rows(grid, labels, pflat, domain, stencil)
+    regular, table = regular_rows(grid, labels, pflat, domain, stencil)
     if table is None:
-        return None
+        return None, None
     index, node_values = _numbering(grid, labels, unknowns, goal_value)
     walls = _Walls(grid, labels, wall_value)
     irr = np.flatnonzero(~regular)
     b = np.zeros(n)
-    counts, indices, data = [np.zeros(1, dtype=np.int64)], [], []
+    counts, indices, data = [np.zeros(1, dtype=np.int64)], [np.zeros(0, dtype=np.int64)], [np.zeros(0)]
     step = max(1, (ASSEMBLY_ROWS // 4) // nt)  # planar nodes a block: a quarter of build_system's rows (peak memory)
     for lo in range(0, len(irr), step):
         ranks = irr[lo:lo + step]
@@ -346,13 +357,14 @@ def build_operator(grid: Grid, labels: np.ndarray, speed: float, sigma: float, g
         indices.append(i.astype(np.int64, copy=False))
         data.append(v)
         b[rows] = rhs
+    del index
     first = np.full(len(pflat), -1, dtype=np.int64)
     first[irr] = np.arange(len(irr)) * nt
-    indptr = np.cumsum(np.concatenate(counts))
-    ind = np.concatenate(indices) if indices else np.zeros(0, dtype=np.int64)
-    nnz = int(len(ind) + np.count_nonzero(regular) * nnz_row.sum())
-    A = StencilOperator(grid, pflat, table, first, (indptr, ind, np.concatenate(data) if data else np.zeros(0)), nnz)
-    return LinearSystem(A, A.layout(b), unknowns[A.perm], node_values)
+    ordering = quadrant_ordering(grid, unknowns)
+    perm = ordering[0]
+    A = table_matrix(grid, pflat, perm, regular, table,
+                     (first, np.cumsum(np.concatenate(counts)), np.concatenate(indices), np.concatenate(data)))
+    return LinearSystem(A, b[perm], unknowns[perm], node_values), ordering
 
 
 @contextlib.contextmanager
@@ -373,22 +385,20 @@ class Discretization(HeadingLevels):
     unknowns of the full-resolution grid (flat order); arrays are injected to a coarser nθ
     (every ``nθ / nθ_coarse``-th heading).
 
-    ``matrix_free``: assemble only the rows near the walls and the goal and apply the others from
-    per-heading tables (:mod:`srhc_pde.numerics.matrixfree`). Default: where the coefficients are
-    constants with no θ-drift and numba is installed; False assembles every row (:func:`build_system`).
+    ``from_tables``: write the regular rows from per-heading tables and the whole matrix in sweep
+    order (:func:`build_table_system`); its systems are then in that order (:meth:`natural` and
+    :meth:`layout` convert). Default: where the coefficients are constants with no θ-drift and the
+    domain is given; False assembles every row in flat order (:func:`build_system`).
     """
 
     def __init__(self, grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
-                 scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0, matrix_free: bool | None = None):
+                 scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0, from_tables: bool | None = None):
         self.grid, self.labels, self.scheme, self.domain = grid, labels, scheme, domain
         constant = all(not callable(v) and np.ndim(v) == 0 for v in (speed, sigma, omega)) and float(omega) == 0.0
-        if matrix_free is None:
-            from .matrixfree import available
-
-            matrix_free = constant and domain is not None and available()
-        elif matrix_free and not constant:
-            raise ArgumentError("the matrix-free operator needs constant speed and sigma and no omega")
-        self.matrix_free = bool(matrix_free)
+        if from_tables and not (constant and domain is not None):
+            raise ArgumentError("rows from tables need constant speed and sigma, no omega, and the domain")
+        self.from_tables = constant and domain is not None if from_tables is None else bool(from_tables)
+        self._orderings: dict[int, tuple] = {}
         self.coef = {"speed": speed, "sigma": sigma, "omega": omega}
         self.goal_value, self.wall_value = goal_value, wall_value
         self._systems: dict[int, LinearSystem] = {}
@@ -409,10 +419,35 @@ class Discretization(HeadingLevels):
             grid = dataclasses.replace(self.grid, n_theta=nt)
             c = {k: self._coarse(v, nt) for k, v in self.coef.items()}
             with level_warnings(nt, self.grid.n_theta):
-                system = build_operator(grid, self.labels, c["speed"], c["sigma"], self.goal_value, self.scheme,
-                                        self.domain, self.wall_value) if self.matrix_free else None
+                system = None
+                if self.from_tables:
+                    system, ordering = build_table_system(grid, self.labels, c["speed"], c["sigma"], self.goal_value,
+                                                          self.scheme, self.domain, self.wall_value)
+                    if system is not None:
+                        self._orderings[nt] = ordering
                 if system is None:
                     system = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"], self.goal_value,
                                           self.scheme, self.domain, self.wall_value)
                 self._systems[nt] = system
         return self._systems[nt]
+
+    def quadrant_ordering(self, n_theta: int | None = None):
+        """As :meth:`HeadingLevels.quadrant_ordering`; the identity for a system already in sweep order."""
+        nt = self.level(n_theta)
+        self.system(nt)
+        if nt in self._orderings:
+            _, bounds, forward = self._orderings[nt]
+            return np.arange(bounds[-1]), bounds, forward
+        return super().quadrant_ordering(nt)
+
+    def natural(self, n_theta: int, v: np.ndarray) -> np.ndarray:
+        """``v`` over the level's unknowns in flat order (planar node major, θ fastest)."""
+        if n_theta not in self._orderings:
+            return v
+        out = np.empty_like(v)
+        out[self._orderings[n_theta][0]] = v
+        return out
+
+    def layout(self, n_theta: int, v: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`natural`: ``v`` in flat order to the level system's order."""
+        return v[self._orderings[n_theta][0]] if n_theta in self._orderings else v

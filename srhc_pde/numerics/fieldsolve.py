@@ -189,9 +189,7 @@ def _solve_pde(domain: Domain, model: DubinsModel, grid: Grid, scheme: str, slv,
     system = family.system()
     assembly_s = time.perf_counter() - t0
     n = system.A.shape[0]
-    regular = getattr(system.A, "regular_fraction", None)
-    stored = "" if regular is None else f", matrix-free: {1 - regular:.0%} of the rows stored"
-    say(f"assembled {n:,} unknowns ({system.A.nnz:,} nonzeros{stored}) in {assembly_s:.2f} s; solving with "
+    say(f"assembled {n:,} unknowns ({system.A.nnz:,} nonzeros) in {assembly_s:.2f} s; solving with "
         f"{slv.resolved_name(n, family)}")
     p, stats = slv(system.A, system.b, family=family)
     violation = float(max(0.0, -p.min(), p.max() - 1.0))

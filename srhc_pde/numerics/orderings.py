@@ -12,7 +12,7 @@ import numpy as np
 from ..core.errors import ArgumentError
 from ..core.grid import Grid
 
-__all__ = ["sweep_orderings", "heading_groups", "quadrant_ordering", "MultigridFamily", "HeadingLevels"]
+__all__ = ["sweep_orderings", "quadrant_ordering", "MultigridFamily", "HeadingLevels"]
 
 
 def sweep_orderings(grid: Grid, unknowns: np.ndarray) -> list[np.ndarray]:
@@ -24,22 +24,6 @@ def sweep_orderings(grid: Grid, unknowns: np.ndarray) -> list[np.ndarray]:
     """
     i, j, k = grid.unravel(unknowns)
     return [np.argsort(grid.ravel(i, grid.ny - 1 - j, k), kind="stable")]
-
-
-def heading_groups(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
-    """The sweep group of each heading and each group's direction (see :func:`quadrant_ordering`).
-
-    Returns
-    -------
-    group : (nθ,) int
-        0 for (cos, sin) signs (−,−), 1 for (+,+), 2 for (−,+), 3 for (+,−) (zero counts as +).
-    forward : (4,) bool
-        Groups 0 and 2 sweep their lattice order forward, 1 and 3 backward.
-    """
-    c, s = np.cos(grid.theta), np.sin(grid.theta)
-    east, north = c >= -1e-12, s >= -1e-12  # the schemes' own sign convention for cos, sin = 0
-    group = np.where(~east & ~north, 0, np.where(east & north, 1, np.where(~east & north, 2, 3)))
-    return group, np.array([True, False, True, False])
 
 
 def quadrant_ordering(grid: Grid, unknowns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -59,7 +43,9 @@ def quadrant_ordering(grid: Grid, unknowns: np.ndarray) -> tuple[np.ndarray, np.
         Sweep direction of each group.
     """
     nt = grid.n_theta
-    group, forward = heading_groups(grid)
+    c, s = np.cos(grid.theta), np.sin(grid.theta)
+    east, north = c >= -1e-12, s >= -1e-12  # the schemes' own sign convention for cos, sin = 0
+    group = np.where(~east & ~north, 0, np.where(east & north, 1, np.where(~east & north, 2, 3)))  # per heading
     # every interior planar node carries all headings, so an order of the planar nodes and of the
     # headings gives the order of the unknowns (no sort over all of them)
     planar = np.asarray(unknowns[::nt]) // nt
@@ -70,7 +56,7 @@ def quadrant_ordering(grid: Grid, unknowns: np.ndarray) -> tuple[np.ndarray, np.
     parts = [(orders[g >= 2][:, None] * nt + np.flatnonzero(group == g)[None, :]).ravel() for g in range(4)]
     perm = np.concatenate(parts)
     bounds = np.concatenate([[0], np.cumsum([len(q) for q in parts])])
-    return perm, bounds, forward
+    return perm, bounds, np.array([True, False, True, False])
 
 
 class MultigridFamily(Protocol):
@@ -94,6 +80,12 @@ class MultigridFamily(Protocol):
 
     def orderings(self, n_theta: int | None = None) -> list[np.ndarray]: ...
 
+    def natural(self, n_theta: int, v: np.ndarray) -> np.ndarray:
+        """A vector over the level's unknowns (its system's order) in flat order (planar node major, θ fastest)."""
+
+    def layout(self, n_theta: int, v: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`natural`."""
+
 
 class HeadingLevels:
     """The orderings of a :class:`MultigridFamily`, from the unknowns of each level (computed once
@@ -112,6 +104,14 @@ class HeadingLevels:
 
     def level_unknowns(self, n_theta: int) -> np.ndarray:
         return self.system(n_theta).unknowns
+
+    def natural(self, n_theta: int, v: np.ndarray) -> np.ndarray:
+        """``v`` in flat order: the identity, for systems assembled in flat order."""
+        return v
+
+    def layout(self, n_theta: int, v: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`natural` (the identity here)."""
+        return v
 
     def quadrant_ordering(self, n_theta: int | None = None):
         """:func:`quadrant_ordering` of the level at ``n_theta`` (default: the grid's)."""

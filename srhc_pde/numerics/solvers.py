@@ -110,8 +110,6 @@ class Solver:
         name = self.resolved_name(A.shape[0], family)
         if name == "direct":
             return None
-        if name != "angular":
-            A = _assembled(A)
         if name == "angular":
             if family is None:
                 raise ArgumentError("the angular solver needs the discretization family (use solve_field)")
@@ -161,7 +159,7 @@ class Solver:
             import scipy.sparse.linalg as spla
 
             t0 = time.perf_counter()
-            x = spla.spsolve(_assembled(A).tocsc(), b)
+            x = spla.spsolve(A.tocsc(), b)
             stats.update(setup_s=0.0, solve_s=time.perf_counter() - t0, iterations=1)
         else:
             ml = preconditioner if preconditioner is not None else self.setup(A, family)
@@ -194,13 +192,6 @@ class Solver:
                 f"after {stats['iterations']} iterations; raise maxiter or try another solver ({', '.join(SOLVERS)})"
             )
         return x, stats
-
-
-def _assembled(A):
-    """``A`` as a scipy sparse matrix (a matrix-free operator is assembled)."""
-    import scipy.sparse as sp
-
-    return A if sp.issparse(A) else A.tocsr()
 
 
 def _krylov(ml, b, x0, tol, accel, maxiter, residuals):

@@ -18,8 +18,6 @@ stay flat when h and Δθ are refined together (see validation/results/bench_sol
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from .orderings import MultigridFamily
@@ -85,8 +83,9 @@ class QuadrantSmoother:
         A = A.tocsr()
         self.A = A
         self.n = A.shape[0]
-        self.perm = np.asarray(perm, dtype=np.int64)
-        self.Ap = permuted(A, self.perm)
+        # a system already in this order (rows from tables, Discretization) is swept as it is
+        self.perm = None if np.array_equal(perm, np.arange(self.n)) else np.asarray(perm, dtype=np.int64)
+        self.Ap = A if self.perm is None else permuted(A, self.perm)
         self.blocks = [(int(bounds[q]), int(bounds[q + 1]), bool(forward[q])) for q in range(4)
                        if bounds[q + 1] > bounds[q]]
         self.passes = passes
@@ -94,14 +93,15 @@ class QuadrantSmoother:
     def smooth(self, x, r, times: int = 1):
         """``times`` × ``passes`` passes on ``A x = r``, in place; returns ``x``."""
         M, p = self.Ap, self.perm
-        xp, rp = x[p], np.ascontiguousarray(r[p])
+        xp, rp = (x, np.ascontiguousarray(r)) if p is None else (x[p], np.ascontiguousarray(r[p]))
         for t in range(times * self.passes):
             for lo, hi, fwd in (self.blocks if t % 2 == 0 else self.blocks[::-1]):
                 if fwd:
                     self._gs(M.indptr, M.indices, M.data, xp, rp, lo, hi, 1)
                 else:
                     self._gs(M.indptr, M.indices, M.data, xp, rp, hi - 1, lo - 1, -1)
-        x[p] = xp
+        if p is not None:
+            x[p] = xp
         return x
 
 
@@ -171,26 +171,6 @@ class SweepPreconditioner(KrylovPreconditioner):
         return self.smoother.smooth(np.zeros(self.smoother.n), np.ascontiguousarray(r, dtype=float))
 
 
-def _natural(A, v):
-    """``v`` in the order of the assembled unknowns (a matrix-free level keeps its own layout)."""
-    return A.natural(v) if hasattr(A, "natural") else v
-
-
-def _layout(A, v):
-    """Inverse of :func:`_natural`."""
-    return A.layout(v) if hasattr(A, "layout") else v
-
-
-def _level_smoother(A, family: MultigridFamily, n_theta: int):
-    """The quadrant-ordered smoother of one level: matrix-free for a
-    :class:`~srhc_pde.numerics.matrixfree.StencilOperator`, else on a reordered copy of ``A``."""
-    from .matrixfree import StencilOperator, StencilSmoother
-
-    if isinstance(A, StencilOperator):
-        return StencilSmoother(A, dataclasses.replace(family.grid, n_theta=n_theta))
-    return QuadrantSmoother(A, family.quadrant_ordering(n_theta))
-
-
 class AngularMultigrid(KrylovPreconditioner):
     """Angular multigrid V-cycle (see the module docstring) as a GMRES preconditioner.
 
@@ -209,11 +189,12 @@ class AngularMultigrid(KrylovPreconditioner):
     """
 
     def __init__(self, A, n_theta: int, family: MultigridFamily, coarsest: int = 32, coarse_sweeps: int = 3):
-        self.levels = [(n_theta, _level_smoother(A, family, n_theta))]
+        self.levels = [(n_theta, QuadrantSmoother(A, family.quadrant_ordering(n_theta)))]
         nt = n_theta
         while nt % 2 == 0 and nt // 2 >= max(coarsest, 4):
             nt //= 2
-            self.levels.append((nt, _level_smoother(family.system(nt).A, family, nt)))
+            self.levels.append((nt, QuadrantSmoother(family.system(nt).A, family.quadrant_ordering(nt))))
+        self.family = family
         self.coarse_sweeps = coarse_sweeps
         self.A = self.levels[0][1].A
 
@@ -246,10 +227,10 @@ class AngularMultigrid(KrylovPreconditioner):
         if level == len(self.levels) - 1:
             return sm.smooth(x, r, self.coarse_sweeps)
         sm.smooth(x, r)
-        coarse = self.levels[level + 1][1]
-        rc = _layout(coarse.A, self._restrict(_natural(sm.A, r - sm.A @ x), nt))
+        fam = self.family  # restriction and prolongation act on the flat (planar node, θ) order
+        rc = fam.layout(nt // 2, self._restrict(fam.natural(nt, r - sm.A @ x), nt))
         ec = self._vcycle(level + 1, np.ascontiguousarray(rc))
-        x += _layout(sm.A, self._prolong(_natural(coarse.A, ec), nt // 2))
+        x += fam.layout(nt, self._prolong(fam.natural(nt // 2, ec), nt // 2))
         return sm.smooth(x, r)
 
     def apply(self, r):

@@ -1,0 +1,77 @@
+"""Rows from per-heading tables in sweep order (numerics/tablerows.py): the assembled matrix,
+row by row, and a solve with it is the assembled solve."""
+
+import numpy as np
+import pytest
+
+import srhc_pde
+from srhc_pde.core.errors import ArgumentError
+from srhc_pde.core.grid import INTERIOR, classify_nodes
+from srhc_pde.core.patch import GoalPatch
+from srhc_pde.numerics import assembly
+from srhc_pde.numerics.assembly import Discretization
+from srhc_pde.numerics.fieldsolve import make_grid
+from srhc_pde.numerics.sweeps import AngularMultigrid, QuadrantSmoother
+
+
+def _pair(domain, model, h, nt, scheme):
+    grid = make_grid(domain, h, nt)
+    labels = classify_nodes(grid, domain)
+    args = (grid, labels, model.v, model.sigma)
+    return (Discretization(*args, scheme=scheme, domain=domain),
+            Discretization(*args, scheme=scheme, domain=domain, from_tables=False))
+
+
+@pytest.mark.parametrize("name,h,nt", [("straight", 4.0, 16), ("left", 2.0, 32), ("right", 3.0, 8)])
+@pytest.mark.parametrize("scheme", ["aligned", "upwind"])
+def test_table_rows_are_the_assembled_matrix_entry_by_entry(domains, model, name, h, nt, scheme):
+    fast, slow = _pair(domains[name], model, h, nt, scheme)
+    got, want = fast.system(), slow.system()
+    perm = fast.natural(nt, np.arange(len(want.b)))  # flat order → position in the sweep order
+    P = np.argsort(perm)
+    assert not np.array_equal(P, np.arange(len(P)))  # really another order
+    np.testing.assert_array_equal(got.unknowns, want.unknowns[P])
+    np.testing.assert_array_equal(got.b, want.b[P])
+    np.testing.assert_array_equal(got.node_values, want.node_values)
+    W = want.A[P][:, P].tocsr()
+    W.sort_indices()
+    G = got.A.copy()
+    G.sort_indices()
+    assert G.nnz == W.nnz
+    np.testing.assert_array_equal(G.indptr, W.indptr)
+    np.testing.assert_array_equal(G.indices, W.indices)
+    np.testing.assert_allclose(G.data, W.data, rtol=1e-15, atol=0)
+    x = np.random.default_rng(1).random(len(P))
+    np.testing.assert_array_equal(fast.layout(nt, fast.natural(nt, x)), x)
+    # the smoother needs no reordered copy, and sweeps the rows in the same order: the same iterate
+    sm, ref = QuadrantSmoother(got.A, fast.quadrant_ordering()), QuadrantSmoother(want.A, slow.quadrant_ordering())
+    assert sm.Ap is got.A
+    r = want.A @ x
+    np.testing.assert_allclose(fast.natural(nt, sm.smooth(np.zeros(len(x)), r[P], times=2)),
+                               ref.smooth(np.zeros(len(x)), r, times=2), rtol=1e-12, atol=1e-12)
+    # and so does the V-cycle over both levels
+    ml, ml_ref = AngularMultigrid(got.A, nt, fast, coarsest=4), AngularMultigrid(want.A, nt, slow, coarsest=4)
+    np.testing.assert_allclose(fast.natural(nt, ml.apply(r[P])), ml_ref.apply(r), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("patch", [None, GoalPatch(0.5, margin=6.0)])
+def test_solve_is_the_assembled_solve(domains, model, monkeypatch, patch):
+    d = domains["left"]
+    fast = srhc_pde.solve_field(d, model, h=2.0, n_theta=32, tol=1e-12, goal_patch=patch)
+    monkeypatch.setattr(assembly, "build_table_system", lambda *a, **k: (None, None))  # every row assembled
+    slow = srhc_pde.solve_field(d, model, h=2.0, n_theta=32, tol=1e-12, goal_patch=patch)
+    assert abs(fast.g - slow.g).max() <= 1e-8
+    assert fast.stats["iterations"] == slow.stats["iterations"]
+    assert fast.stats["nonzeros"] == slow.stats["nonzeros"]
+    if patch is not None:
+        assert abs(fast.patch.g - slow.patch.g).max() <= 1e-8
+
+
+def test_only_constant_coefficients_come_from_tables(domains, model):
+    d = domains["straight"]
+    grid = make_grid(d, 4.0, 16)
+    labels = classify_nodes(grid, d)
+    n = grid.nodes_labelled(labels, INTERIOR).size
+    assert not Discretization(grid, labels, model.v, model.sigma, omega=0.3, scheme="aligned", domain=d).from_tables
+    with pytest.raises(ArgumentError, match="constant speed"):
+        Discretization(grid, labels, np.full(n, model.v), model.sigma, scheme="aligned", domain=d, from_tables=True)
