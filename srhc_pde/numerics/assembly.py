@@ -303,7 +303,8 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
         part = slice(lo, lo + ASSEMBLY_ROWS)
         stencil = SCHEMES[scheme](grid, labels, unknowns[part], domain=domain,
                                   **{k: v[part] for k, v in coef.items()})
-        blocks.append(_rows(index, node_values, stencil, goal_value, np.arange(lo, min(lo + ASSEMBLY_ROWS, n)), n, walls))
+        rows = np.arange(lo, min(lo + ASSEMBLY_ROWS, n))
+        blocks.append(_rows(index, node_values, stencil, goal_value, rows, n, walls))
     return _system(blocks, unknowns, node_values)
 
 

@@ -125,14 +125,13 @@ def regular_rows(grid: Grid, labels: np.ndarray, pflat: np.ndarray, domain, prob
         return none
     u0 = pflat[r0] * nt + np.arange(nt)
     T, R = st.targets, st.rates
-    dp = T // nt - pflat[r0]
-    di, dj = np.divmod(dp + pflat[r0], ny)
-    i0, j0 = divmod(int(pflat[r0]), ny)
-    di, dj = di - i0, dj - j0
+    dp = T // nt - pflat[r0]  # planar flat offsets of the jumps, and the same as lattice steps:
+    di, dj = np.divmod(T // nt, ny)
+    di, dj = di - pflat[r0] // ny, dj - pflat[r0] % ny
     used = (R > 0) & (T != u0[:, None])  # a jump to the node itself only lowers the diagonal
     reach = float(np.max(np.hypot(di, dj)[used], initial=0.0)) * grid.h
     regular = clearance > reach + 2 * grid.h
-    # every node a regular row jumps to must be interior (it is, that far from the boundary: checked)
+    # every node a regular row jumps to must be interior (expected that far from the boundary; checked)
     i, j = np.divmod(pflat, ny)
     lab = np.asarray(labels)
     for a, c in set(zip(di[used].tolist(), dj[used].tolist())):
@@ -152,7 +151,5 @@ def regular_rows(grid: Grid, labels: np.ndarray, pflat: np.ndarray, domain, prob
         off[k, :len(e)] = dp[k, e]
         head[k, :len(e)] = T[k, e] % nt
         rate[k, :len(e)] = R[k, e]
-    diag = np.where(used, R, 0.0) @ np.ones(R.shape[1])
-    if st.exit_rates is not None and st.exit_rates.size:
-        diag = diag + st.exit_rates @ np.ones(st.exit_rates.shape[1])
+    diag = np.where(used, R, 0.0) @ np.ones(R.shape[1])  # the probe has no exits (returned above)
     return regular, (off, head, rate, diag)
