@@ -240,8 +240,11 @@ class Replanner:
             return next((k for k, p in self._added.items() if p.covers(shapely.Point(x, y))), None)
 
     # -- fields ---------------------------------------------------------------------------------
-    def _placed(self, mission_legs, names) -> list[PlacedLeg]:
-        """Fields for planned legs (memory, disk cache, else solved together), placed in the world."""
+    def _placed(self, mission_legs, names=None) -> list[PlacedLeg]:
+        """Fields for planned legs (memory, disk cache, else solved together), placed in the world;
+        ``names`` default to the leg's domain name after the arena version it was planned in."""
+        if names is None:
+            names = [f"{self._version}:{m.domain.name}" for m in mission_legs]
         from ..missions.cache import cached, field_cache_path
 
         h, n_theta = self.resolution
@@ -273,8 +276,7 @@ class Replanner:
     # -- planning -------------------------------------------------------------------------------
     def plan(self, start) -> list[PlacedLeg]:
         """A whole route from ``start`` (x, y mm, θ rad) to the goal through the arena as it is now."""
-        plan = plan_route(self.arena(), start, self.goal, self.settings)
-        return self._placed(plan.legs, [f"{self._version}:{m.domain.name}" for m in plan.legs])
+        return self._placed(plan_route(self.arena(), start, self.goal, self.settings).legs)
 
     def rest(self, legs: list[PlacedLeg], i: int) -> list[PlacedLeg]:
         """The route on from the goal of ``legs[i]`` (a waypoint just reached): the old legs after
@@ -288,7 +290,7 @@ class Replanner:
         if len(old) == len(plan.legs) and np.allclose(old_wps, plan.waypoints[1:], atol=self.settings.goal_radius_mm / 4):
             return old
         self.counts["rest_replans"] += 1
-        return self._placed(plan.legs, [f"{self._version}:{m.domain.name}" for m in plan.legs])
+        return self._placed(plan.legs)
 
     def recovery(self, pose, legs: list[PlacedLeg], i: int, invalid=()) -> list[PlacedLeg]:
         """From a pose off the plan (``legs[i]`` being flown): one leg to the farthest goal of
@@ -353,7 +355,7 @@ class Replanner:
         for j, g in goals:
             m = leg(p, g, room, False) if fits(p, g) else None
             if m is not None:
-                return self._placed([m], [f"{self._version}:{m.domain.name}"]) + legs[j + 1:]
+                return self._placed([m]) + legs[j + 1:]
         # two legs, through a point on the way to a goal
         for j, g in goals:
             if not float(np.hypot(*(g - p))) <= longest + s.max_leg_mm:
@@ -375,9 +377,8 @@ class Replanner:
             a = leg(p, mid, room, False) if fits(p, mid) else None
             if a is not None:
                 plan = plan_route(arena, (mid[0], mid[1], 0.0), self.goal, s)
-                return self._placed([a, *plan.legs], [f"{self._version}:{m.domain.name}" for m in (a, *plan.legs)])
-        plan = plan_route(arena, (x, y, float(pose[2])), self.goal, s)
-        return self._placed(plan.legs, [f"{self._version}:{m.domain.name}" for m in plan.legs])
+                return self._placed([a, *plan.legs])
+        return self._placed(plan_route(arena, (x, y, float(pose[2])), self.goal, s).legs)
 
     def turn_diameter_mm(self) -> float:
         """The diameter of the profile's tightest turn (mm): the room a robot needs to turn round."""
