@@ -6,6 +6,7 @@ import pytest
 
 import srhc_pde
 from srhc_pde.core.errors import ArgumentError
+from srhc_pde.core.feedback import node_commands
 from srhc_pde.core.grid import INTERIOR, classify_nodes
 from srhc_pde.core.patch import GoalPatch
 from srhc_pde.numerics import assembly
@@ -22,11 +23,9 @@ def _pair(domain, model, h, nt, scheme):
             Discretization(*args, scheme=scheme, domain=domain, from_tables=False))
 
 
-@pytest.mark.parametrize("name,h,nt", [("straight", 4.0, 16), ("left", 2.0, 32), ("right", 3.0, 8)])
-@pytest.mark.parametrize("scheme", ["aligned", "upwind"])
-def test_table_rows_are_the_assembled_matrix_entry_by_entry(domains, model, name, h, nt, scheme):
-    fast, slow = _pair(domains[name], model, h, nt, scheme)
-    got, want = fast.system(), slow.system()
+def _assert_same_system(fast, slow, nt):
+    """fast's system at nt headings is slow's permuted to the sweep order, entry by entry."""
+    got, want = fast.system(nt), slow.system(nt)
     perm = fast.natural(nt, np.arange(len(want.b)))  # flat order → position in the sweep order
     P = np.argsort(perm)
     assert not np.array_equal(P, np.arange(len(P)))  # really another order
@@ -41,6 +40,14 @@ def test_table_rows_are_the_assembled_matrix_entry_by_entry(domains, model, name
     np.testing.assert_array_equal(G.indptr, W.indptr)
     np.testing.assert_array_equal(G.indices, W.indices)
     np.testing.assert_allclose(G.data, W.data, rtol=1e-15, atol=0)
+    return got, want, P
+
+
+@pytest.mark.parametrize("name,h,nt", [("straight", 4.0, 16), ("left", 2.0, 32), ("right", 3.0, 8)])
+@pytest.mark.parametrize("scheme", ["aligned", "upwind"])
+def test_table_rows_are_the_assembled_matrix_entry_by_entry(domains, model, name, h, nt, scheme):
+    fast, slow = _pair(domains[name], model, h, nt, scheme)
+    got, want, P = _assert_same_system(fast, slow, nt)
     x = np.random.default_rng(1).random(len(P))
     np.testing.assert_array_equal(fast.layout(nt, fast.natural(nt, x)), x)
     # the smoother needs no reordered copy, and sweeps the rows in the same order: the same iterate
@@ -52,6 +59,33 @@ def test_table_rows_are_the_assembled_matrix_entry_by_entry(domains, model, name
     # and so does the V-cycle over both levels
     ml, ml_ref = AngularMultigrid(got.A, nt, fast, coarsest=4), AngularMultigrid(want.A, nt, slow, coarsest=4)
     np.testing.assert_allclose(fast.natural(nt, ml.apply(r[P])), ml_ref.apply(r), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("profile", ["octoroach", "octoroach_slow"])
+@pytest.mark.parametrize("scheme", ["aligned", "upwind"])
+def test_closed_loop_rows_come_from_one_table_per_command(domains, model, profile, scheme):
+    d = domains["left"]
+    field = srhc_pde.solve_field(d, model, h=3.0, n_theta=16, scheme=scheme)
+    prof = srhc_pde.load_profile(profile)
+    c = node_commands(field, prof).ravel()[field.grid.nodes_labelled(field.labels, INTERIOR)]
+    assert len(np.unique(c)) > 2  # several commands in use, each its own table
+    args = (field.grid, field.labels, prof.speeds[c], model.sigma)
+    kw = dict(omega=prof.rates[c], scheme=scheme, domain=d, classes=c)
+    fast, slow = Discretization(*args, **kw), Discretization(*args, **kw, from_tables=False)
+    assert fast.from_tables
+    for nt in (16, 8):  # the coarse level's commands are injected as the coefficients are
+        _assert_same_system(fast, slow, nt)
+
+
+def test_closed_loop_solve_is_the_assembled_solve(domains, model, monkeypatch):
+    d = domains["right"]
+    field = srhc_pde.solve_field(d, model, h=2.0, n_theta=32)
+    prof = srhc_pde.load_profile("octoroach_slow")
+    fast = srhc_pde.closed_loop_field(field, prof, model, tol=1e-12)
+    monkeypatch.setattr(assembly, "build_table_system", lambda *a, **k: (None, None))
+    slow = srhc_pde.closed_loop_field(field, prof, model, tol=1e-12)
+    assert abs(fast.g - slow.g).max() <= 1e-8
+    assert fast.stats["iterations"] == slow.stats["iterations"]
 
 
 @pytest.mark.parametrize("patch", [None, GoalPatch(0.5, margin=6.0)])
@@ -67,11 +101,18 @@ def test_solve_is_the_assembled_solve(domains, model, monkeypatch, patch):
         assert abs(fast.patch.g - slow.patch.g).max() <= 1e-8
 
 
-def test_only_constant_coefficients_come_from_tables(domains, model):
+def test_only_piecewise_constant_coefficients_come_from_tables(domains, model):
     d = domains["straight"]
     grid = make_grid(d, 4.0, 16)
     labels = classify_nodes(grid, d)
     n = grid.nodes_labelled(labels, INTERIOR).size
-    assert not Discretization(grid, labels, model.v, model.sigma, omega=0.3, scheme="aligned", domain=d).from_tables
-    with pytest.raises(ArgumentError, match="constant speed"):
-        Discretization(grid, labels, np.full(n, model.v), model.sigma, scheme="aligned", domain=d, from_tables=True)
+    speed = np.where(np.arange(n) % 3 == 0, model.v, 0.5 * model.v)
+    assert Discretization(grid, labels, model.v, model.sigma, omega=0.3, scheme="aligned", domain=d).from_tables
+    assert not Discretization(grid, labels, speed, model.sigma, scheme="aligned", domain=d).from_tables
+    with pytest.raises(ArgumentError, match="constant sigma"):
+        Discretization(grid, labels, speed, model.sigma, scheme="aligned", domain=d, from_tables=True)
+    with pytest.raises(ArgumentError, match="constant within each class"):  # classes that do not fit the speeds
+        Discretization(grid, labels, speed, model.sigma, scheme="aligned", domain=d, classes=np.zeros(n, int)).system()
+    fine = Discretization(grid, labels, speed, model.sigma, scheme="aligned", domain=d, classes=np.arange(n) % 3 > 0)
+    slow = Discretization(grid, labels, speed, model.sigma, scheme="aligned", domain=d, from_tables=False)
+    _assert_same_system(fine, slow, 16)

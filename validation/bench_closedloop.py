@@ -5,20 +5,19 @@ own field solve (not timed). Prints a table and writes JSON to
 
     python -m validation.bench_closedloop                         # left and a 140 × 200 mm corridor leg
     python -m validation.bench_closedloop --profiles octoroach octoroach_slow --repeat 3
+    python -m validation.bench_closedloop --against /tmp/before   # A/B, alternating, against another tree
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import statistics
-import subprocess
-import sys
 import time
+from pathlib import Path
 
-from validation.common import RESULTS, ROOT, machine, stamp, write_json
+from validation.common import RESULTS, ROOT, commit, machine, run_in_tree, stamp, write_json
 
 CASES = ("left", "corridor")
 
@@ -58,35 +57,41 @@ def main(argv=None) -> int:
     p.add_argument("--profiles", nargs="+", default=["octoroach", "octoroach_slow"])
     p.add_argument("--repeat", type=int, default=3, help="fresh processes per case; the median total is kept")
     p.add_argument("--json", default=str(RESULTS / "bench_closedloop.json"))
+    p.add_argument("--against", metavar="TREE", help="also run each case with the package of this tree "
+                   "(a checkout of another commit), alternating with this one")
     p.add_argument("--case", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.case:
         print(json.dumps(run_case(*args.case)))
         return 0
+    trees = [("this", ROOT)] + ([("against", Path(args.against).resolve())] if args.against else [])
     rows = []
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    print(f"{'case':<9} {'profile':<15} {'unknowns':>10} {'assembly':>8} {'set-up':>7} {'solve':>7} {'total':>7} "
-          f"{'its':>4} {'peak MB':>8}   totals")
+    print(f"{'case':<9} {'profile':<15} {'tree':<8} {'unknowns':>10} {'assembly':>8} {'set-up':>7} {'solve':>7} "
+          f"{'total':>7} {'its':>4} {'peak MB':>8}   totals")
     for case in args.cases:
         for prof in args.profiles:
-            runs = []
+            runs = {name: [] for name, _ in trees}
             for _ in range(args.repeat):
-                out = subprocess.run([sys.executable, "-m", "validation.bench_closedloop", "--case", case, prof],
-                                     capture_output=True, text=True, env=env, cwd=ROOT)
-                if out.returncode != 0:
-                    print(out.stderr, file=sys.stderr)
-                    return 1
-                runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
-            med = sorted(runs, key=lambda r: r["total_s"])[(len(runs) - 1) // 2]
-            rows.append({**med, "totals_s": [r["total_s"] for r in runs],
-                         "median_total_s": statistics.median(r["total_s"] for r in runs)})
-            r = rows[-1]
-            print(f"{case:<9} {prof:<15} {r['unknowns']:>10,} {r['assembly_s']:>8.2f} {r['setup_s']:>7.2f} "
-                  f"{r['solve_s']:>7.2f} {r['total_s']:>7.2f} {r['iterations']:>4d} {r['peak_rss_mb']:>8.0f}   "
-                  + " ".join(f"{t:.2f}" for t in r["totals_s"]), flush=True)
+                for name, tree in trees:  # alternating, so both trees see the same machine load
+                    runs[name].append(run_in_tree(tree, "validation.bench_closedloop", ["--case", case, prof]))
+                    if runs[name][-1] is None:
+                        return 1
+            for name, _ in trees:
+                med = sorted(runs[name], key=lambda r: r["total_s"])[(len(runs[name]) - 1) // 2]
+                rows.append({**med, "tree": name, "totals_s": [r["total_s"] for r in runs[name]],
+                             "median_total_s": statistics.median(r["total_s"] for r in runs[name])})
+                r = rows[-1]
+                print(f"{case:<9} {prof:<15} {name:<8} {r['unknowns']:>10,} {r['assembly_s']:>8.2f} "
+                      f"{r['setup_s']:>7.2f} {r['solve_s']:>7.2f} {r['total_s']:>7.2f} {r['iterations']:>4d} "
+                      f"{r['peak_rss_mb']:>8.0f}   " + " ".join(f"{t:.2f}" for t in r["totals_s"]), flush=True)
+            if args.against:
+                print(f"  median total, this tree / against: {rows[-2]['total_s'] / rows[-1]['total_s']:.2f}",
+                      flush=True)
     print(machine())
-    write_json(args.json, stamp("bench_closedloop", {"date": time.strftime("%Y-%m-%d %H:%M:%S"),
-                                                     "repeat": args.repeat, "rows": rows}))
+    doc = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "repeat": args.repeat, "rows": rows}
+    if args.against:
+        doc.update(against=str(trees[1][1]), against_commit=commit(trees[1][1]))
+    write_json(args.json, stamp("bench_closedloop", doc))
     return 0
 
 

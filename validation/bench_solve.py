@@ -29,13 +29,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
-import subprocess
 import sys
 import time
 from pathlib import Path
-from validation.common import RESULTS, ROOT, commit, machine, stamp, write_json
+from validation.common import RESULTS, ROOT, commit, machine, run_in_tree, stamp, write_json
 
 
 
@@ -85,18 +83,8 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol:
 
 def _run_subprocess(tree: Path, case: list, tol, goal_patch=None) -> dict | None:
     """One case in a fresh process importing the package from ``tree``; None (stderr shown) on failure."""
-    # -P: no current directory in front, so ``tree``'s srhc_pde is the one measured (validation is
-    # this repository's package wherever ``tree`` has none)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(ROOT)])}
-    t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-P", "-m", "validation.bench_solve", "--case", *case] + ([] if tol is None else ["--tol", str(tol)])
-                         + ([] if goal_patch is None else ["--goal-patch", str(goal_patch)]),
-                         capture_output=True, text=True, env=env, cwd=tree)
-    if out.returncode != 0:
-        print(out.stderr, file=sys.stderr)
-        return None
-    # the whole process: interpreter start, imports, domain file, solve, exit
-    return {**json.loads(out.stdout.strip().splitlines()[-1]), "process_s": time.perf_counter() - t0}
+    return run_in_tree(tree, "validation.bench_solve", ["--case", *case] + ([] if tol is None else ["--tol", tol])
+                       + ([] if goal_patch is None else ["--goal-patch", goal_patch]))
 
 
 def _median_run(runs: list, tree: str) -> dict:

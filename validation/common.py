@@ -14,13 +14,15 @@ import json
 import os
 import platform
 import subprocess
+import sys
+import time
 from pathlib import Path
 
 from srhc_pde.missions.mission import relocated_mission_text
 from srhc_pde.numerics.assembly import SCHEME_REVISION
 
 __all__ = ["ROOT", "RESULTS", "commit", "machine", "stamp", "save_result", "write_json", "wall_course_file",
-           "SCHEME_REVISION"]
+           "run_in_tree", "SCHEME_REVISION"]
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "validation" / "results"
@@ -36,6 +38,22 @@ def commit(tree: Path = ROOT) -> str:
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def run_in_tree(tree: Path, module: str, args: list) -> dict | None:
+    """``python -m module args`` in a fresh process importing the package from ``tree``: the JSON
+    of its last output line with ``process_s`` (the whole process: interpreter start, imports,
+    work, exit) added; None (its stderr shown) on failure."""
+    # -P: no current directory in front, so ``tree``'s srhc_pde is the one measured (validation is
+    # this repository's package wherever ``tree`` has none)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(ROOT)])}
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-P", "-m", module, *map(str, args)], capture_output=True, text=True,
+                         env=env, cwd=tree)
+    if out.returncode != 0:
+        print(out.stderr, file=sys.stderr)
+        return None
+    return {**json.loads(out.stdout.strip().splitlines()[-1]), "process_s": time.perf_counter() - t0}
 
 
 def machine() -> dict:

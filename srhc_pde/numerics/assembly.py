@@ -308,11 +308,20 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
     return _system(blocks, unknowns, node_values)
 
 
-def build_table_system(grid: Grid, labels: np.ndarray, speed: float, sigma: float, goal_value: GoalValue = 1.0,
-                       scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0):
-    """The system of :func:`build_system` for constant coefficients and no θ-drift, in the sweep
+def build_table_system(grid: Grid, labels: np.ndarray, speed, sigma: float, goal_value: GoalValue = 1.0,
+                       scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0, omega=0.0,
+                       classes: np.ndarray | None = None):
+    """The system of :func:`build_system` for piecewise-constant coefficients, in the sweep
     (quadrant) order, with its regular rows written from per-heading tables
     (:mod:`srhc_pde.numerics.tablerows`).
+
+    Parameters
+    ----------
+    speed, omega : float, or (n,) arrays over the interior unknowns (flat order) with ``classes``
+    sigma : float
+    classes : (n,) int array, optional
+        A class per interior unknown within which speed and omega are constant (a closed loop's
+        command index); checked. None: speed and omega are scalars.
 
     Returns
     -------
@@ -334,14 +343,20 @@ def build_table_system(grid: Grid, labels: np.ndarray, speed: float, sigma: floa
     if n == 0 or len(pflat) * nt != n:
         return None, None
     heading = np.arange(nt)
+    speed, omega, classes, per_class = _class_values(speed, omega, classes, n)
 
-    def stencil(ranks):
-        m = len(ranks) * nt
-        return SCHEMES[scheme](grid, labels, (pflat[ranks][:, None] * nt + heading).ravel(), domain=domain,
-                               speed=_as_interior(speed, m, "speed"), sigma=_as_interior(sigma, m, "sigma"),
-                               omega=np.zeros(m))
+    def stencil(ranks, cls=None):
+        rows = (ranks[:, None] * nt + heading).ravel()
+        m = len(rows)
+        if cls is not None:
+            s, w = per_class[0][cls], per_class[1][cls]
+        else:
+            s, w = (speed, omega) if classes is None else (speed[rows], omega[rows])
+        return SCHEMES[scheme](grid, labels, unknowns[rows], domain=domain,
+                               speed=_as_interior(s, m, "speed"), sigma=_as_interior(sigma, m, "sigma"),
+                               omega=_as_interior(w, m, "omega"))
 
-    regular, table = regular_rows(grid, labels, pflat, domain, stencil)
+    regular, table = regular_rows(grid, labels, pflat, domain, stencil, len(per_class[0]))
     if table is None:
         return None, None
     index, node_values = _numbering(grid, labels, unknowns, goal_value)
@@ -364,8 +379,35 @@ def build_table_system(grid: Grid, labels: np.ndarray, speed: float, sigma: floa
     ordering = quadrant_ordering(grid, unknowns)
     perm = ordering[0]
     A = table_matrix(grid, pflat, perm, regular, table,
-                     (first, np.cumsum(np.concatenate(counts)), np.concatenate(indices), np.concatenate(data)))
+                     (first, np.cumsum(np.concatenate(counts)), np.concatenate(indices), np.concatenate(data)),
+                     classes=classes)
     return LinearSystem(A, b[perm], unknowns[perm], node_values), ordering
+
+
+def _class_values(speed, omega, classes, n):
+    """Speed and omega (scalars, or over the n unknowns), the classes (renumbered over those in
+    use; None for scalars), and the speed and omega of each class (checked constant there)."""
+    if classes is None:
+        if np.ndim(speed) or np.ndim(omega):
+            raise ArgumentError("coefficients given per node need their classes")
+        return (float(speed), float(omega), None,
+                (np.array([float(speed)]), np.array([float(omega)])))
+    classes = np.asarray(classes)
+    if classes.shape != (n,) or not np.can_cast(classes, np.int64, "safe") or n and classes.min() < 0:
+        raise ArgumentError(f"classes must be {n} non-negative integers, one per interior unknown")
+    classes = classes.astype(np.int64, copy=False)
+    used = np.bincount(classes, minlength=1) > 0
+    classes = (np.cumsum(used) - 1)[classes]  # numbered 0 … C − 1 over the classes in use
+    speed, omega = _as_interior(speed, n, "speed"), _as_interior(omega, n, "omega")
+    C = int(used.sum())
+    per = []
+    for v in (speed, omega):
+        table = np.zeros(C)
+        table[classes] = v
+        if not np.array_equal(table[classes], v):
+            raise ArgumentError("speed and omega must be constant within each class")
+        per.append(table)
+    return speed, omega, classes, tuple(per)
 
 
 @contextlib.contextmanager
@@ -388,19 +430,25 @@ class Discretization(HeadingLevels):
 
     ``from_tables``: write the regular rows from per-heading tables and the whole matrix in sweep
     order (:func:`build_table_system`); its systems are then in that order (:meth:`natural` and
-    :meth:`layout` convert). Default: where the coefficients are constants with no θ-drift and the
-    domain is given; False assembles every row in flat order (:func:`build_system`).
+    :meth:`layout` convert). Default: where σ is a constant, speed and θ-drift are constants or
+    constant within each of the given ``classes`` (an int array over the interior unknowns, as
+    the coefficient arrays: a closed loop's command per node), and the domain is given; False
+    assembles every row in flat order (:func:`build_system`).
     """
 
     def __init__(self, grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
-                 scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0, from_tables: bool | None = None):
+                 scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0, from_tables: bool | None = None,
+                 classes: np.ndarray | None = None):
         self.grid, self.labels, self.scheme, self.domain = grid, labels, scheme, domain
-        constant = all(not callable(v) and np.ndim(v) == 0 for v in (speed, sigma, omega)) and float(omega) == 0.0
-        if from_tables and not (constant and domain is not None):
-            raise ArgumentError("rows from tables need constant speed and sigma, no omega, and the domain")
-        self.from_tables = constant and domain is not None if from_tables is None else bool(from_tables)
+        scalar = [not callable(v) and np.ndim(v) == 0 for v in (speed, sigma, omega)]
+        piecewise = scalar[1] and (classes is not None or (scalar[0] and scalar[2]))
+        if from_tables and not (piecewise and domain is not None):
+            raise ArgumentError("rows from tables need a constant sigma, speed and omega constant or constant "
+                                "within given classes, and the domain")
+        self.from_tables = piecewise and domain is not None if from_tables is None else bool(from_tables)
         self._orderings: dict[int, tuple] = {}
         self.coef = {"speed": speed, "sigma": sigma, "omega": omega}
+        self.classes = classes
         self.goal_value, self.wall_value = goal_value, wall_value
         self._systems: dict[int, LinearSystem] = {}
 
@@ -423,7 +471,9 @@ class Discretization(HeadingLevels):
                 system = None
                 if self.from_tables:
                     system, ordering = build_table_system(grid, self.labels, c["speed"], c["sigma"], self.goal_value,
-                                                          self.scheme, self.domain, self.wall_value)
+                                                          self.scheme, self.domain, self.wall_value, c["omega"],
+                                                          None if self.classes is None
+                                                          else self._coarse(self.classes, nt))
                     if system is not None:
                         self._orderings[nt] = ordering
                 if system is None:

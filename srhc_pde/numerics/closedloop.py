@@ -75,7 +75,7 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
     sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
     t0 = time.perf_counter()
     family = Discretization(grid, labels, profile.speeds[c], sigma, omega=profile.rates[c], goal_value=goal_value,
-                            scheme=field.meta.get("scheme", "upwind"), domain=field.domain)
+                            scheme=field.meta.get("scheme", "upwind"), domain=field.domain, classes=c)
     system = family.system()
     assembly_s = time.perf_counter() - t0
     p, stats = make_solver(solver, **solver_options)(system.A, system.b, family=family)

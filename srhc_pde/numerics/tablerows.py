@@ -1,10 +1,12 @@
-"""Rows of constant-coefficient operators from per-heading tables, assembled in sweep order.
+"""Rows of piecewise-constant operators from per-heading tables, assembled in sweep order.
 
 With constant coefficients (the uncontrolled g: one speed, one σ, no drift) a row of any scheme
-here depends only on its heading, except within one jump of a wall or the goal circle. Those
-*regular* rows are written from one table of jump rates per heading (:func:`regular_rows`), and
-only the band along the walls and the goal (a fifth of the rows at the default resolution on the
-canonical courses) goes through the scheme's cut-cell code.
+here depends only on its heading, except within one jump of a wall or the goal circle; with
+coefficients constant within classes (a closed loop: one speed and turn rate per command), only
+on its heading and class. Those *regular* rows are written from one table of jump rates per
+class and heading (:func:`regular_rows`), and only the band along the walls and the goal (a fifth
+of the rows at the default resolution on the canonical courses) goes through the scheme's
+cut-cell code.
 
 The matrix is written directly in the quadrant order the smoother sweeps
 (:func:`~srhc_pde.numerics.orderings.quadrant_ordering`), so the angular multigrid needs no
@@ -23,7 +25,7 @@ __all__ = ["regular_rows", "table_matrix"]
 
 
 def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.ndarray, table, irregular_rows,
-                 block: int = 1 << 18):
+                 block: int = 1 << 18, classes: np.ndarray | None = None):
     """The CSR matrix in the order ``perm`` (position → assembled unknown number).
 
     Parameters
@@ -42,6 +44,9 @@ def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.nd
         (``first[rank]`` their first row, −1 for regular nodes), columns numbered as unknowns.
     block : int
         Rows written at a time (bounds the temporaries).
+    classes : (n,) int array, optional
+        Class of each unknown (by unknown number): a regular row of class c at heading k is the
+        table's row ``c·nθ + k``. None: one class.
 
     Returns
     -------
@@ -64,8 +69,9 @@ def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.nd
     reg = regular[r]
     local = np.where(reg, 0, first[r] + k)
     indptr = np.zeros(n + 1, dtype=np.int64)  # written once, block by block (no copies to join)
-    np.cumsum(np.where(reg, width[k], ip[local + 1] - ip[local]), out=indptr[1:])
-    del r, k, local
+    t = k if classes is None else classes[perm] * nt + k  # table row of each position
+    np.cumsum(np.where(reg, width[t], ip[local + 1] - ip[local]), out=indptr[1:])
+    del r, k, t, local
     indices = np.empty(int(indptr[-1]), dtype=itype)
     data = np.empty(len(indices))
     for lo in range(0, n, block):
@@ -73,6 +79,8 @@ def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.nd
         start = indptr[lo:lo + len(r)]
         ri, ii = np.flatnonzero(reg[lo:lo + block]), np.flatnonzero(~reg[lo:lo + block])
         at, kr = start[ri], k[ri]
+        if classes is not None:
+            kr = kr + classes[perm[lo:lo + block][ri]] * nt
         indices[at] = lo + ri
         data[at] = diag[kr]
         base = pflat[r[ri]]
@@ -93,38 +101,43 @@ def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.nd
     return A
 
 
-def regular_rows(grid: Grid, labels: np.ndarray, pflat: np.ndarray, domain, probe):
-    """Which interior planar nodes have the regular rows of a constant-coefficient scheme, and their table.
+def regular_rows(grid: Grid, labels: np.ndarray, pflat: np.ndarray, domain, probe, n_classes: int = 1):
+    """Which interior planar nodes have the regular rows of a piecewise-constant scheme, and its table.
 
-    ``probe(ranks)`` returns the :class:`~srhc_pde.numerics.stencil.Stencil` of all headings of the
-    planar nodes of those ranks. The rows of the node farthest from the walls and the goal circle
-    are the table; a node is regular if it is farther than that table's longest jump plus two
-    cells from both, and every node its jumps reach is interior.
+    ``probe(ranks, c)`` returns the :class:`~srhc_pde.numerics.stencil.Stencil` of all headings of
+    the planar nodes of those ranks with the coefficients of class ``c`` (of ``n_classes``). The
+    rows of the node farthest from the walls and the goal circle are the table; a node is regular
+    if it is farther than the table's longest jump (over all classes) plus two cells from both, and
+    every node a jump of any class reaches is interior.
 
     Returns
     -------
     regular : (P,) bool
     table : tuple or None
-        ``(offset (nθ, E) int64, heading (nθ, E) int64, rate (nθ, E) float, diagonal (nθ,) float)``:
-        the jumps of a regular row at heading k go to the planar node ``pflat + offset`` (flat
-        planar index) at heading ``heading`` with ``rate`` (0 for padding), and its diagonal is
-        ``diagonal[k]``. None when not even the farthest node is regular.
+        ``(offset (C·nθ, E) int64, heading (C·nθ, E) int64, rate (C·nθ, E) float, diagonal (C·nθ,) float)``:
+        the jumps of a regular row of class c at heading k (table row ``c·nθ + k``) go to the planar
+        node ``pflat + offset`` (flat planar index) at heading ``heading`` with ``rate`` (0 for
+        padding), and its diagonal is ``diagonal[c·nθ + k]``. None when not even the farthest node
+        is regular.
     """
     nt, ny = grid.n_theta, grid.ny
     P = len(pflat)
+    none = (np.zeros(P, dtype=bool), None)
+    if P == 0 or n_classes == 0:
+        return none
     pts = grid.points()[pflat]
     cx, cy = domain.goal.center
     clearance = np.minimum(domain.region.distance_to_boundary(pts),
                            np.abs(np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) - domain.goal.radius))
-    none = (np.zeros(P, dtype=bool), None)
-    if P == 0:
-        return none
     r0 = int(np.argmax(clearance))
-    st = probe(np.array([r0]))
-    if st.exit_rates is not None and np.any(st.exit_rates > 0):
+    stencils = [probe(np.array([r0]), c) for c in range(n_classes)]
+    if any(st.exit_rates is not None and np.any(st.exit_rates > 0) for st in stencils):
         return none
-    u0 = pflat[r0] * nt + np.arange(nt)
-    T, R = st.targets, st.rates
+    u0 = np.tile(pflat[r0] * nt + np.arange(nt), n_classes)
+    E0 = max(st.rates.shape[1] for st in stencils)
+    T = np.concatenate([np.pad(st.targets, ((0, 0), (0, E0 - st.targets.shape[1])), constant_values=u0[0])
+                        for st in stencils])
+    R = np.concatenate([np.pad(st.rates, ((0, 0), (0, E0 - st.rates.shape[1]))) for st in stencils])
     dp = T // nt - pflat[r0]  # planar flat offsets of the jumps, and the same as lattice steps:
     di, dj = np.divmod(T // nt, ny)
     di, dj = di - pflat[r0] // ny, dj - pflat[r0] % ny
@@ -143,10 +156,10 @@ def regular_rows(grid: Grid, labels: np.ndarray, pflat: np.ndarray, domain, prob
     if not regular[r0]:
         return none
     E = int(used.sum(axis=1).max())
-    off = np.zeros((nt, E), dtype=np.int64)
-    head = np.tile(np.arange(nt)[:, None], (1, E))
-    rate = np.zeros((nt, E))
-    for k in range(nt):
+    off = np.zeros((len(R), E), dtype=np.int64)
+    head = np.tile(np.tile(np.arange(nt), n_classes)[:, None], (1, E))
+    rate = np.zeros((len(R), E))
+    for k in range(len(R)):
         e = np.flatnonzero(used[k])
         off[k, :len(e)] = dp[k, e]
         head[k, :len(e)] = T[k, e] % nt
