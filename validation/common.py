@@ -41,19 +41,25 @@ def commit(tree: Path = ROOT) -> str:
 
 
 def run_in_tree(tree: Path, module: str, args: list) -> dict | None:
-    """``python -m module args`` in a fresh process importing the package from ``tree``: the JSON
-    of its last output line with ``process_s`` (the whole process: interpreter start, imports,
-    work, exit) added; None (its stderr shown) on failure."""
-    # -P: no current directory in front, so ``tree``'s srhc_pde is the one measured (validation is
-    # this repository's package wherever ``tree`` has none)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(ROOT)])}
-    t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-P", "-m", module, *map(str, args)], capture_output=True, text=True,
-                         env=env, cwd=tree)
+    """``python -m module args`` in a fresh process importing the package ``srhc_pde`` from
+    ``tree`` (a checkout of another commit, or this one) and ``validation`` from this repository,
+    so that both trees are measured by the same code: the JSON of its last output line with
+    ``process_s`` (the whole process: interpreter start, imports, work, exit) added; None (its
+    stderr shown) on failure."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="srhc_tree_") as only:
+        os.symlink(Path(tree).resolve() / "srhc_pde", Path(only) / "srhc_pde")
+        # -P: no current directory in front; the link's folder holds srhc_pde alone
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join([only, str(ROOT)])}
+        t0 = time.perf_counter()
+        out = subprocess.run([sys.executable, "-P", "-m", module, *map(str, args)], capture_output=True, text=True,
+                             env=env, cwd=only)
+        process_s = time.perf_counter() - t0
     if out.returncode != 0:
         print(out.stderr, file=sys.stderr)
         return None
-    return {**json.loads(out.stdout.strip().splitlines()[-1]), "process_s": time.perf_counter() - t0}
+    return {**json.loads(out.stdout.strip().splitlines()[-1]), "process_s": process_s}
 
 
 def machine() -> dict:
