@@ -33,6 +33,8 @@ DOMAIN_HELP = "domain TOML file, or a built-in domain: straight, left, right"
 PROFILE_HELP = "robot profile TOML file, or a built-in profile: octoroach, octoroach_slow"
 MISSION_HELP = "mission TOML file, or the built-in mission wall_course"
 CACHE_HELP = "field cache directory (default $SRHC_PDE_CACHE, else ~/.cache/srhc_pde)"
+MCAP_HELP = ("also write {file} for Foxglove: the scene, the fields and the recorded runs played back (needs "
+             "the viz extra: pip install 'srhc-pde[viz]')")
 INFLATE_HELP = ("keep the tracked point MM off walls and obstacles (default: the profile's half_width_mm; 0: the "
                 "paper's point robot)")
 
@@ -300,6 +302,7 @@ def add_mission(p):
                    help="grid spacing of the closed-loop PDE predictions (default: the fields'); 0.5 roughly halves "
                         "their error near walls at about four times the time, and the summary adds both grids' "
                         "predictions extrapolated to h -> 0")
+    p.add_argument("--mcap", action="store_true", help=MCAP_HELP.format(file="mission.mcap"))
 
 
 def cmd_mission(args) -> int:
@@ -321,9 +324,10 @@ def cmd_mission(args) -> int:
     say = _progress()
     summary = evaluate_mission(mission, args.output, runs=args.runs, continuous_runs=args.continuous_runs,
                                seed=args.seed, workers=args.workers, cache_dir=args.cache, scheduler=args.scheduler,
-                               progress=say, closed_loop_h=args.closed_loop_h)
+                               progress=say, closed_loop_h=args.closed_loop_h, mcap=args.mcap)
     print(summary_markdown(summary))
-    print(f"wrote {args.output}/summary.md, summary.json, figure5.png, fan.png, fan_pure_pursuit.png")
+    print(f"wrote {args.output}/summary.md, summary.json, figure5.png, fan.png, fan_pure_pursuit.png"
+          + (", mission.mcap" if args.mcap else ""))
     if compare is not None:
         from .missions.comparison import compare_controllers, comparison_markdown
 
@@ -354,6 +358,7 @@ def add_plan(p):
     p.add_argument("--n-theta", type=int, default=None, help="headings of the fields (default: the default resolution)")
     _add_workers(p, "the field solves and the Monte Carlo runs")
     p.add_argument("--cache", default=None, help=CACHE_HELP)
+    p.add_argument("--mcap", action="store_true", help=MCAP_HELP.format(file="plan.mcap"))
 
 
 def cmd_plan(args) -> int:
@@ -370,7 +375,8 @@ def cmd_plan(args) -> int:
     x, y, th = args.start
     doc = plan_and_evaluate(arena, (x, y, math.radians(th)), tuple(args.goal), args.output, profile=profile,
                             runs=args.runs, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-                            cache_dir=args.cache, resolution=(args.h, args.n_theta), progress=_progress())
+                            cache_dir=args.cache, resolution=(args.h, args.n_theta), progress=_progress(),
+                            mcap=args.mcap)
     mc = doc["montecarlo"]
     print(f"{doc['arena']}: {len(doc['legs'])} legs, path {doc['path_length_mm']:.0f} mm (clearance "
           f"{doc['clearance_mm']:g} mm), planned in {doc['plan_s']:.2f} s, fields in {doc['fields_s']:.1f} s")
@@ -406,6 +412,8 @@ def add_station(p):
     p.add_argument("--max-wall", type=float, default=None, help="stop after this many seconds")
     _add_workers(p, "new fields")
     p.add_argument("--cache", default=None, help=CACHE_HELP)
+    p.add_argument("--foxglove", type=int, default=None, metavar="PORT", help="also serve the live view for "
+                   "Foxglove on ws://127.0.0.1:PORT (arena, plan, poses, commands; the viz extra)")
 
 
 def cmd_station(args) -> int:
@@ -425,10 +433,12 @@ def cmd_station(args) -> int:
     x, y, th = args.start
     say = _progress()
     say(f"planning from ({x:g}, {y:g}) to ({args.goal[0]:g}, {args.goal[1]:g}) mm (half-width {replanner.inflate:g} mm)")
-    station = Station(replanner, (x, y, math.radians(th)), listen, changes, key, args.output, say=say)
+    station = Station(replanner, (x, y, math.radians(th)), listen, changes, key, args.output, say=say,
+                      foxglove=args.foxglove)
     say(f"listening on tcp://{station.address[0]}:{station.address[1]}"
         + (f", arena changes on udp://{changes[0]}:{changes[1]}" if changes else "")
-        + (", messages signed" if key else ""))
+        + (", messages signed" if key else "")
+        + (f", live view on ws://127.0.0.1:{station.view.port}" if station.view is not None else ""))
     reason = station.run(args.max_wall)
     print(f"station: {reason}; " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in station.counts.items()))
     return 0
@@ -599,6 +609,43 @@ def cmd_cache(args) -> int:
     return 0
 
 
+# -- watch ------------------------------------------------------------------------------------
+def add_watch(p):
+    p.add_argument("--pose", required=True, metavar="SOURCE", help="where the poses come from: any srhc-robot "
+                   "--pose source (udp://HOST:PORT, stdin, replay:FILE, mocap:KIND://HOST?body=NAME)")
+    p.add_argument("--bundle", required=True, metavar="B", help="the controller bundle the robot flies")
+    p.add_argument("--port", type=int, default=8765, help="Foxglove WebSocket port (ws://HOST:PORT)")
+    p.add_argument("--host", default="127.0.0.1", help="interface to serve on (loopback unless told otherwise)")
+    p.add_argument("--max-wall", type=float, default=None, help="stop after this many seconds")
+
+
+def cmd_watch(args) -> int:
+    from .live import watch
+
+    counts = watch(args.pose, args.bundle, args.port, args.host, args.max_wall, progress=_progress())
+    print("watch: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+    return 0
+
+
+# -- log2mcap ---------------------------------------------------------------------------------
+def add_log2mcap(p):
+    p.add_argument("log", metavar="LOG", help="an srhc-robot --log CSV file")
+    p.add_argument("--bundle", required=True, metavar="B", help="the controller bundle the robot flew")
+    p.add_argument("--station-log", default=None, metavar="JSONL",
+                   help="the ground station's station.jsonl of the same run (new plans, invalidations, changes)")
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="the MCAP file to write (replaced)")
+
+
+def cmd_log2mcap(args) -> int:
+    from .lab.mcaplog import log_to_mcap
+
+    done = log_to_mcap(args.log, args.bundle, args.output, args.station_log)
+    print(f"wrote {done.path}: {done.steps} control steps, {done.events} events"
+          + (f"; skipped {done.skipped_rows} unreadable log rows" if done.skipped_rows else "")
+          + (f"; skipped {done.skipped_station_lines} unreadable station lines" if done.skipped_station_lines else ""))
+    return 0
+
+
 COMMANDS = {
     "solve": (add_solve, cmd_solve, "solve a domain's field g and the feedback omega*"),
     "check": (add_check, cmd_check, "validate any input file (domain, arena, mission, profile, field, bundle) and "
@@ -612,6 +659,9 @@ COMMANDS = {
     "plan": (add_plan, cmd_plan, "plan a mission through an arena or map: path, legs, fields, predicted success"),
     "station": (add_station, cmd_station, "ground station: re-plan in flight and stream new legs to srhc-robot "
                                           "--station"),
+    "watch": (add_watch, cmd_watch, "serve a live view of a flying robot and its plan for Foxglove (WebSocket)"),
+    "log2mcap": (add_log2mcap, cmd_log2mcap, "turn an srhc-robot log (with its bundle and the station's log) into "
+                                             "an MCAP file for Foxglove"),
     "validate": (add_validate, cmd_validate, "build the validation report (PDE vs Monte Carlo, convergence, cost)"),
     "cache": (add_cache, cmd_cache, "list, prune or clear the field cache"),
 }

@@ -88,9 +88,20 @@ class Station:
     key : bytes, optional
         The link's shared key (every message signed and checked).
     log_dir : path, optional
+    foxglove : int, optional
+        Also serve the live view on this port (Foxglove WebSocket, loopback;
+        :class:`~srhc_pde.live.LiveView`, the ``viz`` extra): the arena as it is now, the
+        current plan, the robot's reported poses with the station's command for them, and the
+        station's records as events.
     """
 
-    def __init__(self, replanner, start, listen, changes=None, key=None, log_dir=None, say=None):
+    def __init__(self, replanner, start, listen, changes=None, key=None, log_dir=None, say=None,
+                 foxglove: int | None = None):
+        self.view = None
+        if foxglove is not None:
+            from .live import LiveView
+
+            self.view = LiveView(foxglove, name="srhc-pde station")
         self.r, self.start, self.key = replanner, tuple(start), key
         self.say = say or (lambda m: None)
         self.ctrl = replanner.controller(self.start, blocking=False)
@@ -122,6 +133,15 @@ class Station:
     def _record(self, kind: str, **fields) -> None:
         if self.log is not None:
             self.log.write(json.dumps({"t": time.time(), "kind": kind, **fields}, default=str) + "\n")
+        if self.view is not None and kind != "pose":
+            self.view.event("station", kind, fields)
+            if kind in ("plan", "change", "hello"):
+                self._show_plan()
+
+    def _show_plan(self) -> None:
+        """The live view's scene: the arena as it is now and the station's current plan."""
+        true, _ = self.r.free()
+        self.view.show_plan([p.leg for p in self.ctrl.legs], arena_free=true)
 
     def _id(self, placed) -> str:
         key = id(placed)
@@ -201,7 +221,9 @@ class Station:
         self.counts["poses"] += 1
         x, y, th, t = (float(head[k]) for k in ("x", "y", "theta", "t"))
         self._record("pose", x=x, y=y, theta=th, pose_t=t, leg=head.get("leg"), generation=head.get("generation"))
-        self.ctrl.step(x, y, th, t)
+        cmd = self.ctrl.step(x, y, th, t)
+        if self.view is not None:
+            self.view.step(x, y, th, cmd)
         self._sync(sock)
 
     def _sync(self, sock) -> None:
@@ -304,6 +326,8 @@ class Station:
             self._record("end", counts=self.counts)
             if self.log is not None:
                 self.log.close()
+            if self.view is not None:
+                self.view.close()
 
 
 def address(url: str, scheme: str) -> tuple[str, int]:

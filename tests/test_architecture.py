@@ -16,8 +16,8 @@ VALIDATION = REPO / "validation"
 #: The floors, lowest first: a module may import its own floor and the ones below it. ``core`` is
 #: what the robot imports (numpy and the standard library only); ``plots`` and ``parallel`` are
 #: services the layers above use; ``report`` and ``cli`` are the faces.
-LAYERS = ("core", "formats", "parallel", "montecarlo", "numerics", "plots", "missions", "planning", "lab",
-          "station", "inputs", "report", "cli")
+LAYERS = ("core", "formats", "parallel", "montecarlo", "numerics", "plots", "viz", "missions", "planning", "lab",
+          "live", "station", "inputs", "report", "cli")
 #: What the robot side may import besides ``srhc_pde.core``, numpy and the standard library: the
 #: optional transport extras, only inside the runtime's transports.
 ROBOT_EXTRAS = {"transports": {"serial", "motioncapture"}}

@@ -155,8 +155,10 @@ def test_mission_with_controller_comparison(tmp_path, capsys):
 
     out = tmp_path / "m"
     argv = ["mission", str(_one_leg_mission(tmp_path)), "-o", str(out), "--runs", "100", "--workers", "1",
-            "--cache", str(tmp_path / "cache"), "--compare", str(MESHES / "profiles" / "octoroach.toml")]
+            "--cache", str(tmp_path / "cache"), "--compare", str(MESHES / "profiles" / "octoroach.toml"), "--mcap"]
     assert main(argv) == 0
+    assert (out / "mission.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"  # content: tests/test_viz.py
+    assert json.loads((out / "summary.json").read_text())["mcap_s"] > 0
     doc = json.loads((out / "comparison.json").read_text())
     assert [p["profile"] for p in doc["profiles"]] == ["octoroach-slow", "octoroach"]
     for p in doc["profiles"]:

@@ -138,3 +138,35 @@ def test_extrapolated_success_is_first_order_richardson_clipped():
     for hf, hc in ((1.0, 1.0), (2.0, 1.0), (0.0, 1.0)):
         with pytest.raises(ArgumentError, match="0 < h_fine < h_coarse"):
             extrapolated_success(0.5, 0.5, hf, hc)
+
+
+def test_chained_closed_loop_fields_are_cached_by_everything_they_depend_on(coarse_fields, model, tmp_path,
+                                                                            monkeypatch):
+    """closed_loop_legs: the second call loads what the first solved (the same fields, no solve);
+    moving the last leg re-solves the first (its goal data changed) but not the last (goal 1);
+    another profile re-solves both; unchained legs of one field share one entry, the chain's last
+    leg's (also goal 1)."""
+    from srhc_pde.missions.fields import closed_loop_legs
+    from srhc_pde.numerics import closedloop
+
+    prof = load_profile(MESHES / "profiles" / "octoroach.toml")
+    f = coarse_fields["straight"]
+    legs = [Leg(f, Pose(0.0, 0.0, 0.0)), Leg(f, Pose(200.0, 0.0, 0.0))]
+    want = mission_success_fields(legs, prof, model)
+    first = closed_loop_legs(legs, prof, model, tmp_path)
+    for a, b in zip(first, want):
+        assert np.array_equal(a.field.g, b.g)
+    solves = []
+    real = closedloop.closed_loop_field
+    monkeypatch.setattr(closedloop, "closed_loop_field", lambda *a, **k: solves.append(1) or real(*a, **k))
+    again = closed_loop_legs(legs, prof, model, tmp_path)
+    assert not solves and all(np.array_equal(a.field.g, b.field.g) for a, b in zip(again, first))
+    moved = [legs[0], Leg(f, Pose(200.0, 5.0, 0.0))]
+    closed_loop_legs(moved, prof, model, tmp_path)
+    assert len(solves) == 1  # leg 0 only
+    closed_loop_legs(legs, load_profile(MESHES / "profiles" / "octoroach_slow.toml"), model, tmp_path)
+    assert len(solves) == 3
+    alone = closed_loop_legs(legs, prof, model, tmp_path, chained=False)
+    assert len(solves) == 3 and alone[0].field is alone[1].field
+    assert np.array_equal(alone[0].field.g, first[1].field.g)
+    assert len(list(tmp_path.glob("closed-*.npz"))) == 5  # 2 + leg 0 moved + 2 of the other profile

@@ -212,10 +212,11 @@ def test_cli_plan_then_mission_files(tmp_path, capsys):
     arena.write_text(SLALOM)
     out = tmp_path / "plan"
     argv = ["plan", str(arena), "--start", "60", "300", "0", "--goal", "940", "300", "-o", str(out), "--inflate", "0", "--h", "4",
-            "--n-theta", "16", "--runs", "60", "--cache", str(tmp_path / "cache")]
+            "--n-theta", "16", "--runs", "60", "--cache", str(tmp_path / "cache"), "--mcap"]
     assert main(argv) == 0
     doc = json.loads((out / "plan.json").read_text())
     assert doc["montecarlo"]["runs"] == 60
+    assert (out / "plan.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n" and doc["mcap_s"] > 0
     # the chained PDE (continuous feedback) against the plan's own Monte Carlo at 3 Hz: not below its
     # 99 % interval (feedback at 3 Hz does a little worse than continuous, so not above is not asked)
     low, _ = wilson_interval(round(doc["montecarlo"]["success"] * 60), 60, 0.99)

@@ -47,7 +47,7 @@ from ..core.errors import SrhcError, brief, one_line
 from ..core.geometry import planar_pose
 from ..core.runlog import LOG_COLUMNS
 
-__all__ = ["LogError", "Run", "read_logs", "read_lab_logs", "read_bag", "read_motive_csv", "read_vicon_csv", "read_runtime_log", "runs_from_samples",
+__all__ = ["LogError", "Run", "read_logs", "read_lab_logs", "read_bag", "read_motive_csv", "read_vicon_csv", "read_runtime_log", "runs_from_samples", "read_csv_rows",
            "RUNTIME_INTERVAL_S"]
 
 REQUIRED = ("run", "t", "x", "y", "theta", "command")
@@ -303,7 +303,8 @@ def read_bag(path, topic: str, command_topic=None, commands=None, label=None, ch
 
 
 # -- motion-capture CSV exports -------------------------------------------------------------------
-def _read_rows(path: Path) -> list[list[str]]:
+def read_csv_rows(path: Path) -> list[list[str]]:
+    """The rows of a CSV file, cells stripped; LogError naming the file if it is missing or unreadable."""
     if not path.is_file():
         raise LogError(f"{path}: log file not found")
     try:
@@ -323,7 +324,7 @@ def _float(cell: str) -> float:
 def read_motive_csv(path, body: str, commands=None, label=None, up_axis=None, gap_s: float = 1.0) -> list[Run]:
     """Runs of the rigid body ``body`` from an OptiTrack Motive CSV export (see the module docstring)."""
     path = Path(path)
-    rows = _read_rows(path)
+    rows = read_csv_rows(path)
     meta = {rows[0][i]: rows[0][i + 1] for i in range(0, len(rows[0]) - 1, 2)} if rows else {}
     if "Format Version" not in meta:
         raise LogError(f"{path}: not a Motive CSV export (no 'Format Version' in the first line)")
@@ -398,7 +399,7 @@ def _vicon_subject(owner: str) -> str:
 def read_vicon_csv(path, body: str, markers=None, commands=None, label=None, gap_s: float = 1.0) -> list[Run]:
     """Runs of ``body`` from a Vicon Nexus or Tracker CSV export (see the module docstring)."""
     path = Path(path)
-    sections = _vicon_sections(_read_rows(path))
+    sections = _vicon_sections(read_csv_rows(path))
     if not sections:
         raise LogError(f"{path}: not a Vicon CSV export (no section among {', '.join(VICON_SECTIONS)})")
 
@@ -461,7 +462,7 @@ def read_vicon_csv(path, body: str, markers=None, commands=None, label=None, gap
 def read_runtime_log(path, gap_s: float = RUNTIME_INTERVAL_S) -> list[Run]:
     """Runs from ``srhc-robot --log``: the commands it sent, each governing until the next pose."""
     path = Path(path)
-    rows = _read_rows(path)
+    rows = read_csv_rows(path)
     if not rows or tuple(rows[0][:8]) != LOG_COLUMNS[:8]:
         raise LogError(f"{path}: not an srhc-robot log (header wall_s,t,x,y,theta,leg,omega,command,…)")
     data = [r for r in rows[1:] if len(r) >= 8 and r[7] != "event"]

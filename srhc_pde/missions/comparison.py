@@ -84,7 +84,7 @@ def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: i
         alone = best_policy_legs(base, prof, model, cache_dir, say, chained=False)
         chained = best_policy_legs(base, prof, model, cache_dir, say, chained=True)
         starts = leg_starts(m, base)
-        omega_pde = leg_success_pde(base, prof, model, starts)
+        omega_pde = leg_success_pde(base, prof, model, starts, cache_dir)
         rows = []
         for i, leg in enumerate(base):
             q = starts[i][None]
@@ -100,8 +100,8 @@ def compare_controllers(mission: Mission, profiles=(), runs: int = 1000, seed: i
                     row[f"{key}_mc_{mode}"] = _mc_leg(r)
             rows.append(row)
         say(f"profile {prof.name}: the whole mission")
-        mission_row = {"p_star": mission_success_pde(chained, prof, model, starts[0]),
-                       "omega_pde": mission_success_pde(base, prof, model, starts[0])}
+        mission_row = {"p_star": mission_success_pde(chained, prof, model, starts[0], cache_dir),
+                       "omega_pde": mission_success_pde(base, prof, model, starts[0], cache_dir)}
         for key, legs in (("omega", base), ("best", chained)):
             sampled, continuous = mission_monte_carlo(
                 SwitchingController(legs, prof), legs, model, mission.start, runs, hold, seed + 100 * k + 98,

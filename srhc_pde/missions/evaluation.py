@@ -15,37 +15,34 @@ from pathlib import Path
 
 import numpy as np
 
-from ..numerics.closedloop import closed_loop_field, extrapolated_success, mission_success_fields
+from ..numerics.closedloop import extrapolated_success
 from ..montecarlo.missionsim import simulate_mission
 from ..core.controller import SwitchingController
 from ..core.files import staged_files
 from .mission import Mission, leg_starts
-from .fields import mission_legs
+from .fields import closed_loop_legs, mission_legs
 from ..core.purepursuit import PurePursuitController
 
 __all__ = ["evaluate_mission", "summary_markdown", "leg_success_pde", "mission_success_pde", "mission_monte_carlo"]
 
 
-def leg_success_pde(legs, profile, model, starts, **grid) -> list[float]:
+def leg_success_pde(legs, profile, model, starts, cache_dir=None, **grid) -> list[float]:
     """Each leg's closed-loop success probability (PDE) from its start state, the leg alone:
-    the quantized ω* controller, or a best-policy leg's own policy. One solve per distinct field;
-    ``grid`` (``h``, ``n_theta``) solves it on another grid (:func:`closed_loop_field`)."""
-    solved: dict = {}
-    out = []
-    for leg, q in zip(legs, starts):
-        if id(leg.field) not in solved:
-            solved[id(leg.field)] = closed_loop_field(leg.field, profile, model, **grid)
-        out.append(float(solved[id(leg.field)].probability(np.asarray(q)[None])[0]))
-    return out
+    the quantized ω* controller, or a best-policy leg's own policy. One solve per distinct field,
+    cached (:func:`~srhc_pde.missions.fields.closed_loop_legs`); ``grid`` (``h``, ``n_theta``)
+    solves it on another grid (:func:`~srhc_pde.numerics.closedloop.closed_loop_field`)."""
+    solved = closed_loop_legs(legs, profile, model, cache_dir, chained=False, **grid)
+    return [float(leg.field.probability(np.asarray(q)[None])[0]) for leg, q in zip(solved, starts)]
 
 
-def mission_success_pde(legs, profile, model, start_local, **grid) -> float:
+def mission_success_pde(legs, profile, model, start_local, cache_dir=None, **grid) -> float:
     """The whole mission's closed-loop success probability (PDE, legs chained) from leg 0's local
-    start state; for chained best-policy legs that is p* itself. ``grid`` as in :func:`leg_success_pde`."""
+    start state; for chained best-policy legs that is p* itself. The chained fields are cached
+    (:func:`~srhc_pde.missions.fields.closed_loop_legs`); ``grid`` as in :func:`leg_success_pde`."""
     q = np.asarray(start_local)[None]
     if legs[0].field.policy is not None:
         return float(legs[0].field.probability(q)[0])
-    return float(mission_success_fields(legs, profile, model, **grid)[0].probability(q)[0])
+    return float(closed_loop_legs(legs, profile, model, cache_dir, **grid)[0].field.probability(q)[0])
 
 
 def mission_monte_carlo(controller, legs, model, start, runs: int, hold_s: float, seed: int = 0,
@@ -65,7 +62,7 @@ def mission_monte_carlo(controller, legs, model, start, runs: int, hold_s: float
 
 def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_runs: int | None = None,
                      seed: int = 0, workers: int = 1, cache_dir=None, progress=None, scheduler=None,
-                     closed_loop_h: float | None = None) -> dict:
+                     closed_loop_h: float | None = None, mcap: bool = False) -> dict:
     """Run the whole evaluation and write ``out_dir/{summary.md, summary.json, figure5.png, fan.png,
     fan_pure_pursuit.png}`` (together at the end, or not at all).
 
@@ -105,6 +102,10 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     out = Path(out_dir)
     if not out.parent.is_dir():
         raise FileNotFoundError(f"{out}: its parent directory {out.parent} does not exist")
+    if mcap:
+        from ..viz.scene import foxglove_sdk
+
+        foxglove_sdk()
     t0 = time.perf_counter()
     legs = mission_legs(mission, cache_dir=cache_dir, progress=say)
     ctrl = SwitchingController(legs, mission.profile)
@@ -116,9 +117,9 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     grid = {} if closed_loop_h is None else {"h": closed_loop_h}
     say("closed-loop success probability (PDE), per leg and chained"
         + ("" if closed_loop_h is None else f", on grids of h = {closed_loop_h:g} mm"))
-    per_leg = leg_success_pde(legs, mission.profile, mission.model, starts, **grid)
-    p_mission = mission_success_pde(legs, mission.profile, mission.model, starts[0], **grid)
-    extrapolated = _extrapolated(mission, legs, starts, closed_loop_h, per_leg, p_mission, say)
+    per_leg = leg_success_pde(legs, mission.profile, mission.model, starts, cache_dir, **grid)
+    p_mission = mission_success_pde(legs, mission.profile, mission.model, starts[0], cache_dir, **grid)
+    extrapolated = _extrapolated(mission, legs, starts, closed_loop_h, per_leg, p_mission, say, cache_dir)
     mc_sampled, mc_cont = mission_monte_carlo(ctrl, legs, mission.model, mission.start, runs, hold, seed,
                                               continuous_runs, say, workers=workers, scheduler=scheduler, record=50)
     n_cont = len(mc_cont.success)
@@ -167,13 +168,21 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
                              title=f"SRHC, {len(mc_sampled.trajectories)} runs at {mission.feedback_hz:g} Hz")
             plot_mission_fan(legs, wps, mc_pp.trajectories, mc_pp.success, stage / "fan_pure_pursuit.png",
                              title=f"pure pursuit, {len(mc_pp.trajectories)} runs at {mission.feedback_hz:g} Hz")
+        if mcap:
+            from ..viz.mcapfile import write_scene_mcap
+
+            say("writing mission.mcap")
+            t1 = time.perf_counter()
+            write_scene_mcap(stage / "mission.mcap", legs, mission.profile, mc_sampled.trajectories,
+                             mc_sampled.success[:len(mc_sampled.trajectories)], waypoints_mm=wps)
+            summary["mcap_s"] = time.perf_counter() - t1
         summary["wall_s"] = time.perf_counter() - t0
         (stage / "summary.json").write_text(json.dumps(summary, indent=1))
         (stage / "summary.md").write_text(summary_markdown(summary))
     return summary
 
 
-def _extrapolated(mission, legs, starts, closed_loop_h, per_leg, p_mission, say) -> dict | None:
+def _extrapolated(mission, legs, starts, closed_loop_h, per_leg, p_mission, say, cache_dir=None) -> dict | None:
     """With a closed-loop grid at most 2/3 of the fields' (one h for all legs, quantized ω*): the
     predictions on the fields' grid too and both extrapolated to h → 0
     (:func:`~srhc_pde.numerics.closedloop.extrapolated_success`); else None."""
@@ -182,8 +191,8 @@ def _extrapolated(mission, legs, starts, closed_loop_h, per_leg, p_mission, say)
         return None  # (a ratio under 1.5 would amplify what is not first order in h by more than 2)
     h0 = hs.pop()
     say(f"closed-loop success probability (PDE) on the fields' grid (h = {h0:g} mm), to extrapolate to h -> 0")
-    legs0 = leg_success_pde(legs, mission.profile, mission.model, starts)
-    mission0 = mission_success_pde(legs, mission.profile, mission.model, starts[0])
+    legs0 = leg_success_pde(legs, mission.profile, mission.model, starts, cache_dir)
+    mission0 = mission_success_pde(legs, mission.profile, mission.model, starts[0], cache_dir)
     return {"from_h": [h0, closed_loop_h], "fields_grid_mission_success": mission0, "fields_grid_legs": legs0,
             "mission_success": float(extrapolated_success(p_mission, mission0, closed_loop_h, h0)),
             "legs": [float(v) for v in extrapolated_success(per_leg, legs0, closed_loop_h, h0)]}

@@ -3,7 +3,8 @@
 :func:`mission_legs` turns a :class:`~srhc_pde.missions.mission.Mission` into controller legs (one field
 per distinct domain, shared by the legs that use it); in ``max_success`` mode each leg then
 carries the best policy over the profile's commands, chained backwards from the last leg
-(:func:`best_policy_legs`).
+(:func:`best_policy_legs`). The closed-loop success fields of the quantized ω* controller,
+chained the same way, are cached too (:func:`closed_loop_legs`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from ..core.legs import Leg, chained_goal
 from ..core.controller import MODES
 from ..core.errors import MissionError
 
-__all__ = ["mission_legs", "best_policy_legs", "solve_mission_fields"]
+__all__ = ["mission_legs", "best_policy_legs", "closed_loop_legs", "solve_mission_fields"]
 
 
 def _solve_task(args):
@@ -59,6 +60,49 @@ def solve_mission_fields(mission, workers: int = 1, scheduler=None, cache_dir=No
     return out
 
 
+def _chain_key(legs, i: int, chained: bool, profile, model, *extra) -> str:
+    """Cache key of leg i's policy-dependent field: the leg's field, the profile, the model, the
+    scheme revision, ``extra`` and, when chained, every leg from i on (domain, grid, placement)."""
+    from ..numerics.assembly import SCHEME_REVISION
+
+    field = legs[i].field
+    last = i == len(legs) - 1 or not chained
+    tail = [] if last else [[leg.field.domain.digest(), leg.field.grid.describe(), leg.pose.x, leg.pose.y,
+                             leg.pose.phi] for leg in legs[i:]]
+    return cache_key([field.domain.digest(), field.grid.describe(), field.meta.get("scheme"), model.describe(),
+                      profile.describe(), tail, SCHEME_REVISION, *extra])
+
+
+def _chain(legs, profile, model, cache_dir, progress, chained, prefix: str, what: str, solve, extra=lambda i: ()):
+    """Cached per-leg fields of ``solve(field, goal_value)``, last leg first (leg i's goal data
+    are leg i+1's result when ``chained``, else 1); ``extra(i)``: more of leg i's key."""
+    from ..numerics.assembly import SCHEME_REVISION
+
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    out = [None] * len(legs)
+    done: dict = {}  # key → field, for legs that share one (unchained legs of the same field)
+    for i in range(len(legs) - 1, -1, -1):
+        last = i == len(legs) - 1 or not chained
+        goal = 1.0 if last else chained_goal(legs[i], out[i + 1])
+        field = legs[i].field
+        key = _chain_key(legs, i, chained, profile, model, *extra(i))
+        name = field.domain.name
+        if key in done:
+            out[i] = Leg(done[key], legs[i].pose, legs[i].name)
+            continue
+
+        def make(field=field, goal=goal, i=i, name=name, key=key):
+            if progress:
+                progress(f"{what} for leg {i} ({name}, profile {profile.name})")
+            pf = solve(field, goal)
+            pf.meta.update(cache_key=key, scheme_revision=SCHEME_REVISION)
+            return pf
+
+        done[key] = pf = cached(cache / f"{prefix}-{name}-{key}.npz", make, progress, f"leg {i} {what}")
+        out[i] = Leg(pf, legs[i].pose, legs[i].name)
+    return out
+
+
 def best_policy_legs(legs, profile, model, cache_dir=None, progress=None, chained: bool = True):
     """Best-policy fields for controller legs (cached), last leg first.
 
@@ -68,31 +112,29 @@ def best_policy_legs(legs, profile, model, cache_dir=None, progress=None, chaine
     The cache key covers the leg's field, the profile, the model, the scheme revision and, when
     chained, every later leg's domain and placement.
     """
-    from ..numerics.assembly import SCHEME_REVISION
     from ..numerics.policy import best_policy
 
-    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    out = [None] * len(legs)
-    for i in range(len(legs) - 1, -1, -1):
-        last = i == len(legs) - 1 or not chained
-        goal = 1.0 if last else chained_goal(legs[i], out[i + 1])
-        field = legs[i].field
-        tail = [] if last else [[leg.field.domain.digest(), leg.field.grid.describe(), leg.pose.x, leg.pose.y,
-                                 leg.pose.phi] for leg in legs[i:]]
-        key = cache_key([field.domain.digest(), field.grid.describe(), field.meta.get("scheme"), model.describe(),
-                    profile.describe(), tail, SCHEME_REVISION])
-        name = field.domain.name
+    return _chain(legs, profile, model, cache_dir, progress, chained, "best", "best policy",
+                  lambda field, goal: best_policy(field, profile, model, goal_value=goal))
 
-        def make(field=field, goal=goal, i=i, name=name, key=key):
-            if progress:
-                progress(f"best policy for leg {i} ({name}, profile {profile.name})")
-            pf = best_policy(field, profile, model, goal_value=goal)
-            pf.meta.update(cache_key=key, scheme_revision=SCHEME_REVISION)
-            return pf
 
-        pf = cached(cache / f"best-{name}-{key}.npz", make, progress, f"leg {i} best policy")
-        out[i] = Leg(pf, legs[i].pose, legs[i].name)
-    return out
+def closed_loop_legs(legs, profile, model, cache_dir=None, progress=None, chained: bool = True, **solver_options):
+    """Closed-loop success fields of the quantized ω* controller for controller legs (cached),
+    last leg first: :func:`~srhc_pde.numerics.closedloop.mission_success_fields` when ``chained``
+    (``out[i]``: the probability of finishing the mission from leg i), else each leg alone (goal
+    value 1). Keyed as :func:`best_policy_legs`, and by ``solver_options`` (``h``, ``n_theta``,
+    the solver's), which go to :func:`~srhc_pde.numerics.closedloop.closed_loop_field`.
+    """
+    from ..numerics.closedloop import closed_loop_field
+
+    def extra(i):  # the fields' own keys tell a best-policy field (its own policy flown) from the plain one
+        later = legs[i:] if chained else legs[i:i + 1]
+        return sorted(solver_options.items()), [[leg.field.meta.get("cache_key"), leg.field.policy is not None]
+                                                for leg in later]
+
+    return _chain(legs, profile, model, cache_dir, progress, chained, "closed", "closed loop",
+                  lambda field, goal: closed_loop_field(field, profile, model, goal_value=goal, **solver_options),
+                  extra)
 
 
 def mission_legs(mission, cache_dir=None, progress=None, mode: str | None = None):

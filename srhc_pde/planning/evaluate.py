@@ -31,8 +31,10 @@ __all__ = ["plan_and_evaluate"]
 
 def plan_and_evaluate(arena, start, goal, out_dir, profile="octoroach", model=None, settings=None, runs: int = 1000,
                       seed: int = 0, workers: int = 1, scheduler=None, cache_dir=None, resolution=(None, None),
-                      feedback_hz: float = 3.0, progress=None) -> dict:
-    """Plan, write, solve and evaluate (see the module docstring); returns what ``plan.json`` holds."""
+                      feedback_hz: float = 3.0, progress=None, mcap: bool = False) -> dict:
+    """Plan, write, solve and evaluate (see the module docstring); returns what ``plan.json`` holds.
+    With ``mcap`` also ``plan.mcap`` for Foxglove (the arena, route, legs, fields and recorded runs:
+    :mod:`srhc_pde.viz`; needs the viz extra, checked before any work)."""
     from ..missions.mission import load_mission, write_mission
     from .planner import PlanSettings, mission_from_plan, plan_route
 
@@ -41,6 +43,10 @@ def plan_and_evaluate(arena, start, goal, out_dir, profile="octoroach", model=No
     if int(runs) != runs or runs < 1:
         raise ArgumentError(f"runs must be a whole number >= 1, got {runs!r}")
     _check_resolution(resolution, (settings or PlanSettings()).goal_radius_mm)
+    if mcap:
+        from ..viz.scene import foxglove_sdk
+
+        foxglove_sdk()
     plan = plan_route(arena, start, goal, settings)  # a bad request fails before anything is written
     say(f"route: {plan.path_length_mm:.0f} mm with clearance {plan.clearance_mm:g} mm, {len(plan.domains)} legs, "
         f"planned in {plan.plan_s:.2f} s")
@@ -48,7 +54,7 @@ def plan_and_evaluate(arena, start, goal, out_dir, profile="octoroach", model=No
     # the files appear in out_dir together at the end, or not at all
     with staged_files(out) as stage:
         return _solve_and_evaluate(arena, plan, load_mission(write_mission(mission, stage)), stage, out, runs, seed,
-                                   workers, scheduler, cache_dir, say)
+                                   workers, scheduler, cache_dir, say, mcap)
 
 
 def _check_resolution(resolution, goal_radius: float) -> None:
@@ -64,7 +70,7 @@ def _check_resolution(resolution, goal_radius: float) -> None:
 
 
 def _solve_and_evaluate(arena, plan, mission, stage: Path, out: Path, runs, seed, workers, scheduler, cache_dir,
-                        say) -> dict:
+                        say, mcap=False) -> dict:
     """The work of :func:`plan_and_evaluate` on the mission written in ``stage`` (which becomes ``out``)."""
     from ..core.controller import SwitchingController
     from ..missions.evaluation import mission_success_pde
@@ -80,7 +86,7 @@ def _solve_and_evaluate(arena, plan, mission, stage: Path, out: Path, runs, seed
     legs = mission_legs(mission, cache_dir=cache_dir)
     say("closed-loop success probability (PDE, chained)")
     starts = leg_starts(mission, legs)
-    p_pde = mission_success_pde(legs, mission.profile, mission.model, starts[0])
+    p_pde = mission_success_pde(legs, mission.profile, mission.model, starts[0], cache_dir)
     say(f"Monte Carlo: {runs} runs at {mission.feedback_hz:g} Hz feedback")
     mc = simulate_mission(SwitchingController(legs, mission.profile), legs, mission.model, mission.start, runs,
                           hold_s=1.0 / mission.feedback_hz, seed=seed, workers=workers, scheduler=scheduler, record=50)
@@ -116,5 +122,14 @@ def _solve_and_evaluate(arena, plan, mission, stage: Path, out: Path, runs, seed
     plot_plan(plan, legs, mc.trajectories, mc.success, stage / "plan.png",
               title=f"{arena.name}: {len(legs)} legs; PDE (continuous feedback) {p_pde:.3f}, Monte Carlo at "
                     f"{mission.feedback_hz:g} Hz {mc.p:.3f} [{mc.low:.3f}, {mc.high:.3f}]")
+    if mcap:
+        from ..viz.mcapfile import write_scene_mcap
+
+        say("writing plan.mcap")
+        t0 = time.perf_counter()
+        write_scene_mcap(stage / "plan.mcap", legs, mission.profile, mc.trajectories,
+                         mc.success[:len(mc.trajectories)], arena_free=true.free, arena_source=str(arena.source or ""),
+                         path_mm=plan.path, waypoints_mm=plan.waypoints)
+        doc["mcap_s"] = time.perf_counter() - t0
     (stage / "plan.json").write_text(json.dumps(doc, indent=1))
     return doc
