@@ -121,6 +121,8 @@ class Station:
         self._n = 0
         self._seq = 0
         self._reset_robot()
+        if self.view is not None:
+            self._show_plan()
 
     def _reset_robot(self) -> None:
         self.robot_keys: set[str] = set()

@@ -115,3 +115,19 @@ def test_corrupt_npy_header_is_refused_without_warnings():
         warnings.simplefilter("error")
         with pytest.raises(ValueError, match="dtype"):
             read_npy(io.BytesIO(raw[:10] + header + raw[10 + n:]))
+
+
+def test_npz_members_are_deflated_only_where_that_pays(tmp_path):
+    import zipfile
+
+    from srhc_pde.core.files import write_npz
+
+    rng = np.random.default_rng(0)
+    arrays = {"noise": rng.random(300_000), "labels": np.zeros((500, 400), np.int8), "empty": np.zeros(0)}
+    write_npz(tmp_path / "a.npz", arrays)
+    with zipfile.ZipFile(tmp_path / "a.npz") as zf:
+        kinds = {i.filename: i.compress_type for i in zf.infolist()}
+    assert kinds["noise.npy"] == zipfile.ZIP_STORED and kinds["labels.npy"] == zipfile.ZIP_DEFLATED
+    with np.load(tmp_path / "a.npz", allow_pickle=False) as got:
+        for k, v in arrays.items():
+            assert np.array_equal(got[k], v) and got[k].dtype == v.dtype

@@ -62,10 +62,15 @@ def test_station_robot_and_simulated_robot_over_loopback(tmp_path):
     entering the obstacle, flying the plans the station sent (validation/stationloop.py)."""
     from validation.stationloop import run
 
-    doc = run(tmp_path)
+    doc = run(tmp_path, foxglove=True)
     report = {k: v for k, v in doc.items() if not k.endswith(("stderr", "stdout"))}
     assert doc["complete"] and doc["poses_in_obstacle"] == 0, (report, doc["robot_stderr"], doc["station_stderr"])
     assert doc["hello_matches_plan"]  # the bundle is the station's first plan: no records resent
     assert doc["plans_sent"] >= 1 and doc["plans_received"] == doc["plans_sent"] and doc["plans_flown"] >= 1, report
     assert doc["changes"] == 1 and doc["malformed_changes"] == 1 and doc["refused"] == 0, report
     assert doc["passed"], report
+    # the station's live view showed the arena, the plan, the robot's poses with commands, and the change
+    live = doc["live"]
+    assert live.get("/arena", 0) >= 1 and live.get("/legs", 0) >= 2, report  # the first plan, and after the change
+    assert live.get("/robot/pose", 0) >= 10 and live["/robot/pose"] == live.get("/robot/command"), report
+    assert "change" in live["events"] and "plan" in live["events"], report

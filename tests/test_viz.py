@@ -241,63 +241,10 @@ def test_a_damaged_log_or_bundle_is_one_line_and_writes_nothing(flown, tmp_path,
         assert not list(tmp_path.glob("out.*")) and not list(tmp_path.glob(".out.*"))
 
 
-class FoxgloveClient:
-    """A minimal Foxglove WebSocket client: the advertised channels, subscriptions, and each
-    message decoded with the schema its channel advertised."""
-
-    def __init__(self, port):
-        import contextlib
-
-        from websockets.sync.client import connect
-
-        self.stack = contextlib.ExitStack()
-        self.ws = self.stack.enter_context(connect(f"ws://127.0.0.1:{port}",
-                                                   subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]))
-        self.channels, self.subs = {}, {}
-        self._read(0.5)
-
-    def _read(self, timeout):
-        import struct
-
-        try:
-            m = self.ws.recv(timeout=timeout)
-        except TimeoutError:
-            return None
-        if isinstance(m, str):
-            for c in json.loads(m).get("channels", []):
-                self.channels[c["topic"]] = c
-            return self._read(timeout)
-        op, sub, ns = struct.unpack_from("<BIQ", m)
-        assert op == 1
-        return self.subs[sub], ns, self._decode(self.channels[self.subs[sub]], m[13:])
-
-    def _decode(self, channel, data):
-        import base64
-
-        from mcap.records import Schema
-
-        if channel["encoding"] == "json":
-            return json.loads(data)
-        schema = Schema(id=1, name=channel["schemaName"], encoding="protobuf", data=base64.b64decode(channel["schema"]))
-        return protobuf_decoder.DecoderFactory().decoder_for("protobuf", schema)(data)
-
-    def subscribe(self, *topics):
-        subs = []
-        for topic in topics:
-            self.subs[len(self.subs)] = topic
-            subs.append({"id": len(self.subs) - 1, "channelId": self.channels[topic]["id"]})
-        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-
-    def messages(self, timeout=1.0):
-        out = []
-        while (m := self._read(timeout)) is not None:
-            out.append(m)
-            timeout = 0.2
-        return out
-
-
 def test_live_view_serves_the_scene_and_the_pose_it_was_fed(scene):
     pytest.importorskip("websockets")
+    from validation.foxclient import FoxgloveClient
+
     from srhc_pde.live import LiveView
 
     view = LiveView(0)
@@ -306,20 +253,20 @@ def test_live_view_serves_the_scene_and_the_pose_it_was_fed(scene):
         client = FoxgloveClient(view.port)
         client.subscribe("/legs", "/robot/pose", "/robot/command")
         got = client.messages()
-        legs = [m for t, _, m in got if t == "/legs"]  # logged again for the new subscriber
+        legs = [m for t, _, m, _ in got if t == "/legs"]  # logged again for the new subscriber
         assert legs and [e.id for e in legs[-1].entities] == ["leg_0", "leg_1"]
         cmd = {"run": 0, "leg": 1, "name": "Left", "left_gain": 5, "right_gain": 9, "omega": 0.25, "rate": 0.3,
                "speed": 0.03, "reason": ""}
         assert view.step(120.0, -30.0, 2.5, cmd, ns=123_000_000_000)
         assert not view.step(float("nan"), 0.0, 0.0, cmd) and not view.step("x", 0.0, 0.0, cmd)
-        got = {t: (ns, m) for t, ns, m in client.messages()}
+        got = {t: (ns, m) for t, ns, m, _ in client.messages()}
         ns, pose = got["/robot/pose"]
         assert ns == 123_000_000_000 and pose.frame_id == "world"
         assert (pose.pose.position.x, pose.pose.position.y) == pytest.approx((0.12, -0.03))
         assert _yaw(pose.pose.orientation) == pytest.approx(2.5)
         assert got["/robot/command"][1] == cmd
         assert view.counts["steps"] == 1 and view.counts["skipped"] == 2
-        client.stack.close()
+        client.close()
     finally:
         view.close()
 

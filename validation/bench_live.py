@@ -16,11 +16,8 @@ only loads the same bundle and its controller (the part the robot side needs any
 from __future__ import annotations
 
 import argparse
-import base64
-import json
 import socket
 import statistics
-import struct
 import subprocess
 import sys
 import tempfile
@@ -58,11 +55,8 @@ def _bundle(folder: Path) -> Path:
 
 
 def run_rate(bundle: Path, rate_hz: float, n: int) -> dict:
-    from mcap.records import Schema
-    from mcap_protobuf.decoder import DecoderFactory
-    from websockets.sync.client import connect
-
     from srhc_pde.core.bundle import load_bundle
+    from validation.foxclient import FoxgloveClient
 
     x0, y0, th0 = load_bundle(bundle).start
     udp, ws_port = _free_port(socket.SOCK_DGRAM), _free_port()
@@ -70,37 +64,18 @@ def run_rate(bundle: Path, rate_hz: float, n: int) -> dict:
                                "--bundle", str(bundle), "--port", str(ws_port)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        for _ in range(200):  # until it listens
-            try:
-                ws = connect(f"ws://127.0.0.1:{ws_port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"])
-                break
-            except OSError:
-                time.sleep(0.1)
-        else:
-            raise SystemExit(f"the viewer did not start: {viewer.stderr.read() if viewer.poll() is not None else ''}")
-        channels = {}
-        deadline = time.monotonic() + 5
-        while "/robot/pose" not in channels and time.monotonic() < deadline:
-            m = ws.recv(timeout=5)
-            if isinstance(m, str):
-                channels.update({c["topic"]: c for c in json.loads(m).get("channels", [])})
-        pose = channels["/robot/pose"]
-        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": pose["id"]}]}))
-        decode = DecoderFactory().decoder_for("protobuf", Schema(id=1, name=pose["schemaName"], encoding="protobuf",
-                                                                 data=base64.b64decode(pose["schema"])))
+        client = FoxgloveClient(ws_port, wait_s=60)
+        client.subscribe("/robot/pose")
         time.sleep(0.5)
         sent, got = {}, {}
 
         def receive():
             while len(got) < n:
-                try:
-                    m = ws.recv(timeout=3)
-                except TimeoutError:
+                m = client.receive(3.0)
+                if m is None:
                     return
-                if isinstance(m, bytes) and m[0] == 1 and struct.unpack_from("<I", m, 1)[0] == 1:
-                    t = time.perf_counter()
-                    k = round(decode(m[13:]).pose.position.y * 1e3 - y0)  # the pose's index, in mm of y
-                    got.setdefault(k, t)
+                k = round(m[2].pose.position.y * 1e3 - y0)  # the pose's index, in mm of y
+                got.setdefault(k, m[3])
 
         rx = threading.Thread(target=receive)
         rx.start()
@@ -115,6 +90,7 @@ def run_rate(bundle: Path, rate_hz: float, n: int) -> dict:
             t_next += period
             time.sleep(max(0.0, t_next - time.perf_counter()))
         rx.join()
+        client.close()
         rss = _vm(viewer.pid)
         delays = np.array([(got[k] - sent[k]) * 1e3 for k in sent if k in got])
     finally:

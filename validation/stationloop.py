@@ -53,9 +53,25 @@ def _inside_box(x: float, y: float) -> bool:
     return BOX[0][0] <= x <= BOX[1][0] and BOX[0][1] <= y <= BOX[2][1]
 
 
-def run(work, srhc_pde=None, robot_python: str = sys.executable, speedup: float = 10.0, seed: int = 2) -> dict:
+def _watch_live(port: int, seen: dict) -> None:
+    """Count what the station's live view sends (``seen``: topic → messages; ``events``: kinds)."""
+    from validation.foxclient import FoxgloveClient
+
+    client = FoxgloveClient(port, wait_s=30)
+    client.subscribe("/arena", "/legs", "/robot/pose", "/robot/command", "/events")
+    while (m := client.receive(20.0)) is not None:
+        seen[m[0]] = seen.get(m[0], 0) + 1
+        if m[0] == "/events":
+            seen.setdefault("events", []).append(m[2]["kind"])
+    client.close()
+
+
+def run(work, srhc_pde=None, robot_python: str = sys.executable, speedup: float = 10.0, seed: int = 2,
+        foxglove: bool = False) -> dict:
     """Run it in ``work``; returns the figures and ``passed`` (see the module docstring).
-    ``srhc_pde``: the command of the full install (default: this interpreter's ``-m srhc_pde.cli``)."""
+    ``srhc_pde``: the command of the full install (default: this interpreter's ``-m srhc_pde.cli``).
+    ``foxglove``: the station also serves the live view, and a client watches it all along
+    (``live``: the topics it received and how often)."""
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
     cli = [srhc_pde] if srhc_pde else [sys.executable, "-m", "srhc_pde.cli"]
@@ -69,11 +85,15 @@ def run(work, srhc_pde=None, robot_python: str = sys.executable, speedup: float 
     bundle = work / "b.npz"
     subprocess.run(cli + ["export", str(work / "plan" / "mission.toml"), "-o", str(bundle), "--cache", str(cache)],
                    check=True, capture_output=True)
-    port, changes = _free_tcp_port(), free_udp_port()
+    port, changes, ws = _free_tcp_port(), free_udp_port(), _free_tcp_port()
     station = subprocess.Popen(cli + ["station", *common, "--listen", f"tcp://127.0.0.1:{port}", "--changes",
                                       f"udp://127.0.0.1:{changes}", "--key", str(key), "-o", str(work / "log"),
-                                      "--cache", str(cache), "--max-wall", "150", *res],
+                                      "--cache", str(cache), "--max-wall", "150", *res]
+                               + (["--foxglove", str(ws)] if foxglove else []),
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    live: dict = {}
+    if foxglove:
+        threading.Thread(target=_watch_live, args=(ws, live), daemon=True).start()
     time.sleep(3.0)
     p_pose, p_cmd = free_udp_port(), free_udp_port()
     robot = subprocess.Popen([robot_python, "-m", "srhc_robot.cli", "--bundle", str(bundle), "--pose",
@@ -111,7 +131,7 @@ def run(work, srhc_pde=None, robot_python: str = sys.executable, speedup: float 
            "refused": kinds.count("refused") + kinds.count("refused_message"),
            # from the obstacle datagram to the station's log of the robot flying the first plan after it
            "change_to_first_new_leg_s": (flown[0]["t"] - sent_at[0]) if flown and sent_at else None,
-           "robot_stderr": robot_err, "station_stdout": out, "station_stderr": err}
+           "robot_stderr": robot_err, "station_stdout": out, "station_stderr": err, "live": dict(live)}
     doc["passed"] = bool(doc["complete"] and entered == 0 and doc["plans_sent"] >= 1
                          and doc["plans_received"] == doc["plans_sent"] and doc["plans_flown"] >= 1
                          and doc["hello_matches_plan"] and doc["changes"] == 1 and doc["malformed_changes"] == 1

@@ -36,7 +36,7 @@ import numpy as np
 
 from .domain import Domain
 from .errors import ArgumentError, FieldFileError, one_line
-from .files import array_digest, atomic_write, read_npy
+from .files import array_digest, atomic_write, read_npy, write_npz
 from .grid import Grid
 from .lookahead import lookahead, needs_lookahead
 from .patch import GoalPatch, covered
@@ -269,7 +269,7 @@ class Field:
         payload = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
 
         def write(tmp):
-            np.savez_compressed(tmp, meta=payload, **self._arrays())
+            write_npz(tmp, {"meta": payload, **self._arrays()})
 
         try:
             atomic_write(path, write)

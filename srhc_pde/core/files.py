@@ -23,6 +23,28 @@ import numpy as np
 __all__ = ["atomic_write", "staged_files", "array_digest", "read_npy"]
 
 
+def write_npz(path, arrays: dict) -> None:
+    """Write ``arrays`` as an ``.npz`` file (what ``numpy.load`` reads), each member compressed
+    (deflate, level 1) only where 64 pieces across it compress by a tenth or more: a solved field's
+    float64 values hardly compress, and deflating them cost most of a cache write (measured on the
+    default left leg: 1.2 s with ``numpy.savez_compressed``, 28.7 MB of 30)."""
+    import zipfile
+    import zlib
+
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+        for name, arr in arrays.items():
+            arr = np.ascontiguousarray(arr)
+            raw = arr.reshape(-1).view(np.uint8)
+            step = max(1, len(raw) // 64)
+            sample = b"".join(raw[k:k + 4096].tobytes() for k in range(0, len(raw), step))  # 64 pieces across it
+            member = name + ".npy"  # deflated at level 1, the file's default
+            if len(zlib.compress(sample, 1)) > 0.9 * len(sample):
+                member = zipfile.ZipInfo(member, date_time=(1980, 1, 1, 0, 0, 0))
+                member.compress_type = zipfile.ZIP_STORED
+            with zf.open(member, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, arr, allow_pickle=False)
+
+
 def atomic_write(path, write) -> None:
     """Call ``write(tmp_path)`` for a temporary file beside ``path`` (same suffix), then rename it.
 

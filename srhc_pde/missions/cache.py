@@ -58,14 +58,15 @@ def field_cache_key(domain, model, grid, scheme: str) -> str:
     return cache_key([domain.digest(), model.describe(), grid.describe(), scheme, SCHEME_REVISION])
 
 
-def cached(path: Path, make, progress=None, what: str = "field") -> Field:
+def cached(path: Path, make, progress=None, what: str = "field", writer=None) -> Field:
     """The field stored at ``path``, else ``make()`` stored there.
 
     A damaged entry is solved again and replaced. A cache that cannot be written (read-only, full,
     not a directory) costs a warning, not the result: the solved field is returned unsaved.
     Concurrent writers are safe (each write is a rename of a complete file; the last one wins).
     Temporary files of this entry older than :data:`STALE_TEMPORARY_S` (left by a killed
-    process) are removed when it is written.
+    process) are removed when it is written. With ``writer`` (an executor) the entry is written
+    there, so that the caller goes on while it is compressed (the caller waits for the executor).
     """
     limit = max_cache_mb()  # a bad $SRHC_PDE_CACHE_MAX_MB is refused before any work
     if path.is_file():
@@ -79,6 +80,15 @@ def cached(path: Path, make, progress=None, what: str = "field") -> Field:
         except FieldFileError as exc:
             warnings.warn(f"field cache: {exc}; solving again", RuntimeWarning, stacklevel=2)
     field = make()
+    if writer is None:
+        _store(path, field, limit)
+    else:
+        writer.submit(_store, path, field, limit)
+    return field
+
+
+def _store(path: Path, field: Field, limit) -> None:
+    """Write a cache entry (a warning, not an error, when the cache cannot be written)."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale_temporaries(path)
@@ -87,8 +97,7 @@ def cached(path: Path, make, progress=None, what: str = "field") -> Field:
             prune_cache(path.parent, max_mb=limit, keep=path)
     except (OSError, FieldFileError) as exc:
         warnings.warn(f"field cache: cannot store {path} ({exc}); continuing without it", RuntimeWarning,
-                      stacklevel=2)
-    return field
+                      stacklevel=3)
 
 
 def max_cache_mb() -> float | None:

@@ -78,28 +78,32 @@ def _chain(legs, profile, model, cache_dir, progress, chained, prefix: str, what
     are leg i+1's result when ``chained``, else 1); ``extra(i)``: more of leg i's key."""
     from ..numerics.assembly import SCHEME_REVISION
 
+    from concurrent.futures import ThreadPoolExecutor
+
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     out = [None] * len(legs)
     done: dict = {}  # key → field, for legs that share one (unchained legs of the same field)
-    for i in range(len(legs) - 1, -1, -1):
-        last = i == len(legs) - 1 or not chained
-        goal = 1.0 if last else chained_goal(legs[i], out[i + 1])
-        field = legs[i].field
-        key = _chain_key(legs, i, chained, profile, model, *extra(i))
-        name = field.domain.name
-        if key in done:
-            out[i] = Leg(done[key], legs[i].pose, legs[i].name)
-            continue
+    # entries are compressed and written on a thread while the next leg solves (zlib lets go of the GIL)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="srhc-cache-writer") as writer:
+        for i in range(len(legs) - 1, -1, -1):
+            last = i == len(legs) - 1 or not chained
+            goal = 1.0 if last else chained_goal(legs[i], out[i + 1])
+            field = legs[i].field
+            key = _chain_key(legs, i, chained, profile, model, *extra(i))
+            name = field.domain.name
+            if key in done:
+                out[i] = Leg(done[key], legs[i].pose, legs[i].name)
+                continue
 
-        def make(field=field, goal=goal, i=i, name=name, key=key):
-            if progress:
-                progress(f"{what} for leg {i} ({name}, profile {profile.name})")
-            pf = solve(field, goal)
-            pf.meta.update(cache_key=key, scheme_revision=SCHEME_REVISION)
-            return pf
+            def make(field=field, goal=goal, i=i, name=name, key=key):
+                if progress:
+                    progress(f"{what} for leg {i} ({name}, profile {profile.name})")
+                pf = solve(field, goal)
+                pf.meta.update(cache_key=key, scheme_revision=SCHEME_REVISION)
+                return pf
 
-        done[key] = pf = cached(cache / f"{prefix}-{name}-{key}.npz", make, progress, f"leg {i} {what}")
-        out[i] = Leg(pf, legs[i].pose, legs[i].name)
+            done[key] = pf = cached(cache / f"{prefix}-{name}-{key}.npz", make, progress, f"leg {i} {what}", writer)
+            out[i] = Leg(pf, legs[i].pose, legs[i].name)
     return out
 
 
