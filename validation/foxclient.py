@@ -38,10 +38,13 @@ class FoxgloveClient:
 
     def receive(self, timeout: float):
         """The next data message as ``(topic, log time ns, decoded message, arrival perf_counter s)``
-        (channel advertisements read on the way), or None after ``timeout`` s."""
+        (channel advertisements read on the way), or None after ``timeout`` s or once the server
+        closed the connection."""
+        from websockets.exceptions import ConnectionClosed
+
         try:
             m = self.ws.recv(timeout=timeout)
-        except TimeoutError:
+        except (TimeoutError, ConnectionClosed):
             return None
         arrived = time.perf_counter()
         if isinstance(m, str):
