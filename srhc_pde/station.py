@@ -136,7 +136,7 @@ class Station:
         if self.log is not None:
             self.log.write(json.dumps({"t": time.time(), "kind": kind, **fields}, default=str) + "\n")
         if self.view is not None and kind != "pose":
-            self.view.event("station", kind, fields)
+            self.view.event("station", kind, {k: v for k, v in fields.items() if k != "outlines"})
             if kind in ("plan", "change", "hello"):
                 self._show_plan()
 
@@ -195,7 +195,7 @@ class Station:
         self.counts["records_sent"] += len(new)
         self.counts["placements_sent"] += len(entries) - len(new)
         self._record("plan", generation=self.generation, switch=switch, after=after, legs=[e["id"] for e in entries],
-                     records=len(new), bytes=len(payload))
+                     records=len(new), bytes=len(payload), outlines=_outlines(legs, entries))
         self.say(f"plan {self.generation} ({switch}{' after ' + after if after else ''}): {len(entries)} legs, "
                  f"{len(new)} new records ({len(payload) / 1e6:.1f} MB)")
 
@@ -330,6 +330,17 @@ class Station:
                 self.log.close()
             if self.view is not None:
                 self.view.close()
+
+
+def _outlines(legs, entries) -> dict:
+    """Each sent leg's domain outline and goal disc in the world (mm, to 0.1 mm), by leg id: what
+    ``srhc-pde log2mcap`` draws for legs replaced in flight."""
+    out = {}
+    for p, e in zip(legs, entries):
+        gx, gy = p.leg.goal_world()
+        rings = [p.leg.pose.points_to_world(loop).round(1).tolist() for loop in p.leg.field.domain.region.loops]
+        out[e["id"]] = {"rings": rings, "goal": [round(gx, 1), round(gy, 1), p.leg.field.domain.goal.radius]}
+    return out
 
 
 def address(url: str, scheme: str) -> tuple[str, int]:

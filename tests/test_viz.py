@@ -190,8 +190,11 @@ def flown(tmp_path_factory):
     loop.log.close()
     with open(d / "log.csv", "a") as fh:
         fh.write("1765000000.5,2.7,40.1")  # the robot switched off mid-line
-    (d / "station.jsonl").write_text(json.dumps({"t": 1.0, "kind": "plan", "generation": 1, "legs": ["a"]}) + "\n"
-                                     + "not json\n")
+    outline = {"a": {"rings": [[[0, 0], [100, 0], [100, 50], [0, 50]]], "goal": [90, 25, 20]}}
+    (d / "station.jsonl").write_text(
+        json.dumps({"t": 1.0, "kind": "plan", "generation": 1, "legs": ["a"], "outlines": outline}) + "\n"
+        + "not json\n"
+        + json.dumps({"t": 2.0, "kind": "plan", "outlines": {"b": {"rings": [[[0, 0]]], "goal": [0, 0, 1]}}}) + "\n")
     return d, b
 
 
@@ -205,7 +208,7 @@ def test_a_robot_log_as_mcap(flown, capsys):
     assert pde_main(["log2mcap", str(d / "log.csv"), "--bundle", str(d / "wc.npz"), "--station-log",
                      str(d / "station.jsonl"), "-o", str(out)]) == 0
     said = capsys.readouterr().out
-    assert "8 control steps" in said and "skipped 1 unreadable log rows" in said and "1 unreadable station" in said
+    assert "8 control steps" in said and "skipped 1 unreadable log rows" in said and "2 unreadable station" in said
     rows = list(csv.DictReader(open(d / "log.csv")))[:-1]
     steps = [r for r in rows if r["command"] != "event"]
     got = read_mcap(out)
@@ -222,7 +225,11 @@ def test_a_robot_log_as_mcap(flown, capsys):
     events = [m[3] for m in got["/events"]]
     assert {"source": "station", "kind": "plan", "detail": {"generation": 1, "legs": ["a"]}} in events
     assert any(e["source"] == "robot" and "malformed" in e["detail"]["reason"] for e in events)
-    assert len(got["/legs"][0][3].entities) == len(b.legs)
+    assert len(got["/legs"][0][3].entities) == len(b.legs)  # the bundle's legs first
+    replaced = got["/legs"][1][3]  # then the station's plan, replacing them
+    assert got["/legs"][1][2] == 1_000_000_000 and [e.id for e in replaced.entities] == ["leg_a"]
+    assert replaced.deletions[0].type == 1  # every earlier entity
+    np.testing.assert_allclose(_points(replaced.entities[0].lines[0]), [[0, 0], [100, 0], [100, 50], [0, 50]])
 
 
 def test_a_damaged_log_or_bundle_is_one_line_and_writes_nothing(flown, tmp_path, capsys):

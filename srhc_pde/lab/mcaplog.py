@@ -3,7 +3,8 @@ and optionally the ground station's ``station.jsonl``, on the channels of a simu
 (:mod:`srhc_pde.viz.scene`), so that a real run and its simulated fan open side by side.
 
 Messages are stamped with the log's wall-clock time (``wall_s``), the clock the station's log
-uses too. The robot's event rows and every station record go on ``/events``. Rows that cannot
+uses too. The robot's event rows and every station record go on ``/events``; a station plan's
+leg outlines replace the legs on ``/legs`` when it was sent. Rows that cannot
 be read (a line cut short when the robot was switched off, a field that is not a number) are
 skipped and counted; a Stop the robot sent without a valid pose is a command without a pose.
 """
@@ -14,6 +15,8 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from ..core.runlog import LOG_COLUMNS
 from ..viz.mcapfile import mcap_file
@@ -54,10 +57,25 @@ def _station_records(path: Path):
         for line in fh:
             try:
                 rec = json.loads(line)
-                records.append((float(rec.pop("t")), str(rec.pop("kind")), rec))
+                t, kind = float(rec.pop("t")), str(rec.pop("kind"))
+                if "outlines" in rec:
+                    rec["outlines"] = _outlines(rec["outlines"])
+                records.append((t, kind, rec))
             except (ValueError, KeyError, TypeError, AttributeError):
                 bad += 1
     return records, bad
+
+
+def _outlines(doc) -> dict:
+    """A station plan's leg outlines, checked (ValueError, KeyError or TypeError if malformed)."""
+    out = {}
+    for leg_id, shape in doc.items():
+        rings = [np.asarray(ring, float).reshape(-1, 2) for ring in shape["rings"]]
+        gx, gy, r = (float(v) for v in shape["goal"])
+        if not all(np.isfinite(ring).all() and len(ring) >= 3 for ring in rings) or not r > 0:
+            raise ValueError(f"leg {leg_id}: not an outline")
+        out[str(leg_id)] = {"rings": rings, "goal": [gx, gy, r]}
+    return out
 
 
 def log_to_mcap(log, bundle, out, station_log=None) -> LogConversion:
@@ -125,7 +143,10 @@ def log_to_mcap(log, bundle, out, station_log=None) -> LogConversion:
             if is_step:
                 ch.log_step(_ns(t), *(item[1] or (None, None, None)), item[2])
             else:
-                ch.log_event(_ns(t), *item)
+                source, kind, rec = item
+                ch.log_event(_ns(t), source, kind, {k: v for k, v in rec.items() if k != "outlines"})
+                if kind == "plan" and rec.get("outlines"):  # legs replaced in flight
+                    ch.log_outlines(_ns(t), rec["outlines"], rec.get("generation"))
     return LogConversion(out, len(steps), len(events) + len(station), skipped, bad_station)
 
 

@@ -236,6 +236,21 @@ class SceneChannels:
                                                  "goal_radius_mm": dom.goal.radius}, lines=lines))
         self.legs.log(SceneUpdate(entities=ents), log_time=ns)
 
+    def log_outlines(self, ns: int, outlines: dict, generation=None) -> None:
+        """Legs given by their world outlines (a ground station's plan: leg id → ``{"rings": [[[x, y],
+        ...], ...], "goal": [x, y, r]}``, mm), replacing every leg shown before."""
+        from foxglove.messages import SceneEntityDeletion, SceneEntityDeletionType, SceneUpdate
+
+        ents = []
+        for i, (leg_id, shape) in enumerate(outlines.items()):
+            lines = [_line(ring, _palette(i), loop=True) for ring in shape["rings"]]
+            gx, gy, r = shape["goal"]
+            lines.append(_line(_circle((gx, gy), r), (0.85, 0.1, 0.1, 1.0), loop=True, thickness=0.003))
+            ents.append(_entity(ns, f"leg_{leg_id}", {"leg": i, "name": leg_id, "generation": generation,
+                                                      "goal_radius_mm": r}, lines=lines))
+        gone = SceneEntityDeletion(timestamp=_stamp(ns), type=SceneEntityDeletionType.All)
+        self.legs.log(SceneUpdate(deletions=[gone], entities=ents), log_time=ns)
+
     def log_fields(self, legs, ns: int, headings_deg=(0, 90, 180, 270)) -> None:
         """g of every leg at the stored headings nearest the world headings ``headings_deg``."""
         from foxglove.channels import GridChannel
