@@ -126,7 +126,7 @@ def test_failed_solve_leaves_no_file(tmp_path, capsys, monkeypatch):
     def boom(*a, **k):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(field_mod.np, "savez_compressed", boom)  # the write itself fails
+    monkeypatch.setattr(field_mod, "write_npz", boom)  # the write itself fails
     _bad(tmp_path, capsys, ["solve", str(MESHES / "straight.toml"), "--h", "5", "--n-theta", "16",
                             "-o", str(tmp_path / "o.npz")], "No space left")
     assert not any(p.name.startswith(".o.npz") for p in tmp_path.iterdir())

@@ -146,6 +146,16 @@ def test_runs_played_back_one_after_another(scene):
         start = times[-1] + int(RUN_GAP_S * 1e9)
         at += len(live)
     assert at == len(poses)
+    # the trail: cleared at each run's first step, then one segment a step, from the last pose to this one
+    trail = got["/robot/trail"]
+    assert len(trail) == len(poses)
+    for (_, _, _, msg), prev, now in zip(trail[1:], poses, poses[1:]):
+        if msg.deletions:
+            assert not msg.entities
+            continue
+        ends = [[prev[3].pose.position.x, prev[3].pose.position.y], [now[3].pose.position.x, now[3].pose.position.y]]
+        np.testing.assert_allclose(_points(msg.entities[0].lines[0]) / 1e3, ends, atol=1e-12)
+    assert sum(bool(m[3].deletions) for m in trail) == len(scene["runs"])
     fan = {e.id: e for e in got["/runs"][0][3].entities}
     assert set(fan) == {"run_0", "run_1", "run_2"}
 

@@ -25,7 +25,8 @@ Topics (:data:`TOPICS`):
 ``/robot/pose``
     PoseInFrame: the robot's pose at each control step.
 ``/robot/trail``
-    SceneUpdate: the current run's path so far (its last :data:`TRAIL_POINTS` poses).
+    SceneUpdate: the current run's path so far, one segment entity (``trail_<k>``) a step,
+    cleared when a run starts.
 ``/robot/command``
     JSON ``srhc_pde.Command``: the command of each control step (name, gains, ω*, leg, run).
 ``/robot/outcome``
@@ -44,11 +45,10 @@ import numpy as np
 
 from ..core.errors import ArgumentError
 
-__all__ = ["SceneChannels", "TOPICS", "COMMAND_SCHEMA", "OUTCOME_SCHEMA", "EVENT_SCHEMA", "TRAIL_POINTS",
-           "foxglove_sdk", "field_topic", "layout_json"]
+__all__ = ["SceneChannels", "TOPICS", "COMMAND_SCHEMA", "OUTCOME_SCHEMA", "EVENT_SCHEMA", "foxglove_sdk",
+           "field_topic", "layout_json"]
 
 MM = 1e-3  # metres per mm
-TRAIL_POINTS = 200
 
 COMMAND_SCHEMA = {
     "title": "srhc_pde.Command", "type": "object",
@@ -127,39 +127,43 @@ def layout_json(n_legs: int, heading_deg: int = 0) -> str:
         L.SplitItem(proportion=3, content=three_d), L.SplitItem(proportion=1, content=side)])).to_json()
 
 
-def _stamp(ns: int):
-    from foxglove.messages import Timestamp
+_MESSAGES = None
 
-    return Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+def _msg():
+    """``foxglove.messages``, imported once (the per-step helpers below are hot)."""
+    global _MESSAGES
+    if _MESSAGES is None:
+        _MESSAGES = foxglove_sdk().messages
+    return _MESSAGES
+
+
+def _stamp(ns: int):
+    return _msg().Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
 def _pose(x_mm: float, y_mm: float, theta: float):
-    from foxglove.messages import Pose, Quaternion, Vector3
-
-    return Pose(position=Vector3(x=x_mm * MM, y=y_mm * MM, z=0.0),
-                orientation=Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2)))
+    M = _msg()
+    return M.Pose(position=M.Vector3(x=x_mm * MM, y=y_mm * MM, z=0.0),
+                  orientation=M.Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2)))
 
 
 def _color(rgba):
-    from foxglove.messages import Color
-
-    return Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+    return _msg().Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
 
 
 def _line(xy_mm, rgba, loop=False, thickness=0.004):
-    from foxglove.messages import LinePrimitive, LinePrimitiveLineType, Point3
-
-    kind = LinePrimitiveLineType.LineLoop if loop else LinePrimitiveLineType.LineStrip
-    pts = [Point3(x=float(x) * MM, y=float(y) * MM, z=0.0) for x, y in np.asarray(xy_mm, float).reshape(-1, 2)]
-    return LinePrimitive(type=kind, thickness=thickness, scale_invariant=False, points=pts, color=_color(rgba))
+    M = _msg()
+    kind = M.LinePrimitiveLineType.LineLoop if loop else M.LinePrimitiveLineType.LineStrip
+    pts = [M.Point3(x=x * MM, y=y * MM, z=0.0) for x, y in np.asarray(xy_mm, float).reshape(-1, 2).tolist()]
+    return M.LinePrimitive(type=kind, thickness=thickness, scale_invariant=False, points=pts, color=_color(rgba))
 
 
 def _entity(ns: int, id_: str, metadata: dict | None = None, **primitives):
-    from foxglove.messages import KeyValuePair, SceneEntity
-
-    return SceneEntity(timestamp=_stamp(ns), frame_id="world", id=id_, frame_locked=False,
-                       metadata=[KeyValuePair(key=k, value=str(v)) for k, v in (metadata or {}).items()],
-                       **primitives)
+    M = _msg()
+    return M.SceneEntity(timestamp=_stamp(ns), frame_id="world", id=id_, frame_locked=False,
+                         metadata=[M.KeyValuePair(key=k, value=str(v)) for k, v in (metadata or {}).items()],
+                         **primitives)
 
 
 def _circle(center, radius, n=48):
@@ -198,7 +202,7 @@ class SceneChannels:
         self.outcome = self._json("/robot/outcome", OUTCOME_SCHEMA)
         self.events = self._json("/events", EVENT_SCHEMA)
         self._fields: dict[str, object] = {}
-        self._trail: list = []
+        self._trail = None  # [run, segments so far, last point]
 
     def _json(self, topic: str, schema: dict):
         s = self._fg.Schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode())
@@ -287,22 +291,23 @@ class SceneChannels:
         self.runs.log(SceneUpdate(entities=ents), log_time=ns)
 
     def log_step(self, ns: int, x_mm: float | None, y_mm: float | None, theta: float | None, command: dict) -> None:
-        """One control step: the pose, the trail so far and the command (a dict of
-        :data:`COMMAND_SCHEMA`'s fields; a run's first step starts a new trail). A step without
-        a pose (a robot's Stop when no valid pose came: ``x_mm`` None) logs the command alone."""
-        from foxglove.messages import PoseInFrame, SceneUpdate
-
+        """One control step: the pose, the trail's newest segment and the command (a dict of
+        :data:`COMMAND_SCHEMA`'s fields; a run's first step clears the trail). A step without a
+        pose (a robot's Stop when no valid pose came: ``x_mm`` None) logs the command alone."""
+        M = _msg()
         if x_mm is not None:
-            pose = PoseInFrame(timestamp=_stamp(ns), frame_id="world", pose=_pose(x_mm, y_mm, theta))
-            self.pose.log(pose, log_time=ns)
+            self.pose.log(M.PoseInFrame(timestamp=_stamp(ns), frame_id="world", pose=_pose(x_mm, y_mm, theta)),
+                          log_time=ns)
             run = command.get("run", 0)
-            if not self._trail or self._trail[0] != run:
-                self._trail = [run]
-            self._trail.append((x_mm, y_mm))
-            del self._trail[1:-TRAIL_POINTS]
-            if len(self._trail) > 2:
-                ent = _entity(ns, "trail", {"run": run}, lines=[_line(self._trail[1:], (0.2, 0.6, 0.2, 1.0))])
-                self.trail.log(SceneUpdate(entities=[ent]), log_time=ns)
+            if self._trail is None or self._trail[0] != run:  # a new run: a new trail
+                gone = M.SceneEntityDeletion(timestamp=_stamp(ns), type=M.SceneEntityDeletionType.All)
+                self.trail.log(M.SceneUpdate(deletions=[gone]), log_time=ns)
+                self._trail = [run, 0, (x_mm, y_mm)]
+            else:  # one segment a step (a whole trail a step would cost its length each time)
+                _, k, last = self._trail
+                ent = _entity(ns, f"trail_{k}", lines=[_line((last, (x_mm, y_mm)), (0.2, 0.6, 0.2, 1.0))])
+                self.trail.log(M.SceneUpdate(entities=[ent]), log_time=ns)
+                self._trail = [run, k + 1, (x_mm, y_mm)]
         self.command.log(command, log_time=ns)
 
     def log_outcome(self, ns: int, run: int, success: bool, time_s: float, legs_done: int) -> None:
