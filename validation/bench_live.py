@@ -7,7 +7,7 @@ WebSocket client (subscribed to ``/robot/pose``) stamps each pose message when i
 delay is arrival minus send on this process's clock: it includes the UDP hop, the controller
 step the viewer makes for the pose, and the encoding and the socket. The viewer's peak resident
 memory (VmHWM) is read from /proc at the end of each rate's run, beside that of a process that
-only loads the same bundle and its controller (the part the robot side needs anyway). Writes
+loads the same bundle, its controller and its fields without the Foxglove SDK. Writes
 ``validation/results/bench_live.json``.
 
     python -m validation.bench_live [--rates 3 50] [--poses 300]
@@ -102,9 +102,12 @@ def run_rate(bundle: Path, rate_hz: float, n: int) -> dict:
 
 
 def _baseline(bundle: Path) -> float:
-    """Peak RSS (MB) of a process that loads the bundle and its controller and steps it once."""
-    code = ("import resource, sys; from srhc_pde.core.bundle import load_bundle; b = load_bundle(sys.argv[1]); "
-            "c = b.controller(); c.step(*b.start, 0.0); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    """Peak RSS (MB, VmHWM: ru_maxrss of a child carries its parent's) of a process that loads the
+    bundle, steps its controller once and decodes every leg's field, as the viewer does, without
+    the Foxglove SDK."""
+    code = ("import sys; from srhc_pde.core.bundle import load_bundle; b = load_bundle(sys.argv[1]); "
+            "c = b.controller(); c.step(*b.start, 0.0); [leg.field for leg in b.legs]; "
+            "print([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1])")
     out = subprocess.run([sys.executable, "-c", code, str(bundle)], capture_output=True, text=True, check=True)
     return float(out.stdout.split()[-1]) / 1024.0
 
@@ -123,7 +126,7 @@ def main(argv=None) -> int:
     for r in rows:
         print(f"{r['rate_hz']:>7g} {r['poses']:>6d} {r['received']:>8d} {r['p50_ms']:>7.2f} {r['p99_ms']:>7.2f} "
               f"{r['max_ms']:>7.2f} {r['viewer_peak_rss_mb']:>9.0f}")
-    print(f"a process with the bundle's controller alone: {base:.0f} MB; {machine()}")
+    print(f"the same bundle, controller and fields without the viewer: {base:.0f} MB; {machine()}")
     write_json(args.json, stamp("bench_live", {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "rows": rows,
                                               "controller_only_peak_rss_mb": base,
                                               "median_p50_ms": statistics.median(r["p50_ms"] for r in rows)},
