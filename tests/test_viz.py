@@ -137,6 +137,7 @@ def test_runs_played_back_one_after_another(scene):
         for m, i in zip(cmds[at:at + len(live)], live):
             c = scene["profile"].commands[run["command"][i]]
             rec = m[3]
+            assert rec["timestamp"]["sec"] * 10**9 + rec["timestamp"]["nsec"] == m[2]  # its own time stamp
             assert rec["run"] == r and rec["leg"] == run["leg"][i] and rec["name"] == c.name
             assert (rec["left_gain"], rec["right_gain"]) == tuple(c.gains)
             leg = scene["legs"][rec["leg"]]
@@ -233,6 +234,8 @@ def test_a_robot_log_as_mcap(flown, capsys):
         assert (rec["left_gain"], rec["right_gain"]) == (int(row["left"]), int(row["right"]))
         assert rec["omega"] == pytest.approx(float(row["omega"]))
     events = [m[3] for m in got["/events"]]
+    assert all(e["timestamp"]["sec"] * 10**9 + e["timestamp"]["nsec"] == m[2] for e, m in zip(events, got["/events"]))
+    events = [{k: v for k, v in e.items() if k != "timestamp"} for e in events]
     assert {"source": "station", "kind": "plan", "detail": {"generation": 1, "legs": ["a"]}} in events
     assert any(e["source"] == "robot" and "malformed" in e["detail"]["reason"] for e in events)
     assert len(got["/legs"][0][3].entities) == len(b.legs)  # the bundle's legs first
@@ -281,7 +284,7 @@ def test_live_view_serves_the_scene_and_the_pose_it_was_fed(scene):
         assert ns == 123_000_000_000 and pose.frame_id == "world"
         assert (pose.pose.position.x, pose.pose.position.y) == pytest.approx((0.12, -0.03))
         assert _yaw(pose.pose.orientation) == pytest.approx(2.5)
-        assert got["/robot/command"][1] == cmd
+        assert got["/robot/command"][1] == {**cmd, "timestamp": {"sec": 123, "nsec": 0}}
         assert view.counts["steps"] == 1 and view.counts["skipped"] == 2
         client.close()
     finally:

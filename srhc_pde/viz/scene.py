@@ -50,10 +50,13 @@ __all__ = ["SceneChannels", "TOPICS", "COMMAND_SCHEMA", "OUTCOME_SCHEMA", "EVENT
 
 MM = 1e-3  # metres per mm
 
+_TIMESTAMP = {"type": "object", "description": "when (the message's log time)",
+              "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
 COMMAND_SCHEMA = {
     "title": "srhc_pde.Command", "type": "object",
     "description": "The command of one control step of the stochastic receding horizon controller",
     "properties": {
+        "timestamp": _TIMESTAMP,
         "run": {"type": "integer", "description": "run index (0 for a robot log)"},
         "leg": {"type": "integer", "description": "index of the leg flown"},
         "name": {"type": "string", "description": "command name from the robot profile, or Stop"},
@@ -66,13 +69,13 @@ COMMAND_SCHEMA = {
 }
 OUTCOME_SCHEMA = {
     "title": "srhc_pde.Outcome", "type": "object", "description": "How one run ended",
-    "properties": {"run": {"type": "integer"}, "success": {"type": "boolean"},
+    "properties": {"timestamp": _TIMESTAMP, "run": {"type": "integer"}, "success": {"type": "boolean"},
                    "time_s": {"type": "number"}, "legs_done": {"type": "integer"}},
 }
 EVENT_SCHEMA = {
     "title": "srhc_pde.Event", "type": "object",
     "description": "A robot's log event or a ground station's record (plan, invalidate, change, ...)",
-    "properties": {"source": {"type": "string", "description": "robot or station"},
+    "properties": {"timestamp": _TIMESTAMP, "source": {"type": "string", "description": "robot or station"},
                    "kind": {"type": "string"}, "detail": {"type": "object"}},
 }
 TOPICS = {
@@ -136,6 +139,11 @@ def _msg():
     if _MESSAGES is None:
         _MESSAGES = foxglove_sdk().messages
     return _MESSAGES
+
+
+def _json_stamp(ns: int) -> dict:
+    """A JSON message's own time stamp, as Foxglove reads one (``sec``, ``nsec``)."""
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
 def _stamp(ns: int):
@@ -308,17 +316,19 @@ class SceneChannels:
                 ent = _entity(ns, f"trail_{k}", lines=[_line((last, (x_mm, y_mm)), (0.2, 0.6, 0.2, 1.0))])
                 self.trail.log(M.SceneUpdate(entities=[ent]), log_time=ns)
                 self._trail = [run, k + 1, (x_mm, y_mm)]
-        self.command.log(command, log_time=ns)
+        self.command.log({**command, "timestamp": _json_stamp(ns)}, log_time=ns)
 
     def log_outcome(self, ns: int, run: int, success: bool, time_s: float, legs_done: int) -> None:
         """How run ``run`` ended."""
-        self.outcome.log({"run": int(run), "success": bool(success), "time_s": float(time_s),
+        self.outcome.log({"timestamp": _json_stamp(ns), "run": int(run), "success": bool(success),
+                          "time_s": float(time_s),
                           "legs_done": int(legs_done)}, log_time=ns)
 
 
     def log_event(self, ns: int, source: str, kind: str, detail: dict) -> None:
         """A robot's or a station's event."""
-        self.events.log({"source": source, "kind": kind, "detail": json.loads(json.dumps(detail, default=str))},
+        self.events.log({"timestamp": _json_stamp(ns), "source": source, "kind": kind,
+                         "detail": json.loads(json.dumps(detail, default=str))},
                         log_time=ns)
 
 
