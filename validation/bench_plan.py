@@ -66,19 +66,21 @@ def yardstick_case(cache: str, leg_width: str, inflate: str) -> dict:
            "mc_success": doc["montecarlo"]["success"]}
     for t, m in marks:
         for key, name in phase.items():
-            if m.startswith(key):
+            if m.startswith(key) and name not in out:
                 out[name] = t
     print(json.dumps(out))
     return out
 
 
-def yardstick(against: str | None, repeat: int) -> int:
+def yardstick(against: str | None, repeat: int, settings=None, out=None) -> int:
     """Cold and warm whole plans of the slalom room, fresh processes, alternating between trees."""
     trees = [("this", ROOT)] + ([("against", Path(against).resolve())] if against else [])
     rows = []
-    print(f"{'settings':<9} {'tree':<8} {'cache':<5} {'legs':>4} {'total s':>8} {'fields':>7} {'PDE':>6} {'MC':>6} "
-          f"{'P(PDE)':>7} {'P(MC)':>6}")
+    print(f"{'settings':<9} {'tree':<8} {'cache':<5} {'legs':>4} {'total s':>8} {'before MC':>9} {'fields':>7} "
+          f"{'PDE':>6} {'MC':>6} {'P(PDE)':>7} {'P(MC)':>6}")
     for name, width, inflate in YARDSTICK:
+        if settings and name not in settings:
+            continue
         for rep in range(repeat):
             for tree_name, tree in trees:
                 cache = tempfile.mkdtemp(prefix="bench_plan_cache_")
@@ -87,19 +89,22 @@ def yardstick(against: str | None, repeat: int) -> int:
                                                                     "none" if inflate is None else inflate])
                     if r is None:
                         return 1
-                    pde = r.get("mc_start_s", r["total_s"]) - r.get("pde_start_s", r["total_s"])
-                    mc = r["total_s"] - r.get("mc_start_s", r["total_s"])
+                    # the route, fields and chained PDE until the Monte Carlo starts (a tree that solves the
+                    # chain beside the fields has no separate PDE phase)
+                    before_mc = r.get("mc_start_s", r["total_s"])
+                    pde = before_mc - r["pde_start_s"] if "pde_start_s" in r else None
+                    mc = r["total_s"] - before_mc
                     rows.append({"settings": name, "tree": tree_name, "cache": state, "repeat": rep,
-                                 "pde_s": pde, "mc_s": mc, **r})
-                    print(f"{name:<9} {tree_name:<8} {state:<5} {r['legs']:>4} {r['total_s']:>8.1f} "
-                          f"{r['fields_s']:>7.1f} {pde:>6.1f} {mc:>6.1f} {r['pde_success']:>7.3f} "
-                          f"{r['mc_success']:>6.3f}", flush=True)
+                                 "before_mc_s": before_mc, "pde_s": pde, "mc_s": mc, **r})
+                    print(f"{name:<9} {tree_name:<8} {state:<5} {r['legs']:>4} {r['total_s']:>8.1f} {before_mc:>9.1f} "
+                          f"{r['fields_s']:>7.1f} {'—' if pde is None else f'{pde:.1f}':>6} {mc:>6.1f} "
+                          f"{r['pde_success']:>7.3f} {r['mc_success']:>6.3f}", flush=True)
                 shutil.rmtree(cache, ignore_errors=True)
     print(machine())
     doc = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "repeat": repeat, "rows": rows}
     if against:
         doc.update(against=str(trees[1][1]), against_commit=commit(trees[1][1]))
-    write_json(RESULTS / "bench_plan_yardstick.json", stamp("bench_plan_yardstick", doc))
+    write_json(out or RESULTS / "bench_plan_yardstick.json", stamp("bench_plan_yardstick", doc))
     return 0
 
 
@@ -126,13 +131,16 @@ def main(argv=None) -> int:
     p.add_argument("--yardstick", action="store_true", help="time whole cold and warm plans of the slalom room")
     p.add_argument("--against", metavar="TREE", help="with --yardstick: also run another checkout's package")
     p.add_argument("--repeat", type=int, default=1, help="with --yardstick: runs of each case")
+    p.add_argument("--json", default=None, help="with --yardstick: the result file (default "
+                   "results/bench_plan_yardstick.json)")
+    p.add_argument("--settings", nargs="+", choices=[y[0] for y in YARDSTICK], help="with --yardstick: only these")
     p.add_argument("--yardstick-case", nargs=3, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.yardstick_case:
         yardstick_case(*args.yardstick_case)
         return 0
     if args.yardstick:
-        return yardstick(args.against, args.repeat)
+        return yardstick(args.against, args.repeat, args.settings, args.json)
     rows = []
     for name in args.arenas.split(","):
         work = Path(tempfile.mkdtemp(prefix=f"bench_plan_{name}_"))
