@@ -326,32 +326,3 @@ def test_the_robot_half_width_keeps_plans_off_walls_by_default():
     for dom in plan.domains:
         poly = shapely.Polygon(dom.region.outer)
         assert roomy.free.boundary.distance(poly) >= 30.0 - 1e-6
-
-
-def test_fields_and_closed_loop_chain_together_are_the_sequential_ones(tmp_path, slalom, monkeypatch):
-    """solve_and_chain (the closed-loop chain solved while the workers solve the fields, last leg
-    first) gives the fields and chained success fields of the sequential path; a failing field
-    solve ends it with that error (no hang)."""
-    from srhc_pde.missions import fields as mf
-    from srhc_pde.missions.evaluation import mission_success_pde
-    from srhc_pde.missions.mission import leg_starts
-    from srhc_pde.numerics.closedloop import mission_success_fields
-
-    mission = plan_mission(slalom, (60.0, 300.0, 0.0), (290.0, 560.0), inflate=0, resolution=(5.0, 16))
-    solves, legs, closed = mf.solve_and_chain(mission, workers=2, cache_dir=tmp_path / "a")
-    assert len(legs) == len(closed) == len(mission.legs) >= 2 and not any(v["cached"] for v in solves.values())
-    want = mission_success_fields(legs, mission.profile, mission.model)
-    for got, ref in zip(closed, want):
-        assert np.array_equal(got.field.g, ref.g)
-    seq = mf.mission_legs(mission, cache_dir=tmp_path / "a")
-    assert all(np.array_equal(a.field.g, b.field.g) and a.pose == b.pose for a, b in zip(legs, seq))
-    start = leg_starts(mission, legs)[0]
-    assert closed[0].field.probability(np.asarray(start)[None])[0] == \
-        mission_success_pde(seq, mission.profile, mission.model, start, tmp_path / "a")
-
-    def broken(job):
-        raise RuntimeError("solver exploded")
-
-    monkeypatch.setattr(mf, "_solve_task", broken)
-    with pytest.raises(RuntimeError, match="solver exploded"):
-        mf.solve_and_chain(mission, workers=1, cache_dir=tmp_path / "b")

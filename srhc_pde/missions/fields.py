@@ -23,7 +23,7 @@ from ..core.legs import Leg, chained_goal
 from ..core.controller import MODES
 from ..core.errors import MissionError
 
-__all__ = ["mission_legs", "best_policy_legs", "closed_loop_legs", "solve_mission_fields", "solve_and_chain"]
+__all__ = ["mission_legs", "best_policy_legs", "closed_loop_legs", "solve_mission_fields"]
 
 
 def _solve_task(args):
@@ -31,22 +31,18 @@ def _solve_task(args):
     return solve_cached(domain, model, h, n_theta)
 
 
-def solve_mission_fields(mission, workers: int = 1, scheduler=None, cache_dir=None, progress=None,
-                         on_stored=None) -> dict:
+def solve_mission_fields(mission, workers: int = 1, scheduler=None, cache_dir=None, progress=None) -> dict:
     """Solve every distinct field of ``mission`` that the cache lacks, in parallel: on ``workers``
-    local processes or on a Dask cluster (``scheduler``, the ``cluster`` extra), and store them;
-    last leg first. ``on_stored(domain digest)`` is called once a field is in the cache (at once
-    for those already there).
+    local processes or on a Dask cluster (``scheduler``, the ``cluster`` extra), and store them.
 
     Returns ``{domain name: {"cached": bool, "total_s": solve wall time or None}}``.
     """
     from ..parallel import run_tasks
 
     say = progress or (lambda m: None)
-    done = on_stored or (lambda digest: None)
     h, n_theta = mission.resolution
     todo, out, seen = [], {}, set()
-    for leg in reversed(mission.legs):
+    for leg in mission.legs:
         if leg.domain.digest() in seen:
             continue
         seen.add(leg.domain.digest())
@@ -54,85 +50,14 @@ def solve_mission_fields(mission, workers: int = 1, scheduler=None, cache_dir=No
         out[leg.domain.name] = {"cached": path.is_file(), "total_s": None}
         if not path.is_file():
             todo.append((path, (leg.domain, mission.model, h, n_theta)))
-        else:
-            done(leg.domain.digest())
     if todo:
         say(f"solving {len(todo)} fields on {'the Dask cluster' if scheduler else f'{max(1, workers)} process(es)'}")
     for (path, job), field in zip(todo, run_tasks(_solve_task, [job for _, job in todo], workers, scheduler)):
         st = field.stats
         out[job[0].name]["total_s"] = float(st.get("assembly_s", 0) + st.get("setup_s", 0) + st.get("solve_s", 0))
         cached(path, lambda field=field: field)
-        done(job[0].digest())
         say(f"field {job[0].name}: {st['unknowns']:,} unknowns in {out[job[0].name]['total_s']:.1f} s")
     return out
-
-
-class _ArrivingLegs:
-    """A mission's controller legs as a sequence whose items wait until their field is in the
-    cache (:func:`solve_and_chain`); a field is loaded once, shared by the legs of its domain."""
-
-    def __init__(self, mission, cache_dir):
-        import threading
-
-        self.mission, self.cache_dir = mission, cache_dir
-        self.ready = {leg.domain.digest(): threading.Event() for leg in mission.legs}
-        self.failed = threading.Event()
-        self._fields: dict = {}
-        self._legs: dict = {}
-
-    def __len__(self):
-        return len(self.mission.legs)
-
-    def __getitem__(self, i):
-        if isinstance(i, slice):
-            return [self[j] for j in range(*i.indices(len(self)))]
-        if i not in self._legs:
-            spec = self.mission.legs[i]
-            key = spec.domain.digest()
-            while not self.ready[key].wait(0.2):
-                if self.failed.is_set():
-                    raise RuntimeError("the field solves failed")
-            if key not in self._fields:
-                h, n_theta = self.mission.resolution
-                self._fields[key] = cached_field(spec.domain, self.mission.model, h, n_theta, self.cache_dir)
-            self._legs[i] = Leg(self._fields[key], spec.pose, f"{i}:{spec.domain.name}")
-        return self._legs[i]
-
-
-def solve_and_chain(mission, workers: int = 1, scheduler=None, cache_dir=None, progress=None, **solver_options):
-    """:func:`solve_mission_fields` and the chained closed-loop fields of the quantized ω* controller
-    (:func:`closed_loop_legs`) at once: the workers solve the fields last leg first while this
-    process solves each leg's closed loop as soon as its field is stored (a mission's closed-loop
-    chain is serial, so it would otherwise leave a core idle after the fields).
-
-    Returns ``(solves, legs, closed)``: what :func:`solve_mission_fields` returns, the controller
-    legs (as :func:`mission_legs` in ``omega`` mode) and the chained closed-loop legs.
-    """
-    import threading
-
-    arriving = _ArrivingLegs(mission, cache_dir)
-    result: dict = {}
-
-    def chain():
-        try:
-            result["closed"] = closed_loop_legs(arriving, mission.profile, mission.model, cache_dir, progress,
-                                                **solver_options)
-        except BaseException as exc:  # re-raised below, in the caller's thread
-            result["error"] = exc
-
-    worker = threading.Thread(target=chain, name="srhc-closed-loop-chain")
-    worker.start()
-    try:  # (a field the cache could not keep is solved again by the chain: slower, the same field)
-        solves = solve_mission_fields(mission, workers, scheduler, cache_dir, progress,
-                                      on_stored=lambda digest: arriving.ready[digest].set())
-    except BaseException:
-        arriving.failed.set()
-        raise
-    finally:
-        worker.join()
-    if "error" in result:
-        raise result["error"]
-    return solves, arriving[:], result["closed"]
 
 
 def _chain_key(legs, i: int, chained: bool, profile, model, *extra) -> str:

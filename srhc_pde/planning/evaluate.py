@@ -74,26 +74,19 @@ def _solve_and_evaluate(arena, plan, mission, stage: Path, out: Path, runs, seed
     """The work of :func:`plan_and_evaluate` on the mission written in ``stage`` (which becomes ``out``)."""
     from ..core.controller import SwitchingController
     from ..missions.evaluation import mission_success_pde
-    from ..missions.fields import mission_legs, solve_and_chain, solve_mission_fields
+    from ..missions.fields import mission_legs, solve_mission_fields
     from ..missions.mission import leg_starts
     from ..montecarlo.missionsim import simulate_mission
     from ..plots import plot_plan
     from .arena import Arena
 
     t0 = time.perf_counter()
-    if mission.mode == "omega":  # the closed-loop chain solved beside the fields
-        say("fields, and the closed-loop success probability (PDE, chained) as each field arrives")
-        solves, legs, closed = solve_and_chain(mission, workers, scheduler, cache_dir, say)
-        fields_s = time.perf_counter() - t0
-        starts = leg_starts(mission, legs)
-        p_pde = float(closed[0].field.probability(np.asarray(starts[0])[None])[0])
-    else:
-        solves = solve_mission_fields(mission, workers=workers, scheduler=scheduler, cache_dir=cache_dir, progress=say)
-        fields_s = time.perf_counter() - t0
-        legs = mission_legs(mission, cache_dir=cache_dir)
-        say("closed-loop success probability (PDE, chained)")
-        starts = leg_starts(mission, legs)
-        p_pde = mission_success_pde(legs, mission.profile, mission.model, starts[0], cache_dir)
+    solves = solve_mission_fields(mission, workers=workers, scheduler=scheduler, cache_dir=cache_dir, progress=say)
+    fields_s = time.perf_counter() - t0
+    legs = mission_legs(mission, cache_dir=cache_dir)
+    say("closed-loop success probability (PDE, chained)")
+    starts = leg_starts(mission, legs)
+    p_pde = mission_success_pde(legs, mission.profile, mission.model, starts[0], cache_dir)
     say(f"Monte Carlo: {runs} runs at {mission.feedback_hz:g} Hz feedback")
     mc = simulate_mission(SwitchingController(legs, mission.profile), legs, mission.model, mission.start, runs,
                           hold_s=1.0 / mission.feedback_hz, seed=seed, workers=workers, scheduler=scheduler, record=50)
