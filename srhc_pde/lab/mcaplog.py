@@ -86,8 +86,9 @@ def log_to_mcap(log, bundle, out, station_log=None) -> LogConversion:
     Raises
     ------
     LogError
-        ``log`` is missing or not an srhc-robot log, holds no readable step, or names a leg the
-        bundle does not have; ``station_log`` is missing.
+        ``log`` is missing or not an srhc-robot log, or holds no readable step; ``station_log`` is
+        missing. (A leg index is kept as the robot logged it: with a station, legs beyond the
+        bundle's are those of the plans it sent.)
     BundleError
         The bundle is missing or damaged.
     """
@@ -119,9 +120,6 @@ def log_to_mcap(log, bundle, out, station_log=None) -> LogConversion:
         except (KeyError, ValueError):
             skipped += 1
             continue
-        if not 0 <= leg < len(legs):
-            raise LogError(f"{log}: a row at wall time {wall:.3f} s names leg {leg}; the bundle has legs "
-                           f"0 to {len(legs) - 1}")
         spec = specs.get(step[2]["name"])
         if spec is not None:
             step[2].update(rate=float(spec.rate), speed=float(spec.speed) * 1e-3)
