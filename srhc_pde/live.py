@@ -16,20 +16,17 @@ import math
 import threading
 import time
 
-from .viz.scene import SceneChannels, foxglove_sdk
+from .viz.scene import SceneChannels, command_record, foxglove_sdk
 
-__all__ = ["LiveView", "watch", "command_record"]
+__all__ = ["LiveView", "watch", "command_of"]
 
 #: The scene's topics: a subscription to one of them logs the scene again.
 SCENE_TOPICS = ("/arena", "/plan", "/legs")
 
 
-def command_record(cmd, run: int = 0) -> dict:
+def command_of(cmd, run: int = 0) -> dict:
     """A :class:`~srhc_pde.core.controller.Command` as a ``srhc_pde.Command`` record."""
-    omega = float(cmd.omega)
-    return {"run": int(run), "leg": int(cmd.leg), "name": cmd.name, "left_gain": int(cmd.gains[0]),
-            "right_gain": int(cmd.gains[1]), "omega": omega if math.isfinite(omega) else None,
-            "rate": float(cmd.rate), "speed": float(cmd.speed) * 1e-3, "reason": cmd.reason}
+    return command_record(run, cmd.leg, cmd.name, cmd.gains, cmd.omega, cmd.rate, cmd.speed, cmd.reason)
 
 
 class LiveView:
@@ -91,7 +88,7 @@ class LiveView:
         non-finite pose is skipped and counted. Returns whether it was shown."""
         try:
             pose = [float(v) for v in (x_mm, y_mm, theta)]
-            record = command if isinstance(command, dict) else command_record(command)
+            record = command if isinstance(command, dict) else command_of(command)
         except (TypeError, ValueError, AttributeError):
             pose = None
         if pose is None or not all(math.isfinite(v) for v in pose):

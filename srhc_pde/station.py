@@ -97,11 +97,7 @@ class Station:
 
     def __init__(self, replanner, start, listen, changes=None, key=None, log_dir=None, say=None,
                  foxglove: int | None = None):
-        self.view = None
-        if foxglove is not None:
-            from .live import LiveView
-
-            self.view = LiveView(foxglove, name="srhc-pde station")
+        self.view = None  # set last: no server is left running when the set-up above fails
         self.r, self.start, self.key = replanner, tuple(start), key
         self.say = say or (lambda m: None)
         self.ctrl = replanner.controller(self.start, blocking=False)
@@ -121,7 +117,10 @@ class Station:
         self._n = 0
         self._seq = 0
         self._reset_robot()
-        if self.view is not None:
+        if foxglove is not None:
+            from .live import LiveView
+
+            self.view = LiveView(foxglove, name="srhc-pde station")
             self._show_plan()
 
     def _reset_robot(self) -> None:

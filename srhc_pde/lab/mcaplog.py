@@ -20,7 +20,7 @@ import numpy as np
 
 from ..core.runlog import LOG_COLUMNS
 from ..viz.mcapfile import mcap_file
-from ..viz.scene import foxglove_sdk
+from ..viz.scene import command_record, foxglove_sdk
 from .readers import LogError, read_csv_rows
 
 __all__ = ["log_to_mcap", "LogConversion"]
@@ -112,19 +112,14 @@ def log_to_mcap(log, bundle, out, station_log=None) -> LogConversion:
             if cells.get("command") == "event":
                 events.append((wall, cells.get("reason", "")))
                 continue
-            leg = int(cells["leg"])
-            step = (wall, _pose(cells), {
-                "run": 0, "leg": leg, "name": cells["command"], "left_gain": int(cells["left"]),
-                "right_gain": int(cells["right"]), "omega": _omega(cells["omega"]), "rate": None, "speed": None,
-                "reason": cells.get("reason", "")})
+            name = cells["command"]
+            spec = specs.get(name)
+            rate, speed = (spec.rate, spec.speed) if spec is not None else (0.0, 0.0) if name == "Stop" else (None, None)
+            step = (wall, _pose(cells), command_record(0, int(cells["leg"]), name, (cells["left"], cells["right"]),
+                                                       _number(cells["omega"]), rate, speed, cells.get("reason", "")))
         except (KeyError, ValueError):
             skipped += 1
             continue
-        spec = specs.get(step[2]["name"])
-        if spec is not None:
-            step[2].update(rate=float(spec.rate), speed=float(spec.speed) * 1e-3)
-        elif step[2]["name"] == "Stop":
-            step[2].update(rate=0.0, speed=0.0)
         steps.append(step)
     if not steps:
         raise LogError(f"{log}: no readable control step ({skipped} rows skipped)")
@@ -148,12 +143,12 @@ def log_to_mcap(log, bundle, out, station_log=None) -> LogConversion:
     return LogConversion(out, len(steps), len(events) + len(station), skipped, bad_station)
 
 
-def _omega(cell: str):
+def _number(cell: str):
+    """A cell's number, or None (an empty or unreadable ω*)."""
     try:
-        v = float(cell)
+        return float(cell)
     except ValueError:
         return None
-    return v if math.isfinite(v) else None
 
 
 def _ns(wall_s: float) -> int:

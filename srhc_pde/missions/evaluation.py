@@ -174,7 +174,7 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
             say("writing mission.mcap")
             t1 = time.perf_counter()
             write_scene_mcap(stage / "mission.mcap", legs, mission.profile, mc_sampled.trajectories,
-                             mc_sampled.success[:len(mc_sampled.trajectories)], waypoints_mm=wps)
+                             mc_sampled.success, waypoints_mm=wps)
             summary["mcap_s"] = time.perf_counter() - t1
         summary["wall_s"] = time.perf_counter() - t0
         (stage / "summary.json").write_text(json.dumps(summary, indent=1))

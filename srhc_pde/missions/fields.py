@@ -76,9 +76,9 @@ def _chain_key(legs, i: int, chained: bool, profile, model, *extra) -> str:
 def _chain(legs, profile, model, cache_dir, progress, chained, prefix: str, what: str, solve, extra=lambda i: ()):
     """Cached per-leg fields of ``solve(field, goal_value)``, last leg first (leg i's goal data
     are leg i+1's result when ``chained``, else 1); ``extra(i)``: more of leg i's key."""
-    from ..numerics.assembly import SCHEME_REVISION
-
     from concurrent.futures import ThreadPoolExecutor
+
+    from ..numerics.assembly import SCHEME_REVISION
 
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     out = [None] * len(legs)

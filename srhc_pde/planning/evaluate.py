@@ -127,8 +127,8 @@ def _solve_and_evaluate(arena, plan, mission, stage: Path, out: Path, runs, seed
 
         say("writing plan.mcap")
         t0 = time.perf_counter()
-        write_scene_mcap(stage / "plan.mcap", legs, mission.profile, mc.trajectories,
-                         mc.success[:len(mc.trajectories)], arena_free=true.free, arena_source=str(arena.source or ""),
+        write_scene_mcap(stage / "plan.mcap", legs, mission.profile, mc.trajectories, mc.success,
+                         arena_free=true.free, arena_source=str(arena.source or ""),
                          path_mm=plan.path, waypoints_mm=plan.waypoints)
         doc["mcap_s"] = time.perf_counter() - t0
     (stage / "plan.json").write_text(json.dumps(doc, indent=1))

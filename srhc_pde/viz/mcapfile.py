@@ -12,14 +12,13 @@ complete.
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import time
 from pathlib import Path
 
 import numpy as np
 
-from .scene import SceneChannels, foxglove_sdk, layout_json
+from .scene import SceneChannels, command_record, foxglove_sdk, layout_json
 
 __all__ = ["write_scene_mcap", "run_commands", "mcap_file", "RUN_GAP_S"]
 
@@ -42,7 +41,7 @@ def write_scene_mcap(path, legs, profile, runs=(), success=(), *, arena_free=Non
         Recorded runs (``MissionRuns.trajectories``: arrays ``t``, ``x``, ``y``, ``theta``, ``leg``,
         ``command``), NaN after a run ended.
     success : sequence of bool
-        Whether each recorded run succeeded.
+        Whether each run succeeded, the recorded ones first (extra entries are ignored).
     arena_free : shapely geometry, optional
         The arena's free space (a planned mission); its boundary rings go on ``/arena``.
     path_mm, waypoints_mm : (n, 2) arrays, optional
@@ -93,7 +92,15 @@ def mcap_file(path, n_legs: int):
 def run_commands(legs, profile, run: dict, index: int = 0) -> list[dict]:
     """The ``srhc_pde.Command`` records of a recorded run's live steps (ω* from the leg's field at
     the pose; None where it is undefined)."""
-    live = np.flatnonzero(np.isfinite(run["x"]) & (np.asarray(run["command"]) >= 0))
+    return _records(legs, profile, run, _live(run), index)
+
+
+def _live(run: dict) -> np.ndarray:
+    """The samples of a recorded run at which it was still going (a pose and a command)."""
+    return np.flatnonzero(np.isfinite(run["x"]) & (np.asarray(run["command"]) >= 0))
+
+
+def _records(legs, profile, run: dict, live: np.ndarray, index: int) -> list[dict]:
     world = np.column_stack([run["x"][live], run["y"][live], run["theta"][live]])
     leg = np.asarray(run["leg"])[live].astype(int)
     omega = np.full(len(live), np.nan)
@@ -103,17 +110,15 @@ def run_commands(legs, profile, run: dict, index: int = 0) -> list[dict]:
     out = []
     for j, i in enumerate(live):
         c = profile.commands[int(run["command"][i])]
-        out.append({"run": int(index), "leg": int(leg[j]), "name": c.name, "left_gain": int(c.gains[0]),
-                    "right_gain": int(c.gains[1]), "omega": None if not math.isfinite(omega[j]) else float(omega[j]),
-                    "rate": float(c.rate), "speed": float(c.speed) * 1e-3, "reason": ""})
+        out.append(command_record(index, leg[j], c.name, c.gains, omega[j], c.rate, c.speed))
     return out
 
 
 def _play(ch: SceneChannels, legs, profile, r: int, run: dict, ok: bool, ns0: int, t0: float) -> float:
     """Log run ``r`` from time ``t0`` (s after ``ns0``); returns the time it ended."""
-    live = np.flatnonzero(np.isfinite(run["x"]) & (np.asarray(run["command"]) >= 0))
+    live = _live(run)
     t_end = t0
-    for i, cmd in zip(live, run_commands(legs, profile, run, r)):
+    for i, cmd in zip(live, _records(legs, profile, run, live, r)):
         t_end = t0 + float(run["t"][i])
         ch.log_step(ns0 + int(round(t_end * 1e9)), float(run["x"][i]), float(run["y"][i]), float(run["theta"][i]), cmd)
     legs_done = len(legs) if ok else int(np.asarray(run["leg"])[live[-1]]) if len(live) else 0

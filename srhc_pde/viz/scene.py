@@ -46,7 +46,7 @@ import numpy as np
 from ..core.errors import ArgumentError
 
 __all__ = ["SceneChannels", "TOPICS", "COMMAND_SCHEMA", "OUTCOME_SCHEMA", "EVENT_SCHEMA", "foxglove_sdk",
-           "field_topic", "layout_json"]
+           "field_topic", "layout_json", "command_record"]
 
 MM = 1e-3  # metres per mm
 
@@ -95,6 +95,17 @@ def foxglove_sdk():
         raise ArgumentError("Foxglove views (MCAP files, the live view) need the viz extra: "
                             "pip install 'srhc-pde[viz]'") from None
     return foxglove
+
+
+def command_record(run: int, leg: int, name: str, gains, omega, rate=None, speed_mm_s=None, reason: str = "") -> dict:
+    """A ``srhc_pde.Command`` record (:data:`COMMAND_SCHEMA`): ω* None where it is not finite,
+    rate and speed None where unknown, the speed in m/s."""
+    def number(v, scale=1.0):
+        return None if v is None or not math.isfinite(float(v)) else float(v) * scale
+
+    return {"run": int(run), "leg": int(leg), "name": str(name), "left_gain": int(gains[0]),
+            "right_gain": int(gains[1]), "omega": number(omega), "rate": number(rate),
+            "speed": number(speed_mm_s, MM), "reason": reason}
 
 
 def field_topic(leg: int, deg: int) -> str:
