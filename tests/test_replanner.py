@@ -42,6 +42,10 @@ def test_plan_keeps_the_half_width_and_reuses_leg_frame_fields(cache):
     assert r.inflate == 30.0  # the profile's half-width
     for p in ctrl.legs:
         assert true.boundary.distance(p.world) >= 30.0 - 1e-6 or p.world.within(planning.buffer(1e-6))
+    # the fields are written to the disk cache in the background; flush waits for them
+    r.flush()
+    from srhc_pde.missions.cache import field_cache_path
+    assert all(field_cache_path(p.leg.field.domain, r.model, *RES, cache).is_file() for p in ctrl.legs)
     # the same route moved rigidly (start and goal 40 mm up): the standard legs cost no solve
     solved = r.counts["solved"]
     moved = Replanner(Arena("room", shapely.box(0, 0, 1200, 600).difference(shapely.box(500, -40, 700, 210))),
@@ -187,3 +191,48 @@ def test_every_waypoint_keeps_an_unchanged_plan_and_recovery_flies_home(cache):
         ok_fixed.append(fly_in_arena(fixed, (100.0, 300.0, 0.0), r.model.sigma, true, 1 / 3, rng, 400.0,
                                      end_on_stop=True).success)
     assert sum(ok_replan) >= sum(ok_fixed) and sum(ok_replan) >= 9, (ok_replan, ok_fixed)
+
+
+def test_the_first_new_leg_is_flown_while_the_others_solve(tmp_path, monkeypatch):
+    """A background recovery with two new legs flies the first as soon as its field is solved;
+    at its goal the robot Stops (not done) until the rest comes, then flies on from leg 1."""
+    import threading
+    import time
+
+    import srhc_pde.planning.replanner as replanner_mod
+
+    r = replanner(tmp_path)  # a fresh cache: every new leg is solved
+    ctrl = r.controller((100.0, 300.0, 0.0), blocking=False)
+    solve, release, calls = replanner_mod._solve_job, threading.Event(), []
+
+    def held_solve(job):  # the second solve of the re-plan waits for the test
+        calls.append(job)
+        if len(calls) == 2:
+            assert release.wait(60)
+        return solve(job)
+
+    monkeypatch.setattr(replanner_mod, "_solve_job", held_solve)
+
+    def until(cond, x, y, th, t):
+        deadline = time.monotonic() + 60
+        cmd = ctrl.step(x, y, th, t)
+        while not cond(cmd) and time.monotonic() < deadline:
+            time.sleep(0.02)
+            t += 0.02
+            cmd = ctrl.step(x, y, th, t)
+        return cmd, t
+
+    x, y, th = 200.0, 480.0, math.pi  # off the plan: a recovery of two new legs
+    cmd = ctrl.step(x, y, th, 0.0)
+    assert cmd.index < 0 and cmd.reason.startswith("re-planning")
+    cmd, t = until(lambda c: c.index >= 0, x, y, th, 0.0)
+    assert cmd.index >= 0 and len(ctrl.legs) == 1 and len(calls) == 2 and not release.is_set()
+    assert ctrl.replans == 1 and any("its first leg" in what for _, what in ctrl.events)
+    head = ctrl.legs[0]
+    gx, gy = head.leg.goal_world()
+    cmd = ctrl.step(gx, gy, th, t + 1.0)
+    assert cmd.index < 0 and cmd.reason == "waiting for the rest of the re-planned route" and not ctrl.done
+    release.set()
+    cmd, t = until(lambda c: c.index >= 0, gx, gy, th, t + 1.0)
+    assert cmd.index >= 0 and ctrl.leg == 1 and ctrl.legs[0] is head and len(ctrl.legs) > 2
+    assert ctrl.replans == 1 and not ctrl.done

@@ -14,15 +14,21 @@ being at the goal within 3x the fixed plan's median time to goal and more than 2
    corner and the second box), (a) while the robot is on leg 1, (b) while it is on the leg the
    box blocks, in its first quarter, the box's centre 3/4 of the leg's chord (about 150 mm)
    ahead of it; with and without re-planning. Runs entering the new box are counted.
-3. **latency** — every re-plan's seconds (the step's ``replan_s``: the route, the domains and any
-   solve), split by whether it solved a new leg shape or reused solved fields only. Encoding and
-   transfer to a robot are not included (no ground station link yet).
+3. **latency** — every blocking re-plan's seconds (the step's ``replan_s``: the route, the domains
+   and every solve of the re-plan), split by whether it solved a new leg shape or reused solved
+   fields only; and, flown with background re-plans (``blocking=False``, ``--sections latency``),
+   the wall seconds from the event (the step that started the re-plan) to the first command of a
+   new leg, which may come before the re-plan's later legs are solved (the first new leg first).
+   While a background re-plan runs or the robot stands still, the simulation keeps to real time
+   (one pose every 1/3 s); otherwise it runs as fast as it can. Encoding and transfer to a robot
+   are not included here (the station's are measured by ``validation/stationloop.py``).
 
 Runs are spread over ``--workers`` processes (each its own Replanner; the field cache on disk is
 shared). Writes ``validation/results/bench_replan.json``.
 
     python -m validation.bench_replan                     # 400 + 2 x 200 runs, about 30 min
     python -m validation.bench_replan --runs 60 --changed-runs 30 --h 4 --n-theta 16   # a quick look
+    python -m validation.bench_replan --sections latency --latency-runs 16 --workers 1
 """
 
 from __future__ import annotations
@@ -85,17 +91,21 @@ def _runs(args):
     for seed in seeds:
         rng = np.random.default_rng(seed)
         replanning = kind.endswith("replan")
-        ctrl = r.controller(start, blocking=True) if replanning else None
+        scenario = kind.split(":")[0]
+        background = scenario == "latency"
+        ctrl = r.controller(start, blocking=not background) if replanning else None
         base = ctrl.legs if ctrl is not None else r.plan(start)
         fixed = None if replanning else SwitchingController([p.leg for p in base], r.profile)
         flown = ctrl if replanning else fixed
-        scenario = kind.split(":")[0]
-        state = {"box": None, "entered": False, "latency": [], "solved": r.counts["solved"]}
+        state = {"box": None, "entered": False, "latency": [], "solved": r.counts["solved"], "event": None,
+                 "wall": time.perf_counter()}
 
         def on_step(t, q, cmd, state=state):
             solved = r.counts["solved"]
             if cmd.replan_s > 0:
                 state["latency"].append((cmd.replan_s, solved > state["solved"]))
+            if background:
+                _background_latency(ctrl, cmd, state, solved)
             state["solved"] = solved
             if state["box"] is None and scenario in ("earlier", "blocked"):
                 leg = cmd.leg if ctrl is None else _plan_index(ctrl, base)
@@ -127,6 +137,21 @@ def _runs(args):
         if state.get("box_id"):
             r.update_arena(remove=[state["box_id"]])
     return out, dict(r.counts)
+
+
+def _background_latency(ctrl, cmd, state, solved) -> None:
+    """Record the wall seconds from a background re-plan's start to the first command of a new leg
+    (and whether a field was solved meanwhile); keep to real time while one runs or the robot stands."""
+    now = time.perf_counter()
+    if state["event"] is None and ctrl.replanning:
+        state["event"] = (now, {id(p) for p in ctrl.legs}, state["solved"])
+    elif state["event"] is not None and cmd.index >= 0 and id(ctrl.legs[ctrl.leg]) not in state["event"][1]:
+        t0, _, solved0 = state["event"]
+        state["latency"].append((now - t0, solved > solved0))
+        state["event"] = None
+    if ctrl.replanning or cmd.index < 0:
+        time.sleep(max(0.0, 1.0 / HZ - (now - state["wall"])))
+    state["wall"] = time.perf_counter()
 
 
 def _plan_index(ctrl, base) -> int:
@@ -173,7 +198,8 @@ def main(argv=None) -> int:
     p.add_argument("--n-theta", type=int, default=None)
     p.add_argument("--width", type=float, default=None, help="PlanSettings.leg_width_mm (default: the default)")
     p.add_argument("--profile", default="octoroach_slow")
-    p.add_argument("--sections", default="recovery,changed")
+    p.add_argument("--latency-runs", type=int, default=16, help="runs flown with background re-plans (latency)")
+    p.add_argument("--sections", default="recovery,changed", help="any of recovery, changed, latency")
     p.add_argument("--cache", default=None, help="field cache (default: a fresh one)")
     p.add_argument("--output", default=None, help="result file (default validation/results/bench_replan.json)")
     args = p.parse_args(argv)
@@ -188,6 +214,7 @@ def main(argv=None) -> int:
     tp = time.perf_counter()
     plan = r.plan(REQUESTS["clutter"][0])
     first_plan_s = time.perf_counter() - tp
+    r.flush()  # the workers' re-planners find the plan's fields in the cache
     print(f"plan: {len(plan)} legs, fields in {first_plan_s:.1f} s ({r.counts['solved']} solved)", flush=True)
     doc = {"arena": "clutter", "profile": args.profile, "half_width_mm": r.inflate, "feedback_hz": HZ,
            "resolution": list(cfg["resolution"]),
@@ -224,30 +251,45 @@ def main(argv=None) -> int:
             print(f"changed ({scenario}): fixed {entry['fixed']['success']:.3f} entered {entry['fixed']['entered_new_obstacle']}, "
                   f"re-planning {entry['replan']['success']:.3f} entered {entry['replan']['entered_new_obstacle']} "
                   f"({entry['wall_s']:.0f} s)", flush=True)
-    new = [s for s, solved in lat if solved]
-    reused = [s for s, solved in lat if not solved]
+    background = []
+    if "latency" in args.sections:
+        t1 = time.perf_counter()
+        rows, counts = _spread(cfg, "latency:replan", args.latency_runs, args.workers, 20_000)
+        background = [x for row in rows for x in row["latency"]]
+        doc["sections"]["latency"] = {"replan": summary(rows, r.inflate), "replan_counts": counts,
+                                      "wall_s": time.perf_counter() - t1}
+        print(f"latency: {len(background)} background re-plans in {args.latency_runs} runs "
+              f"({time.perf_counter() - t1:.0f} s)", flush=True)
 
     def pct(v):
         return {"n": len(v), "p50_s": float(np.percentile(v, 50)) if v else None,
                 "p95_s": float(np.percentile(v, 95)) if v else None}
 
-    doc["latency"] = {"new_leg_shape": pct(new), "reused_fields_only": pct(reused),
-                      "includes": "route, leg domains, field solves or loads; not encoding or transfer (no station link)"}
+    def split(values):
+        return {"new_leg_shape": pct([s for s, solved in values if solved]),
+                "reused_fields_only": pct([s for s, solved in values if not solved])}
+
+    doc["latency"] = {**split(lat), "background": split(background),
+                      "includes": "blocking: the whole re-plan (route, leg domains, every field solve or load); "
+                                  "background: wall seconds from the step that started it to the first command "
+                                  "of a new leg; neither encoding nor transfer (see validation/stationloop.py)"}
     doc["wall_s"] = time.perf_counter() - t0
     print()
     print(f"{'section':<18} {'controller':<8} {'runs':>5} {'success [95 %]':>24} {'median t s':>10} {'entered':>7} "
           f"{'w/ half-width':>13}")
     for name, sec in doc["sections"].items():
-        entries = {name: sec} if name == "recovery" else {f"changed/{k}": v for k, v in sec.items()}
+        entries = {f"changed/{k}": v for k, v in sec.items()} if name == "changed" else {name: sec}
         for label, entry in entries.items():
-            for who in ("fixed", "replan"):
+            for who in (w for w in ("fixed", "replan") if w in entry):
                 s = entry[who]
                 med = f"{s['median_time_to_goal_s']:.0f}" if s["median_time_to_goal_s"] else "-"
                 print(f"{label:<18} {who:<8} {s['runs']:>5} {s['success']:>8.3f} [{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}] "
                       f"{med:>10} {s['entered_new_obstacle']:>7} {s['success_with_half_width']:>13.3f}")
-    for k, v in doc["latency"].items():
-        if isinstance(v, dict) and v["n"]:
-            print(f"latency {k}: n {v['n']}, p50 {v['p50_s']:.2f} s, p95 {v['p95_s']:.2f} s")
+    for how, part in (("blocking", doc["latency"]), ("background", doc["latency"]["background"])):
+        for k in ("new_leg_shape", "reused_fields_only"):
+            v = part[k]
+            if v["n"]:
+                print(f"latency ({how}) {k}: n {v['n']}, p50 {v['p50_s']:.2f} s, p95 {v['p95_s']:.2f} s")
     print(f"total {doc['wall_s']:.0f} s")
     doc["measured_commit"] = measured
     save_result("bench_replan", doc, path=args.output)

@@ -63,12 +63,16 @@ class ReplanController:
         self.last_t = -math.inf
         self.replans = 0
         self.events: list[tuple[float, str]] = []
-        self._pending = None  # (kind, origin leg, future) of a background re-plan
+        self._pending = None  # (kind, origin leg, future, arena version, first new leg) of a background re-plan
+        self._partial = None  # None, or whether the robot reached the goal of a partial plan's only leg
         self._ready_rest = None  # (origin leg, plan, arena version) computed in the background, for the waypoint
         self._wait_free = False  # the pose was not free: re-plan from it once it is
         self._no_route = None  # (arena version, reason) while no route leads to the goal
 
-    def _set_plan(self, legs: list, version: int) -> None:
+    def _set_plan(self, legs: list, version: int, partial: bool = False) -> None:
+        """Fly ``legs`` from the first; ``partial``: the first new leg of a re-plan whose other legs
+        are still being solved (flown meanwhile; Stop at its goal until they come)."""
+        self._partial = False if partial else None
         self.legs = list(legs)
         self._ctrl = SwitchingController([p.leg for p in self.legs], self.profile)
         self._version = version
@@ -78,6 +82,11 @@ class ReplanController:
     @property
     def leg(self) -> int:
         return self._ctrl.leg
+
+    @property
+    def replanning(self) -> bool:
+        """Whether a background re-plan is running (always False when blocking)."""
+        return self._pending is not None
 
     @property
     def upcoming(self):
@@ -102,9 +111,12 @@ class ReplanController:
 
     # -- re-planning ----------------------------------------------------------------------------
     def _submit(self, kind: str, origin: int, work) -> None:
-        """Start a background re-plan (one at a time), remembering the arena version it plans for."""
+        """Start a background re-plan ``work(first)`` (one at a time), remembering the arena version it
+        plans for; ``first`` keeps the first new leg the re-plan publishes while it solves the others."""
         if self._pending is None:
-            self._pending = (kind, origin, self._pool.submit(_guarded, work), self.replanner.version)
+            box: list = []
+            fut = self._pool.submit(_guarded, lambda: work(box.append))
+            self._pending = (kind, origin, fut, self.replanner.version, box)
 
     def _adopt(self, result, t: float, what: str, version: int) -> str | None:
         """Fly ``result`` from its first leg (counted as a re-plan unless it is the old rest);
@@ -127,6 +139,41 @@ class ReplanController:
         err = self._adopt(result, t, f"recovery from ({x:.1f}, {y:.1f}) mm", version)
         if err is not None:
             return self._wait(t, err, version, spent())
+        return None
+
+    def _first_leg(self, x, y, theta, t, spent) -> tuple[Command | None, bool]:
+        """Fly the first new leg of a background re-plan while it solves the others: a recovery's
+        at once (the robot is standing still), a re-planned rest's when the robot waits at its
+        waypoint on an invalidated leg and is on the new leg's domain. ``(stop, adopted)``: a Stop
+        that ends the run (no command clears the walls), and whether the leg was adopted."""
+        kind, origin, fut, planned_for, box = self._pending
+        head = box[0]
+        if kind == "rest":
+            if not (origin == self.leg - 1 and self.leg in self._invalid):
+                return None, False
+            if not head.leg.field.domain.contains(head.leg.pose.to_local(np.array([[x, y, theta]]))[:, :2])[0]:
+                return None, False
+        elif kind != "pose":
+            return None, False
+        if kind == "pose" and not self.replanner.clears((x, y, theta)):
+            self._pending = None
+            return self._end(t, f"no command can clear the walls from ({x:.1f}, {y:.1f}) mm heading "
+                                f"{math.degrees(theta):.0f} deg", spent()), False
+        what = f"recovery from ({x:.1f}, {y:.1f}) mm" if kind == "pose" else f"re-planned the rest from waypoint {origin}"
+        self._set_plan([head], planned_for, partial=True)
+        self.replans += 1
+        self.events.append((t, f"{what}: its first leg, the others still solving"))
+        self._pending = ("rest of a partial plan", 0, fut, planned_for, box)
+        return None, True
+
+    def _complete(self, result, version: int) -> str | None:
+        """Extend the partial plan being flown with the whole re-plan (its first leg is that plan's);
+        the error's message if the re-plan failed."""
+        if isinstance(result, str):
+            return result
+        leg = self.leg + (1 if self._partial else 0)
+        self._set_plan(result, version)
+        self._ctrl.leg = min(leg, len(self.legs) - 1)
         return None
 
     def _wait(self, t: float, err: str, version: int, replan_s: float) -> Command:
@@ -184,12 +231,21 @@ class ReplanController:
                 need_pose = True
                 self.events.append((t, f"an arena change reached leg {self.leg}, the one being flown"))
             elif not self.blocking:  # the later legs re-planned while the robot flies on
-                self._submit("rest", self.leg, lambda legs=self.legs, i=self.leg: r.rest(legs, i))
+                self._submit("rest", self.leg, lambda first, legs=self.legs, i=self.leg: r.rest(legs, i, first))
+        if self._pending is not None and not self._pending[2].done() and self._pending[4]:
+            stop, adopted = self._first_leg(x, y, theta, t, spent)  # the first new leg of a re-plan still solving
+            if stop is not None:
+                return stop
+            need_pose = need_pose and not adopted
         if self._pending is not None and self._pending[2].done():
             # a plan is adopted with the arena version it was made for: later changes are checked against it
-            kind, origin, fut, planned_for = self._pending
+            kind, origin, fut, planned_for, _ = self._pending
             self._pending = None
-            if kind == "pose":
+            if kind == "rest of a partial plan":
+                err = self._complete(fut.result(), planned_for)
+                if err is not None:
+                    return self._wait(t, err, planned_for, spent())
+            elif kind == "pose":
                 stop = self._recover(x, y, theta, t, planned_for, fut.result(), spent)
                 if stop is not None:
                     return stop
@@ -234,13 +290,16 @@ class ReplanController:
             else:
                 self._pending = None  # a recovery replaces any pending re-plan of the rest
                 self._ready_rest = None
-                self._submit("pose", i, lambda: r.recovery(pose, legs, i, invalid))
+                self._submit("pose", i, lambda first: r.recovery(pose, legs, i, invalid, first))
                 return self._stop(f"re-planning from ({x:.1f}, {y:.1f}) mm")
         return self._fly(x, y, theta, t, spent)
 
     def _fly(self, x, y, theta, t, spent) -> Command:
         before = self.leg
         cmd = self._ctrl.step(x, y, theta, t)
+        if cmd.done and self._partial is not None:  # the first new leg flown: its followers are not solved yet
+            self._partial = True
+            return self._stop("waiting for the rest of the re-planned route", spent())
         if cmd.done:
             self.done = True
             self.events.append((t, "final goal reached"))
@@ -257,7 +316,7 @@ class ReplanController:
                 self._ran = True
                 result = _guarded(lambda: r.rest(self.legs, i))
             elif wanted:
-                self._submit("rest", i, lambda legs=self.legs: r.rest(legs, i))
+                self._submit("rest", i, lambda first, legs=self.legs: r.rest(legs, i, first))
             self._ready_rest = None
             if result is not None:
                 err = self._adopt(result, t, f"re-planned the rest from waypoint {i}", version)

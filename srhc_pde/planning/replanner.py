@@ -21,7 +21,9 @@ flies), the goal, the robot's profile and model, and the fields it has solved. I
 Legs are planned in their own frames (:func:`~srhc_pde.planning.planner.leg_domain`), so the
 field of a domain congruent to one already solved — the same leg-frame polygon to 1e-6 mm, as
 every leg of one length in open floor is — costs no solve: the fields are kept in memory (the
-last :data:`MEMORY_FIELDS`) and in the field cache on disk.
+last :data:`MEMORY_FIELDS`) and in the field cache on disk. A new field is written to the disk cache
+on a background thread (:meth:`Replanner.flush` waits for the writes), so a re-plan does not wait for
+its compression.
 
 With ``blocking=True`` every re-plan finishes inside ``step`` and its seconds are reported as
 :attr:`Command.replan_s <srhc_pde.core.controller.Command.replan_s>` (for simulation); otherwise
@@ -34,6 +36,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,6 +125,7 @@ class Replanner:
         self._blocked: list[tuple[int, object]] = []  # (version, region a change took from the plans)
         self._free_cache: tuple | None = None
         self._fields: OrderedDict = OrderedDict()
+        self._writer = ThreadPoolExecutor(1, thread_name_prefix="srhc-cache")  # cache writes, off the re-plan
         #: counts: fields solved, fields found in memory or on disk, recovery and rest re-plans
         self.counts = {"solved": 0, "reused": 0, "recoveries": 0, "rest_replans": 0}
 
@@ -240,9 +244,11 @@ class Replanner:
             return next((k for k, p in self._added.items() if p.covers(shapely.Point(x, y))), None)
 
     # -- fields ---------------------------------------------------------------------------------
-    def _placed(self, mission_legs, names=None) -> list[PlacedLeg]:
+    def _placed(self, mission_legs, names=None, first=None) -> list[PlacedLeg]:
         """Fields for planned legs (memory, disk cache, else solved together), placed in the world;
-        ``names`` default to the leg's domain name after the arena version it was planned in."""
+        ``names`` default to the leg's domain name after the arena version it was planned in.
+        ``first`` (a callable) is given the first placed leg as soon as its field is ready while
+        later legs still need solving (the first new leg first); that same leg begins the result."""
         if names is None:
             names = [f"{self._version}:{m.domain.name}" for m in mission_legs]
         from ..missions.cache import cached, field_cache_path
@@ -258,14 +264,32 @@ class Replanner:
             elif path not in todo:
                 todo[path] = (m.domain, self.model, h, n_theta)
         self.counts["reused"] += len(paths) - len(todo)
+
+        def place(k):
+            return PlacedLeg(Leg(self._fields[paths[k]], mission_legs[k].pose, names[k]), _world_polygon(mission_legs[k]))
+
+        head = []
+
+        def publish(left: int) -> None:
+            if first is not None and not head and left and paths[0] in self._fields:
+                head.append(place(0))
+                first(head[0])
+
         if todo:
             from ..parallel import run_tasks
 
+            left = len(todo)
+            publish(left)
             for path, field in zip(todo, run_tasks(_solve_job, list(todo.values()), self.workers, self.scheduler)):
-                self._remember(path, cached(path, lambda field=field: field))
+                self._remember(path, cached(path, lambda field=field: field, writer=self._writer))
+                left -= 1
+                publish(left)
             self.counts["solved"] += len(todo)
-        return [PlacedLeg(Leg(self._fields[path], m.pose, name), _world_polygon(m))
-                for m, path, name in zip(mission_legs, paths, names)]
+        return head[:1] + [place(k) for k in range(len(head), len(mission_legs))]
+
+    def flush(self) -> None:
+        """Wait until every field solved so far is written to the disk cache."""
+        self._writer.submit(lambda: None).result()  # one writer thread: every earlier write is done
 
     def _remember(self, path, field) -> None:
         self._fields[path] = field
@@ -278,9 +302,10 @@ class Replanner:
         """A whole route from ``start`` (x, y mm, θ rad) to the goal through the arena as it is now."""
         return self._placed(plan_route(self.arena(), start, self.goal, self.settings).legs)
 
-    def rest(self, legs: list[PlacedLeg], i: int) -> list[PlacedLeg]:
+    def rest(self, legs: list[PlacedLeg], i: int, first=None) -> list[PlacedLeg]:
         """The route on from the goal of ``legs[i]`` (a waypoint just reached): the old legs after
-        it where they are still valid and the arena gives the same shortest path, else a new plan."""
+        it where they are still valid and the arena gives the same shortest path, else a new plan
+        (``first`` as for the fields of :meth:`recovery`)."""
         start = legs[i].leg.goal_world()
         plan = plan_route(self.arena(), (start[0], start[1], 0.0), self.goal, self.settings)
         old = legs[i + 1:]
@@ -290,14 +315,15 @@ class Replanner:
         if len(old) == len(plan.legs) and np.allclose(old_wps, plan.waypoints[1:], atol=self.settings.goal_radius_mm / 4):
             return old
         self.counts["rest_replans"] += 1
-        return self._placed(plan.legs)
+        return self._placed(plan.legs, first=first)
 
-    def recovery(self, pose, legs: list[PlacedLeg], i: int, invalid=()) -> list[PlacedLeg]:
+    def recovery(self, pose, legs: list[PlacedLeg], i: int, invalid=(), first=None) -> list[PlacedLeg]:
         """From a pose off the plan (``legs[i]`` being flown): one leg to the farthest goal of
         ``legs[i:]`` it can reach, then the rest of the plan; else two legs through a point on the
         way to such a goal; else a leg to the nearest point well clear of the walls and a whole
         new route from there (or from the pose). The plan is rejoined only after the last leg
-        in ``invalid`` (indices of legs an arena change reached).
+        in ``invalid`` (indices of legs an arena change reached). ``first``, a callable, is given
+        the first new leg as soon as its field is ready when more new legs are still being solved.
 
         The recovery leg's domain reaches a tightest-turn diameter further behind its start than a
         planned leg (its chord shorter by as much), and is cut from the planning free space and, within
@@ -349,8 +375,8 @@ class Replanner:
         def fits(a, b, first=True):
             return s.min_spacing_mm < float(np.hypot(*(np.asarray(b) - a))) <= (longest if first else s.max_leg_mm)
 
-        first = max([i, *(k for k in invalid if k >= i)])  # the legs after it are all still valid
-        goals = [(j, np.array(legs[j].leg.goal_world())) for j in range(len(legs) - 1, first - 1, -1)]
+        valid_after = max([i, *(k for k in invalid if k >= i)])  # the legs after it are all still valid
+        goals = [(j, np.array(legs[j].leg.goal_world())) for j in range(len(legs) - 1, valid_after - 1, -1)]
         # one leg to the farthest goal of the plan it reaches
         for j, g in goals:
             m = leg(p, g, room, False) if fits(p, g) else None
@@ -365,7 +391,7 @@ class Replanner:
                 a = leg(p, mid, room, False) if fits(p, mid) else None
                 b = leg(mid, g, planning, True) if a is not None and fits(mid, g, first=False) else None
                 if b is not None:
-                    return self._placed([a, b], [f"{self._version}:{a.domain.name}"] * 2) + legs[j + 1:]
+                    return self._placed([a, b], [f"{self._version}:{a.domain.name}"] * 2, first=first) + legs[j + 1:]
         # a leg to the nearest point well clear of the walls, then a whole new route from there
         arena = self.arena()
         clear = arena.shrunk(max(s.clearances_mm))
@@ -377,8 +403,8 @@ class Replanner:
             a = leg(p, mid, room, False) if fits(p, mid) else None
             if a is not None:
                 plan = plan_route(arena, (mid[0], mid[1], 0.0), self.goal, s)
-                return self._placed([a, *plan.legs])
-        return self._placed(plan_route(arena, (x, y, float(pose[2])), self.goal, s).legs)
+                return self._placed([a, *plan.legs], first=first)
+        return self._placed(plan_route(arena, (x, y, float(pose[2])), self.goal, s).legs, first=first)
 
     def turn_diameter_mm(self) -> float:
         """The diameter of the profile's tightest turn (mm): the room a robot needs to turn round."""
