@@ -10,7 +10,9 @@ controller's plan changes, the station sends it (wire format: :mod:`srhc_pde.cor
 - ``switch: "now"`` for a plan from the robot's pose (it left its leg, or a change reached the
   leg it flies); ``"at_waypoint"`` for the rest of the route re-planned ahead of the robot,
   flown from the waypoint it names;
-- ``invalidate`` for legs an arena change reached, at once.
+- ``invalidate`` for legs an arena change reached, at once;
+- ``partial: true`` for the first new leg of a re-plan sent as soon as it is solved, the rest
+  following in the next plan (the robot Stops at that leg's goal until it comes).
 
 Arena changes arrive as UDP datagrams of JSON (``--changes udp://HOST:PORT``)::
 
@@ -160,7 +162,7 @@ class Station:
         return encode_frame({**header, "seq": self._seq}, payload, self.key)
 
     # -- messages to the robot --------------------------------------------------------------------
-    def _send_plan(self, sock, legs: list, switch: str, after: str | None = None) -> None:
+    def _send_plan(self, sock, legs: list, switch: str, after: str | None = None, partial: bool = False) -> None:
         from .core.bundle import write_bundle
         from .core.geometry import Pose
         from .core.legs import Leg
@@ -187,13 +189,14 @@ class Station:
         self.generation += 1
         invalid = sorted(self._invalid_ids())
         sock.sendall(self._frame({"type": "plan", "generation": self.generation, "legs": entries, "switch": switch,
-                                  "after": after, "invalidate": invalid}, payload))
+                                  "after": after, "invalidate": invalid, "partial": partial}, payload))
         self.robot_keys |= set(index)
         self._sent_invalid |= set(invalid)
         self.counts["plans_sent"] += 1
         self.counts["records_sent"] += len(new)
         self.counts["placements_sent"] += len(entries) - len(new)
-        self._record("plan", generation=self.generation, switch=switch, after=after, legs=[e["id"] for e in entries],
+        self._record("plan", generation=self.generation, switch=switch, after=after, partial=partial,
+                     legs=[e["id"] for e in entries],
                      records=len(new), bytes=len(payload), outlines=_outlines(legs, entries))
         self.say(f"plan {self.generation} ({switch}{' after ' + after if after else ''}): {len(entries)} legs, "
                  f"{len(new)} new records ({len(payload) / 1e6:.1f} MB)")
@@ -239,7 +242,7 @@ class Station:
             if self._sent_upcoming is not None and [id(p) for p in ctrl.legs] == self._sent_upcoming:
                 self._sent = self._sent_upcoming  # the robot switched to it at the waypoint too
             else:
-                self._send_plan(sock, ctrl.legs[ctrl.leg:], "now")
+                self._send_plan(sock, ctrl.legs[ctrl.leg:], "now", partial=ctrl.partial)
                 self._sent = [id(p) for p in ctrl.legs]
             self._sent_upcoming = None
         up = ctrl.upcoming
@@ -324,7 +327,7 @@ class Station:
             self.server.close()
             if self.udp is not None:
                 self.udp.close()
-            self._record("end", counts=self.counts)
+            self._record("end", counts=self.counts, replanner=dict(self.r.counts))
             if self.log is not None:
                 self.log.close()
             if self.view is not None:

@@ -364,3 +364,36 @@ def test_sigterm_while_loading_exits_cleanly(bundle, tmp_path):
     out, err = robot.communicate(timeout=20)
     assert robot.returncode == 0 and "Traceback" not in err and out == "", err
     assert "SIGTERM outside the control loop" in err
+
+
+def test_a_partial_station_plan_stops_at_its_last_goal_until_the_rest_comes(bundle):
+    """A ``partial`` plan (the first new leg of a re-plan, its followers still solving) is flown at
+    once; its last goal is not the final goal: Stop there, not done, until the next plan."""
+    import queue
+
+    from srhc_robot.station import LinkedController
+
+    class Link:
+        inbox: queue.Queue = queue.Queue()
+        sent: list = []
+
+        def send(self, kind, **fields):
+            self.sent.append((kind, fields))
+
+    b = load_bundle(bundle)
+    legs = b.controller().legs
+    link = Link()
+    ctrl = LinkedController(b, link)
+    link.inbox.put(("plan", {"generation": 1, "switch": "now", "partial": True, "invalidate": []}, legs[:1]))
+    x0, y0, _ = legs[0].pose.to_world(np.array([[0.0, 0.0, 0.0]]))[0]
+    assert ctrl.step(x0, y0, legs[0].pose.phi, 0.0).index >= 0 and ctrl.generation == 1
+    gx, gy = legs[0].goal_world()
+    cmd = ctrl.step(gx, gy, legs[0].pose.phi, 1.0)
+    assert cmd.index < 0 and "waiting for the rest" in cmd.reason and not cmd.done and not ctrl.done
+    assert ctrl.step(gx, gy, legs[0].pose.phi, 1.5).index < 0 and not ctrl.done  # still waiting
+    link.inbox.put(("plan", {"generation": 2, "switch": "now", "invalidate": []}, legs[1:]))
+    cmd = ctrl.step(gx, gy, legs[0].pose.phi, 2.0)
+    assert cmd.index >= 0 and ctrl.generation == 2 and not ctrl.partial
+    fx, fy = legs[-1].goal_world()
+    ctrl.inner.leg = len(ctrl.inner.legs) - 1  # the last leg of the station's plan (legs[1:])
+    assert ctrl.step(fx, fy, legs[-1].pose.phi, 3.0).done and ctrl.done  # a whole plan's last goal is final

@@ -41,7 +41,7 @@ BOX = [[860, 260], [940, 260], [940, 380], [860, 380]]
 KEY = b"stationloop-key-0123456789"
 
 
-def _free_tcp_port() -> int:
+def free_tcp_port() -> int:
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
@@ -85,7 +85,7 @@ def run(work, srhc_pde=None, robot_python: str = sys.executable, speedup: float 
     bundle = work / "b.npz"
     subprocess.run(cli + ["export", str(work / "plan" / "mission.toml"), "-o", str(bundle), "--cache", str(cache)],
                    check=True, capture_output=True)
-    port, changes, ws = _free_tcp_port(), free_udp_port(), _free_tcp_port()
+    port, changes, ws = free_tcp_port(), free_udp_port(), free_tcp_port()
     station = subprocess.Popen(cli + ["station", *common, "--listen", f"tcp://127.0.0.1:{port}", "--changes",
                                       f"udp://127.0.0.1:{changes}", "--key", str(key), "-o", str(work / "log"),
                                       "--cache", str(cache), "--max-wall", "150", *res]

@@ -6,7 +6,8 @@ decodes the station's leg records (each checked against its checksum) off the co
 :class:`LinkedController` flies the bundle's plan and then the plans the station sends:
 
 - a plan whose ``switch`` is ``now``, or one that invalidates the current leg, is flown at once;
-  one ``at_waypoint`` when the robot reaches the goal of the leg it names;
+  one ``at_waypoint`` when the robot reaches the goal of the leg it names; a ``partial`` plan's
+  last goal is not the final goal: the robot Stops there until the station's next plan;
 - a leg the station invalidated is not flown: Stop while the robot has no valid leg;
 - a lost link never stops a valid leg: the robot flies its valid legs, then stops at the end
   of the last one;
@@ -198,13 +199,14 @@ class LinkedController:
         self.generation = 0
         self.invalid: set[str] = set()
         self.pending = None  # (header, legs) of a plan waiting for its switch
+        self.partial = False  # the plan flown is the start of a re-plan: more legs follow
         self._last_reason = None
         self._last_leg = None
 
     # -- the ControlLoop interface ---------------------------------------------------------------
     @property
     def done(self) -> bool:
-        return self.inner.done
+        return self.inner.done and not self.partial
 
     @property
     def leg(self) -> int:
@@ -227,6 +229,7 @@ class LinkedController:
         self.inner.last_t = last_t
         self.ids = [leg.name for leg in legs]
         self.generation = int(head["generation"])
+        self.partial = bool(head.get("partial"))
         self.pending = None
         self.link.send("event", t=t, what=f"flying plan {self.generation} from leg {self.ids[0]}")
 
@@ -254,6 +257,8 @@ class LinkedController:
                     and self.pending[0].get("after") == self.ids[before]):
                 self._swap(*self.pending, tt)  # the waypoint the new plan starts from: switch now
                 cmd = self.inner.step(x, y, theta, t)
+            if cmd.done and self.partial:  # the last leg of a partial plan: its followers are on their way
+                cmd = self.inner.stop_command("waiting for the rest of the station's re-planned route")
         self._report(x, y, theta, tt, cmd)
         return cmd
 

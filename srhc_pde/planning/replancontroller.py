@@ -84,6 +84,12 @@ class ReplanController:
         return self._ctrl.leg
 
     @property
+    def partial(self) -> bool:
+        """Whether :attr:`legs` is the first new leg of a re-plan whose later legs are still solving
+        (its goal is not the final goal: the controller Stops there until they come)."""
+        return self._partial is not None
+
+    @property
     def replanning(self) -> bool:
         """Whether a background re-plan is running (always False when blocking)."""
         return self._pending is not None

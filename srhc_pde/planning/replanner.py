@@ -282,9 +282,9 @@ class Replanner:
             publish(left)
             for path, field in zip(todo, run_tasks(_solve_job, list(todo.values()), self.workers, self.scheduler)):
                 self._remember(path, cached(path, lambda field=field: field, writer=self._writer))
+                self.counts["solved"] += 1
                 left -= 1
                 publish(left)
-            self.counts["solved"] += len(todo)
         return head[:1] + [place(k) for k in range(len(head), len(mission_legs))]
 
     def flush(self) -> None:

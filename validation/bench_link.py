@@ -1,0 +1,174 @@
+"""Re-plan latency over the ground station link (issue 27): from an arena-change datagram to the
+robot's first command on a new leg, encoding and transfer included.
+
+Separate processes over loopback, as ``validation/stationloop.py`` runs them: ``srhc-pde station``
+(default resolution unless ``--h``/``--n-theta`` say otherwise), ``srhc-robot --station`` and the
+simulated robot in real time (a pose every 1/3 s). When the robot is 40 % of the way along leg 1,
+a datagram adds an 80 x 120 mm box across that leg 110 mm ahead of it: the station Stops it and
+re-plans from its pose (new leg shapes to solve), sends the new legs (records and placements),
+and the robot flies them. Each trial is a fresh station and robot; ``--trials`` trials share the
+station's field cache in pairs: the first of a pair starts from the plan's fields only (cold), the
+second flies the same scenario again (warm: its shapes may be solved already). Each trial says how
+many fields its station solved; the latency is split by whether any was.
+
+The figures, per trial (wall clock of one machine):
+
+- ``replan_s``: the datagram sent → the station's plan message sent (route, domains, solves,
+  encoding the records);
+- ``link_s``: that message sent → the robot reporting it flies it (transfer, checksums, decode);
+- ``latency_s``: the datagram sent → the robot flying a new leg (the sum; the robot's first command
+  of it follows in the same control step).
+
+    python -m validation.bench_link                    # 4 trials at the default resolution
+    python -m validation.bench_link --h 4 --n-theta 16 --trials 2   # a quick look
+
+Writes ``validation/results/bench_link.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from validation.common import commit, save_result
+from validation.simrobot import free_udp_port, simulate
+from validation.stationloop import ARENA, GOAL, KEY, START, free_tcp_port
+
+BOX_MM = (80.0, 120.0)
+AHEAD_MM = 110.0
+
+
+def trial(work: Path, cache: Path, bundle: Path, res: list, seed: int) -> dict:
+    """One station, robot and simulated robot; the box datagram on leg 1 (see the module docstring)."""
+    from srhc_pde.core.bundle import load_bundle
+
+    cli = [sys.executable, "-m", "srhc_pde.cli"]
+    legs = load_bundle(bundle).controller().legs
+    a, b = np.array(legs[0].goal_world()), np.array(legs[1].goal_world())
+    port, changes = free_tcp_port(), free_udp_port()
+    log_dir = Path(tempfile.mkdtemp(prefix="log", dir=work))
+    station = subprocess.Popen(cli + ["station", str(work / "room.toml"), "--start", *START, "--goal", *GOAL,
+                                      "--listen", f"tcp://127.0.0.1:{port}", "--changes", f"udp://127.0.0.1:{changes}",
+                                      "--key", str(work / "key"), "-o", str(log_dir), "--cache", str(cache),
+                                      "--max-wall", "150", *res], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    p_pose, p_cmd = free_udp_port(), free_udp_port()
+    robot = subprocess.Popen([sys.executable, "-m", "srhc_robot.cli", "--bundle", str(bundle), "--pose",
+                              f"udp://127.0.0.1:{p_pose}", "--commands", f"udp://127.0.0.1:{p_cmd}", "--station",
+                              f"tcp://127.0.0.1:{port}", "--key", str(work / "key"), "--max-wall", "140"],
+                             stderr=subprocess.PIPE, text=True)
+    track, sent = [], {}
+    log_file = log_dir / "station.jsonl"
+
+    def records():
+        return [json.loads(line) for line in log_file.read_text().splitlines()] if log_file.is_file() else []
+
+    def watch():
+        """Send the box when the robot is 40 % along leg 1, then wait until it flies a new plan."""
+        while "t" not in sent:
+            if track:
+                p = np.array(track[-1][1:3])
+                if float(np.dot(p - a, b - a) / np.dot(b - a, b - a)) >= 0.4:
+                    d = (b - a) / np.linalg.norm(b - a)
+                    c = p + AHEAD_MM * d
+                    n = np.array([-d[1], d[0]])
+                    w, h = BOX_MM[0] / 2, BOX_MM[1] / 2
+                    box = [list(map(float, c + sx * w * d + sy * h * n)) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+                    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                        sent["t"] = time.time()
+                        s.sendto(json.dumps({"add": {"box": box}}).encode(), ("127.0.0.1", changes))
+            time.sleep(0.01)
+
+    def finished():
+        if "t" not in sent:
+            return False
+        flying = [e for e in records() if e["kind"] == "event" and "flying plan" in str(e.get("what"))
+                  and e["t"] > sent["t"]]
+        return bool(flying) and time.time() > flying[0]["t"] + 3.0 or time.time() > sent["t"] + 60
+
+    time.sleep(3.0)  # the station plans (its fields from the cache) and listens
+    threading.Thread(target=watch, daemon=True).start()
+    simulate(bundle, f"udp://127.0.0.1:{p_pose}", f"udp://127.0.0.1:{p_cmd}", speedup=1.0, seed=seed, max_t=300,
+             patience=10_000, track=track, finished=finished)
+    robot.terminate()
+    robot.communicate(timeout=60)
+    station.terminate()
+    station.communicate(timeout=60)
+    log = records()
+    t0 = sent.get("t")
+    plans = [e for e in log if e["kind"] == "plan" and t0 is not None and e["t"] > t0]
+    flying = [e for e in log if e["kind"] == "event" and "flying plan" in str(e.get("what")) and t0 is not None
+              and e["t"] > t0]
+    end = next((e for e in log if e["kind"] == "end"), {})
+    row = {"seed": seed, "box_sent": t0 is not None, "plans_after": len(plans),
+           "first_plan": {k: plans[0].get(k) for k in ("generation", "switch", "partial", "records", "bytes")} if plans else None,
+           "solved": end.get("replanner", {}).get("solved"), "reused": end.get("replanner", {}).get("reused")}
+    if plans and flying:
+        row.update(replan_s=plans[0]["t"] - t0, link_s=flying[0]["t"] - plans[0]["t"], latency_s=flying[0]["t"] - t0)
+    return row
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--trials", type=int, default=4)
+    p.add_argument("--h", type=float, default=None)
+    p.add_argument("--n-theta", type=int, default=None)
+    p.add_argument("--output", default=None, help="result file (default validation/results/bench_link.json)")
+    args = p.parse_args(argv)
+    measured = commit()
+    res = (["--h", str(args.h)] if args.h else []) + (["--n-theta", str(args.n_theta)] if args.n_theta else [])
+    with tempfile.TemporaryDirectory(prefix="bench_link_") as tmp:
+        work = Path(tmp)
+        (work / "room.toml").write_text(ARENA)
+        (work / "key").write_bytes(KEY)
+        cache = work / "cache"
+        cli = [sys.executable, "-m", "srhc_pde.cli"]
+        common = [str(work / "room.toml"), "--start", *START, "--goal", *GOAL]
+        t = time.perf_counter()
+        subprocess.run(cli + ["plan", *common, "-o", str(work / "plan"), "--runs", "10", "--cache", str(cache), *res],
+                       check=True, capture_output=True)
+        bundle = work / "b.npz"
+        subprocess.run(cli + ["export", str(work / "plan" / "mission.toml"), "-o", str(bundle), "--cache", str(cache)],
+                       check=True, capture_output=True)
+        print(f"planned and exported in {time.perf_counter() - t:.0f} s", flush=True)
+        rows = []
+        for k in range(args.trials):
+            if k % 2 == 0:  # cold: the plan's fields only; warm (the next trial): the same scenario again
+                trial_cache = work / f"cache{k}"
+                shutil.copytree(cache, trial_cache)
+            row = trial(work, trial_cache, bundle, res, seed=k // 2)
+            row["cache"] = "cold" if k % 2 == 0 else "warm"
+            rows.append(row)
+            print(f"trial {k}: " + ", ".join(f"{key} {v:.2f}" if isinstance(v, float) else f"{key} {v}"
+                                             for key, v in row.items()), flush=True)
+    ok = [r for r in rows if "latency_s" in r]
+    new = [r for r in ok if r["solved"]]
+
+    def pct(values):
+        return {"n": len(values), "p50_s": float(np.percentile(values, 50)) if values else None,
+                "p95_s": float(np.percentile(values, 95)) if values else None}
+
+    doc = {"arena": "stationloop room", "resolution": [args.h, args.n_theta], "trials": rows,
+           "latency_new_leg_shape": pct([r["latency_s"] for r in new]),
+           "latency_reused_fields_only": pct([r["latency_s"] for r in ok if not r["solved"]]),
+           "link_s": pct([r["link_s"] for r in ok]), "measured_commit": measured}
+    for key in ("latency_new_leg_shape", "latency_reused_fields_only", "link_s"):
+        v = doc[key]
+        if v["n"]:
+            print(f"{key}: n {v['n']}, p50 {v['p50_s']:.2f} s, p95 {v['p95_s']:.2f} s")
+    save_result("bench_link", doc, path=args.output)
+    return 0 if len(ok) == len(rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
