@@ -439,7 +439,16 @@ def cmd_station(args) -> int:
         + (f", arena changes on udp://{changes[0]}:{changes[1]}" if changes else "")
         + (", messages signed" if key else "")
         + (f", live view on ws://127.0.0.1:{station.view.port}" if station.view is not None else ""))
-    reason = station.run(args.max_wall)
+    import signal
+
+    def interrupt(signum, frame):  # SIGTERM (a service manager's stop) ends the station as SIGINT does
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        reason = station.run(args.max_wall)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     print(f"station: {reason}; " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in station.counts.items()))
     return 0
 

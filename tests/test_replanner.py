@@ -88,6 +88,11 @@ def test_a_pose_near_a_wall_starts_a_recovery_and_a_hopeless_one_ends_the_run(ca
     # 12 mm from the top wall (the planning keeps 30 + 25 mm), heading along it: a recovery leg
     cmd = ctrl.step(300.0, 588.0, 0.0, 0.0)
     assert cmd.index >= 0 and ctrl.replans == 1 and not ctrl.ended, cmd
+    # 3 mm from the wall heading along it (inside the 5 mm margin of a recovery's room): a smaller
+    # margin, so that the recovery leg holds the pose and the robot flies it
+    ctrl.reset()
+    cmd = ctrl.step(300.0, 597.0, 0.0, 0.0)
+    assert cmd.index >= 0 and ctrl.replans == 1 and in_leg(ctrl.legs[0].leg, 300.0, 597.0), cmd
     # 3 mm from the wall heading into it: no command clears it; the run ends with a Stop that says so
     ctrl.reset()
     cmd = ctrl.step(300.0, 597.0, math.radians(80.0), 0.0)

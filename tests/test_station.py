@@ -68,6 +68,7 @@ def test_station_robot_and_simulated_robot_over_loopback(tmp_path):
     assert doc["hello_matches_plan"]  # the bundle is the station's first plan: no records resent
     assert doc["plans_sent"] >= 1 and doc["plans_received"] == doc["plans_sent"] and doc["plans_flown"] >= 1, report
     assert doc["changes"] == 1 and doc["malformed_changes"] == 1 and doc["refused"] == 0, report
+    assert doc["station_logged_its_end"], report
     assert doc["passed"], report
     # the station's live view showed the arena, the plan, the robot's poses with commands, and the change
     live = doc["live"]

@@ -17,7 +17,9 @@ The figures, per trial (wall clock of one machine):
   encoding the records);
 - ``link_s``: that message sent → the robot reporting it flies it (transfer, checksums, decode);
 - ``latency_s``: the datagram sent → the robot flying a new leg (the sum; the robot's first command
-  of it follows in the same control step).
+  of it follows in the same control step);
+- ``whole_replan_s``: the datagram sent → the station sending the whole re-plan (later than the
+  first message when that carried only the first new leg, ``partial``).
 
     python -m validation.bench_link                    # 4 trials at the default resolution
     python -m validation.bench_link --h 4 --n-theta 16 --trials 2   # a quick look
@@ -30,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -90,20 +93,23 @@ def trial(work: Path, cache: Path, bundle: Path, res: list, seed: int) -> dict:
             time.sleep(0.01)
 
     def finished():
+        """The robot flies a new plan, and the station has sent the whole re-plan (not only its first
+        new leg), 2 s ago; or 60 s passed since the datagram."""
         if "t" not in sent:
             return False
-        flying = [e for e in records() if e["kind"] == "event" and "flying plan" in str(e.get("what"))
-                  and e["t"] > sent["t"]]
-        return bool(flying) and time.time() > flying[0]["t"] + 3.0 or time.time() > sent["t"] + 60
+        log = [e for e in records() if e["t"] > sent["t"]]
+        flying = [e for e in log if e["kind"] == "event" and "flying plan" in str(e.get("what"))]
+        whole = [e for e in log if e["kind"] == "plan" and not e.get("partial")]
+        return bool(flying and whole) and time.time() > max(flying[0]["t"], whole[0]["t"]) + 2.0 \
+            or time.time() > sent["t"] + 60
 
     time.sleep(3.0)  # the station plans (its fields from the cache) and listens
     threading.Thread(target=watch, daemon=True).start()
     simulate(bundle, f"udp://127.0.0.1:{p_pose}", f"udp://127.0.0.1:{p_cmd}", speedup=1.0, seed=seed, max_t=300,
              patience=10_000, track=track, finished=finished)
-    robot.terminate()
-    robot.communicate(timeout=60)
-    station.terminate()
-    station.communicate(timeout=60)
+    for proc in (robot, station):  # SIGINT: each ends as after Ctrl-C (the station logs its counts)
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=60)
     log = records()
     t0 = sent.get("t")
     plans = [e for e in log if e["kind"] == "plan" and t0 is not None and e["t"] > t0]
@@ -115,6 +121,9 @@ def trial(work: Path, cache: Path, bundle: Path, res: list, seed: int) -> dict:
            "solved": end.get("replanner", {}).get("solved"), "reused": end.get("replanner", {}).get("reused")}
     if plans and flying:
         row.update(replan_s=plans[0]["t"] - t0, link_s=flying[0]["t"] - plans[0]["t"], latency_s=flying[0]["t"] - t0)
+    whole = [e for e in plans if not e.get("partial")]
+    if whole:
+        row["whole_replan_s"] = whole[0]["t"] - t0  # the datagram → the whole re-plan sent
     return row
 
 

@@ -103,7 +103,7 @@ def _runs(args):
         def on_step(t, q, cmd, state=state):
             solved = r.counts["solved"]
             if cmd.replan_s > 0:
-                state["latency"].append((cmd.replan_s, solved > state["solved"]))
+                state["latency"].append((cmd.replan_s, solved - state["solved"]))
             if background:
                 _background_latency(ctrl, cmd, state, solved)
             state["solved"] = solved
@@ -141,13 +141,13 @@ def _runs(args):
 
 def _background_latency(ctrl, cmd, state, solved) -> None:
     """Record the wall seconds from a background re-plan's start to the first command of a new leg
-    (and whether a field was solved meanwhile); keep to real time while one runs or the robot stands."""
+    (and how many fields were solved meanwhile); keep to real time while one runs or the robot stands."""
     now = time.perf_counter()
     if state["event"] is None and ctrl.replanning:
         state["event"] = (now, {id(p) for p in ctrl.legs}, state["solved"])
     elif state["event"] is not None and cmd.index >= 0 and id(ctrl.legs[ctrl.leg]) not in state["event"][1]:
         t0, _, solved0 = state["event"]
-        state["latency"].append((now - t0, solved > solved0))
+        state["latency"].append((now - t0, solved - solved0))
         state["event"] = None
     if ctrl.replanning or cmd.index < 0:
         time.sleep(max(0.0, 1.0 / HZ - (now - state["wall"])))
@@ -262,12 +262,14 @@ def main(argv=None) -> int:
               f"({time.perf_counter() - t1:.0f} s)", flush=True)
 
     def pct(v):
-        return {"n": len(v), "p50_s": float(np.percentile(v, 50)) if v else None,
-                "p95_s": float(np.percentile(v, 95)) if v else None}
+        s = [x for x, _ in v]
+        return {"n": len(v), "p50_s": float(np.percentile(s, 50)) if v else None,
+                "p95_s": float(np.percentile(s, 95)) if v else None,
+                "values": sorted([round(x, 3), n] for x, n in v)}  # seconds, fields solved meanwhile
 
     def split(values):
-        return {"new_leg_shape": pct([s for s, solved in values if solved]),
-                "reused_fields_only": pct([s for s, solved in values if not solved])}
+        return {"new_leg_shape": pct([(x, n) for x, n in values if n]),
+                "reused_fields_only": pct([(x, n) for x, n in values if not n])}
 
     doc["latency"] = {**split(lat), "background": split(background),
                       "includes": "blocking: the whole re-plan (route, leg domains, every field solve or load); "
@@ -289,7 +291,8 @@ def main(argv=None) -> int:
         for k in ("new_leg_shape", "reused_fields_only"):
             v = part[k]
             if v["n"]:
-                print(f"latency ({how}) {k}: n {v['n']}, p50 {v['p50_s']:.2f} s, p95 {v['p95_s']:.2f} s")
+                print(f"latency ({how}) {k}: n {v['n']}, p50 {v['p50_s']:.2f} s, p95 {v['p95_s']:.2f} s; "
+                      f"slowest {v['values'][-3:]} (s, fields solved)")
     print(f"total {doc['wall_s']:.0f} s")
     doc["measured_commit"] = measured
     save_result("bench_replan", doc, path=args.output)

@@ -129,6 +129,7 @@ def run(work, srhc_pde=None, robot_python: str = sys.executable, speedup: float 
            "hello_matches_plan": any(e["kind"] == "hello" and e["matches_plan"] for e in log),
            "changes": kinds.count("change"), "malformed_changes": kinds.count("malformed_change"),
            "refused": kinds.count("refused") + kinds.count("refused_message"),
+           "station_logged_its_end": "end" in kinds,  # terminated (SIGTERM), it still closes its log
            # from the obstacle datagram to the station's log of the robot flying the first plan after it
            "change_to_first_new_leg_s": (flown[0]["t"] - sent_at[0]) if flown and sent_at else None,
            "robot_stderr": robot_err, "station_stdout": out, "station_stderr": err, "live": dict(live)}

@@ -49,7 +49,7 @@ from .arena import Arena, ArenaError, eroded, half_width, polygon_parts
 from .planner import PlanError, PlanSettings, leg_domain, plan_route, world_domain
 
 __all__ = ["Replanner", "PlacedLeg", "CLEAR_STRAIGHT_MM", "MEMORY_FIELDS", "RECOVERY_HEADING_STEP",
-           "RECOVERY_LATTICE_MM", "RECOVERY_NEAR_MM", "RECOVERY_MARGIN_MM"]
+           "RECOVERY_LATTICE_MM", "RECOVERY_NEAR_MM", "RECOVERY_MARGIN_MM", "RECOVERY_SMALLER_MARGINS_MM"]
 
 #: How far a straight command must keep clear of the walls to count as clearing them (mm).
 CLEAR_STRAIGHT_MM = 40.0
@@ -57,10 +57,14 @@ CLEAR_STRAIGHT_MM = 40.0
 #: the nearest point of a lattice this fine (mm): nearby recoveries share a leg and its field.
 RECOVERY_HEADING_STEP = math.radians(5.0)
 RECOVERY_LATTICE_MM = 10.0
-#: A recovery leg may use the true free space (less a margin) this near that lattice point (mm):
-#: room for a pose inside the half-width band, without leading the robot on towards the wall.
+#: A recovery leg may use the true free space (less a margin) this near that lattice point (mm; at
+#: least the half-width and a lattice step, to reach the planning free space from a pose at the
+#: wall): room for a pose inside the half-width band, without leading the robot on towards the wall. A
+#: pose nearer the walls than the margin gets the largest of the smaller margins it lies inside by
+#: more than half of it (else half its own distance), so that its recovery leg still holds it.
 RECOVERY_NEAR_MM = 30.0
 RECOVERY_MARGIN_MM = 5.0
+RECOVERY_SMALLER_MARGINS_MM = (2.0, 0.5)
 #: Fields a re-planner keeps in memory (about 30–40 MB each at the default resolution).
 MEMORY_FIELDS = 24
 
@@ -328,6 +332,7 @@ class Replanner:
         The recovery leg's domain reaches a tightest-turn diameter further behind its start than a
         planned leg (its chord shorter by as much), and is cut from the planning free space and, within
         :data:`RECOVERY_NEAR_MM` of the pose, the true free space less :data:`RECOVERY_MARGIN_MM`
+        (less for a pose nearer the walls than that, :data:`RECOVERY_SMALLER_MARGINS_MM`)
         (so a pose nearer the walls than the planning clearance still starts a leg).
 
         Raises
@@ -347,7 +352,10 @@ class Replanner:
         # that recoveries from nearby poses (to the same waypoint, in nearly the same direction)
         # get the same domain and share its field
         cx, cy = (RECOVERY_LATTICE_MM * round(v / RECOVERY_LATTICE_MM) for v in (x, y))
-        near = shapely.Point(cx, cy).buffer(RECOVERY_NEAR_MM, quad_segs=8).intersection(eroded(true, RECOVERY_MARGIN_MM))
+        wall = float(true.boundary.distance(shapely.Point(x, y)))
+        margin = next((m for m in (RECOVERY_MARGIN_MM, *RECOVERY_SMALLER_MARGINS_MM) if wall > 1.5 * m), wall / 2)
+        reach = max(RECOVERY_NEAR_MM, self.inflate + RECOVERY_LATTICE_MM)
+        near = shapely.Point(cx, cy).buffer(reach, quad_segs=8).intersection(eroded(true, margin))
         room = shapely.unary_union([planning, near])
         self.counts["recoveries"] += 1
         p = np.array([x, y])
