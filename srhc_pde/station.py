@@ -38,7 +38,11 @@ from pathlib import Path
 from .core.errors import ArgumentError, SrhcError
 from .core.link import FrameReader, encode_frame, record_key
 
-__all__ = ["Station", "parse_change", "address"]
+__all__ = ["Station", "parse_change", "address", "RECORD_PRESET"]
+
+#: LZMA preset of the leg records the station sends: encoding a default-resolution field takes about a
+#: quarter of the time of the bundles' 6 (0.17 against 0.62 s for 0.71 M unknowns) for 5 % more bytes.
+RECORD_PRESET = 1
 
 
 def parse_change(data: bytes, base_dir: Path = Path(".")) -> dict:
@@ -184,7 +188,7 @@ class Station:
             with tempfile.TemporaryDirectory(prefix="srhc-station-") as tmp:
                 path = Path(tmp) / "records.npz"
                 write_bundle(path, [Leg(f, Pose(), "") for f in new], self.r.profile, self.r.model, self.start,
-                             3.0, "records")
+                             3.0, "records", preset=RECORD_PRESET)
                 payload = path.read_bytes()
         self.generation += 1
         invalid = sorted(self._invalid_ids())

@@ -397,3 +397,20 @@ def test_a_partial_station_plan_stops_at_its_last_goal_until_the_rest_comes(bund
     fx, fy = legs[-1].goal_world()
     ctrl.inner.leg = len(ctrl.inner.legs) - 1  # the last leg of the station's plan (legs[1:])
     assert ctrl.step(fx, fy, legs[-1].pose.phi, 3.0).done and ctrl.done  # a whole plan's last goal is final
+
+
+def test_a_bundle_reads_the_same_whatever_its_lzma_preset(coarse_fields, model, profile, tmp_path):
+    """The station writes its leg records at LZMA preset 1 (faster), exports at 6: the same fields back."""
+    from srhc_pde.core.bundle import write_bundle
+    from srhc_pde.core.geometry import Pose
+    from srhc_pde.core.legs import Leg
+
+    legs = [Leg(f, Pose(), name) for name, f in coarse_fields.items()]
+    back = []
+    for preset in (1, 6):
+        path = write_bundle(tmp_path / f"p{preset}.npz", legs, profile, model, (0.0, 0.0, 0.0), 3.0, "p", preset=preset)
+        back.append(load_bundle(path).controller().legs)
+    for a, c in zip(*back):
+        for name in ("g", "omega_nodes", "labels"):
+            assert np.array_equal(getattr(a.field, name), getattr(c.field, name), equal_nan=True)
+    assert (tmp_path / "p1.npz").stat().st_size > (tmp_path / "p6.npz").stat().st_size  # the preset was used

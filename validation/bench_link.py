@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -107,8 +106,8 @@ def trial(work: Path, cache: Path, bundle: Path, res: list, seed: int) -> dict:
     threading.Thread(target=watch, daemon=True).start()
     simulate(bundle, f"udp://127.0.0.1:{p_pose}", f"udp://127.0.0.1:{p_cmd}", speedup=1.0, seed=seed, max_t=300,
              patience=10_000, track=track, finished=finished)
-    for proc in (robot, station):  # SIGINT: each ends as after Ctrl-C (the station logs its counts)
-        proc.send_signal(signal.SIGINT)
+    for proc in (robot, station):  # SIGTERM: each ends as after Ctrl-C (the station logs its counts)
+        proc.terminate()
         proc.communicate(timeout=60)
     log = records()
     t0 = sent.get("t")

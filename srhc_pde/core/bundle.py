@@ -67,15 +67,15 @@ def _digest(a: np.ndarray) -> str:
     return hashlib.sha256(str(a.dtype).encode() + str(a.shape).encode() + a.tobytes()).hexdigest()
 
 
-def _encode(values: np.ndarray, n_theta: int) -> np.ndarray:
+def _encode(values: np.ndarray, n_theta: int, preset: int = 6) -> np.ndarray:
     """16-bit values, rows of ``n_theta`` headings → LZMA bytes of their θ-differences (lossless,
     modulo 2^16), high-byte plane then low-byte plane, each heading-major (node after node at one
-    heading: neighbours in the stream are neighbours in space)."""
+    heading: neighbours in the stream are neighbours in space). ``preset``: LZMA's (0–9)."""
     u = np.ascontiguousarray(values).view(np.uint16).reshape(-1, n_theta)
     d = np.diff(u, axis=1, prepend=np.zeros((len(u), 1), np.uint16))
     planes = d.view(np.uint8).reshape(len(u), n_theta, 2)
     stream = np.concatenate([planes[:, :, 1].T.ravel(), planes[:, :, 0].T.ravel()])
-    return np.frombuffer(lzma.compress(stream.tobytes(), preset=6), dtype=np.uint8)
+    return np.frombuffer(lzma.compress(stream.tobytes(), preset=preset), dtype=np.uint8)
 
 
 def _unlzma(data: np.ndarray, n: int) -> bytes:
@@ -114,8 +114,11 @@ def _g_rows(labels: np.ndarray, full: bool) -> np.ndarray:
 
 
 def write_bundle(path, legs, profile: RobotProfile, model: DubinsModel, start, feedback_hz: float,
-                 mission_name: str = "", package_version: str = "") -> Path:
-    """Write a bundle for ``legs`` (sequence of :class:`~srhc_pde.core.legs.Leg`). Atomic."""
+                 mission_name: str = "", package_version: str = "", preset: int = 6) -> Path:
+    """Write a bundle for ``legs`` (sequence of :class:`~srhc_pde.core.legs.Leg`). Atomic.
+
+    ``preset``: the LZMA preset of the field arrays (the ground station's leg records use 1: a
+    quarter of the time of 6 for about 5 % more bytes; any preset reads the same)."""
     fields, index, leg_entries = [], {}, []
     for leg in legs:
         key = id(leg.field)  # chained best-policy fields differ per leg; plain fields are shared
@@ -130,11 +133,11 @@ def write_bundle(path, legs, profile: RobotProfile, model: DubinsModel, start, f
         om = np.clip(f.omega_nodes, -6e4, 6e4).astype(np.float16).reshape(-1, nt)[interior]
         g = np.round(np.clip(f.g, 0, 1) * 65535).astype(np.uint16).reshape(-1, nt)[interior]
         g = g[_g_rows(f.labels, f.policy is not None)]
-        a = {f"field{i}_labels": f.labels.astype(np.int8), f"field{i}_omega": _encode(om, nt),
-             f"field{i}_g": _encode(g, nt)}
+        a = {f"field{i}_labels": f.labels.astype(np.int8), f"field{i}_omega": _encode(om, nt, preset),
+             f"field{i}_g": _encode(g, nt, preset)}
         if f.policy is not None:
             a[f"field{i}_policy"] = np.frombuffer(lzma.compress(
-                f.policy.astype(np.int8).reshape(-1, nt)[interior].tobytes()), dtype=np.uint8)
+                f.policy.astype(np.int8).reshape(-1, nt)[interior].tobytes(), preset=preset), dtype=np.uint8)
         arrays.update(a)
         field_entries.append({"domain": f.domain.describe(), "grid": f.grid.describe(),
                               "scheme": f.meta.get("scheme"), "model": f.meta.get("model"),

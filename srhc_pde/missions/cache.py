@@ -29,8 +29,8 @@ from pathlib import Path
 from ..core.errors import ArgumentError, FieldFileError
 from ..core.field import Field
 
-__all__ = ["default_cache_dir", "cache_key", "field_cache_key", "field_cache_path", "cached", "cached_field", "solve_cached",
-           "CacheEntry", "cache_entries", "prune_cache", "max_cache_mb", "MAX_MB_VARIABLE"]
+__all__ = ["default_cache_dir", "cache_key", "field_cache_key", "field_cache_path", "cached", "load_cached",
+           "cached_field", "solve_cached", "CacheEntry", "cache_entries", "prune_cache", "max_cache_mb", "MAX_MB_VARIABLE"]
 
 #: The environment variable that caps the cache's size (MB).
 MAX_MB_VARIABLE = "SRHC_PDE_CACHE_MAX_MB"
@@ -70,15 +70,11 @@ def cached(path: Path, make, progress=None, what: str = "field", writer=None) ->
     """
     limit = max_cache_mb()  # a bad $SRHC_PDE_CACHE_MAX_MB is refused before any work
     if path.is_file():
-        try:
-            field = _load_entry(path)
+        field = load_cached(path)  # None: pruned by another process since the check, or damaged
+        if field is not None:
             if progress:
                 progress(f"{what} from cache {path}")
             return field
-        except FileNotFoundError:
-            pass  # pruned by another process between the check and the read
-        except FieldFileError as exc:
-            warnings.warn(f"field cache: {exc}; solving again", RuntimeWarning, stacklevel=2)
     field = make()
     if writer is None:
         _store(path, field, limit)
@@ -136,6 +132,17 @@ def _locked(path: Path, exclusive: bool):
             yield False
             return
         yield True
+
+
+def load_cached(path: Path) -> Field | None:
+    """The field stored at ``path``, or None when there is none or it is damaged (with a warning)."""
+    try:
+        return _load_entry(path)
+    except FileNotFoundError:
+        return None
+    except FieldFileError as exc:
+        warnings.warn(f"field cache: {exc}; solving again", RuntimeWarning, stacklevel=2)
+        return None
 
 
 def _load_entry(path: Path) -> Field:

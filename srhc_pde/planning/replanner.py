@@ -252,22 +252,18 @@ class Replanner:
         """Fields for planned legs (memory, disk cache, else solved together), placed in the world;
         ``names`` default to the leg's domain name after the arena version it was planned in.
         ``first`` (a callable) is given the first placed leg as soon as its field is ready while
-        later legs still need solving (the first new leg first); that same leg begins the result."""
+        later legs' fields are still being loaded or solved (the first new leg first); that same
+        leg begins the result."""
         if names is None:
             names = [f"{self._version}:{m.domain.name}" for m in mission_legs]
-        from ..missions.cache import cached, field_cache_path
+        from ..missions.cache import cached, field_cache_path, load_cached
 
         h, n_theta = self.resolution
         paths = [field_cache_path(m.domain, self.model, h, n_theta, self.cache_dir) for m in mission_legs]
-        todo = {}
-        for m, path in zip(mission_legs, paths):
+        loads = list(dict.fromkeys(p for p in paths if p not in self._fields and p.is_file()))
+        for path in paths:
             if path in self._fields:
                 self._fields.move_to_end(path)
-            elif path.is_file():
-                self._remember(path, cached(path, lambda: None))
-            elif path not in todo:
-                todo[path] = (m.domain, self.model, h, n_theta)
-        self.counts["reused"] += len(paths) - len(todo)
 
         def place(k):
             return PlacedLeg(Leg(self._fields[paths[k]], mission_legs[k].pose, names[k]), _world_polygon(mission_legs[k]))
@@ -279,11 +275,22 @@ class Replanner:
                 head.append(place(0))
                 first(head[0])
 
+        left = len(set(paths) - set(self._fields))
+        publish(left)
+        for path in loads:
+            field = load_cached(path)  # None: the entry was damaged (or pruned meanwhile): solve it
+            if field is not None:
+                self._remember(path, field)
+                left -= 1
+                publish(left)
+        todo = {}
+        for m, path in zip(mission_legs, paths):
+            if path not in self._fields and path not in todo:
+                todo[path] = (m.domain, self.model, h, n_theta)
+        self.counts["reused"] += len(paths) - len(todo)
         if todo:
             from ..parallel import run_tasks
 
-            left = len(todo)
-            publish(left)
             for path, field in zip(todo, run_tasks(_solve_job, list(todo.values()), self.workers, self.scheduler)):
                 self._remember(path, cached(path, lambda field=field: field, writer=self._writer))
                 self.counts["solved"] += 1
