@@ -241,3 +241,9 @@ def test_the_first_new_leg_is_flown_while_the_others_solve(tmp_path, monkeypatch
     cmd, t = until(lambda c: c.index >= 0, gx, gy, th, t + 1.0)
     assert cmd.index >= 0 and ctrl.leg == 1 and ctrl.legs[0] is head and len(ctrl.legs) > 2
     assert ctrl.replans == 1 and not ctrl.done
+    # the same re-plan from the disk cache (a new re-planner): its first leg is given before the
+    # others are loaded, and it begins the result
+    r.flush()
+    again, got = replanner(tmp_path), []
+    out = again.recovery((x, y, th), again.plan((100.0, 300.0, 0.0)), 0, first=got.append)
+    assert again.counts["solved"] == 0 and len(got) == 1 and got[0] is out[0]

@@ -18,8 +18,9 @@ station → robot
     placement-only record for a field the robot already holds)}], ``switch`` (``"now"``, or
     ``"at_waypoint"`` with ``after``: the id of the leg whose goal the plan starts from),
     ``invalidate`` (ids) and ``partial`` (true: the legs begin a re-plan whose later legs follow
-    in a later plan, so the last leg's goal is not the final goal; absent or false otherwise). The payload is a bundle (:mod:`srhc_pde.core.bundle`) holding the new
-    fields, each record checked against its checksum before use.
+    in a later plan, so the last leg's goal is not the final goal; absent or false otherwise).
+    The payload is a bundle (:mod:`srhc_pde.core.bundle`) holding the new fields, each record
+    checked against its checksum before use.
     ``invalidate``: ``generation``, ``ids``: legs an arena change reached (fly them no more).
 robot → station
     ``hello``: ``mission``, ``legs`` (ids of the bundle's legs), ``leg_keys`` (their record keys),

@@ -334,7 +334,8 @@ class Replanner:
         way to such a goal; else a leg to the nearest point well clear of the walls and a whole
         new route from there (or from the pose). The plan is rejoined only after the last leg
         in ``invalid`` (indices of legs an arena change reached). ``first``, a callable, is given
-        the first new leg as soon as its field is ready when more new legs are still being solved.
+        the first new leg as soon as its field is ready while the others are still being loaded or
+        solved.
 
         The recovery leg's domain reaches a tightest-turn diameter further behind its start than a
         planned leg (its chord shorter by as much), and is cut from the planning free space and, within
@@ -387,8 +388,8 @@ class Replanner:
             ok = d.contains(ends[:1])[0] and (clear[0] > eps or not holds_a) and clear[1] > eps
             return m if ok else None
 
-        def fits(a, b, first=True):
-            return s.min_spacing_mm < float(np.hypot(*(np.asarray(b) - a))) <= (longest if first else s.max_leg_mm)
+        def fits(a, b, opening=True):
+            return s.min_spacing_mm < float(np.hypot(*(np.asarray(b) - a))) <= (longest if opening else s.max_leg_mm)
 
         valid_after = max([i, *(k for k in invalid if k >= i)])  # the legs after it are all still valid
         goals = [(j, np.array(legs[j].leg.goal_world())) for j in range(len(legs) - 1, valid_after - 1, -1)]
@@ -404,7 +405,7 @@ class Replanner:
             for frac in (0.5, 0.4, 0.6, 0.3, 0.7):
                 mid = p + frac * (g - p)
                 a = leg(p, mid, room, False) if fits(p, mid) else None
-                b = leg(mid, g, planning, True) if a is not None and fits(mid, g, first=False) else None
+                b = leg(mid, g, planning, True) if a is not None and fits(mid, g, opening=False) else None
                 if b is not None:
                     return self._placed([a, b], [f"{self._version}:{a.domain.name}"] * 2, first=first) + legs[j + 1:]
         # a leg to the nearest point well clear of the walls, then a whole new route from there
