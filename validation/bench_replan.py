@@ -6,7 +6,8 @@ and a round obstacle), flown by the slow-turning profile ``octoroach_slow`` with
 half-width, 3 Hz feedback, blocking re-plans (charged as time standing still), at the default
 resolution unless ``--h``/``--n-theta`` say otherwise. Every run is judged against the TRUE arena:
 the tracked point touching a wall or an obstacle (also one that appeared) fails it, as do not
-being at the goal within 3x the fixed plan's median time to goal and more than 20 re-plans.
+being at the goal within 3x the fixed plan's median time to goal and more than 20 re-plans (the run
+ends at the 21st). The JSON is written after every section (``"complete": false`` until the last).
 
 1. **recovery** — the plan flown without re-planning (a SwitchingController that stops for good
    when the robot leaves its leg) and with the re-planner (``replan="on_change"``).
@@ -96,7 +97,7 @@ def _runs(args):
         ctrl = r.controller(start, blocking=not background) if replanning else None
         base = ctrl.legs if ctrl is not None else r.plan(start)
         fixed = None if replanning else SwitchingController([p.leg for p in base], r.profile)
-        flown = ctrl if replanning else fixed
+        flown = _Capped(ctrl) if replanning else fixed
         state = {"box": None, "entered": False, "latency": [], "solved": r.counts["solved"], "event": None,
                  "wall": time.perf_counter()}
 
@@ -137,6 +138,21 @@ def _runs(args):
         if state.get("box_id"):
             r.update_arena(remove=[state["box_id"]])
     return out, dict(r.counts)
+
+
+class _Capped:
+    """The re-planning controller, its run ended after :data:`MAX_REPLANS` re-plans (a failure by
+    the benchmark's rules whatever follows, so the rest of it need not be flown)."""
+
+    def __init__(self, ctrl):
+        self.ctrl = ctrl
+
+    def step(self, x, y, theta, t):
+        return self.ctrl.step(x, y, theta, t)
+
+    @property
+    def ended(self) -> str:
+        return self.ctrl.ended or (f"over {MAX_REPLANS} re-plans" if self.ctrl.replans > MAX_REPLANS else "")
 
 
 def _background_latency(ctrl, cmd, state, solved) -> None:
@@ -226,6 +242,8 @@ def main(argv=None) -> int:
     t_max = 3.0 * float(np.median(times)) if times else 3.0 * 1e3
     cfg["t_max"] = t_max
     doc["t_max_s"] = t_max
+    doc["complete"] = False  # written after every section, so that a stopped run keeps what it measured
+    out = args.output
     lat = []
     if "recovery" in args.sections:
         t1 = time.perf_counter()
@@ -235,6 +253,7 @@ def main(argv=None) -> int:
         lat += [x for row in rows for x in row["latency"]]
         print(f"recovery: fixed {doc['sections']['recovery']['fixed']['success']:.3f}, re-planning "
               f"{doc['sections']['recovery']['replan']['success']:.3f} ({time.perf_counter() - t1:.0f} s)", flush=True)
+        save_result("bench_replan", {**doc, "measured_commit": measured}, path=out)
     if "changed" in args.sections:
         doc["sections"]["changed"] = {}
         for scenario in ("earlier", "blocked"):
@@ -251,6 +270,7 @@ def main(argv=None) -> int:
             print(f"changed ({scenario}): fixed {entry['fixed']['success']:.3f} entered {entry['fixed']['entered_new_obstacle']}, "
                   f"re-planning {entry['replan']['success']:.3f} entered {entry['replan']['entered_new_obstacle']} "
                   f"({entry['wall_s']:.0f} s)", flush=True)
+            save_result("bench_replan", {**doc, "measured_commit": measured}, path=out)
     background = []
     if "latency" in args.sections:
         t1 = time.perf_counter()
@@ -294,8 +314,8 @@ def main(argv=None) -> int:
                 print(f"latency ({how}) {k}: n {v['n']}, p50 {v['p50_s']:.2f} s, p95 {v['p95_s']:.2f} s; "
                       f"slowest {v['values'][-3:]} (s, fields solved)")
     print(f"total {doc['wall_s']:.0f} s")
-    doc["measured_commit"] = measured
-    save_result("bench_replan", doc, path=args.output)
+    doc["measured_commit"], doc["complete"] = measured, True
+    save_result("bench_replan", doc, path=out)
     return 0
 
 
