@@ -216,6 +216,7 @@ def main(argv=None) -> int:
     p.add_argument("--profile", default="octoroach_slow")
     p.add_argument("--latency-runs", type=int, default=16, help="runs flown with background re-plans (latency)")
     p.add_argument("--sections", default="recovery,changed", help="any of recovery, changed, latency")
+    p.add_argument("--scenarios", default="earlier,blocked", help="the changed-arena scenarios to run")
     p.add_argument("--cache", default=None, help="field cache (default: a fresh one)")
     p.add_argument("--output", default=None, help="result file (default validation/results/bench_replan.json)")
     args = p.parse_args(argv)
@@ -256,7 +257,7 @@ def main(argv=None) -> int:
         save_result("bench_replan", {**doc, "measured_commit": measured}, path=out)
     if "changed" in args.sections:
         doc["sections"]["changed"] = {}
-        for scenario in ("earlier", "blocked"):
+        for scenario in args.scenarios.split(","):
             t1 = time.perf_counter()
             entry = {}
             for who in ("fixed", "replan"):
