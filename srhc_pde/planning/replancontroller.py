@@ -157,7 +157,7 @@ class ReplanController:
         if kind == "rest":
             if not (origin == self.leg - 1 and self.leg in self._invalid):
                 return None, False
-            if not head.leg.field.domain.contains(head.leg.pose.to_local(np.array([[x, y, theta]]))[:, :2])[0]:
+            if not _on_domain(head.leg, x, y, theta):
                 return None, False
         elif kind != "pose":
             return None, False
@@ -260,7 +260,7 @@ class ReplanController:
                 self._ready_rest = (origin, fut.result(), planned_for)
             elif origin == self.leg - 1 and not isinstance(fut.result(), str):
                 first = fut.result()[0].leg  # the robot has passed the waypoint: adopt it if it is on its leg
-                if first.field.domain.contains(first.pose.to_local(np.array([[x, y, theta]]))[:, :2])[0]:
+                if _on_domain(first, x, y, theta):
                     self._adopt(fut.result(), t, f"re-planned the rest from waypoint {origin}", planned_for)
         if not r.in_free_space(x, y):
             self._wait_free = True
@@ -279,7 +279,7 @@ class ReplanController:
         if not need_pose and not dom.goal.contains(q[:, :2])[0] and not dom.contains(q[:, :2])[0]:
             if i + 1 < len(self.legs) and i + 1 not in self._invalid:
                 nxt = self.legs[i + 1].leg
-                if nxt.field.domain.contains(nxt.pose.to_local(np.array([[x, y, theta]]))[:, :2])[0]:
+                if _on_domain(nxt, x, y, theta):
                     self._ctrl.leg = i + 1  # leaving into the next leg's domain is a switch, not a re-plan
                     self.events.append((t, f"left leg {i} into leg {i + 1}'s domain"))
                     return self._fly(x, y, theta, t, spent)
@@ -333,6 +333,11 @@ class ReplanController:
             return self._stop(f"leg {self.leg} was invalidated by an arena change: waiting for the re-planned route",
                               spent())
         return replace(cmd, replan_s=spent())
+
+
+def _on_domain(leg, x: float, y: float, theta: float) -> bool:
+    """Whether the world pose lies in ``leg``'s domain (in its leg frame)."""
+    return bool(leg.field.domain.contains(leg.pose.to_local(np.array([[x, y, theta]]))[:, :2])[0])
 
 
 def _guarded(work):
