@@ -130,7 +130,12 @@ def _runs(args):
         near = float(shapely.distance(true.boundary, shapely.points(outcome.path[:, :2])).min())
         entered = state["entered"] or (outcome.reason == "touched" and state["box"] is not None
                                        and state["box"].buffer(1.0).covers(shapely.Point(*outcome.path[-1, :2])))
-        out.append({"seed": int(seed), "success": bool(outcome.success and replans <= MAX_REPLANS),
+        failed = {}
+        if not outcome.success:  # where and on what leg a run failed, and the controller's last words
+            failed = {"end_pose": [round(float(v), 1) for v in outcome.path[-1, :2]] + [round(math.degrees(outcome.path[-1, 2]), 0)]}
+            if ctrl is not None:
+                failed.update(leg=ctrl.legs[ctrl.leg].leg.name, events=[e for _, e in ctrl.events[-3:]])
+        out.append({**failed, "seed": int(seed), "success": bool(outcome.success and replans <= MAX_REPLANS),
                     "reason": outcome.reason if replans <= MAX_REPLANS else "over 20 re-plans",
                     "time_s": outcome.time_s, "replans": replans, "replan_s": outcome.replan_s,
                     "latency": state["latency"], "entered_new_obstacle": bool(entered),
@@ -202,7 +207,9 @@ def summary(rows, half_width: float) -> dict:
             "reasons": reasons, "entered_new_obstacle": sum(row["entered_new_obstacle"] for row in rows),
             "box_appeared": sum(row["box_appeared"] for row in rows),
             "replans_mean": float(np.mean([row["replans"] for row in rows])),
-            "success_with_half_width": sum(row["success"] and row["closest_wall_mm"] >= half_width for row in rows) / n}
+            "success_with_half_width": sum(row["success"] and row["closest_wall_mm"] >= half_width for row in rows) / n,
+            "failures": [{k: row[k] for k in ("seed", "reason", "end_pose", "leg", "events", "replans", "closest_wall_mm")
+                          if k in row} for row in rows if not row["success"]]}
 
 
 def main(argv=None) -> int:
