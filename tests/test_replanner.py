@@ -104,6 +104,25 @@ def test_a_pose_near_a_wall_starts_a_recovery_and_a_hopeless_one_ends_the_run(ca
     assert cmd.index < 0 and "inside a wall or obstacle" in cmd.reason
 
 
+def test_a_recovery_far_from_every_old_goal_starts_a_new_route_from_a_pose_at_the_wall(cache):
+    # the slow profile's first recovery leg reaches 80 mm; 1.3 mm from the top wall, the nearest
+    # point well clear of the walls lies 80.3 mm away, and the last leg's goal far beyond reach
+    from shapely.ops import nearest_points
+
+    r = replanner(cache, profile="octoroach_slow")
+    legs = r.plan((100.0, 300.0, 0.0))
+    pose = (300.0, 598.7, 0.0)
+    s = r.settings
+    reach = max(s.max_leg_mm - r.turn_diameter_mm(), 1.5 * s.min_spacing_mm)
+    clear = r.arena().shrunk(max(s.clearances_mm)).difference(shapely.Point(pose[:2]).buffer(1.1 * s.min_spacing_mm))
+    assert nearest_points(shapely.Point(pose[:2]), clear)[1].distance(shapely.Point(pose[:2])) > reach
+    out = r.recovery(pose, legs, len(legs) - 1)  # was a PlanError: the start within the half-width
+    assert in_leg(out[0].leg, *pose[:2]) and "recovery" in out[0].leg.name
+    assert np.allclose(out[-1].leg.goal_world(), r.goal)
+    for a, b in zip(out, out[1:]):  # each goal disc lies in the next leg's domain
+        assert in_leg(b.leg, *a.leg.goal_world())
+
+
 def test_arena_changes_replan_later_legs_or_stop_and_replan_now(cache):
     r = replanner(cache)
     ctrl = r.controller((100.0, 300.0, 0.0), blocking=True)

@@ -49,7 +49,7 @@ from .arena import Arena, ArenaError, eroded, half_width, polygon_parts
 from .planner import PlanError, PlanSettings, leg_domain, plan_route, world_domain
 
 __all__ = ["Replanner", "PlacedLeg", "CLEAR_STRAIGHT_MM", "MEMORY_FIELDS", "RECOVERY_HEADING_STEP",
-           "RECOVERY_LATTICE_MM", "RECOVERY_NEAR_MM", "RECOVERY_MARGIN_MM", "RECOVERY_SMALLER_MARGINS_MM"]
+           "RECOVERY_LATTICE_MM", "RECOVERY_NEAR_MM", "RECOVERY_MARGIN_MM", "RECOVERY_SMALLER_MARGINS_MM", "RECOVERY_RING"]
 
 #: How far a straight command must keep clear of the walls to count as clearing them (mm).
 CLEAR_STRAIGHT_MM = 40.0
@@ -65,6 +65,9 @@ RECOVERY_LATTICE_MM = 10.0
 RECOVERY_NEAR_MM = 30.0
 RECOVERY_MARGIN_MM = 5.0
 RECOVERY_SMALLER_MARGINS_MM = (2.0, 0.5)
+#: The other points a recovery leg to clear floor may lead to: this many directions round the pose,
+#: at these fractions of the longest first recovery leg (when the nearest clear point gives no leg).
+RECOVERY_RING = (16, (1.0, 0.75, 0.5))
 #: Fields a re-planner keeps in memory (about 30–40 MB each at the default resolution).
 MEMORY_FIELDS = 24
 
@@ -408,19 +411,39 @@ class Replanner:
                 b = leg(mid, g, planning, True) if a is not None and fits(mid, g, opening=False) else None
                 if b is not None:
                     return self._placed([a, b], [f"{self._version}:{a.domain.name}"] * 2, first=first) + legs[j + 1:]
-        # a leg to the nearest point well clear of the walls, then a whole new route from there
+        # a leg to a point well clear of the walls (the nearest, pulled back to a first leg's reach,
+        # else one in the planning free space on a ring round the pose, ahead of the robot first),
+        # then a whole new route from there
         arena = self.arena()
-        clear = arena.shrunk(max(s.clearances_mm))
-        if not clear.is_empty:
-            from shapely.ops import nearest_points
-
-            away = clear.difference(shapely.Point(x, y).buffer(1.1 * s.min_spacing_mm))
-            mid = np.asarray(nearest_points(shapely.Point(x, y), away)[1].coords[0]) if not away.is_empty else p
+        for mid in self._clear_points(arena.shrunk(max(s.clearances_mm)), planning, p, float(pose[2]), longest):
             a = leg(p, mid, room, False) if fits(p, mid) else None
             if a is not None:
                 plan = plan_route(arena, (mid[0], mid[1], 0.0), self.goal, s)
                 return self._placed([a, *plan.legs], first=first)
         return self._placed(plan_route(arena, (x, y, float(pose[2])), self.goal, s).legs, first=first)
+
+    def _clear_points(self, clear, planning, p: np.ndarray, theta: float, reach: float):
+        """Where a recovery leg from ``p`` (heading ``theta``) may lead to start a new route: the
+        nearest point of ``clear`` beyond the legs' least spacing (pulled back towards ``p`` to
+        ``reach`` if it lies further), then the points of ``planning`` on :data:`RECOVERY_RING`'s
+        circles round ``p``, those most nearly ahead of the robot first."""
+        import shapely
+        from shapely.ops import nearest_points
+
+        away = clear.difference(shapely.Point(*p).buffer(1.1 * self.settings.min_spacing_mm)) if not clear.is_empty else clear
+        if not away.is_empty:
+            q = np.asarray(nearest_points(shapely.Point(*p), away)[1].coords[0])
+            d = float(np.hypot(*(q - p)))
+            q = q if d <= reach else p + (q - p) * (reach / d)
+            if shapely.contains_xy(planning, *q):
+                yield q
+        n, fracs = RECOVERY_RING
+        ang = theta + 2 * math.pi * np.arange(n) / n
+        for k in np.argsort(np.abs((ang - theta + math.pi) % (2 * math.pi) - math.pi), kind="stable"):
+            for f in fracs:
+                q = p + f * reach * np.array([math.cos(ang[k]), math.sin(ang[k])])
+                if shapely.contains_xy(planning, *q):
+                    yield q
 
     def turn_diameter_mm(self) -> float:
         """The diameter of the profile's tightest turn (mm): the room a robot needs to turn round."""
