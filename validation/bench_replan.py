@@ -60,7 +60,7 @@ def _replanner(cfg):
     arena = load_arena(write_clutter(tempfile.mkdtemp(prefix="bench_replan_")))
     settings = PlanSettings(leg_width_mm=cfg["width"]) if cfg.get("width") else None
     return Replanner(arena, REQUESTS["clutter"][1], profile=cfg["profile"], settings=settings, cache_dir=cfg["cache"],
-                     resolution=cfg["resolution"])
+                     resolution=cfg["resolution"], inflate=cfg.get("inflate"))
 
 
 def _chord(base, k: int):
@@ -221,6 +221,8 @@ def main(argv=None) -> int:
     p.add_argument("--n-theta", type=int, default=None)
     p.add_argument("--width", type=float, default=None, help="PlanSettings.leg_width_mm (default: the default)")
     p.add_argument("--profile", default="octoroach_slow")
+    p.add_argument("--inflate", type=float, default=None,
+                   help="the planning clearance (mm; default: the profile's half-width, which judges the runs either way)")
     p.add_argument("--latency-runs", type=int, default=16, help="runs flown with background re-plans (latency)")
     p.add_argument("--sections", default="recovery,changed", help="any of recovery, changed, latency")
     p.add_argument("--scenarios", default="earlier,blocked", help="the changed-arena scenarios to run")
@@ -232,15 +234,16 @@ def main(argv=None) -> int:
     measured = commit()  # the code that runs (the file is stamped when it is written, maybe later)
     cache = args.cache or tempfile.mkdtemp(prefix="bench_replan_cache_")
     cfg = {"profile": args.profile, "cache": cache, "resolution": (args.h, args.n_theta), "width": args.width,
-           "t_max": math.inf}
+           "inflate": args.inflate, "t_max": math.inf}
     t0 = time.perf_counter()
     r = _replanner(cfg)
+    half = r.profile.half_width_mm or 0.0  # the runs are judged with the robot's own half-width
     tp = time.perf_counter()
     plan = r.plan(REQUESTS["clutter"][0])
     first_plan_s = time.perf_counter() - tp
     r.flush()  # the workers' re-planners find the plan's fields in the cache
     print(f"plan: {len(plan)} legs, fields in {first_plan_s:.1f} s ({r.counts['solved']} solved)", flush=True)
-    doc = {"arena": "clutter", "profile": args.profile, "half_width_mm": r.inflate, "feedback_hz": HZ,
+    doc = {"arena": "clutter", "profile": args.profile, "half_width_mm": half, "inflate_mm": r.inflate, "feedback_hz": HZ,
            "resolution": list(cfg["resolution"]),
            "leg_width_mm": args.width or PlanSettings().leg_width_mm, "legs": len(plan),
            "first_plan_s": first_plan_s, "workers": args.workers, "sections": {}}
@@ -256,7 +259,7 @@ def main(argv=None) -> int:
     if "recovery" in args.sections:
         t1 = time.perf_counter()
         rows, counts = _spread(cfg, "recovery:replan", args.runs, args.workers, 0)
-        doc["sections"]["recovery"] = {"fixed": summary(fixed, r.inflate), "replan": summary(rows, r.inflate),
+        doc["sections"]["recovery"] = {"fixed": summary(fixed, half), "replan": summary(rows, half),
                                        "replan_counts": counts, "wall_s": time.perf_counter() - t1}
         lat += [x for row in rows for x in row["latency"]]
         print(f"recovery: fixed {doc['sections']['recovery']['fixed']['success']:.3f}, re-planning "
@@ -269,7 +272,7 @@ def main(argv=None) -> int:
             entry = {}
             for who in ("fixed", "replan"):
                 rows, counts = _spread(cfg, f"{scenario}:{who}", args.changed_runs, args.workers, 10_000)
-                entry[who] = summary(rows, r.inflate)
+                entry[who] = summary(rows, half)
                 if who == "replan":
                     entry["replan_counts"] = counts
                     lat += [x for row in rows for x in row["latency"]]
@@ -284,7 +287,7 @@ def main(argv=None) -> int:
         t1 = time.perf_counter()
         rows, counts = _spread(cfg, "latency:replan", args.latency_runs, args.workers, 20_000)
         background = [x for row in rows for x in row["latency"]]
-        doc["sections"]["latency"] = {"replan": summary(rows, r.inflate), "replan_counts": counts,
+        doc["sections"]["latency"] = {"replan": summary(rows, half), "replan_counts": counts,
                                       "wall_s": time.perf_counter() - t1}
         print(f"latency: {len(background)} background re-plans in {args.latency_runs} runs "
               f"({time.perf_counter() - t1:.0f} s)", flush=True)
