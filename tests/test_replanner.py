@@ -98,6 +98,9 @@ def test_a_pose_near_a_wall_starts_a_recovery_and_a_hopeless_one_ends_the_run(ca
     cmd = ctrl.step(300.0, 597.0, math.radians(80.0), 0.0)
     assert cmd.index < 0 and "no command can clear the walls" in cmd.reason and ctrl.ended
     assert ctrl.step(300.0, 597.0, math.radians(80.0), 0.5).reason == cmd.reason  # stays ended, no loop
+    # not even an eighth of a turn is held there; heading along the wall, some command clears
+    assert not r.clears((300.0, 597.0, math.radians(80.0)), math.radians(45.0))
+    assert r.clears((300.0, 597.0, 0.0))
     # touching a wall: Stop with the reason
     ctrl.reset()
     cmd = ctrl.step(600.0, 100.0, 0.0, 0.0)

@@ -135,6 +135,9 @@ def _runs(args):
             failed = {"end_pose": [round(float(v), 1) for v in outcome.path[-1, :2]] + [round(math.degrees(outcome.path[-1, 2]), 0)]}
             if ctrl is not None:
                 failed.update(leg=ctrl.legs[ctrl.leg].leg.name, events=[e for _, e in ctrl.events[-3:]])
+            if outcome.reason.startswith("ended"):  # how far some turning command could still turn the robot
+                end = outcome.path[-1]
+                failed["turn_room_deg"] = next((deg for deg in (180, 135, 90, 45) if r.clears(end, math.radians(deg))), 0)
         out.append({**failed, "seed": int(seed), "success": bool(outcome.success and replans <= MAX_REPLANS),
                     "reason": outcome.reason if replans <= MAX_REPLANS else "over 20 re-plans",
                     "time_s": outcome.time_s, "replans": replans, "replan_s": outcome.replan_s,
@@ -208,7 +211,8 @@ def summary(rows, half_width: float) -> dict:
             "box_appeared": sum(row["box_appeared"] for row in rows),
             "replans_mean": float(np.mean([row["replans"] for row in rows])),
             "success_with_half_width": sum(row["success"] and row["closest_wall_mm"] >= half_width for row in rows) / n,
-            "failures": [{k: row[k] for k in ("seed", "reason", "end_pose", "leg", "events", "replans", "closest_wall_mm")
+            "failures": [{k: row[k] for k in ("seed", "reason", "end_pose", "leg", "events", "replans", "closest_wall_mm",
+                                              "turn_room_deg")
                           if k in row} for row in rows if not row["success"]]}
 
 

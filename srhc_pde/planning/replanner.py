@@ -467,18 +467,19 @@ class Replanner:
                     f"connected to ({point[0]:.0f}, {point[1]:.0f}) mm")
         return None
 
-    def clears(self, pose) -> bool:
+    def clears(self, pose, turn: float = math.pi) -> bool:
         """Whether some command of the profile, held without noise, keeps the tracked point in the
-        true free space from ``pose`` while it turns the robot half round (a straight command: for
-        :data:`CLEAR_STRAIGHT_MM`): False means no command can clear the walls from there."""
+        true free space from ``pose`` while it turns the robot by ``turn`` (rad; default half round;
+        a straight command: for :data:`CLEAR_STRAIGHT_MM`): False means no command can clear the
+        walls from there."""
         import shapely
 
         true, _ = self.free()
         x, y, th = (float(v) for v in pose)
         for c in self.profile.commands:
             if abs(c.rate) > 1e-9:
-                n = max(8, int(math.pi / abs(c.rate) * c.speed))  # a point every mm of the arc
-                a = th + np.linspace(0.0, math.copysign(math.pi, c.rate), n)
+                n = max(8, int(turn / abs(c.rate) * c.speed))  # a point every mm of the arc
+                a = th + np.linspace(0.0, math.copysign(turn, c.rate), n)
                 rad = c.speed / c.rate
                 px, py = x + rad * (np.sin(a) - math.sin(th)), y - rad * (np.cos(a) - math.cos(th))
             else:
