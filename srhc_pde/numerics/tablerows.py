@@ -43,8 +43,7 @@ def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.nd
         ``(first, indptr, indices, data)``: the other planar nodes' rows as CSR in heading order
         (``first[rank]`` their first row, −1 for regular nodes), columns numbered as unknowns.
     block : int
-        Irregular rows renumbered at a time (bounds the temporaries); the regular rows are
-        written one heading at a time, an entry per regular planar node at a time.
+        Rows written at a time (bounds the temporaries).
     classes : (n,) int array, optional
         Class of each unknown (by unknown number): a regular row of class c at heading k is the
         table's row ``c·nθ + k``. None: one class.
@@ -63,48 +62,38 @@ def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.nd
     position[perm] = np.arange(n)
     off, head, rate, diag = table
     used = rate != 0  # the table's jumps come first in each heading's row (regular_rows)
-    width = 1 + used.sum(axis=1)  # entries of a regular row, by table row (diagonal first)
+    width = 1 + used.sum(axis=1)  # entries of a regular row, by heading (diagonal first)
     first, ip, ind, dat = irregular_rows
     itype = np.int32 if n < 2**31 else np.int64
-    # row lengths by unknown number, then the row pointers in the order perm
-    reg_u, k_u = np.repeat(regular, nt), np.tile(np.arange(nt), len(pflat))
-    t_u = k_u if classes is None else classes * nt + k_u  # table row of each unknown
-    local = np.where(reg_u, 0, np.repeat(first, nt) + k_u)
-    lens_u = np.where(reg_u, width[t_u], ip[local + 1] - ip[local])
-    del reg_u, k_u, t_u, local
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(lens_u[perm], out=indptr[1:])
+    r, k = np.divmod(perm, nt)
+    reg = regular[r]
+    local = np.where(reg, 0, first[r] + k)
+    indptr = np.zeros(n + 1, dtype=np.int64)  # written once, block by block (no copies to join)
+    t = k if classes is None else classes[perm] * nt + k  # table row of each position
+    np.cumsum(np.where(reg, width[t], ip[local + 1] - ip[local]), out=indptr[1:])
+    del r, k, t, local
     indices = np.empty(int(indptr[-1]), dtype=itype)
     data = np.empty(len(indices))
-    # the regular rows, one heading at a time (arrays of one entry per regular planar node)
-    ranks = np.flatnonzero(regular)
-    base = pflat[ranks]
-    for k in range(nt):
-        u = ranks * nt + k
-        pos = position[u]
-        at = indptr[pos]
-        indices[at] = pos
-        if classes is None:
-            data[at] = diag[k]
-            for e in range(int(width[k]) - 1):
-                indices[at + 1 + e] = position[rank_of[base + off[k, e]] * nt + head[k, e]]
-                data[at + 1 + e] = -rate[k, e]
-        else:
-            t = classes[u] * nt + k
-            data[at] = diag[t]
-            for e in range(int(width[t].max(initial=1)) - 1):
-                m = np.flatnonzero(used[t, e])
-                te = t[m]
-                indices[at[m] + 1 + e] = position[rank_of[base[m] + off[te, e]] * nt + head[te, e]]
-                data[at[m] + 1 + e] = -rate[te, e]
-    # the other rows: their CSR rows, columns renumbered
-    irr, nodes = np.flatnonzero(~regular), max(1, block // nt)
-    for lo in range(0, len(irr), nodes):
-        u = (irr[lo:lo + nodes, None] * nt + np.arange(nt)).ravel()
-        local = first[u // nt] + u % nt
+    for lo in range(0, n, block):
+        r, k = np.divmod(perm[lo:lo + block], nt)
+        start = indptr[lo:lo + len(r)]
+        ri, ii = np.flatnonzero(reg[lo:lo + block]), np.flatnonzero(~reg[lo:lo + block])
+        at, kr = start[ri], k[ri]
+        if classes is not None:
+            kr = kr + classes[perm[lo:lo + block][ri]] * nt
+        indices[at] = lo + ri
+        data[at] = diag[kr]
+        base = pflat[r[ri]]
+        for e in range(off.shape[1]):
+            rows = np.flatnonzero(used[kr, e])
+            ke = kr[rows]
+            indices[at[rows] + 1 + e] = position[rank_of[base[rows] + off[ke, e]] * nt + head[ke, e]]
+            data[at[rows] + 1 + e] = -rate[ke, e]
+        # the other rows: their CSR rows, columns renumbered
+        local = first[r[ii]] + k[ii]
         lens = ip[local + 1] - ip[local]
         step = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
-        src, dst = np.repeat(ip[local], lens) + step, np.repeat(indptr[position[u]], lens) + step
+        src, dst = np.repeat(ip[local], lens) + step, np.repeat(start[ii], lens) + step
         indices[dst] = position[ind[src]]
         data[dst] = dat[src]
     A = sp.csr_matrix((data, indices, indptr.astype(itype)), shape=(n, n))
