@@ -42,6 +42,24 @@ def test_self_intersections():
     assert not self_intersections(SQUARE)
 
 
+def test_collinear_edges_apart_do_not_meet_once_rotated():
+    # a re-planner's recovery leg (bench_replan seed 10044): edges 1 and 11 lie on one line, 100 mm
+    # apart; placed in the world (rotated by -50 deg) round-off made them "meet", and the
+    # re-planner Stopped on every step until the run's time ran out
+    leg = np.array([[-159.749998, 69.749998], [-159.749998, -69.749998], [-62.567278, -69.749998],
+                    [-40.405361, -43.338454], [-31.039656, -35.82168], [-20.980865, -32.88981],
+                    [-19.101773, -34.810351], [-12.670465, -39.209839], [-5.504435, -42.270106],
+                    [2.120929, -43.873548], [8.248698, -43.940394], [39.007386, -69.749998],
+                    [119.749998, -69.749998], [119.749998, 69.749998]])
+    assert not self_intersections(leg)
+    for phi in np.radians([-50.0, 10.0, 37.0, 133.0]):
+        assert not self_intersections(Pose(509.19587056307125, 727.7428553847375, phi).points_to_world(leg))
+    # collinear edges that overlap, or a vertex on a non-adjacent edge, still meet
+    overlap = np.array([[0, 0], [4, 0], [4, 1], [3, 1], [3, 0], [1, 0], [1, 2], [0, 2]], float)
+    assert self_intersections(overlap)
+    assert self_intersections(Pose(7.0, -3.0, 0.7).points_to_world(overlap))
+
+
 def test_segment_crossing_first_hit():
     edges = Region(SQUARE).edges
     p0 = np.array([[5.0, 5.0], [5.0, 5.0], [1.0, 1.0]])

@@ -84,9 +84,18 @@ def _orient(a, b, c):
 
 
 def self_intersections(vertices: np.ndarray) -> list[tuple[int, int]]:
-    """Pairs of non-adjacent edges ``(i, j)`` that touch or cross (edge i joins vertex i to i+1)."""
+    """Pairs of non-adjacent edges ``(i, j)`` that touch or cross (edge i joins vertex i to i+1).
+
+    An orientation within round-off of zero (1e-12 of the polygon's span squared) counts as zero,
+    so collinear edges apart on their line do not meet however the polygon was rotated."""
     e = _edges(vertices)
     n = len(e)
+    tol = 1e-12 * max(1.0, float(np.ptp(vertices))) ** 2
+
+    def orient(a, b, c):
+        o = float(_orient(a, b, c))
+        return 0.0 if abs(o) <= tol else o
+
     bad = []
     for i in range(n):
         for j in range(i + 1, n):
@@ -94,8 +103,8 @@ def self_intersections(vertices: np.ndarray) -> list[tuple[int, int]]:
                 continue
             a, b = e[i]
             c, d = e[j]
-            o1, o2 = _orient(a, b, c), _orient(a, b, d)
-            o3, o4 = _orient(c, d, a), _orient(c, d, b)
+            o1, o2 = orient(a, b, c), orient(a, b, d)
+            o3, o4 = orient(c, d, a), orient(c, d, b)
             if (o1 * o2 <= 0) and (o3 * o4 <= 0):
                 # collinear disjoint segments satisfy the sign test too: check the boxes
                 if o1 == o2 == 0 and (
