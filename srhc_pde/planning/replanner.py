@@ -334,8 +334,8 @@ class Replanner:
     def recovery(self, pose, legs: list[PlacedLeg], i: int, invalid=(), first=None) -> list[PlacedLeg]:
         """From a pose off the plan (``legs[i]`` being flown): one leg to the farthest goal of
         ``legs[i:]`` it can reach, then the rest of the plan; else two legs through a point on the
-        way to such a goal; else a leg to the nearest point well clear of the walls and a whole
-        new route from there (or from the pose). The plan is rejoined only after the last leg
+        way to such a goal; else a leg to a point well clear of the walls (the nearest, else one of
+        :data:`RECOVERY_RING`) and a whole new route from there (or from the pose). The plan is rejoined only after the last leg
         in ``invalid`` (indices of legs an arena change reached). ``first``, a callable, is given
         the first new leg as soon as its field is ready while the others are still being loaded or
         solved.
@@ -430,7 +430,7 @@ class Replanner:
         import shapely
         from shapely.ops import nearest_points
 
-        away = clear.difference(shapely.Point(*p).buffer(1.1 * self.settings.min_spacing_mm)) if not clear.is_empty else clear
+        away = clear if clear.is_empty else clear.difference(shapely.Point(*p).buffer(1.1 * self.settings.min_spacing_mm))
         if not away.is_empty:
             q = np.asarray(nearest_points(shapely.Point(*p), away)[1].coords[0])
             d = float(np.hypot(*(q - p)))
