@@ -132,11 +132,11 @@ def _runs(args):
                                        and state["box"].buffer(1.0).covers(shapely.Point(*outcome.path[-1, :2])))
         failed = {}
         if not outcome.success:  # where and on what leg a run failed, and the controller's last words
-            failed = {"end_pose": [round(float(v), 1) for v in outcome.path[-1, :2]] + [round(math.degrees(outcome.path[-1, 2]), 0)]}
+            end = outcome.path[-1]
+            failed = {"end_pose": [round(float(end[0]), 1), round(float(end[1]), 1), round(math.degrees(end[2]), 0)]}
             if ctrl is not None:
                 failed.update(leg=ctrl.legs[ctrl.leg].leg.name, events=[e for _, e in ctrl.events[-3:]])
             if outcome.reason.startswith("ended"):  # how far some turning command could still turn the robot
-                end = outcome.path[-1]
                 failed["turn_room_deg"] = next((deg for deg in (180, 135, 90, 45) if r.clears(end, math.radians(deg))), 0)
         out.append({**failed, "seed": int(seed), "success": bool(outcome.success and replans <= MAX_REPLANS),
                     "reason": outcome.reason if replans <= MAX_REPLANS else "over 20 re-plans",

@@ -335,10 +335,10 @@ class Replanner:
         """From a pose off the plan (``legs[i]`` being flown): one leg to the farthest goal of
         ``legs[i:]`` it can reach, then the rest of the plan; else two legs through a point on the
         way to such a goal; else a leg to a point well clear of the walls (the nearest, else one of
-        :data:`RECOVERY_RING`) and a whole new route from there (or from the pose). The plan is rejoined only after the last leg
-        in ``invalid`` (indices of legs an arena change reached). ``first``, a callable, is given
-        the first new leg as soon as its field is ready while the others are still being loaded or
-        solved.
+        :data:`RECOVERY_RING`) and a whole new route from there (or from the pose). The plan is
+        rejoined only after the last leg in ``invalid`` (indices of legs an arena change reached).
+        ``first``, a callable, is given the first new leg as soon as its field is ready while the
+        others are still being loaded or solved.
 
         The recovery leg's domain reaches a tightest-turn diameter further behind its start than a
         planned leg (its chord shorter by as much), and is cut from the planning free space and, within
