@@ -605,7 +605,8 @@ def cmd_cache(args) -> int:
         for e in entries:
             print(f"{e.size / 1e6:8.1f} MB  used {(now - e.last_used) / 86400:6.1f} days ago  {e.path.name}")
         print(f"{where}: {len(entries)} entries, {sum(e.size for e in entries) / 1e6:.1f} MB"
-              + (f" (capped at {cap:g} MB by {MAX_MB_VARIABLE})" if cap is not None else f" ({MAX_MB_VARIABLE} not set)"))
+              + (f" (capped at {cap:g} MB{'' if os.environ.get(MAX_MB_VARIABLE, '').strip() else ' by default'}: {MAX_MB_VARIABLE})"
+                 if cap is not None else f" (no cap: {MAX_MB_VARIABLE}=none)"))
         return 0
     if args.action == "prune" and args.older_than is None and args.max_mb is None:
         raise SrhcError("cache prune: say what to remove: --older-than DAYS, --max-mb MB or both (or use cache clear)")

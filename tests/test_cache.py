@@ -154,6 +154,22 @@ def test_the_size_cap_is_enforced_when_an_entry_is_written(tmp_path, monkeypatch
         cached_field(domains["left"], model, h=8.0, n_theta=8, cache_dir=tmp_path)
 
 
+def test_the_cache_is_capped_by_default_and_none_lifts_the_cap(tmp_path, monkeypatch, capsys):
+    from srhc_pde.cli import main
+    from srhc_pde.missions.cache import DEFAULT_MAX_MB, max_cache_mb
+
+    monkeypatch.delenv("SRHC_PDE_CACHE_MAX_MB", raising=False)
+    assert max_cache_mb() == DEFAULT_MAX_MB > 0
+    assert main(["cache", "list", "--cache", str(tmp_path)]) == 0
+    assert f"capped at {DEFAULT_MAX_MB:g} MB by default" in capsys.readouterr().out
+    monkeypatch.setenv("SRHC_PDE_CACHE_MAX_MB", " None ")
+    assert max_cache_mb() is None
+    assert main(["cache", "list", "--cache", str(tmp_path)]) == 0
+    assert "no cap" in capsys.readouterr().out
+    monkeypatch.setenv("SRHC_PDE_CACHE_MAX_MB", "250")
+    assert max_cache_mb() == 250.0
+
+
 def test_cache_cli(tmp_path, domains, model, capsys, monkeypatch):
     from srhc_pde.cli import main
 

@@ -399,6 +399,61 @@ def test_a_partial_station_plan_stops_at_its_last_goal_until_the_rest_comes(bund
     assert ctrl.step(fx, fy, legs[-1].pose.phi, 3.0).done and ctrl.done  # a whole plan's last goal is final
 
 
+def test_a_plan_arriving_during_a_stop_is_flown_at_once_from_the_last_pose(bundle, tmp_path):
+    """While the robot stands at its controller's Stop (here: its leg invalidated), the loop looks
+    for an arrived plan every ARRIVAL_POLL_S and flies it from the last pose (still the robot's)
+    without waiting for the next pose; the event is one log line. No plan arrived: no step."""
+    import queue
+
+    from srhc_pde.core.legs import Leg
+    from srhc_robot.loop import ARRIVAL_POLL_S, ControlLoop
+    from srhc_robot.station import LinkedController
+
+    class Link:
+        def __init__(self):
+            self.inbox, self.sent = queue.Queue(), []
+
+        def send(self, kind, **fields):
+            self.sent.append((kind, fields))
+
+    b = load_bundle(bundle)
+    legs = [Leg(leg.field, leg.pose, f"S{k}") for k, leg in enumerate(b.controller().legs)]  # the station's ids
+    x, y, th = b.start
+
+    class Source:
+        exhausted = False
+
+        def __init__(self, plan_at: int | None):
+            self.calls, self.waits, self.plan_at = 0, [], plan_at
+
+        def receive(self, wait):
+            self.calls += 1
+            self.waits.append(wait)
+            if self.calls == 1:
+                link.inbox.put(("invalidate", [ctrl.ids[0]]))
+                return [f"1.0,{x},{y},{th}"], time.perf_counter_ns()
+            if self.calls == self.plan_at:
+                link.inbox.put(("plan", {"generation": 1, "switch": "now", "invalidate": []}, legs))
+            self.exhausted = self.calls > 4
+            return None
+
+    for plan_at in (2, None):
+        link = Link()
+        ctrl = LinkedController(b, link)
+        loop = ControlLoop(ctrl, Source(plan_at), _Sink(), log_path=tmp_path / f"{plan_at}.csv")
+        loop.run(max_wall_s=5)
+        sent = [(t, cmd.name, cmd.reason) for t, cmd in loop.sink.sent]
+        assert sent[0][1] == "Stop" and "invalidated" in sent[0][2]
+        assert loop.source.waits[1] <= ARRIVAL_POLL_S  # standing: looking for a plan
+        if plan_at is None:
+            assert [s for s in sent if s[1] != "Stop"] == [] and loop.controller.generation == 0
+            assert all(w <= ARRIVAL_POLL_S for w in loop.source.waits[1:])
+            continue
+        assert sent[1][0] == 1.0 and sent[1][1] != "Stop" and loop.controller.generation == 1, sent
+        assert loop.standing is None and "loop ended" in sent[-1][2]
+        assert "a plan arrived during a Stop" in (tmp_path / "2.csv").read_text()
+
+
 def test_a_bundle_reads_the_same_whatever_its_lzma_preset(coarse_fields, model, profile, tmp_path):
     """The station writes its leg records at LZMA preset 1 (faster), exports at 6: the same fields back."""
     from srhc_pde.core.bundle import write_bundle

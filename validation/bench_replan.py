@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import shutil
 import sys
 import tempfile
 import time
@@ -230,13 +232,25 @@ def main(argv=None) -> int:
     p.add_argument("--latency-runs", type=int, default=16, help="runs flown with background re-plans (latency)")
     p.add_argument("--sections", default="recovery,changed", help="any of recovery, changed, latency")
     p.add_argument("--scenarios", default="earlier,blocked", help="the changed-arena scenarios to run")
-    p.add_argument("--cache", default=None, help="field cache (default: a fresh one)")
+    p.add_argument("--cache", default=None, help="field cache (default: a fresh one, uncapped and removed at the end)")
     p.add_argument("--output", default=None, help="result file (default validation/results/bench_replan.json)")
     args = p.parse_args(argv)
+    from srhc_pde.missions.cache import MAX_MB_VARIABLE
+
+    if args.cache is not None:
+        return _bench(args, args.cache)
+    cache = tempfile.mkdtemp(prefix="bench_replan_cache_")
+    os.environ[MAX_MB_VARIABLE] = "none"  # a temporary cache (17 GB at the default resolution): uncapped, then removed
+    try:
+        return _bench(args, cache)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+def _bench(args, cache: str) -> int:
     from srhc_pde.planning.planner import PlanSettings
 
     measured = commit()  # the code that runs (the file is stamped when it is written, maybe later)
-    cache = args.cache or tempfile.mkdtemp(prefix="bench_replan_cache_")
     cfg = {"profile": args.profile, "cache": cache, "resolution": (args.h, args.n_theta), "width": args.width,
            "inflate": args.inflate, "t_max": math.inf}
     t0 = time.perf_counter()

@@ -15,6 +15,10 @@ Safety rules (each Stop is sent at once and logged with its reason):
   that, the pose clock went back (a restarted motion-capture system): Stop once, and the
   controller takes the new clock from the next pose on;
 - SIGINT / SIGTERM, end of input, or any internal error: Stop is sent before the loop returns.
+While the robot stands at a Stop of its controller (e.g. waiting for the ground station's plan),
+a controller with ``plan_ready()`` is asked every :data:`ARRIVAL_POLL_S` whether a plan it flies
+at once has arrived; if so, the last pose (still the robot's: it stands still) is stepped again
+at once instead of waiting up to a pose period for the next one.
 Every command carries a short run time (``run_ms``), so the robot idles by itself if this
 program dies. The CSV log is line-buffered and flushed per line, so it survives a crash.
 """
@@ -31,8 +35,10 @@ from srhc_pde.core.runlog import LOG_COLUMNS
 
 from .transports import parse_pose
 
-__all__ = ["ControlLoop", "LOG_COLUMNS"]
+__all__ = ["ControlLoop", "LOG_COLUMNS", "ARRIVAL_POLL_S"]
 
+#: How often (s) the loop looks for an arrived plan while the robot stands at a Stop.
+ARRIVAL_POLL_S = 0.02
 
 
 class ControlLoop:
@@ -71,6 +77,7 @@ class ControlLoop:
         self.last_pose = None  # (t, x, y, monotonic wall time): the reference of the jump check
         self.last_valid_wall = None
         self.stop_requested = None
+        self.standing = None  # (t, x, y, theta, wall time) of the pose stepped to a controller's Stop
 
     # -- output -------------------------------------------------------------------------------
     def _stop_command(self, reason: str) -> Command:
@@ -111,6 +118,7 @@ class ControlLoop:
         the newest valid one (by its time stamp) is stepped, the others are superseded. Returns
         the command sent (None when no line was a pose to step)."""
         poses = []
+        self.standing = None
         for line in lines:
             try:
                 t, x, y, th = parse_pose(line)
@@ -158,15 +166,29 @@ class ControlLoop:
                                          f"than the robot can move ({self.max_speed:g} mm/s)")
                 self._emit(t, (x, y, th), cmd, recv_ns)
                 return cmd
+        return self._step(t, x, y, th, now, recv_ns)
+
+    def _step(self, t, x, y, th, now, recv_ns=None) -> Command:
+        """Step the controller on an accepted pose and send its command."""
         try:
             cmd = self.controller.step(x, y, th, t)
         except Exception as exc:  # the controller does not raise, but the loop must never die
             cmd = self._stop_command(f"internal error: {type(exc).__name__}: {exc}")
+        finite = all(math.isfinite(v) for v in (t, x, y, th))
         if finite and cmd.reason == "" or cmd.done:
             self.last_pose = (t, x, y, now)
             self.last_valid_wall = now
+        # standing at the controller's Stop: a plan arriving now is flown from this pose (see run)
+        self.standing = (t, x, y, th, now) if finite and cmd.name == STOP and not cmd.done else None
         self._emit(t if math.isfinite(t) else 0.0, (x, y, th), cmd, recv_ns)
         return cmd
+
+    def _plan_arrived(self) -> bool:
+        """Whether the robot stands at the controller's Stop, its pose fresh, and the controller has
+        a plan to fly at once (``plan_ready``, the station link's controller)."""
+        ready = getattr(self.controller, "plan_ready", None)
+        return (ready is not None and self.standing is not None
+                and time.monotonic() - self.standing[4] <= self.timeout_s and ready())
 
     # -- the loop -----------------------------------------------------------------------------
     def _on_signal(self, signum, frame):
@@ -195,6 +217,8 @@ class ControlLoop:
                     reason = "time limit"
                     break
                 wait = max(0.01, min(0.25, self.timeout_s - (now - self.last_valid_wall)))
+                if self.standing is not None:
+                    wait = min(wait, ARRIVAL_POLL_S)
                 try:
                     got = self.source.receive(wait)
                 except OSError as exc:  # a transport hiccup is logged, never fatal
@@ -205,6 +229,14 @@ class ControlLoop:
                     if getattr(self.source, "exhausted", False):
                         reason = "end of pose input"
                         break
+                    if self._plan_arrived():  # standing still, so the last pose is where the robot is
+                        t, x, y, th, _ = self.standing
+                        self._log_event(f"a plan arrived during a Stop: the pose of t = {t:.6f} s stepped again")
+                        cmd = self._step(t, x, y, th, time.monotonic())
+                        if cmd.done:
+                            reason = "mission complete"
+                            break
+                        continue
                     now = time.monotonic()
                     stale_for = now - self.last_valid_wall
                     if stale_for > self.timeout_s and (last_stale_stop is None or now - last_stale_stop >= self.timeout_s):

@@ -5,7 +5,8 @@
 decodes the station's leg records (each checked against its checksum) off the control thread.
 :class:`LinkedController` flies the bundle's plan and then the plans the station sends:
 
-- a plan whose ``switch`` is ``now``, or one that invalidates the current leg, is flown at once;
+- a plan whose ``switch`` is ``now``, or one that invalidates the current leg, is flown at once
+  (at its arrival when the robot stands at a Stop: :meth:`LinkedController.plan_ready`);
   one ``at_waypoint`` when the robot reaches the goal of the leg it names; a ``partial`` plan's
   last goal is not the final goal: the robot Stops there until the station's next plan;
 - a leg the station invalidated is not flown: Stop while the robot has no valid leg;
@@ -233,20 +234,34 @@ class LinkedController:
         self.pending = None
         self.link.send("event", t=t, what=f"flying plan {self.generation} from leg {self.ids[0]}")
 
-    def step(self, x: float, y: float, theta: float, t: float):
+    def _receive(self) -> None:
+        """Take what the link decoded: invalidations, and the newest plan as the pending one."""
         while True:
             try:
                 msg = self.link.inbox.get_nowait()
             except queue.Empty:
-                break
+                return
             if msg[0] == "invalidate":
                 self.invalid |= set(msg[1])
             else:
                 _, head, legs = msg
                 self.invalid |= {str(i) for i in head.get("invalidate", [])}
                 self.pending = (head, legs)
+
+    def _flies_now(self) -> bool:
+        return self.pending is not None and (self.pending[0].get("switch") == "now" or self.ids[self.leg] in self.invalid)
+
+    def plan_ready(self) -> bool:
+        """Whether a plan has arrived that the next step flies at once (``switch`` now, or the current
+        leg invalidated). :class:`~srhc_robot.loop.ControlLoop` asks while the robot stands at a Stop,
+        and then steps its last pose again without waiting for the next one."""
+        self._receive()
+        return self._flies_now()
+
+    def step(self, x: float, y: float, theta: float, t: float):
+        self._receive()
         tt = float(t) if isinstance(t, (int, float)) else math.nan
-        if self.pending is not None and (self.pending[0].get("switch") == "now" or self.ids[self.leg] in self.invalid):
+        if self._flies_now():
             self._swap(*self.pending, tt)
         if self.ids[self.leg] in self.invalid:
             cmd = self.inner.stop_command(f"leg {self.ids[self.leg]} was invalidated: waiting for the station's plan")

@@ -6,9 +6,9 @@ resolution never reuses an old field), the scheme and :data:`~srhc_pde.numerics.
 the field's metadata records the key's inputs. A damaged entry is solved again and replaced.
 
 The cache can be listed and pruned (:func:`cache_entries`, :func:`prune_cache`; ``srhc-pde cache
-list | prune | clear``) and held to a size: with ``$SRHC_PDE_CACHE_MAX_MB`` set, every write of an
-entry then removes the least recently used others until the cache fits (an entry's modification
-time is its last use: loading it touches it). An entry being read by another process is never
+list | prune | clear``) and is held to a size: every write of an entry removes the least recently
+used others until the cache fits in ``$SRHC_PDE_CACHE_MAX_MB`` (default :data:`DEFAULT_MAX_MB`;
+``none`` for no cap). An entry's modification time is its last use: loading it touches it. An entry being read by another process is never
 removed under it: readers hold a shared lock on the file while they read it, and pruning skips
 an entry it cannot lock exclusively.
 """
@@ -30,10 +30,15 @@ from ..core.errors import ArgumentError, FieldFileError
 from ..core.field import Field
 
 __all__ = ["default_cache_dir", "cache_key", "field_cache_key", "field_cache_path", "cached", "load_cached",
-           "cached_field", "solve_cached", "CacheEntry", "cache_entries", "prune_cache", "max_cache_mb", "MAX_MB_VARIABLE"]
+           "cached_field", "solve_cached", "CacheEntry", "cache_entries", "prune_cache", "max_cache_mb", "MAX_MB_VARIABLE",
+           "DEFAULT_MAX_MB"]
 
-#: The environment variable that caps the cache's size (MB).
+#: The environment variable that caps the cache's size (MB; ``none``: no cap).
 MAX_MB_VARIABLE = "SRHC_PDE_CACHE_MAX_MB"
+#: The cap (MB) when :data:`MAX_MB_VARIABLE` is not set: about a hundred fields at the default
+#: resolution (a re-planning session solves one per new leg shape, 17 GB for the 400 runs of
+#: ``validation/bench_replan.py`` uncapped).
+DEFAULT_MAX_MB = 4096.0
 #: What the cache names its entries: ``<name>-<16 hex digits>.npz`` (other files are never touched).
 ENTRY_NAME = re.compile(r"^.+-[0-9a-f]{16}\.npz$")
 
@@ -97,22 +102,26 @@ def _store(path: Path, field: Field, limit) -> None:
 
 
 def max_cache_mb() -> float | None:
-    """The cap from ``$SRHC_PDE_CACHE_MAX_MB`` (MB), or None when it is not set.
+    """The cap from ``$SRHC_PDE_CACHE_MAX_MB`` (MB): :data:`DEFAULT_MAX_MB` when it is not set,
+    None (no cap) when it is ``none``.
 
     Raises
     ------
     ArgumentError
-        A value that is not a number >= 0.
+        A value that is neither a number >= 0 nor ``none``.
     """
     text = os.environ.get(MAX_MB_VARIABLE, "").strip()
     if not text:
+        return DEFAULT_MAX_MB
+    if text.lower() == "none":
         return None
     try:
         value = float(text)
     except ValueError:
         value = math.nan
     if not (math.isfinite(value) and value >= 0):
-        raise ArgumentError(f"{MAX_MB_VARIABLE}={text!r}: the field cache's size cap must be a number of MB >= 0")
+        raise ArgumentError(f"{MAX_MB_VARIABLE}={text!r}: the field cache's size cap must be a number of MB >= 0, "
+                            "or none for no cap")
     return value
 
 
