@@ -60,6 +60,50 @@ def test_collinear_edges_apart_do_not_meet_once_rotated():
     assert self_intersections(Pose(7.0, -3.0, 0.7).points_to_world(overlap))
 
 
+def _self_intersections_by_loops(vertices):
+    """The pair-by-pair reference of :func:`self_intersections` (its implementation before it was vectorized)."""
+    e = np.stack([vertices, np.roll(vertices, -1, axis=0)], axis=1)
+    n = len(e)
+    tol = 1e-12 * max(1.0, float(np.ptp(vertices))) ** 2
+
+    def orient(a, b, c):
+        o = float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+        return 0.0 if abs(o) <= tol else o
+
+    bad = []
+    for i in range(n):
+        for j in range(i + 2, n):
+            if i == 0 and j == n - 1:
+                continue
+            (a, b), (c, d) = e[i], e[j]
+            o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
+            if o1 * o2 <= 0 and o3 * o4 <= 0:
+                if o1 == o2 == 0 and (max(a[0], b[0]) < min(c[0], d[0]) or max(c[0], d[0]) < min(a[0], b[0])
+                                      or max(a[1], b[1]) < min(c[1], d[1]) or max(c[1], d[1]) < min(a[1], b[1])):
+                    continue
+                bad.append((i, j))
+    return bad
+
+
+def test_self_intersections_match_the_pair_by_pair_reference(monkeypatch):
+    """Random polygons on a coarse lattice (many collinear, touching and crossing edges), rotated,
+    pair for pair and in order as the loop reference; also when the pairs are tested a few at a time."""
+    import srhc_pde.core.geometry as geometry
+
+    for at_once in (geometry.SELF_INTERSECTION_PAIRS, 3):
+        monkeypatch.setattr(geometry, "SELF_INTERSECTION_PAIRS", at_once)
+        rng = np.random.default_rng(7)
+        found = 0
+        for trial in range(300):
+            v = rng.integers(0, 5, size=(int(rng.integers(3, 12)), 2)).astype(float)
+            if trial % 3 == 0:
+                v = Pose(3.0, -2.0, float(rng.uniform(-np.pi, np.pi))).points_to_world(v)
+            expect = _self_intersections_by_loops(v)
+            assert self_intersections(v) == expect, v
+            found += bool(expect)
+        assert 50 < found < 300  # both kinds were tested
+
+
 def test_segment_crossing_first_hit():
     edges = Region(SQUARE).edges
     p0 = np.array([[5.0, 5.0], [5.0, 5.0], [1.0, 1.0]])

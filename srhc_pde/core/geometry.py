@@ -79,42 +79,40 @@ def points_in_polygon(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     return inside
 
 
+#: Edge pairs :func:`self_intersections` tests at once.
+SELF_INTERSECTION_PAIRS = 1 << 20
+
+
 def _orient(a, b, c):
     return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
 
 
 def self_intersections(vertices: np.ndarray) -> list[tuple[int, int]]:
-    """Pairs of non-adjacent edges ``(i, j)`` that touch or cross (edge i joins vertex i to i+1).
+    """Pairs of non-adjacent edges ``(i, j)``, ``i < j`` in increasing order, that touch or cross
+    (edge i joins vertex i to i+1).
 
     An orientation within round-off of zero (1e-12 of the polygon's span squared) counts as zero,
-    so collinear edges apart on their line do not meet however the polygon was rotated."""
-    e = _edges(vertices)
+    so collinear edges apart on their line do not meet however the polygon was rotated. The pairs
+    are tested together, :data:`SELF_INTERSECTION_PAIRS` at a time."""
+    e = _edges(np.asarray(vertices, dtype=float))
     n = len(e)
     tol = 1e-12 * max(1.0, float(np.ptp(vertices))) ** 2
-
-    def orient(a, b, c):
-        o = float(_orient(a, b, c))
-        return 0.0 if abs(o) <= tol else o
-
+    pairs_i, pairs_j = np.triu_indices(n, k=2)  # non-adjacent, in increasing order
+    keep = ~((pairs_i == 0) & (pairs_j == n - 1))  # the first and last edges are adjacent too
+    pairs_i, pairs_j = pairs_i[keep], pairs_j[keep]
     bad = []
-    for i in range(n):
-        for j in range(i + 1, n):
-            if j == i + 1 or (i == 0 and j == n - 1):
-                continue
-            a, b = e[i]
-            c, d = e[j]
-            o1, o2 = orient(a, b, c), orient(a, b, d)
-            o3, o4 = orient(c, d, a), orient(c, d, b)
-            if (o1 * o2 <= 0) and (o3 * o4 <= 0):
-                # collinear disjoint segments satisfy the sign test too: check the boxes
-                if o1 == o2 == 0 and (
-                    max(a[0], b[0]) < min(c[0], d[0])
-                    or max(c[0], d[0]) < min(a[0], b[0])
-                    or max(a[1], b[1]) < min(c[1], d[1])
-                    or max(c[1], d[1]) < min(a[1], b[1])
-                ):
-                    continue
-                bad.append((i, j))
+    for first in range(0, len(pairs_i), SELF_INTERSECTION_PAIRS):
+        i, j = pairs_i[first:first + SELF_INTERSECTION_PAIRS], pairs_j[first:first + SELF_INTERSECTION_PAIRS]
+        a, b, c, d = e[i, 0], e[i, 1], e[j, 0], e[j, 1]
+        o1, o2, o3, o4 = (np.where(np.abs(o) <= tol, 0.0, o)
+                          for o in (_orient(a, b, c), _orient(a, b, d), _orient(c, d, a), _orient(c, d, b)))
+        meet = (o1 * o2 <= 0) & (o3 * o4 <= 0)
+        # collinear disjoint segments satisfy the sign test too: check the boxes
+        lo_ab, hi_ab = np.minimum(a, b), np.maximum(a, b)
+        lo_cd, hi_cd = np.minimum(c, d), np.maximum(c, d)
+        apart = (o1 == 0) & (o2 == 0) & np.any((hi_ab < lo_cd) | (hi_cd < lo_ab), axis=1)
+        hit = meet & ~apart
+        bad += list(zip(i[hit].tolist(), j[hit].tolist()))
     return bad
 
 
