@@ -262,7 +262,7 @@ class Station:
         elif kind == "pose":
             self._pose(sock, head)
         elif kind == "event":
-            self._record("event", what=head.get("what"), pose_t=head.get("t"))
+            self._record("event", what=head.get("what"), pose_t=head.get("t"), robot_wall=head.get("wall"))
         elif kind == "ack":
             self.counts["acks" if head.get("ok") else "refused_acks"] += 1
             if not head.get("ok"):

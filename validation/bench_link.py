@@ -15,7 +15,8 @@ The figures, per trial (wall clock of one machine):
 
 - ``replan_s``: the datagram sent → the station's plan message sent (route, domains, solves,
   encoding the records);
-- ``link_s``: that message sent → the robot reporting it flies it (transfer, checksums, decode);
+- ``link_s``: that message sent → the robot flying it (transfer, checksums, decode; the robot's
+  own clock at the swap, which its report carries: the station may read the report later);
 - ``latency_s``: the datagram sent → the robot flying a new leg (the sum; the robot's first command
   of it follows in the same control step);
 - ``whole_replan_s``: the datagram sent → the station sending the whole re-plan (later than the
@@ -112,8 +113,8 @@ def trial(work: Path, cache: Path, bundle: Path, res: list, seed: int) -> dict:
     log = records()
     t0 = sent.get("t")
     plans = [e for e in log if e["kind"] == "plan" and t0 is not None and e["t"] > t0]
-    flying = [e for e in log if e["kind"] == "event" and "flying plan" in str(e.get("what")) and t0 is not None
-              and e["t"] > t0]
+    flying = [{**e, "t": e.get("robot_wall") or e["t"]} for e in log  # when the robot swapped (one machine's clock)
+              if e["kind"] == "event" and "flying plan" in str(e.get("what")) and t0 is not None and e["t"] > t0]
     end = next((e for e in log if e["kind"] == "end"), {})
     row = {"seed": seed, "box_sent": t0 is not None, "plans_after": len(plans),
            "first_plan": {k: plans[0].get(k) for k in ("generation", "switch", "partial", "records", "bytes")} if plans else None,

@@ -232,7 +232,7 @@ class LinkedController:
         self.generation = int(head["generation"])
         self.partial = bool(head.get("partial"))
         self.pending = None
-        self.link.send("event", t=t, what=f"flying plan {self.generation} from leg {self.ids[0]}")
+        self.link.send("event", t=t, what=f"flying plan {self.generation} from leg {self.ids[0]}", wall=time.time())
 
     def _receive(self) -> None:
         """Take what the link decoded: invalidations, and the newest plan as the pending one."""
