@@ -118,7 +118,6 @@ class ControlLoop:
         the newest valid one (by its time stamp) is stepped, the others are superseded. Returns
         the command sent (None when no line was a pose to step)."""
         poses = []
-        self.standing = None
         for line in lines:
             try:
                 t, x, y, th = parse_pose(line)
@@ -143,6 +142,7 @@ class ControlLoop:
                                 f"(last stepped: {last_t:.6f} s)")
                 return None
             self.counts["clock_jumps"] += 1
+            self.standing = None  # the loop's own Stops: a new plan waits for the next pose
             self.controller.restart_clock()
             self.last_pose = (t, x, y, now)
             self.last_valid_wall = now
@@ -160,6 +160,7 @@ class ControlLoop:
             moved = math.hypot(x - x0, y - y0)
             if dt > 0 and moved > self.max_speed * dt + self.jump_slack:
                 self.counts["jumps"] += 1
+                self.standing = None
                 self.last_pose = (t, x, y, now)
                 self.last_valid_wall = now
                 cmd = self._stop_command(f"pose jumped {moved:.0f} mm in {dt:.2f} s, faster "

@@ -8,9 +8,9 @@ the field's metadata records the key's inputs. A damaged entry is solved again a
 The cache can be listed and pruned (:func:`cache_entries`, :func:`prune_cache`; ``srhc-pde cache
 list | prune | clear``) and is held to a size: every write of an entry removes the least recently
 used others until the cache fits in ``$SRHC_PDE_CACHE_MAX_MB`` (default :data:`DEFAULT_MAX_MB`;
-``none`` for no cap). An entry's modification time is its last use: loading it touches it. An entry being read by another process is never
-removed under it: readers hold a shared lock on the file while they read it, and pruning skips
-an entry it cannot lock exclusively.
+``none`` for no cap). An entry's modification time is its last use: loading it touches it. An
+entry being read by another process is never removed under it: readers hold a shared lock on the
+file while they read it, and pruning skips an entry it cannot lock exclusively.
 """
 
 from __future__ import annotations
