@@ -27,6 +27,11 @@ def file_bytes(coarse_fields, model, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def all_readers(file_bytes, tmp_path_factory):
+    return readers(*file_bytes, tmp_path_factory.mktemp("lab"))
+
+
+@pytest.fixture(scope="module")
 def field_bytes(file_bytes):
     return file_bytes[0]
 
@@ -37,10 +42,9 @@ def bundle_bytes(file_bytes):
 
 
 @pytest.mark.parametrize("name", [*READERS, *(pytest.param(f"{n}, long", marks=pytest.mark.slow) for n in READERS)])
-def test_reader(name, file_bytes, tmp_path):
+def test_reader(name, all_readers, tmp_path):
     """The property: a valid object, or a clean refusal with a one-line message."""
     long = name.endswith(", long")
-    all_readers = readers(*file_bytes)
     assert set(all_readers) == set(READERS)
     strategy, read = all_readers[name.removesuffix(", long")]
 

@@ -157,8 +157,9 @@ def _bundle_and_fields(path):
     return b
 
 
-def readers(field_bytes: bytes, bundle_bytes: bytes) -> dict:
-    """``name → (strategy, read(folder, drawn) -> object or refusal)`` for every reader of the package."""
+def readers(field_bytes: bytes, bundle_bytes: bytes, lab_folder) -> dict:
+    """``name → (strategy, read(folder, drawn) -> object or refusal)`` for every reader of the package;
+    the valid lab files the lab readers' strategies damage are written to ``lab_folder``."""
     from srhc_robot.transports import parse_pose
 
     from srhc_pde.core.commands import load_profile
@@ -192,7 +193,7 @@ def readers(field_bytes: bytes, bundle_bytes: bytes) -> dict:
             return exc
 
     image = map_image()
-    lab = lab_files()
+    lab = lab_files(lab_folder)
     bag_opts = {"topic": "/vicon/octoroach", "command_topic": "/octoroach/command"}
     return {
         "domain TOML": (mutations(DOMAIN), file("f.toml", load_domain)),
@@ -220,13 +221,13 @@ def readers(field_bytes: bytes, bundle_bytes: bytes) -> dict:
     }
 
 
-def lab_files() -> dict:
-    """Small valid lab files (one 1 s run at 50 Hz): Motive, Vicon, runtime log, ROS 1 bag, bare MCAP."""
-    import tempfile
-
+def lab_files(folder) -> dict:
+    """Small valid lab files (one 1 s run at 50 Hz) in ``folder``: Motive, Vicon, runtime log, ROS 1 bag,
+    bare MCAP."""
     from validation.labfiles import trajectories, write_bag, write_motive, write_runtime_log, write_vicon
 
-    folder = Path(tempfile.mkdtemp(prefix="fuzz-lab-"))
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
     runs = trajectories(seed=0, n_runs=1, duration=1.0)[:1]
     return {"motive": write_motive(folder / "m.csv", runs), "vicon": write_vicon(folder / "v.csv", runs),
             "runtime": write_runtime_log(folder / "r.csv", runs), "ros1": write_bag(folder / "r.bag", runs, ros1=True),

@@ -60,7 +60,7 @@ def fuzz_readers(examples: int, work: Path) -> dict:
     out = {}
     work.mkdir(parents=True)
     try:
-        for name, (strategy, read) in readers(*field_and_bundle_bytes(work)).items():
+        for name, (strategy, read) in readers(*field_and_bundle_bytes(work), work / "lab").items():
             folder = work / name.replace(" ", "_").replace("/", "_")
             folder.mkdir()
             tally = collections.Counter()
