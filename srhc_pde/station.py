@@ -38,7 +38,10 @@ from pathlib import Path
 from .core.errors import ArgumentError, SrhcError
 from .core.link import FrameReader, encode_frame, record_key
 
-__all__ = ["Station", "parse_change", "address", "RECORD_PRESET"]
+__all__ = ["Station", "parse_change", "address", "RECORD_PRESET", "REPLAN_POLL_S"]
+
+#: How often (s) the station looks whether a background re-plan has finished, while one runs.
+REPLAN_POLL_S = 0.02
 
 #: LZMA preset of the leg records the station sends: encoding a default-resolution field takes about a
 #: quarter of the time of the bundles' 6 (0.17 against 0.62 s for 0.71 M unknowns) for 5 % more bytes.
@@ -135,6 +138,7 @@ class Station:
         self._sent = None  # the plan (object identities) the robot flies or was sent
         self._sent_upcoming = None
         self._sent_invalid: set[str] = set()
+        self._last_pose = None  # (x, y, θ, t) the robot last reported
 
     # -- bookkeeping ------------------------------------------------------------------------------
     def _record(self, kind: str, **fields) -> None:
@@ -199,7 +203,7 @@ class Station:
         self.counts["plans_sent"] += 1
         self.counts["records_sent"] += len(new)
         self.counts["placements_sent"] += len(entries) - len(new)
-        self._record("plan", generation=self.generation, switch=switch, after=after, partial=partial,
+        self._record("plan", seq=self._seq, generation=self.generation, switch=switch, after=after, partial=partial,
                      legs=[e["id"] for e in entries],
                      records=len(new), bytes=len(payload), outlines=_outlines(legs, entries))
         self.say(f"plan {self.generation} ({switch}{' after ' + after if after else ''}): {len(entries)} legs, "
@@ -229,9 +233,18 @@ class Station:
         self.counts["poses"] += 1
         x, y, th, t = (float(head[k]) for k in ("x", "y", "theta", "t"))
         self._record("pose", x=x, y=y, theta=th, pose_t=t, leg=head.get("leg"), generation=head.get("generation"))
+        self._last_pose = (x, y, th, t)
         cmd = self.ctrl.step(x, y, th, t)
         if self.view is not None:
             self.view.step(x, y, th, cmd)
+        self._sync(sock)
+
+    def _restep(self, sock) -> None:
+        """Step the mirror again at the robot's last pose and send what that changes: after an arena
+        change (so that it invalidates and re-plans at once) and when a background re-plan has a
+        result, instead of at the robot's next pose (up to 1/3 s at 3 Hz, twice)."""
+        if self._last_pose is not None:
+            self.ctrl.step(*self._last_pose)
         self._sync(sock)
 
     def _sync(self, sock) -> None:
@@ -265,7 +278,9 @@ class Station:
             self._record("event", what=head.get("what"), pose_t=head.get("t"), robot_wall=head.get("wall"))
         elif kind == "ack":
             self.counts["acks" if head.get("ok") else "refused_acks"] += 1
-            if not head.get("ok"):
+            if head.get("ok"):
+                self._record("ack", ack=head.get("ack"))
+            else:
                 self._record("refused", ack=head.get("ack"), error=head.get("error"))
                 self.say(f"the robot refused message {head.get('ack')}: {head.get('error')}")
 
@@ -291,11 +306,13 @@ class Station:
         try:
             while max_wall_s is None or time.monotonic() - start < max_wall_s:
                 watch = [self.server] + ([self.udp] if self.udp else []) + ([robot] if robot else [])
-                ready, _, _ = select.select(watch, [], [], 0.2)
+                ready, _, _ = select.select(watch, [], [], REPLAN_POLL_S if self.ctrl.replanning else 0.2)
                 if self.udp in ready:
                     self._change(self.udp.recv(65536))
                     if robot is not None:
-                        self._sync(robot)
+                        self._restep(robot)
+                if robot is not None and self.ctrl.replan_ready:
+                    self._restep(robot)
                 if self.server in ready:
                     conn, peer = self.server.accept()
                     if robot is not None:

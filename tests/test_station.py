@@ -75,3 +75,53 @@ def test_station_robot_and_simulated_robot_over_loopback(tmp_path):
     assert live.get("/arena", 0) >= 1 and live.get("/legs", 0) >= 2, report  # the first plan, and after the change
     assert live.get("/robot/pose", 0) >= 10 and live["/robot/pose"] == live.get("/robot/command"), report
     assert "change" in live["events"] and "plan" in live["events"], report
+
+
+def test_station_sends_a_replan_without_waiting_for_the_next_pose_and_placements_for_held_fields(tmp_path):
+    """In process, a robot that reports one pose and then falls silent: a box added across a later leg
+    is re-planned and sent (new records, switch at a waypoint) with no further pose; removing it gives
+    back the first plan's rest, sent as placement-only records (the robot holds those fields)."""
+    import json
+    import socket
+    import threading
+
+    import srhc_pde
+    from srhc_pde.planning.arena import load_arena
+    from srhc_pde.station import Station
+    from validation.stationloop import ARENA, BOX
+
+    (tmp_path / "room.toml").write_text(ARENA)
+    r = srhc_pde.Replanner(load_arena(tmp_path / "room.toml"), (1100, 300), resolution=(4.0, 16),
+                           cache_dir=tmp_path / "cache")
+    station = Station(r, (100.0, 300.0, 0.0), ("127.0.0.1", 0), changes=("127.0.0.1", 0), key=KEY)
+    changes = station.udp.getsockname()
+    threading.Thread(target=station.run, kwargs={"max_wall_s": 60}, daemon=True).start()
+    robot = socket.create_connection(station.address, timeout=30)
+    reader, seq = FrameReader(KEY), iter(range(1, 100))
+
+    def send(kind, **fields):
+        robot.sendall(encode_frame({"type": kind, "seq": next(seq), **fields}, b"", KEY))
+
+    def plan():
+        """The next plan message (acknowledged, as a robot does); invalidations skipped."""
+        while True:
+            for head, payload in reader.feed(robot.recv(1 << 20)):
+                if head["type"] == "plan":
+                    send("ack", ack=head["seq"], ok=True, error="")
+                    return head, payload
+
+    send("hello", mission="m", legs=[], leg_keys=[], keys=[])  # holds nothing: the whole plan is sent
+    first, payload = plan()
+    assert first["switch"] == "now" and all(e["record"] is not None for e in first["legs"]) and payload
+    send("pose", t=0.0, x=100.0, y=300.0, theta=0.0, leg=first["legs"][0]["id"], generation=1)
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.sendto(json.dumps({"add": {"box": BOX}}).encode(), changes)
+    detour, payload = plan()  # no pose sent since
+    assert detour["switch"] == "at_waypoint" and detour["after"] == first["legs"][0]["id"]
+    assert payload and any(e["record"] is not None for e in detour["legs"])
+    udp.sendto(json.dumps({"remove": ["box"]}).encode(), changes)
+    back, payload = plan()
+    assert back["switch"] == "at_waypoint" and payload == b"" and all(e["record"] is None for e in back["legs"])
+    assert [e["key"] for e in back["legs"]] == [e["key"] for e in first["legs"][1:]]
+    robot.close()
+    udp.close()

@@ -3,27 +3,36 @@ robot's first command on a new leg, encoding and transfer included.
 
 Separate processes over loopback, as ``validation/stationloop.py`` runs them: ``srhc-pde station``
 (default resolution unless ``--h``/``--n-theta`` say otherwise), ``srhc-robot --station`` and the
-simulated robot in real time (a pose every 1/3 s). When the robot is 40 % of the way along leg 1,
-a datagram adds an 80 x 120 mm box across that leg 110 mm ahead of it: the station Stops it and
-re-plans from its pose (new leg shapes to solve), sends the new legs (records and placements),
-and the robot flies them. Each trial is a fresh station and robot; ``--trials`` trials share the
-station's field cache in pairs: the first of a pair starts from the plan's fields only (cold), the
-second flies the same scenario again (warm: its shapes may be solved already). Each trial says how
-many fields its station solved; the latency is split by whether any was.
+simulated robot in real time (a pose every 1/3 s). Two scenarios, each trial a fresh station and robot:
 
-The figures, per trial (wall clock of one machine):
+- *blocked* (``--trials``): when the robot is 40 % of the way along leg 1, a datagram adds an
+  80 x 120 mm box across that leg 110 mm ahead of it: the station Stops it and re-plans from its
+  pose (new leg shapes to solve), sends the new legs (records and placements), and the robot
+  flies them. The trials share the station's field cache in pairs: the first of a pair starts
+  from the plan's fields only (cold), the second flies the same scenario again (warm: its shapes
+  may be solved already, but the robot does not hold them, so their records are still sent).
+- *passing* (``--passing-trials``): someone steps into the route and out again. As soon as the robot
+  flies, a datagram adds the stationloop's box across a later leg; the station re-plans the rest
+  and sends it (new shapes) while the robot flies on. When the robot has acknowledged that plan, a
+  second datagram removes the box: the rest is re-planned again, now with shapes the robot holds
+  (its bundle's), so the message carries placement-only records. The robot flies on its valid leg
+  and switches to the new rest at the waypoint, so the figure is the datagram → the robot holding
+  that plan (its acknowledgement, as the station logs it), not a first command.
+
+Each trial says how many fields its station solved. The figures, per trial (wall clock of one machine):
 
 - ``replan_s``: the datagram sent → the station's plan message sent (route, domains, solves,
   encoding the records);
 - ``link_s``: that message sent → the robot flying it (transfer, checksums, decode; the robot's
-  own clock at the swap, which its report carries: the station may read the report later);
+  own clock at the swap, which its report carries: the station may read the report later); for
+  *passing*, → the station receiving the robot's acknowledgement;
 - ``latency_s``: the datagram sent → the robot flying a new leg (the sum; the robot's first command
-  of it follows in the same control step);
+  of it follows in the same control step); for *passing*, → the robot holding the new plan;
 - ``whole_replan_s``: the datagram sent → the station sending the whole re-plan (later than the
   first message when that carried only the first new leg, ``partial``).
 
-    python -m validation.bench_link                    # 4 trials at the default resolution
-    python -m validation.bench_link --h 4 --n-theta 16 --trials 2   # a quick look
+    python -m validation.bench_link                    # 4 blocked and 2 passing trials, default resolution
+    python -m validation.bench_link --h 4 --n-theta 16 --trials 2 --passing-trials 1   # a quick look
 
 Writes ``validation/results/bench_link.json``.
 """
@@ -32,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import socket
 import subprocess
@@ -45,14 +55,23 @@ import numpy as np
 
 from validation.common import commit, save_result
 from validation.simrobot import free_udp_port, simulate
-from validation.stationloop import ARENA, GOAL, KEY, START, free_tcp_port
+from validation.stationloop import ARENA, BOX, GOAL, KEY, START, free_tcp_port
 
 BOX_MM = (80.0, 120.0)
 AHEAD_MM = 110.0
 
 
-def trial(work: Path, cache: Path, bundle: Path, res: list, seed: int) -> dict:
-    """One station, robot and simulated robot; the box datagram on leg 1 (see the module docstring)."""
+def _send(port: int, change: dict) -> float:
+    """Send one arena-change datagram; the wall time it was sent."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        t = time.time()
+        s.sendto(json.dumps(change).encode(), ("127.0.0.1", port))
+    return t
+
+
+def trial(work: Path, cache: Path, bundle: Path, res: list, seed: int, scenario: str = "blocked") -> dict:
+    """One station, robot and simulated robot in ``scenario`` (``blocked`` or ``passing``, see the
+    module docstring)."""
     from srhc_pde.core.bundle import load_bundle
 
     cli = [sys.executable, "-m", "srhc_pde.cli"]
@@ -76,10 +95,23 @@ def trial(work: Path, cache: Path, bundle: Path, res: list, seed: int) -> dict:
     def records():
         return [json.loads(line) for line in log_file.read_text().splitlines()] if log_file.is_file() else []
 
+    def acked(after: float):
+        """The first plan the station sent after ``after`` and the robot's acknowledgement of it."""
+        log = [e for e in records() if e["t"] > after]
+        plan = next((e for e in log if e["kind"] == "plan"), None)
+        ack = plan and next((e for e in log if e["kind"] == "ack" and e["ack"] == plan["seq"]), None)
+        return plan, ack
+
     def watch():
-        """Send the box when the robot is 40 % along leg 1, then wait until it flies a new plan."""
+        """blocked: send the box when the robot is 40 % along leg 1. passing: add the box as soon
+        as the robot flies, and remove it when the robot holds the re-plan."""
         while "t" not in sent:
-            if track:
+            if track and scenario == "passing":
+                if "add" not in sent:
+                    sent["add"] = _send(changes, {"add": {"box": BOX}})
+                elif acked(sent["add"])[1] is not None:
+                    sent["t"] = _send(changes, {"remove": ["box"]})
+            elif track:
                 p = np.array(track[-1][1:3])
                 if float(np.dot(p - a, b - a) / np.dot(b - a, b - a)) >= 0.4:
                     d = (b - a) / np.linalg.norm(b - a)
@@ -87,21 +119,24 @@ def trial(work: Path, cache: Path, bundle: Path, res: list, seed: int) -> dict:
                     n = np.array([-d[1], d[0]])
                     w, h = BOX_MM[0] / 2, BOX_MM[1] / 2
                     box = [list(map(float, c + sx * w * d + sy * h * n)) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
-                    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                        sent["t"] = time.time()
-                        s.sendto(json.dumps({"add": {"box": box}}).encode(), ("127.0.0.1", changes))
+                    sent["t"] = _send(changes, {"add": {"box": box}})
             time.sleep(0.01)
 
     def finished():
-        """The robot flies a new plan, and the station has sent the whole re-plan (not only its first
-        new leg), 2 s ago; or 60 s passed since the datagram."""
+        """blocked: the robot flies a new plan, and the station has sent the whole re-plan (not only its
+        first new leg), 2 s ago. passing: the robot acknowledged the plan after the removal 2 s ago. Or
+        60 s passed since the (last) datagram."""
         if "t" not in sent:
-            return False
+            return time.time() > sent.get("add", math.inf) + 60
+        if time.time() > sent["t"] + 60:
+            return True
+        if scenario == "passing":
+            ack = acked(sent["t"])[1]
+            return ack is not None and time.time() > ack["t"] + 2.0
         log = [e for e in records() if e["t"] > sent["t"]]
         flying = [e for e in log if e["kind"] == "event" and "flying plan" in str(e.get("what"))]
         whole = [e for e in log if e["kind"] == "plan" and not e.get("partial")]
-        return bool(flying and whole) and time.time() > max(flying[0]["t"], whole[0]["t"]) + 2.0 \
-            or time.time() > sent["t"] + 60
+        return bool(flying and whole) and time.time() > max(flying[0]["t"], whole[0]["t"]) + 2.0
 
     time.sleep(3.0)  # the station plans (its fields from the cache) and listens
     threading.Thread(target=watch, daemon=True).start()
@@ -113,12 +148,20 @@ def trial(work: Path, cache: Path, bundle: Path, res: list, seed: int) -> dict:
     log = records()
     t0 = sent.get("t")
     plans = [e for e in log if e["kind"] == "plan" and t0 is not None and e["t"] > t0]
-    flying = [{**e, "t": e.get("robot_wall") or e["t"]} for e in log  # when the robot swapped (one machine's clock)
-              if e["kind"] == "event" and "flying plan" in str(e.get("what")) and t0 is not None and e["t"] > t0]
     end = next((e for e in log if e["kind"] == "end"), {})
-    row = {"seed": seed, "box_sent": t0 is not None, "plans_after": len(plans),
+    row = {"scenario": scenario, "seed": seed, "box_sent": t0 is not None, "plans_after": len(plans),
            "first_plan": {k: plans[0].get(k) for k in ("generation", "switch", "partial", "records", "bytes")} if plans else None,
            "solved": end.get("replanner", {}).get("solved"), "reused": end.get("replanner", {}).get("reused")}
+    if scenario == "passing":
+        if "add" in sent:
+            plan, ack = acked(sent["add"])
+            row["add"] = {"records": plan and plan["records"], "latency_s": ack and ack["t"] - sent["add"]}
+        plan, ack = acked(t0) if t0 is not None else (None, None)
+        if ack is not None:
+            row.update(replan_s=plan["t"] - t0, link_s=ack["t"] - plan["t"], latency_s=ack["t"] - t0)
+        return row
+    flying = [{**e, "t": e.get("robot_wall") or e["t"]} for e in log  # when the robot swapped (one machine's clock)
+              if e["kind"] == "event" and "flying plan" in str(e.get("what")) and t0 is not None and e["t"] > t0]
     if plans and flying:
         row.update(replan_s=plans[0]["t"] - t0, link_s=flying[0]["t"] - plans[0]["t"], latency_s=flying[0]["t"] - t0)
     whole = [e for e in plans if not e.get("partial")]
@@ -129,7 +172,8 @@ def trial(work: Path, cache: Path, bundle: Path, res: list, seed: int) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--trials", type=int, default=4)
+    p.add_argument("--trials", type=int, default=4, help="blocked trials (in cold/warm pairs)")
+    p.add_argument("--passing-trials", type=int, default=2, help="passing trials")
     p.add_argument("--h", type=float, default=None)
     p.add_argument("--n-theta", type=int, default=None)
     p.add_argument("--output", default=None, help="result file (default validation/results/bench_link.json)")
@@ -151,30 +195,35 @@ def main(argv=None) -> int:
                        check=True, capture_output=True)
         print(f"planned and exported in {time.perf_counter() - t:.0f} s", flush=True)
         rows = []
-        for k in range(args.trials):
-            if k % 2 == 0:  # cold: the plan's fields only; warm (the next trial): the same scenario again
-                trial_cache = work / f"cache{k}"
+        runs = [("blocked", k) for k in range(args.trials)] + [("passing", k) for k in range(args.passing_trials)]
+        for scenario, k in runs:
+            if scenario == "passing" or k % 2 == 0:  # cold: the plan's fields only; warm: the same scenario again
+                trial_cache = work / f"cache_{scenario}{k}"
                 shutil.copytree(cache, trial_cache)
-            row = trial(work, trial_cache, bundle, res, seed=k // 2)
-            row["cache"] = "cold" if k % 2 == 0 else "warm"
+            row = trial(work, trial_cache, bundle, res, seed=k // 2 if scenario == "blocked" else k, scenario=scenario)
+            row["cache"] = "cold" if scenario == "passing" or k % 2 == 0 else "warm"
             rows.append(row)
-            print(f"trial {k}: " + ", ".join(f"{key} {v:.2f}" if isinstance(v, float) else f"{key} {v}"
-                                             for key, v in row.items()), flush=True)
+            print(f"{scenario} trial {k}: " + ", ".join(f"{key} {v:.2f}" if isinstance(v, float) else f"{key} {v}"
+                                                        for key, v in row.items()), flush=True)
     ok = [r for r in rows if "latency_s" in r]
-    new = [r for r in ok if r["solved"]]
+    blocked = [r for r in ok if r["scenario"] == "blocked"]
 
     def pct(values):
         return {"n": len(values), "p50_s": float(np.percentile(values, 50)) if values else None,
                 "p95_s": float(np.percentile(values, 95)) if values else None}
 
     doc = {"arena": "stationloop room", "resolution": [args.h, args.n_theta], "trials": rows,
-           "latency_new_leg_shape": pct([r["latency_s"] for r in new]),
-           "latency_reused_fields_only": pct([r["latency_s"] for r in ok if not r["solved"]]),
-           "link_s": pct([r["link_s"] for r in ok]), "measured_commit": measured}
-    for key in ("latency_new_leg_shape", "latency_reused_fields_only", "link_s"):
+           "latency_new_leg_shape": pct([r["latency_s"] for r in blocked if r["solved"]]),
+           # the station solved nothing but the robot did not hold the fields: their records were sent
+           "latency_station_cache_only": pct([r["latency_s"] for r in blocked if not r["solved"]]),
+           # passing: datagram → the robot holding a plan of placement-only records
+           "latency_placement_only": pct([r["latency_s"] for r in ok if r["scenario"] == "passing"
+                                          and r["first_plan"]["records"] == 0]),
+           "link_s": pct([r["link_s"] for r in blocked]), "measured_commit": measured}
+    for key in ("latency_new_leg_shape", "latency_station_cache_only", "latency_placement_only", "link_s"):
         v = doc[key]
         if v["n"]:
-            print(f"{key}: n {v['n']}, p50 {v['p50_s']:.2f} s, p95 {v['p95_s']:.2f} s")
+            print(f"{key}: n {v['n']}, p50 {v['p50_s']:.3f} s, p95 {v['p95_s']:.3f} s")
     save_result("bench_link", doc, path=args.output)
     return 0 if len(ok) == len(rows) else 1
 

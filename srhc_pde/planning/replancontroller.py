@@ -95,6 +95,14 @@ class ReplanController:
         return self._pending is not None
 
     @property
+    def replan_ready(self) -> bool:
+        """Whether the next step takes something from a background re-plan: its result, or the first
+        new leg of a recovery still solving the others. (The station then steps the robot's last pose
+        again at once, instead of waiting for its next pose.)"""
+        p = self._pending
+        return p is not None and (p[2].done() or (p[0] == "pose" and bool(p[4])))
+
+    @property
     def upcoming(self):
         """``(i, legs)``: the rest of the route re-planned in the background from the goal of
         ``legs[i]``, to be flown from that waypoint on (None when there is none)."""
