@@ -32,7 +32,6 @@ from srhc_pde.core.bundle import BundleError, load_bundle
 from srhc_pde.core.controller import SwitchingController
 from srhc_pde.core.errors import SrhcError
 from srhc_pde.core.geometry import Pose
-from srhc_pde.core.legs import Leg
 from srhc_pde.core.link import FrameReader, LinkError, encode_frame, record_key
 
 from .transports import TransportError, udp_address
@@ -48,7 +47,8 @@ def bundle_record_keys(bundle) -> list[str]:
 class StationLink:
     """A TCP connection to the ground station, on background threads (see the module docstring).
 
-    ``inbox`` receives ``("plan", header, legs)`` (legs decoded and ready) and ``("invalidate",
+    ``inbox`` receives ``("plan", header, legs)`` (the first leg's field ready, a later leg's decoded
+    on the controller's background thread when the one before it is reached) and ``("invalidate",
     ids)``; ``counts`` counts frames, refusals and reconnections; ``log`` (a callable) gets one line
     per refused message or record.
     """
@@ -155,8 +155,9 @@ class StationLink:
             return
         self._ack(sock, head["seq"], True)
 
-    def _legs(self, head: dict, payload: bytes) -> list[Leg]:
-        """The plan's legs, their new records checked and decoded here (off the control thread)."""
+    def _legs(self, head: dict, payload: bytes) -> "_LinkLegs":
+        """The plan's legs, their new records checked and decoded here (off the control thread), and
+        the first leg's field ready."""
         received = None
         if payload:
             with tempfile.TemporaryDirectory(prefix="srhc-link-") as tmp:
@@ -179,13 +180,33 @@ class StationLink:
             elif key not in self._fields:
                 raise LinkError(f"leg {entry['id']!r} is placement-only for a field this robot does not hold")
             x, y, phi = (float(v) for v in entry["pose"])
-            legs.append(Leg(self._fields[key](), Pose(x, y, phi), str(entry["id"])))
+            legs.append(_LinkLeg(self._fields[key], Pose(x, y, phi), str(entry["id"])))
         if not legs:
             raise LinkError("a plan without legs")
-        return legs
+        legs[0].field  # the leg flown at the switch is decoded here; the others when the one before is reached
+        return _LinkLegs(legs)
 
     def close(self) -> None:
         self._stop.set()
+
+
+class _LinkLeg:
+    """A leg of a station plan: its field is taken from where the robot holds it when first asked for
+    (a bundle's field is decoded then; a received record's was decoded on arrival)."""
+
+    def __init__(self, load, pose: Pose, name: str):
+        self._load, self.pose, self.name = load, pose, name
+
+    @property
+    def field(self):
+        return self._load()
+
+
+class _LinkLegs(list):
+    """A station plan's legs: :class:`~srhc_pde.core.controller.SwitchingController` prepares each
+    next leg on a background thread (``decodes_on_use``), so that no control step waits for a decode."""
+
+    decodes_on_use = True
 
 
 class LinkedController:
