@@ -469,3 +469,31 @@ def test_a_bundle_reads_the_same_whatever_its_lzma_preset(coarse_fields, model, 
         for name in ("g", "omega_nodes", "labels"):
             assert np.array_equal(getattr(a.field, name), getattr(c.field, name), equal_nan=True)
     assert (tmp_path / "p1.npz").stat().st_size > (tmp_path / "p6.npz").stat().st_size  # the preset was used
+
+
+def test_a_placement_only_station_plan_decodes_only_its_first_leg_on_arrival(bundle, monkeypatch):
+    """A plan of fields the robot holds (its bundle's) is accepted with only the first leg's field
+    decoded; each later leg decodes when the one before it is reached, on the controller's thread."""
+    from srhc_pde.core.bundle import BundleLegs
+    from srhc_pde.core.controller import SwitchingController
+    from srhc_robot.station import StationLink, bundle_record_keys
+
+    b = load_bundle(bundle)
+    reads, real = [], BundleLegs._read
+    monkeypatch.setattr(BundleLegs, "_read", lambda self, i: reads.append(i) or real(self, i))
+    link = StationLink(f"tcp://127.0.0.1:{free_udp_port()}", b)  # nobody listens: it keeps trying, harmless
+    try:
+        keys = bundle_record_keys(b)
+        manifest = b.manifest["legs"]
+        entries = [{"id": f"S{k}", "pose": le["pose"], "key": keys[int(le["field"])], "record": None}
+                   for k, le in enumerate(manifest)][1:]
+        legs = link._legs({"legs": entries}, b"")
+        assert reads == [int(manifest[1]["field"])] and legs.decodes_on_use
+        c = SwitchingController(legs, b.profile)  # leg 0 current: the next one is prepared in the background
+        deadline = time.monotonic() + 30
+        while len(reads) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert c.wait_ready(30) and reads == [int(manifest[1]["field"]), int(manifest[2]["field"])]
+        assert [leg.name for leg in legs] == [e["id"] for e in entries]
+    finally:
+        link.close()

@@ -15,7 +15,10 @@ simulated robot in real time (a pose every 1/3 s). Two scenarios, each trial a f
   flies, a datagram adds the stationloop's box across a later leg; the station re-plans the rest
   and sends it (new shapes) while the robot flies on. When the robot has acknowledged that plan, a
   second datagram removes the box: the rest is re-planned again, now with shapes the robot holds
-  (its bundle's), so the message carries placement-only records. The robot flies on its valid leg
+  (its bundle's), so the message carries placement-only records. The passing trials share one
+  field cache, so that after the first the detour's fields load rather than solve and the removal
+  comes while the robot is still on leg 1 (a removal after the robot passed waypoint 1 re-plans
+  from a detour waypoint, with new shapes: such a trial is listed but not counted as placement-only). The robot flies on its valid leg
   and switches to the new rest at the waypoint, so the figure is the datagram → the robot holding
   that plan (its acknowledgement, as the station logs it), not a first command.
 
@@ -197,11 +200,11 @@ def main(argv=None) -> int:
         rows = []
         runs = [("blocked", k) for k in range(args.trials)] + [("passing", k) for k in range(args.passing_trials)]
         for scenario, k in runs:
-            if scenario == "passing" or k % 2 == 0:  # cold: the plan's fields only; warm: the same scenario again
+            if k % 2 == 0 if scenario == "blocked" else k == 0:  # cold: the plan's fields only
                 trial_cache = work / f"cache_{scenario}{k}"
                 shutil.copytree(cache, trial_cache)
             row = trial(work, trial_cache, bundle, res, seed=k // 2 if scenario == "blocked" else k, scenario=scenario)
-            row["cache"] = "cold" if scenario == "passing" or k % 2 == 0 else "warm"
+            row["cache"] = "cold" if (k % 2 == 0 if scenario == "blocked" else k == 0) else "warm"
             rows.append(row)
             print(f"{scenario} trial {k}: " + ", ".join(f"{key} {v:.2f}" if isinstance(v, float) else f"{key} {v}"
                                                         for key, v in row.items()), flush=True)
