@@ -489,6 +489,8 @@ def test_a_placement_only_station_plan_decodes_only_its_first_leg_on_arrival(bun
                    for k, le in enumerate(manifest)][1:]
         legs = link._legs({"legs": entries}, b"")
         assert reads == [int(manifest[1]["field"])] and legs.decodes_on_use
+        link._legs({"legs": entries}, b"")  # the same plan again: its first field is still held
+        assert len(reads) == 1
         c = SwitchingController(legs, b.profile)  # leg 0 current: the next one is prepared in the background
         deadline = time.monotonic() + 30
         while len(reads) < 2 and time.monotonic() < deadline:

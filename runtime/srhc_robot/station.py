@@ -36,7 +36,12 @@ from srhc_pde.core.link import FrameReader, LinkError, encode_frame, record_key
 
 from .transports import TransportError, udp_address
 
-__all__ = ["StationLink", "LinkedController", "bundle_record_keys"]
+__all__ = ["StationLink", "LinkedController", "bundle_record_keys", "BUNDLE_FIELDS_KEPT"]
+
+#: Decoded bundle fields kept with a station link (a bundle alone keeps 1): the current leg's, the
+#: next leg's and a station plan's first leg, so that a placement-only plan of bundle legs rarely
+#: waits for a decode (0.14 s for a default-resolution leg of the stationloop room; about 10 MB each).
+BUNDLE_FIELDS_KEPT = 3
 
 
 def bundle_record_keys(bundle) -> list[str]:
@@ -64,6 +69,7 @@ class StationLink:
                        "refused_messages": 0, "dropped_reports": 0}
         # the fields the robot holds, by record key: the bundle's (decoded when first used) and received ones
         keys = bundle_record_keys(bundle)
+        bundle.legs.keep = max(bundle.legs.keep, BUNDLE_FIELDS_KEPT)
         self._fields = {k: (lambda i=i: bundle.legs.field_of(self._leg_of_field(i))) for i, k in enumerate(keys)}
         self._seq = 0
         self._stop = threading.Event()
@@ -183,7 +189,7 @@ class StationLink:
             legs.append(_LinkLeg(self._fields[key], Pose(x, y, phi), str(entry["id"])))
         if not legs:
             raise LinkError("a plan without legs")
-        legs[0].field  # the leg flown at the switch is decoded here; the others when the one before is reached
+        legs[0].hold()  # the leg flown at the switch is decoded here; the others when the one before is reached
         return _LinkLegs(legs)
 
     def close(self) -> None:
@@ -196,10 +202,15 @@ class _LinkLeg:
 
     def __init__(self, load, pose: Pose, name: str):
         self._load, self.pose, self.name = load, pose, name
+        self._field = None
+
+    def hold(self) -> None:
+        """Decode the field now and keep it (the plan's first leg: the switch must not wait for it)."""
+        self._field = self._load()
 
     @property
     def field(self):
-        return self._load()
+        return self._field if self._field is not None else self._load()
 
 
 class _LinkLegs(list):
