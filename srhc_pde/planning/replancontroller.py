@@ -100,7 +100,9 @@ class ReplanController:
         new leg of a recovery still solving the others. (The station then steps the robot's last pose
         again at once, instead of waiting for its next pose.)"""
         p = self._pending
-        return p is not None and (p[2].done() or (p[0] == "pose" and bool(p[4])))
+        if p is None or self.done or self.ended or self._no_route is not None:  # the step would not take it
+            return False
+        return p[2].done() or (p[0] == "pose" and bool(p[4]))
 
     @property
     def upcoming(self):
