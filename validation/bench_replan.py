@@ -59,7 +59,8 @@ def _replanner(cfg):
     from srhc_pde.planning.planner import PlanSettings
     from srhc_pde.planning.replanner import Replanner
 
-    arena = load_arena(write_clutter(tempfile.mkdtemp(prefix="bench_replan_")))
+    with tempfile.TemporaryDirectory(prefix="bench_replan_") as tmp:
+        arena = load_arena(write_clutter(tmp))
     settings = PlanSettings(leg_width_mm=cfg["width"]) if cfg.get("width") else None
     return Replanner(arena, REQUESTS["clutter"][1], profile=cfg["profile"], settings=settings, cache_dir=cfg["cache"],
                      resolution=cfg["resolution"], inflate=cfg.get("inflate"))
