@@ -200,11 +200,12 @@ def main(argv=None) -> int:
         rows = []
         runs = [("blocked", k) for k in range(args.trials)] + [("passing", k) for k in range(args.passing_trials)]
         for scenario, k in runs:
-            if k % 2 == 0 if scenario == "blocked" else k == 0:  # cold: the plan's fields only
+            cold = k % 2 == 0 if scenario == "blocked" else k == 0  # the plan's fields only
+            if cold:
                 trial_cache = work / f"cache_{scenario}{k}"
                 shutil.copytree(cache, trial_cache)
             row = trial(work, trial_cache, bundle, res, seed=k // 2 if scenario == "blocked" else k, scenario=scenario)
-            row["cache"] = "cold" if (k % 2 == 0 if scenario == "blocked" else k == 0) else "warm"
+            row["cache"] = "cold" if cold else "warm"
             rows.append(row)
             print(f"{scenario} trial {k}: " + ", ".join(f"{key} {v:.2f}" if isinstance(v, float) else f"{key} {v}"
                                                         for key, v in row.items()), flush=True)
