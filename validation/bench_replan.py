@@ -72,13 +72,17 @@ def _chord(base, k: int):
     return a, np.array(base[k].leg.goal_world())
 
 
-def _box_at(base, k: int, frac: float):
-    """An 80 mm box centred on leg ``k``'s chord, ``frac`` of the way from its start to its goal."""
+def box_on_chord(a, b, frac: float):
+    """The :data:`BOX_MM` box centred on the chord ``a`` → ``b`` (mm), ``frac`` of the way along it."""
     import shapely
 
-    a, b = _chord(base, k)
-    c = a + frac * (b - a)
+    c = np.asarray(a, float) + frac * (np.asarray(b, float) - np.asarray(a, float))
     return shapely.box(c[0] - BOX_MM / 2, c[1] - BOX_MM / 2, c[0] + BOX_MM / 2, c[1] + BOX_MM / 2)
+
+
+def _box_at(base, k: int, frac: float):
+    """The box centred on leg ``k``'s chord, ``frac`` of the way from its start to its goal."""
+    return box_on_chord(*_chord(base, k), frac)
 
 
 def _runs(args):
