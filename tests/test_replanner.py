@@ -26,8 +26,8 @@ def room():
 
 
 def replanner(cache, **kw):
-    return Replanner(room(), (1100.0, 300.0), profile=kw.pop("profile", "octoroach"), resolution=RES, cache_dir=cache,
-                     **kw)
+    return Replanner(room(), (1100.0, 300.0), profile=kw.pop("profile", "octoroach"),
+                     resolution=kw.pop("resolution", RES), cache_dir=cache, **kw)
 
 
 def in_leg(leg, x, y):
@@ -269,3 +269,57 @@ def test_the_first_new_leg_is_flown_while_the_others_solve(tmp_path, monkeypatch
     again, got = replanner(tmp_path), []
     out = again.recovery((x, y, th), again.plan((100.0, 300.0, 0.0)), 0, first=got.append)
     assert again.counts["solved"] == 0 and len(got) == 1 and got[0] is out[0]
+
+
+ROOM_RES = (8.0, 16)  # the room leg, coarse: a policy iteration of a few seconds
+
+
+def test_the_room_horizon_flies_one_best_policy_leg_and_solves_it_once_per_arena(cache):
+    r = replanner(cache, horizon="room", resolution=ROOM_RES)
+    ctrl = r.controller((100.0, 300.0, 0.0), blocking=True)
+    assert len(ctrl.legs) == 1
+    room = ctrl.legs[0]
+    assert room.leg.field.policy is not None and room.leg.goal_world() == (1100.0, 300.0)
+    _, planning = r.free()
+    assert abs(room.world.area - planning.area) < 1e-3 * planning.area  # the whole planning free space
+    cmd = ctrl.step(100.0, 300.0, 0.0, 0.0)
+    assert cmd.index >= 0 and cmd.replan_s == 0.0
+    r.flush()
+    again = replanner(cache, horizon="room", resolution=ROOM_RES)
+    assert again.plan((100.0, 300.0, 0.0))[0].leg.field.g.tobytes() == room.leg.field.g.tobytes()
+    assert again.counts["solved"] == 0  # the field and its policy from the disk cache
+    assert r.room_leg() is room  # the same arena: the same leg, nothing loaded
+
+
+def test_the_room_leg_is_replanned_when_the_arena_changes_and_flown_round_the_new_box(cache):
+    r = replanner(cache, horizon="room", resolution=ROOM_RES)
+    ctrl = r.controller((100.0, 300.0, 0.0), blocking=True)
+    old = ctrl.legs[0]
+    box = shapely.box(820, 250, 900, 450)
+    r.update_arena(add={"box": box})
+    cmd = ctrl.step(100.0, 300.0, 0.0, 0.0)  # the change reached the leg being flown: re-planned at once
+    assert cmd.index >= 0 and cmd.replan_s > 0 and ctrl.replans == 1
+    new = ctrl.legs[0]
+    assert new is not old and new.world.intersection(box).area == 0.0
+    assert not in_leg(new.leg, 860.0, 350.0)
+    ctrl.reset()
+    out = fly_in_arena(ctrl, (100.0, 300.0, 0.0), r.model.sigma, lambda: r.free()[0], 1.0 / 3.0,
+                       np.random.default_rng(5), 600.0)
+    assert out.success, out.reason
+    assert not box.buffer(r.inflate).intersects(shapely.LineString(out.path[:, :2]))
+
+
+def test_a_pose_outside_the_room_leg_starts_with_a_recovery_leg_into_it(cache):
+    r = replanner(cache, horizon="room", resolution=ROOM_RES)
+    room = r.room_leg()
+    pose = (300.0, 588.0, -math.pi / 2)  # 12 mm from the top wall, inside the half-width, facing away
+    assert r.in_free_space(*pose[:2]) and not in_leg(room.leg, *pose[:2])
+    legs = r.recovery(pose, [room], 0)
+    assert len(legs) == 2 and legs[1] is room
+    assert in_leg(legs[0].leg, *pose[:2]) and in_leg(room.leg, *legs[0].leg.goal_world())
+    assert r.plan(pose)[1] is room
+
+
+def test_an_unknown_horizon_is_refused(cache):
+    with pytest.raises(ArenaError, match="horizon must be one of legs, room"):
+        replanner(cache, horizon="rooms")

@@ -24,12 +24,20 @@ ends at the 21st). The JSON is written after every section (``"complete": false`
    (one pose every 1/3 s); otherwise it runs as fast as it can. Encoding and transfer to a robot
    are not included here (the station's are measured by ``validation/stationloop.py``).
 
+With ``--horizon room`` the re-planner flies one leg over the room by its best policy
+(``Replanner(horizon="room")``, at its own resolution unless ``--h``/``--n-theta`` say otherwise),
+and the box appears where it would for the planner's legs: when the robot comes within 2ε of the
+legs' waypoint 1 (earlier), or in the first quarter of the blocked leg's chord (up to a tenth
+before it, within 60 mm of it); a run whose robot goes another way gets no box
+(``box_appeared`` counts those that did).
+
 Runs are spread over ``--workers`` processes (each its own Replanner; the field cache on disk is
 shared). Writes ``validation/results/bench_replan.json``.
 
     python -m validation.bench_replan                     # 400 + 2 x 200 runs, about 30 min
     python -m validation.bench_replan --runs 60 --changed-runs 30 --h 4 --n-theta 16   # a quick look
     python -m validation.bench_replan --sections latency --latency-runs 16 --workers 1
+    python -m validation.bench_replan --horizon room --output validation/results/bench_replan_room.json
 """
 
 from __future__ import annotations
@@ -63,7 +71,7 @@ def _replanner(cfg):
         arena = load_arena(write_clutter(tmp))
     settings = PlanSettings(leg_width_mm=cfg["width"]) if cfg.get("width") else None
     return Replanner(arena, REQUESTS["clutter"][1], profile=cfg["profile"], settings=settings, cache_dir=cfg["cache"],
-                     resolution=cfg["resolution"], inflate=cfg.get("inflate"))
+                     resolution=cfg["resolution"], inflate=cfg.get("inflate"), horizon=cfg.get("horizon", "legs"))
 
 
 def _chord(base, k: int):
@@ -92,9 +100,14 @@ def _runs(args):
     from srhc_pde.core.controller import SwitchingController
     from srhc_pde.montecarlo.arenarun import fly_in_arena
 
+    from srhc_pde.planning.planner import plan_route
+
     cfg, kind, seeds = args
     r = _replanner(cfg)
     start = REQUESTS["clutter"][0]
+    # the planner's legs, which place the box (a room leg has no waypoints of its own)
+    wps = plan_route(r.arena(), start, REQUESTS["clutter"][1], r.settings).waypoints
+    room = r.horizon == "room"
     out = []
     for seed in seeds:
         rng = np.random.default_rng(seed)
@@ -115,7 +128,9 @@ def _runs(args):
             if background:
                 _background_latency(ctrl, cmd, state, solved)
             state["solved"] = solved
-            if state["box"] is None and scenario in ("earlier", "blocked"):
+            if state["box"] is None and scenario in ("earlier", "blocked") and room:
+                state["box"] = _room_trigger(scenario, wps, q)
+            elif state["box"] is None and scenario in ("earlier", "blocked"):
                 leg = cmd.leg if ctrl is None else _plan_index(ctrl, base)
                 if scenario == "earlier" and leg == 1:
                     state["box"] = _box_at(base, BLOCKED_LEG, 0.5)
@@ -124,9 +139,9 @@ def _runs(args):
                     frac = float(np.dot(q[:2] - a, b - a) / np.dot(b - a, b - a))
                     if frac < 0.25:  # ahead of the robot (its centre 0.75 of the chord ahead), never over it
                         state["box"] = _box_at(base, BLOCKED_LEG, max(frac, 0.0) + 0.75)
-                if state["box"] is not None:
-                    state["box_id"] = r.update_arena(add=[state["box"]])[0]
-                    state["box_t"] = t
+            if state["box"] is not None and "box_id" not in state:
+                state["box_id"] = r.update_arena(add=[state["box"]])[0]
+                state["box_t"] = t
             if state["box"] is not None and state["box"].covers(shapely.Point(q[0], q[1])):
                 state["entered"] = True
 
@@ -153,6 +168,19 @@ def _runs(args):
         if state.get("box_id"):
             r.update_arena(remove=[state["box_id"]])
     return out, dict(r.counts)
+
+
+def _room_trigger(scenario: str, wps, q):
+    """Where a room leg's run gets its box (None: not yet), placed as for the planner's legs: on an
+    earlier leg, when the robot comes within 2ε of waypoint 1; on the leg the box blocks, when the
+    robot is in the first quarter of that leg's chord (up to 0.1 of it before, within 60 mm of it)."""
+    a, b = wps[BLOCKED_LEG], wps[BLOCKED_LEG + 1]
+    if scenario == "earlier":
+        return box_on_chord(a, b, 0.5) if np.hypot(*(q[:2] - wps[1])) < 40.0 else None
+    d = b - a
+    frac = float(np.dot(q[:2] - a, d) / np.dot(d, d))
+    off = abs(float(d[0] * (q[1] - a[1]) - d[1] * (q[0] - a[0]))) / float(np.hypot(*d))
+    return box_on_chord(a, b, max(frac, 0.0) + 0.75) if -0.1 <= frac < 0.25 and off < 60.0 else None
 
 
 class _Capped:
@@ -234,6 +262,8 @@ def main(argv=None) -> int:
     p.add_argument("--profile", default="octoroach_slow")
     p.add_argument("--inflate", type=float, default=None,
                    help="the planning clearance (mm; default: the profile's half-width, which judges the runs either way)")
+    p.add_argument("--horizon", default="legs", choices=["legs", "room"],
+                   help="Replanner(horizon=): the planner's legs, or one best-policy leg over the room")
     p.add_argument("--latency-runs", type=int, default=16, help="runs flown with background re-plans (latency)")
     p.add_argument("--sections", default="recovery,changed", help="any of recovery, changed, latency")
     p.add_argument("--scenarios", default="earlier,blocked", help="the changed-arena scenarios to run")
@@ -257,7 +287,7 @@ def _bench(args, cache: str) -> int:
 
     measured = commit()  # the code that runs (the file is stamped when it is written, maybe later)
     cfg = {"profile": args.profile, "cache": cache, "resolution": (args.h, args.n_theta), "width": args.width,
-           "inflate": args.inflate, "t_max": math.inf}
+           "inflate": args.inflate, "t_max": math.inf, "horizon": args.horizon}
     t0 = time.perf_counter()
     r = _replanner(cfg)
     half = r.profile.half_width_mm or 0.0  # the runs are judged with the robot's own half-width
@@ -267,7 +297,7 @@ def _bench(args, cache: str) -> int:
     r.flush()  # the workers' re-planners find the plan's fields in the cache
     print(f"plan: {len(plan)} legs, fields in {first_plan_s:.1f} s ({r.counts['solved']} solved)", flush=True)
     doc = {"arena": "clutter", "profile": args.profile, "half_width_mm": half, "inflate_mm": r.inflate, "feedback_hz": HZ,
-           "resolution": list(cfg["resolution"]),
+           "horizon": args.horizon, "resolution": list(cfg["resolution"]), "field_resolution": list(r.resolution),
            "leg_width_mm": args.width or PlanSettings().leg_width_mm, "legs": len(plan),
            "first_plan_s": first_plan_s, "workers": args.workers, "sections": {}}
     # the time limit: 3x the fixed plan's median time to goal

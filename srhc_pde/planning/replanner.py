@@ -25,6 +25,14 @@ last :data:`MEMORY_FIELDS`) and in the field cache on disk. A new field is writt
 on a background thread (:meth:`Replanner.flush` waits for the writes), so a re-plan does not wait for
 its compression.
 
+With ``horizon="room"`` a plan is one leg instead: the part of the planning free space that holds
+the goal, flown by the best policy over the profile's commands (policy iteration,
+:func:`~srhc_pde.numerics.policy.best_policy`) at :data:`ROOM_RESOLUTION`. That policy chooses the
+way round the obstacles itself and its only exits are the walls (less the half-width), so a robot
+that turns slowly is not lost at a leg's side; it costs a policy iteration over the room per arena
+change (about 40–90 s for the benchmark's 1.6 m room on 2 cores, against a few seconds a leg). A
+pose outside that leg (nearer a wall than the half-width) starts with a recovery leg to it.
+
 With ``blocking=True`` every re-plan finishes inside ``step`` and its seconds are reported as
 :attr:`Command.replan_s <srhc_pde.core.controller.Command.replan_s>` (for simulation); otherwise
 re-plans run on a background thread (the solves on local processes or a Dask cluster) and the
@@ -42,13 +50,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.commands import RobotProfile, load_profile
+from ..core.domain import Domain, GoalDisc
 from ..core.errors import DomainError
+from ..core.geometry import Region
 from ..core.legs import Leg
 from ..core.model import DubinsModel
 from .arena import Arena, ArenaError, eroded, half_width, polygon_parts
 from .planner import PlanError, PlanSettings, leg_domain, plan_route, world_domain
 
-__all__ = ["Replanner", "PlacedLeg", "CLEAR_STRAIGHT_MM", "MEMORY_FIELDS", "RECOVERY_HEADING_STEP",
+__all__ = ["Replanner", "PlacedLeg", "HORIZONS", "ROOM_RESOLUTION", "CLEAR_STRAIGHT_MM", "MEMORY_FIELDS",
+           "RECOVERY_HEADING_STEP",
            "RECOVERY_LATTICE_MM", "RECOVERY_NEAR_MM", "RECOVERY_MARGIN_MM", "RECOVERY_SMALLER_MARGINS_MM", "RECOVERY_RING"]
 
 #: How far a straight command must keep clear of the walls to count as clearing them (mm).
@@ -70,6 +81,13 @@ RECOVERY_SMALLER_MARGINS_MM = (2.0, 0.5)
 RECOVERY_RING = (16, (1.0, 0.75, 0.5))
 #: Fields a re-planner keeps in memory (about 30–40 MB each at the default resolution).
 MEMORY_FIELDS = 24
+#: What a plan is made of: the planner's legs, or one leg over the room flown by the best policy.
+HORIZONS = ("legs", "room")
+#: The room leg's resolution (h mm, nθ) unless ``resolution`` says otherwise. Measured (scratch, 200
+#: recovery runs of ``validation/bench_replan``'s room, slow profile, 3 Hz, no re-planning): 0.975 of
+#: runs at the goal at 4 mm / 32 headings (86 s of policy iteration), 0.965 at 6 mm / 32 (39 s),
+#: 0.885 at 8 mm / 16 (6 s); the default 1 mm / 64 would be about 90 M unknowns.
+ROOM_RESOLUTION = (4.0, 32)
 
 
 @dataclass(frozen=True)
@@ -109,12 +127,17 @@ class Replanner:
     workers, scheduler
         Where new fields are solved: local processes, or a Dask scheduler.
     resolution : (h, n_theta)
-        The fields' resolution (None: the default).
+        The fields' resolution (None: the default; for the room leg :data:`ROOM_RESOLUTION`).
+    horizon : str
+        One of :data:`HORIZONS`: ``"legs"`` (the planner's legs, quantized ω*) or ``"room"`` (one
+        leg over the room, the best policy; see the module docstring).
     """
 
     def __init__(self, arena: Arena, goal, profile="octoroach", model=None, settings: PlanSettings | None = None,
                  inflate: float | None = None, cache_dir=None, workers: int = 1, scheduler=None,
-                 resolution=(None, None)):
+                 resolution=(None, None), horizon: str = "legs"):
+        if horizon not in HORIZONS:
+            raise ArenaError(f"horizon must be one of {', '.join(HORIZONS)}, got {horizon!r}")
         self.profile = profile if isinstance(profile, RobotProfile) else load_profile(profile)
         self.model = model if model is not None else DubinsModel(*(self.profile.model or (20.0, 0.25)))
         self.settings = settings or PlanSettings()
@@ -123,7 +146,11 @@ class Replanner:
             raise ArenaError(f"{arena.where}: inflate must be a finite number of mm >= 0, got {inflate!r}")
         self.goal = (float(goal[0]), float(goal[1]))
         self.cache_dir, self.workers, self.scheduler = cache_dir, workers, scheduler
+        self.horizon = horizon
         self.resolution = tuple(resolution)
+        if horizon == "room" and self.resolution == (None, None):
+            self.resolution = ROOM_RESOLUTION
+        self._room: tuple | None = None  # (planning free space digest, its room leg)
         self._lock = threading.RLock()
         self._base = arena
         self._added: dict[str, object] = {}
@@ -314,13 +341,66 @@ class Replanner:
     # -- planning -------------------------------------------------------------------------------
     def plan(self, start) -> list[PlacedLeg]:
         """A whole route from ``start`` (x, y mm, θ rad) to the goal through the arena as it is now."""
+        if self.horizon == "room":
+            room = self.room_leg()
+            if _on_leg(room, start):
+                return [room]
+            return self.recovery(start, [room], 0)
         return self._placed(plan_route(self.arena(), start, self.goal, self.settings).legs)
+
+    def room_leg(self, first=None) -> PlacedLeg:
+        """The room leg for the arena as it is now (``horizon="room"``): the part of the planning
+        free space that holds the goal, its best-policy field loaded, else solved (and cached);
+        ``first`` is given it as for :meth:`recovery`.
+
+        Raises
+        ------
+        PlanError
+            The goal is not in the planning free space, or too near its edge for the goal disc.
+        """
+        import shapely
+
+        from ..core.geometry import Pose
+        from ..missions.fields import best_policy_legs
+        from ..missions.mission import MissionLeg
+
+        _, planning = self.free()
+        gx, gy = self.goal
+        eps = self.settings.goal_radius_mm
+        part = next((p for p in polygon_parts(planning) if p.covers(shapely.Point(gx, gy))), None)
+        if part is None or part.boundary.distance(shapely.Point(gx, gy)) <= eps:
+            raise PlanError(f"{self._base.where}: the goal ({gx:g}, {gy:g}) mm is not {eps:g} mm inside the free space "
+                            f"less the {self.inflate:g} mm half-width, so no room leg ends there")
+        part = shapely.set_precision(part, 1e-6)
+        part = max(polygon_parts(part), key=lambda p: p.area)
+        digest = part.wkb_hex
+        with self._lock:
+            if self._room is not None and self._room[0] == digest:
+                if first is not None:
+                    first(self._room[1])
+                return self._room[1]
+        region = Region(np.asarray(part.exterior.coords)[:-1], tuple(np.asarray(r.coords)[:-1] for r in part.interiors))
+        try:
+            domain = Domain(f"{self._base.name}-room", region, GoalDisc((gx, gy), eps))
+        except DomainError as exc:
+            raise PlanError(f"{self._base.where}: no room leg: {exc}") from None
+        name = f"{self._version}:{domain.name}"
+        plain = self._placed([MissionLeg(domain, Pose(0.0, 0.0, 0.0), "")], [name])[0]
+        best = best_policy_legs([plain.leg], self.profile, self.model, self.cache_dir, chained=False)[0]
+        room = PlacedLeg(best, shapely.Polygon(region.outer, list(region.holes)))
+        with self._lock:
+            self._room = (digest, room)
+        if first is not None:
+            first(room)
+        return room
 
     def rest(self, legs: list[PlacedLeg], i: int, first=None) -> list[PlacedLeg]:
         """The route on from the goal of ``legs[i]`` (a waypoint just reached): the old legs after
         it where they are still valid and the arena gives the same shortest path, else a new plan
         (``first`` as for the fields of :meth:`recovery`)."""
         start = legs[i].leg.goal_world()
+        if self.horizon == "room":  # the room leg (the same one while the arena is)
+            return [self.room_leg(first)]
         plan = plan_route(self.arena(), (start[0], start[1], 0.0), self.goal, self.settings)
         old = legs[i + 1:]
         old_wps = np.array([leg.leg.goal_world() for leg in old])
@@ -357,6 +437,13 @@ class Replanner:
         true, planning = self.free()
         if not shapely.contains_xy(true, x, y):
             raise PlanError(f"the pose ({x:.1f}, {y:.1f}) mm is not in the free space")
+        if self.horizon == "room":  # the room leg as the arena is now, with a leg to it from a pose outside
+            room = self.room_leg()
+            if _on_leg(room, pose):
+                if first is not None:
+                    first(room)
+                return [room]
+            legs, i, invalid = [room], 0, ()
         s = self.settings
         eps = s.goal_radius_mm
         # the room near the pose: the true free space around the nearest point of a lattice, so
@@ -418,8 +505,12 @@ class Replanner:
         for mid in self._clear_points(arena.shrunk(max(s.clearances_mm)), planning, p, float(pose[2]), longest):
             a = leg(p, mid, room, False) if fits(p, mid) else None
             if a is not None:
+                if self.horizon == "room":
+                    return self._placed([a], first=first) + legs
                 plan = plan_route(arena, (mid[0], mid[1], 0.0), self.goal, s)
                 return self._placed([a, *plan.legs], first=first)
+        if self.horizon == "room":
+            raise PlanError(f"no recovery leg leads from ({x:.1f}, {y:.1f}) mm into the room leg")
         return self._placed(plan_route(arena, (x, y, float(pose[2])), self.goal, s).legs, first=first)
 
     def _clear_points(self, clear, planning, p: np.ndarray, theta: float, reach: float):
@@ -496,6 +587,12 @@ class Replanner:
         from .replancontroller import ReplanController
 
         return ReplanController(self, start_pose, blocking, replan)
+
+
+def _on_leg(placed: PlacedLeg, pose) -> bool:
+    """Whether the world point of ``pose`` lies in the placed leg's domain."""
+    leg = placed.leg
+    return bool(leg.field.domain.contains(leg.pose.to_local(np.array([[pose[0], pose[1], 0.0]]))[:, :2])[0])
 
 
 def _world_polygon(mission_leg):
