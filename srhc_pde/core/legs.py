@@ -27,6 +27,10 @@ class Leg:
     pose: Pose
     name: str = ""
 
+    def contains(self, x: float, y: float) -> bool:
+        """Whether the world point ``(x, y)`` (mm) lies in the leg's domain."""
+        return bool(self.field.domain.contains(self.pose.to_local(np.array([[x, y, 0.0]]))[:, :2])[0])
+
     def goal_world(self) -> tuple[float, float]:
         """The goal centre in world coordinates (mm)."""
         p = self.pose.points_to_world(np.array([self.field.domain.goal.center]))[0]

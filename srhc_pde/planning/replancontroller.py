@@ -347,7 +347,7 @@ class ReplanController:
 
 def _on_domain(leg, x: float, y: float, theta: float) -> bool:
     """Whether the world pose lies in ``leg``'s domain (in its leg frame)."""
-    return bool(leg.field.domain.contains(leg.pose.to_local(np.array([[x, y, theta]]))[:, :2])[0])
+    return leg.contains(x, y)
 
 
 def _guarded(work):

@@ -30,7 +30,7 @@ the goal, flown by the best policy over the profile's commands (policy iteration
 :func:`~srhc_pde.numerics.policy.best_policy`) at :data:`ROOM_RESOLUTION`. That policy chooses the
 way round the obstacles itself and its only exits are the walls (less the half-width), so a robot
 that turns slowly is not lost at a leg's side; it costs a policy iteration over the room per arena
-change (about 40–90 s for the benchmark's 1.6 m room on 2 cores, against a few seconds a leg). A
+change (1.5–3 min measured for the benchmark's 1.6 m room on 2 cores, against seconds a leg). A
 pose outside that leg (nearer a wall than the half-width) starts with a recovery leg to it.
 
 With ``blocking=True`` every re-plan finishes inside ``step`` and its seconds are reported as
@@ -52,7 +52,7 @@ import numpy as np
 from ..core.commands import RobotProfile, load_profile
 from ..core.domain import Domain, GoalDisc
 from ..core.errors import DomainError
-from ..core.geometry import Region
+from ..core.geometry import Pose, Region
 from ..core.legs import Leg
 from ..core.model import DubinsModel
 from .arena import Arena, ArenaError, eroded, half_width, polygon_parts
@@ -343,7 +343,7 @@ class Replanner:
         """A whole route from ``start`` (x, y mm, θ rad) to the goal through the arena as it is now."""
         if self.horizon == "room":
             room = self.room_leg()
-            if _on_leg(room, start):
+            if room.leg.contains(start[0], start[1]):
                 return [room]
             return self.recovery(start, [room], 0)
         return self._placed(plan_route(self.arena(), start, self.goal, self.settings).legs)
@@ -360,7 +360,6 @@ class Replanner:
         """
         import shapely
 
-        from ..core.geometry import Pose
         from ..missions.fields import best_policy_legs
         from ..missions.mission import MissionLeg
 
@@ -439,7 +438,7 @@ class Replanner:
             raise PlanError(f"the pose ({x:.1f}, {y:.1f}) mm is not in the free space")
         if self.horizon == "room":  # the room leg as the arena is now, with a leg to it from a pose outside
             room = self.room_leg()
-            if _on_leg(room, pose):
+            if room.leg.contains(x, y):
                 if first is not None:
                     first(room)
                 return [room]
@@ -587,12 +586,6 @@ class Replanner:
         from .replancontroller import ReplanController
 
         return ReplanController(self, start_pose, blocking, replan)
-
-
-def _on_leg(placed: PlacedLeg, pose) -> bool:
-    """Whether the world point of ``pose`` lies in the placed leg's domain."""
-    leg = placed.leg
-    return bool(leg.field.domain.contains(leg.pose.to_local(np.array([[pose[0], pose[1], 0.0]]))[:, :2])[0])
 
 
 def _world_polygon(mission_leg):
