@@ -167,7 +167,7 @@ class ReplanController:
         if kind == "rest":
             if not (origin == self.leg - 1 and self.leg in self._invalid):
                 return None, False
-            if not _on_domain(head.leg, x, y, theta):
+            if not head.leg.contains(x, y):
                 return None, False
         elif kind != "pose":
             return None, False
@@ -270,7 +270,7 @@ class ReplanController:
                 self._ready_rest = (origin, fut.result(), planned_for)
             elif origin == self.leg - 1 and not isinstance(fut.result(), str):
                 first = fut.result()[0].leg  # the robot has passed the waypoint: adopt it if it is on its leg
-                if _on_domain(first, x, y, theta):
+                if first.contains(x, y):
                     self._adopt(fut.result(), t, f"re-planned the rest from waypoint {origin}", planned_for)
         if not r.in_free_space(x, y):
             self._wait_free = True
@@ -289,7 +289,7 @@ class ReplanController:
         if not need_pose and not dom.goal.contains(q[:, :2])[0] and not dom.contains(q[:, :2])[0]:
             if i + 1 < len(self.legs) and i + 1 not in self._invalid:
                 nxt = self.legs[i + 1].leg
-                if _on_domain(nxt, x, y, theta):
+                if nxt.contains(x, y):
                     self._ctrl.leg = i + 1  # leaving into the next leg's domain is a switch, not a re-plan
                     self.events.append((t, f"left leg {i} into leg {i + 1}'s domain"))
                     return self._fly(x, y, theta, t, spent)
@@ -343,11 +343,6 @@ class ReplanController:
             return self._stop(f"leg {self.leg} was invalidated by an arena change: waiting for the re-planned route",
                               spent())
         return replace(cmd, replan_s=spent())
-
-
-def _on_domain(leg, x: float, y: float, theta: float) -> bool:
-    """Whether the world pose lies in ``leg``'s domain (in its leg frame)."""
-    return leg.contains(x, y)
 
 
 def _guarded(work):
