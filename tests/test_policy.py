@@ -139,3 +139,15 @@ def test_every_linear_solver_gives_the_same_best_policy(coarse_fields, model):
     assert other.meta["policy_iteration"]["history"][0]["solver_iterations"] > 1
     with pytest.raises(SrhcError, match="valid solvers"):
         best_policy(f, prof, model, solver="magic")
+
+
+def test_optimistic_evaluations_give_the_exact_iterations_policy(medium_fields, slow, model):
+    f = medium_fields["left"]
+    exact = best_policy(f, slow, model, optimistic=None, coarse_start=False, tol=1e-10)
+    fast = best_policy(f, slow, model, coarse_start=False, tol=1e-10)
+    it = fast.meta["policy_iteration"]
+    assert it["converged"] and not it["history"][0]["exact"] and it["history"][-1]["exact"]
+    assert it["exact_iterations"] < exact.meta["policy_iteration"]["exact_iterations"]
+    assert np.abs(fast.g - exact.g).max() < 1e-8
+    inside = exact.policy >= 0
+    assert (fast.policy == exact.policy)[inside & (exact.g > 1e-6)].mean() > 0.9999  # ties may break either way
