@@ -14,8 +14,10 @@ its command on ties). Values never decrease between iterations (up to solver tol
 iteration stops when the policy stops changing. It starts from the best policy of the grid with
 twice the spacing and half the headings (that one from the quantized ω* policy). While many nodes
 still change command, a policy is evaluated only to a loose residual (``optimistic``: the policy
-those evaluations lead to is then improved with exact ones, so the result is the same), which
-saves about 40 % of the time on a large domain.
+those evaluations lead to is then improved with exact ones, so the result is the same). Measured
+(``validation/bench_policy.py``, slow profile): from the coarse start 19.9 s against 24.5 s on the
+left leg at the default resolution, 95.7 s against 97.4 s on the benchmark room at 4 mm; from the
+quantized ω* (no coarse start) 74 s against 122 s on that room at 6 mm.
 
 A row of the scheme depends only on its own node's coefficients, so every command's system is
 assembled once (per heading resolution of the angular multigrid) and a policy's system is a row
@@ -172,9 +174,8 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
         Relative residual of the evaluations while more than :data:`OPTIMISTIC_UNTIL` of the nodes
         change command (when looser than the solver's ``tol``); from then on, and always for the
         last, every evaluation is to ``tol``, and the iteration stops only after an exact one
-        changes nothing. None: every evaluation exact. Measured on the benchmark room's 1.3 M
-        unknowns (h = 6 mm, 32 headings, slow profile): 74 s against 122 s, the same policy but
-        for 11 tied nodes, p* within 2.6e-7.
+        changes nothing. None: every evaluation exact (p* then differs by up to 4.4e-7 and the
+        command at some tied nodes, measured).
 
     Returns
     -------
