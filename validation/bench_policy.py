@@ -21,21 +21,14 @@ from validation.common import ROOT, save_result
 
 
 def _cases():
-    import shapely
-
     import srhc_pde
-    from srhc_pde.core.domain import Domain, GoalDisc
-    from srhc_pde.core.geometry import Region
-    from srhc_pde.planning.arena import polygon_parts
+    from srhc_pde.planning.planner import room_domain
     from validation.arenas import REQUESTS
     from validation.success_bound import scenario_region
 
     yield "left", srhc_pde.load_domain(ROOT / "meshes" / "left.toml"), (None, None)
     free, _ = scenario_region("recovery", "body", 30.0)
-    gx, gy = REQUESTS["clutter"][1]
-    part = next(p for p in polygon_parts(free) if p.covers(shapely.Point(gx, gy)))
-    region = Region(np.asarray(part.exterior.coords)[:-1], tuple(np.asarray(r.coords)[:-1] for r in part.interiors))
-    yield "clutter room", Domain("clutter-room", region, GoalDisc((gx, gy), 20.0)), (4.0, 32)
+    yield "clutter room", room_domain(free, REQUESTS["clutter"][1], 20.0, "clutter-room"), (4.0, 32)
 
 
 def main(argv=None) -> int:

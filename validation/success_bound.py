@@ -89,21 +89,12 @@ def scenario_region(scenario: str, rule: str, half_width: float):
 
 def bound(scenario: str, rule: str, h: float, n_theta: int, profile, model) -> dict:
     """p* of one scenario and rule at one resolution, at its start states."""
-    import shapely
-
-    from srhc_pde.core.domain import Domain, GoalDisc
-    from srhc_pde.core.geometry import Region
     from srhc_pde.numerics.fieldsolve import solve_field
     from srhc_pde.numerics.policy import best_policy
-    from srhc_pde.planning.arena import polygon_parts
-    from srhc_pde.planning.planner import PlanSettings
+    from srhc_pde.planning.planner import PlanSettings, room_domain
 
-    half = profile.half_width_mm or 0.0
-    free, states = scenario_region(scenario, rule, half)
-    gx, gy = REQUESTS["clutter"][1]
-    part = next(p for p in polygon_parts(free) if p.covers(shapely.Point(gx, gy)))
-    region = Region(np.asarray(part.exterior.coords)[:-1], tuple(np.asarray(r.coords)[:-1] for r in part.interiors))
-    domain = Domain(f"clutter-{scenario}-{rule}", region, GoalDisc((gx, gy), PlanSettings().goal_radius_mm))
+    free, states = scenario_region(scenario, rule, profile.half_width_mm or 0.0)
+    domain = room_domain(free, REQUESTS["clutter"][1], PlanSettings().goal_radius_mm, f"clutter-{scenario}-{rule}")
     t0 = time.perf_counter()
     field = solve_field(domain, model, h=h, n_theta=n_theta)
     best = best_policy(field, profile, model)

@@ -31,7 +31,7 @@ import numpy as np
 from ..core.errors import SrhcError, check_keys, read_number, read_toml
 from ..core.geometry import Region
 
-__all__ = ["ArenaError", "Arena", "load_arena", "read_map_server", "polygon_parts", "eroded", "MAP_SIMPLIFY_MM",
+__all__ = ["ArenaError", "Arena", "load_arena", "read_map_server", "polygon_parts", "polygon_region", "eroded", "MAP_SIMPLIFY_MM",
            "half_width"]
 
 #: How far (mm) the map's pixel staircase may be straightened, always towards the free side.
@@ -132,6 +132,11 @@ def eroded(geom, mm: float, quad_segs: int = 4):
 def polygon_parts(geom) -> list:
     """The polygons of a shapely Polygon or MultiPolygon."""
     return list(geom.geoms) if hasattr(geom, "geoms") else [geom]
+
+
+def polygon_region(poly) -> Region:
+    """A shapely Polygon as a :class:`~srhc_pde.core.geometry.Region` (its rings without the closing vertex)."""
+    return Region(np.asarray(poly.exterior.coords)[:-1], tuple(np.asarray(r.coords)[:-1] for r in poly.interiors))
 
 
 def _free_space(region: Region, path):

@@ -29,12 +29,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arena import Arena, ArenaError, polygon_parts
+from .arena import Arena, ArenaError, polygon_parts, polygon_region
 from ..core.domain import Domain, GoalDisc
+from ..core.errors import DomainError
 from ..core.geometry import Region
 
 __all__ = ["PlanSettings", "Plan", "PlanError", "plan_route", "plan_mission", "mission_from_plan", "reference_path",
-           "place_waypoints", "leg_domains", "leg_domain", "world_domain"]
+           "place_waypoints", "leg_domains", "leg_domain", "room_domain", "world_domain"]
 
 
 class PlanError(ArenaError):
@@ -408,12 +409,36 @@ def leg_domain(free, a, b, settings: PlanSettings, name: str, where: str = "the 
             poly = simple
         poly = shapely.set_precision(poly.buffer(-2e-6, join_style="mitre"), 1e-6)
         poly = max(polygon_parts(poly), key=lambda p: p.area)
-    region = Region(np.asarray(poly.exterior.coords)[:-1], tuple(np.asarray(h.coords)[:-1] for h in poly.interiors))
+    region = polygon_region(poly)
     domain = Domain(name, region, GoalDisc((float(length), 0.0), eps))
     if poly is corridor:  # a standard shape: named for its size, shared by every leg of that size
         size = f"{settings.leg_width_mm:g}x{length:g}" + ("" if back == 2 * eps else f"b{back:g}")
         domain = Domain(f"corridor-{size}", region, domain.goal)
     return MissionLeg(domain, pose, "")
+
+
+def room_domain(free, goal, goal_radius_mm: float, name: str, where: str = "the plan") -> Domain:
+    """The part of ``free`` (a shapely geometry, world frame) that holds ``goal`` (x, y mm), as a
+    :class:`~srhc_pde.core.domain.Domain` with its goal disc there: one leg over the whole room.
+    Vertices are rounded to 1e-6 mm, so that the same free space planned again hashes alike.
+
+    Raises
+    ------
+    PlanError
+        The goal is not ``goal_radius_mm`` inside ``free``.
+    """
+    import shapely
+
+    gx, gy = float(goal[0]), float(goal[1])
+    part = next((p for p in polygon_parts(free) if p.covers(shapely.Point(gx, gy))), None)
+    if part is None or part.boundary.distance(shapely.Point(gx, gy)) <= goal_radius_mm:
+        raise PlanError(f"{where}: the goal ({gx:g}, {gy:g}) mm is not {goal_radius_mm:g} mm inside the free space "
+                        "(less the half-width), so no room leg ends there")
+    part = max(polygon_parts(shapely.set_precision(part, 1e-6)), key=lambda p: p.area)
+    try:
+        return Domain(name, polygon_region(part), GoalDisc((gx, gy), goal_radius_mm))
+    except DomainError as exc:
+        raise PlanError(f"{where}: no room leg: {exc}") from None
 
 
 def leg_domains(arena: Arena, waypoints: np.ndarray, settings: PlanSettings) -> list:

@@ -50,13 +50,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.commands import RobotProfile, load_profile
-from ..core.domain import Domain, GoalDisc
 from ..core.errors import DomainError
-from ..core.geometry import Pose, Region
+from ..core.geometry import Pose
 from ..core.legs import Leg
 from ..core.model import DubinsModel
 from .arena import Arena, ArenaError, eroded, half_width, polygon_parts
-from .planner import PlanError, PlanSettings, leg_domain, plan_route, world_domain
+from .planner import PlanError, PlanSettings, leg_domain, plan_route, room_domain, world_domain
 
 __all__ = ["Replanner", "PlacedLeg", "HORIZONS", "ROOM_RESOLUTION", "CLEAR_STRAIGHT_MM", "MEMORY_FIELDS",
            "RECOVERY_HEADING_STEP",
@@ -358,37 +357,21 @@ class Replanner:
         PlanError
             The goal is not in the planning free space, or too near its edge for the goal disc.
         """
-        import shapely
-
         from ..missions.fields import best_policy_legs
         from ..missions.mission import MissionLeg
 
         _, planning = self.free()
-        gx, gy = self.goal
-        eps = self.settings.goal_radius_mm
-        part = next((p for p in polygon_parts(planning) if p.covers(shapely.Point(gx, gy))), None)
-        if part is None or part.boundary.distance(shapely.Point(gx, gy)) <= eps:
-            raise PlanError(f"{self._base.where}: the goal ({gx:g}, {gy:g}) mm is not {eps:g} mm inside the free space "
-                            f"less the {self.inflate:g} mm half-width, so no room leg ends there")
-        part = shapely.set_precision(part, 1e-6)
-        part = max(polygon_parts(part), key=lambda p: p.area)
-        digest = part.wkb_hex
+        domain = room_domain(planning, self.goal, self.settings.goal_radius_mm, f"{self._base.name}-room",
+                             self._base.where)
+        digest = domain.digest()
         with self._lock:
-            if self._room is not None and self._room[0] == digest:
-                if first is not None:
-                    first(self._room[1])
-                return self._room[1]
-        region = Region(np.asarray(part.exterior.coords)[:-1], tuple(np.asarray(r.coords)[:-1] for r in part.interiors))
-        try:
-            domain = Domain(f"{self._base.name}-room", region, GoalDisc((gx, gy), eps))
-        except DomainError as exc:
-            raise PlanError(f"{self._base.where}: no room leg: {exc}") from None
-        name = f"{self._version}:{domain.name}"
-        plain = self._placed([MissionLeg(domain, Pose(0.0, 0.0, 0.0), "")], [name])[0]
-        best = best_policy_legs([plain.leg], self.profile, self.model, self.cache_dir, chained=False)[0]
-        room = PlacedLeg(best, shapely.Polygon(region.outer, list(region.holes)))
-        with self._lock:
-            self._room = (digest, room)
+            room = self._room[1] if self._room is not None and self._room[0] == digest else None
+        if room is None:
+            plain = self._placed([MissionLeg(domain, Pose(0.0, 0.0, 0.0), "")], [f"{self._version}:{domain.name}"])[0]
+            best = best_policy_legs([plain.leg], self.profile, self.model, self.cache_dir, chained=False)[0]
+            room = PlacedLeg(best, plain.world)
+            with self._lock:
+                self._room = (digest, room)
         if first is not None:
             first(room)
         return room
