@@ -74,12 +74,6 @@ def _replanner(cfg):
                      resolution=cfg["resolution"], inflate=cfg.get("inflate"), horizon=cfg.get("horizon", "legs"))
 
 
-def _chord(base, k: int):
-    """Start and goal (mm) of leg ``k`` of a plan: the previous waypoint and its own goal."""
-    a = np.array(base[k - 1].leg.goal_world() if k else REQUESTS["clutter"][0][:2])
-    return a, np.array(base[k].leg.goal_world())
-
-
 def box_on_chord(a, b, frac: float):
     """The :data:`BOX_MM` box centred on the chord ``a`` → ``b`` (mm), ``frac`` of the way along it."""
     import shapely
@@ -88,25 +82,20 @@ def box_on_chord(a, b, frac: float):
     return shapely.box(c[0] - BOX_MM / 2, c[1] - BOX_MM / 2, c[0] + BOX_MM / 2, c[1] + BOX_MM / 2)
 
 
-def _box_at(base, k: int, frac: float):
-    """The box centred on leg ``k``'s chord, ``frac`` of the way from its start to its goal."""
-    return box_on_chord(*_chord(base, k), frac)
-
-
 def _runs(args):
     """One worker's share: ``(cfg, kind, seeds)`` → list of per-run records."""
     import shapely
 
     from srhc_pde.core.controller import SwitchingController
     from srhc_pde.montecarlo.arenarun import fly_in_arena
-
     from srhc_pde.planning.planner import plan_route
 
     cfg, kind, seeds = args
     r = _replanner(cfg)
     start = REQUESTS["clutter"][0]
-    # the planner's legs, which place the box (a room leg has no waypoints of its own)
+    # the planner's waypoints (the first plan's, with legs), which place the box; a room leg has none
     wps = plan_route(r.arena(), start, REQUESTS["clutter"][1], r.settings).waypoints
+    a, b = wps[BLOCKED_LEG], wps[BLOCKED_LEG + 1]  # the chord of the leg the box blocks
     room = r.horizon == "room"
     out = []
     for seed in seeds:
@@ -128,20 +117,18 @@ def _runs(args):
             if background:
                 _background_latency(ctrl, cmd, state, solved)
             state["solved"] = solved
-            if state["box"] is None and scenario in ("earlier", "blocked") and room:
-                state["box"] = _room_trigger(scenario, wps, q)
-            elif state["box"] is None and scenario in ("earlier", "blocked"):
-                leg = cmd.leg if ctrl is None else _plan_index(ctrl, base)
-                if scenario == "earlier" and leg == 1:
-                    state["box"] = _box_at(base, BLOCKED_LEG, 0.5)
-                elif scenario == "blocked" and leg == BLOCKED_LEG:
-                    a, b = _chord(base, BLOCKED_LEG)
-                    frac = float(np.dot(q[:2] - a, b - a) / np.dot(b - a, b - a))
-                    if frac < 0.25:  # ahead of the robot (its centre 0.75 of the chord ahead), never over it
-                        state["box"] = _box_at(base, BLOCKED_LEG, max(frac, 0.0) + 0.75)
-            if state["box"] is not None and "box_id" not in state:
-                state["box_id"] = r.update_arena(add=[state["box"]])[0]
-                state["box_t"] = t
+            if state["box"] is None and scenario in ("earlier", "blocked"):
+                frac, off = _along(a, b, q)
+                if room:  # where a robot flying the legs would be
+                    at = (np.hypot(*(q[:2] - wps[1])) < 40.0 if scenario == "earlier"
+                          else -0.1 <= frac < 0.25 and off < 60.0)
+                else:
+                    leg = cmd.leg if ctrl is None else _plan_index(ctrl, base)
+                    at = leg == 1 if scenario == "earlier" else leg == BLOCKED_LEG and frac < 0.25
+                if at:  # blocked: its centre 0.75 of the chord ahead of the robot, never over it
+                    state["box"] = box_on_chord(a, b, 0.5 if scenario == "earlier" else max(frac, 0.0) + 0.75)
+                    state["box_id"] = r.update_arena(add=[state["box"]])[0]
+                    state["box_t"] = t
             if state["box"] is not None and state["box"].covers(shapely.Point(q[0], q[1])):
                 state["entered"] = True
 
@@ -170,17 +157,11 @@ def _runs(args):
     return out, dict(r.counts)
 
 
-def _room_trigger(scenario: str, wps, q):
-    """Where a room leg's run gets its box (None: not yet), placed as for the planner's legs: on an
-    earlier leg, when the robot comes within 2ε of waypoint 1; on the leg the box blocks, when the
-    robot is in the first quarter of that leg's chord (up to 0.1 of it before, within 60 mm of it)."""
-    a, b = wps[BLOCKED_LEG], wps[BLOCKED_LEG + 1]
-    if scenario == "earlier":
-        return box_on_chord(a, b, 0.5) if np.hypot(*(q[:2] - wps[1])) < 40.0 else None
+def _along(a, b, q) -> tuple[float, float]:
+    """How far along the chord ``a`` → ``b`` the pose ``q`` is (a fraction of it) and how far off it (mm)."""
     d = b - a
     frac = float(np.dot(q[:2] - a, d) / np.dot(d, d))
-    off = abs(float(d[0] * (q[1] - a[1]) - d[1] * (q[0] - a[0]))) / float(np.hypot(*d))
-    return box_on_chord(a, b, max(frac, 0.0) + 0.75) if -0.1 <= frac < 0.25 and off < 60.0 else None
+    return frac, abs(float(d[0] * (q[1] - a[1]) - d[1] * (q[0] - a[0]))) / float(np.hypot(*d))
 
 
 class _Capped:
