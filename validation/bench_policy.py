@@ -20,14 +20,14 @@ import numpy as np
 from validation.common import ROOT, save_result
 
 
-def _cases():
+def _cases(half_width: float):
     import srhc_pde
     from srhc_pde.planning.planner import room_domain
     from validation.arenas import REQUESTS
     from validation.success_bound import scenario_region
 
     yield "left", srhc_pde.load_domain(ROOT / "meshes" / "left.toml"), (None, None)
-    free, _ = scenario_region("recovery", "body", 30.0)
+    free, _ = scenario_region("recovery", "body", half_width)
     yield "clutter room", room_domain(free, REQUESTS["clutter"][1], 20.0, "clutter-room"), (4.0, 32)
 
 
@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     rows = []
     print(f"{'case':<13} {'unknowns':>10} | {'exact s':>8} {'evals':>5} | {'optimistic s':>12} {'evals (exact)':>13} | "
           f"{'ratio':>5} {'max |dp|':>9} {'commands differ':>15}")
-    for name, domain, (h, nt) in _cases():
+    for name, domain, (h, nt) in _cases(prof.half_width_mm or 0.0):
         field = srhc_pde.solve_field(domain, model, h=h, n_theta=nt)
         times = {"exact": [], "optimistic": []}
         out = {}
