@@ -115,3 +115,33 @@ def test_default_stop_leaves_algebraic_error_far_below_the_schemes(domains, mode
     quantize = load_profile("octoroach").quantize
     interior = (default.labels == INTERIOR)[..., None] & (tight.g > 1e-3)
     assert np.array_equal(quantize(default.omega_nodes[interior]), quantize(tight.omega_nodes[interior]))
+
+
+
+@pytest.mark.parametrize("rate, stationary", [(0.5, True), (0.8, False)])
+def test_stationary_iteration_goes_on_while_steps_contract_enough(rate, stationary):
+    # damped Jacobi on a diagonal system: every stationary step cuts the residual by exactly `rate`
+    import scipy.sparse as sp
+
+    from srhc_pde.numerics.sweeps import KrylovPreconditioner
+
+    n = 50
+    A = sp.diags(np.linspace(1.0, 2.0, n)).tocsr()
+
+    class Damped(KrylovPreconditioner):
+        def apply(self, r):
+            return (1 - rate) * r / A.diagonal()
+
+    ml = Damped()
+    ml.A = A
+    b, res = np.ones(n), []
+    x, info = ml.solve(b, np.zeros(n), 1e-8, 400, res)
+    assert info == 0 and np.linalg.norm(b - A @ x) <= 1e-8 * np.linalg.norm(b)
+    steps = np.array(res[1:]) / np.array(res[:-1])
+    if stationary:  # rate < contraction: no GMRES, every step the stationary one
+        assert rate < KrylovPreconditioner.contraction
+        np.testing.assert_allclose(steps, rate, rtol=1e-6)
+        assert len(res) - 1 == int(np.ceil(np.log(1e-8) / np.log(rate)))
+    else:  # GMRES takes over at once and solves a diagonal system in far fewer steps
+        assert rate > KrylovPreconditioner.contraction
+        assert len(res) - 1 < np.log(1e-8) / np.log(rate) / 2

@@ -111,8 +111,13 @@ class KrylovPreconditioner:
 
     A = None
     restart = 60
-    #: the stationary iteration goes on while each step cuts the true residual at least this much
-    contraction = 0.3
+    #: the stationary iteration goes on while each step cuts the true residual at least this much.
+    #: 0.6 by measurement (default resolution): the closed-loop systems' second step cuts only
+    #: 0.24–0.49× and the later ones 0.03–0.24×, and their stationary iteration then converges in
+    #: 7–11 steps where GMRES, taking over at 0.3, needed as many iterations at twice the cost of
+    #: each (left leg, default profile: solve 1.8 s against 3.3–3.7 s); the sweeps alone cut
+    #: far less than 0.6× a step and still go to GMRES.
+    contraction = 0.6
 
     def apply(self, r):  # pragma: no cover - every subclass defines it
         raise NotImplementedError
@@ -123,10 +128,10 @@ class KrylovPreconditioner:
 
         First the stationary iteration x ← x + M(b − A x) with this preconditioner M: one apply
         and one product with A per step, no Krylov basis. With the angular multigrid it cuts the
-        true residual 20–30× per step, and then it needs no more steps than GMRES and about 60 %
-        of its time (left leg: 6 steps in 1.9 s against 7 iterations in 3.1 s). When a step cuts it less than
-        :attr:`contraction` (the sweeps alone, a hard closed-loop system), GMRES goes on from
-        the best iterate so far. ``residuals`` gets 1.0 and then, per step, the true relative
+        true residual 20–30× per step on the field equations (4–30× on closed loops), and then it
+        needs no more steps than GMRES and about 60 % of its time (left leg: 6 steps in 1.9 s
+        against 7 iterations in 3.1 s). When a step cuts it less than :attr:`contraction` (the
+        sweeps alone), GMRES goes on from the best iterate so far. ``residuals`` gets 1.0 and then, per step, the true relative
         residual of the stationary steps, or the relative preconditioned residual norm GMRES
         reports after each of its iterations.
         """
