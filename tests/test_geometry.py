@@ -149,3 +149,45 @@ def test_pose_places_local_axis():
     pose = Pose(100.0, 50.0, np.pi / 2)
     w = pose.to_world([[10.0, 0.0, 0.0]])
     assert np.allclose(w, [[100.0, 60.0, np.pi / 2]])
+
+
+def _many_edged_region():
+    """A 48-gon room (radius 100 mm) with a 24-gon hole and a square hole: above BRUTE_FORCE_EDGES."""
+    a = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    outer = np.column_stack([100 * np.cos(a), 70 * np.sin(a)])
+    b = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    ring = np.column_stack([30 + 15 * np.cos(b), 10 + 15 * np.sin(b)])
+    square = np.array([[-50.0, -20.0], [-30.0, -20.0], [-30.0, 0.0], [-50.0, 0.0]])
+    return Region(outer, (ring, square))
+
+
+def test_indexed_geometry_matches_every_pair(monkeypatch):
+    """Above BRUTE_FORCE_EDGES edges, crossings, distances and containment test only the pairs
+    whose boxes meet: the results equal the all-pairs ones exactly, also for segments and points
+    on edges and vertices (round-off cases)."""
+    import srhc_pde.core.geometry as geometry
+
+    region = _many_edged_region()
+    e = region.edges
+    assert len(e) > geometry.BRUTE_FORCE_EDGES
+    rng = np.random.default_rng(5)
+    n = 20_000
+    p0 = rng.uniform([-110, -80], [110, 80], (n, 2))
+    ang = rng.uniform(0, 2 * np.pi, n)
+    p1 = p0 + rng.uniform(0, 20, (n, 1)) * np.column_stack([np.cos(ang), np.sin(ang)])
+    k = rng.integers(0, len(e), 600)
+    p1[:300] = e[k[:300], 0] + rng.uniform(0, 1, (300, 1)) * (e[k[:300], 1] - e[k[:300], 0])  # ending on an edge
+    p0[300:600] = e[k[300:], 0]  # starting on a vertex
+    p0[600:700] = np.round(p0[600:700])
+    fast = (segment_crossing(p0, p1, e), region.near_boundary(p0, 7.5), region.distance_to_boundary(p0, upto=12.0),
+            region.contains(np.concatenate([p0, e[:, 0], e.mean(axis=1)])))
+    monkeypatch.setattr(geometry, "BRUTE_FORCE_EDGES", 10**9)
+    full = region.distance_to_boundary(p0)
+    pts = np.concatenate([p0, e[:, 0], e.mean(axis=1)])
+    inside = points_in_polygon(pts, region.outer)
+    for h in region.holes:
+        inside &= ~points_in_polygon(pts, h)
+    slow = (segment_crossing(p0, p1, e), full <= 7.5, np.minimum(full, 12.0), inside)
+    for f, s in zip(fast, slow):
+        assert np.array_equal(f, s)
+    assert np.isfinite(slow[0]).sum() > 1000 and 0 < slow[1].sum() < n and 0 < slow[3].sum() < len(pts)

@@ -50,10 +50,11 @@ def test_dominates_fixed_policies(best, medium_fields, slow, model):
 def test_single_command_reduces_to_the_linear_solve(coarse_fields, model):
     only = RobotProfile("one", (CommandSpec("Go", -np.inf, np.inf, True, True, (1, 1), 0.1, 15.0),))
     f = coarse_fields["straight"]
-    pf = best_policy(f, only, model)
-    lin = closed_loop_field(f, only, model, commands=np.zeros(f.grid.shape, int))
+    # both solved to a 1e-12 stop: the same discrete solution (their solvers' hierarchies differ)
+    pf = best_policy(f, only, model, tol=1e-12)
+    lin = closed_loop_field(f, only, model, commands=np.zeros(f.grid.shape, int), tol=1e-12)
     assert pf.meta["policy_iteration"]["iterations"] == 1
-    assert np.allclose(pf.g, lin.g, atol=1e-8)
+    assert np.allclose(pf.g, lin.g, rtol=0, atol=1e-10)
 
 
 def test_mirror_symmetry_of_the_policy(best, slow):
@@ -113,27 +114,35 @@ def test_command_map_figure(best, tmp_path):
 
 
 def test_policy_systems_match_assembly_with_per_node_coefficients(coarse_fields, slow, model, rng):
-    """Row gathers from the commands' systems = the system assembled with the policy's per-node
-    speeds and turn rates, entry by entry, at the fine and a coarse heading level."""
+    """Row gathers from the commands' systems (rows from tables, in sweep order) = the system
+    assembled row by row with the policy's per-node speeds and turn rates (flat order), entry by
+    entry after the permutation, at the fine and a coarse heading level."""
     f = coarse_fields["right"]
     fam = PolicySystems(f.grid, f.labels, slow, model.sigma, goal_value=0.7, domain=f.domain)
-    n = len(fam.stacked(f.grid.n_theta)[2].unknowns)
-    pi = rng.integers(0, len(slow.commands), n)
-    fam.set_policy(pi)
-    ref = Discretization(f.grid, f.labels, slow.speeds[pi], model.sigma, omega=slow.rates[pi], goal_value=0.7,
+    unknowns = fam.stacked(f.grid.n_theta)[2].unknowns
+    flat = rng.integers(0, len(slow.commands), len(unknowns))  # a policy in flat (natural) order
+    fam.set_policy(fam.layout(f.grid.n_theta, flat))
+    ref = Discretization(f.grid, f.labels, slow.speeds[flat], model.sigma, omega=slow.rates[flat], goal_value=0.7,
                          scheme="aligned", domain=f.domain)
     for nt in (f.grid.n_theta, f.grid.n_theta // 2):
         got, want = fam.system(nt), ref.system(nt)
-        assert np.array_equal(got.unknowns, want.unknowns)
-        assert abs(got.A - want.A).max() < 1e-12 and np.allclose(got.b, want.b, rtol=0, atol=1e-12)
+        assert fam.quadrant_ordering(nt)[0].tolist() == list(range(len(got.unknowns)))  # already in sweep order
+        assert not np.array_equal(got.unknowns, want.unknowns)
+        pos = np.searchsorted(want.unknowns, got.unknowns)  # want is in flat order
+        assert np.array_equal(want.unknowns[pos], got.unknowns)
+        assert np.array_equal(fam.natural(nt, np.arange(len(pos)))[pos], np.arange(len(pos)))
+        assert abs(got.A - want.A[pos][:, pos]).max() < 1e-12
+        assert np.allclose(got.b, want.b[pos], rtol=0, atol=1e-12)
 
 
 def test_every_linear_solver_gives_the_same_best_policy(coarse_fields, model):
     """best_policy takes the linear solver by name like solve_field (sweep too)."""
     prof = load_profile(MESHES / "profiles" / "octoroach_slow.toml")
     f = coarse_fields["left"]
-    ref = best_policy(f, prof, model, solver="angular", coarse_start=False, tol=1e-12)
-    other = best_policy(f, prof, model, solver="sweep", coarse_start=False, tol=1e-12)
+    # exact evaluations: the loose ones' path depends on the solver's iterates, and a node where
+    # commands tie (g = 1) may then end on either
+    ref = best_policy(f, prof, model, solver="angular", coarse_start=False, tol=1e-12, optimistic=None)
+    other = best_policy(f, prof, model, solver="sweep", coarse_start=False, tol=1e-12, optimistic=None)
     assert np.max(np.abs(other.g - ref.g)) < 1e-8
     assert np.array_equal(other.policy, ref.policy)
     assert other.meta["policy_iteration"]["history"][0]["solver_iterations"] > 1

@@ -247,7 +247,7 @@ def _transport_rows(grid: Grid, labels, unknowns, speed, omega, domain, m: int, 
     ij = grid.planar_index(unknowns)
     planar = np.unique(ij)
     pts = grid.points()[planar]
-    near_planar = (domain.region.distance_to_boundary(pts) <= reach) | (
+    near_planar = domain.region.near_boundary(pts, reach) | (
         np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) - domain.goal.radius <= reach)
     sel = np.flatnonzero(np.isin(ij, planar[near_planar]))
     if len(sel) == 0:

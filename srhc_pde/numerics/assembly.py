@@ -482,6 +482,13 @@ class Discretization(HeadingLevels):
                 self._systems[nt] = system
         return self._systems[nt]
 
+    def sweep_order(self, n_theta: int | None = None):
+        """``(perm, bounds, forward)`` of the level's system when it is in sweep order (rows from
+        tables; ``perm``: position → unknown number in flat order), None when it is in flat order."""
+        nt = self.level(n_theta)
+        self.system(nt)
+        return self._orderings.get(nt)
+
     def quadrant_ordering(self, n_theta: int | None = None):
         """As :meth:`HeadingLevels.quadrant_ordering`; the identity for a system already in sweep order."""
         nt = self.level(n_theta)

@@ -35,7 +35,7 @@ import scipy.sparse as sp
 from ..core.field import Field
 from .orderings import HeadingLevels
 
-__all__ = ["best_policy", "PolicySystems", "OPTIMISTIC_UNTIL"]
+__all__ = ["best_policy", "PolicySystems", "OPTIMISTIC_UNTIL", "POLICY_COARSEST"]
 
 
 class PolicySystems(HeadingLevels):
@@ -53,23 +53,62 @@ class PolicySystems(HeadingLevels):
         self.grid, self.labels, self.profile = grid, labels, profile
         self.sigma, self.goal_value, self.scheme, self.domain = sigma, goal_value, scheme, domain
         self._stacked: dict[int, tuple] = {}
+        self._order: dict[int, np.ndarray | None] = {}
         self._current: dict[int, object] = {}
         self.policy = None
 
     def stacked(self, n_theta: int):
         """``(V, B, system)``: every command's matrix stacked by rows ``(C·n, n)``, right-hand sides
-        ``(C, n)``, and one command's LinearSystem (unknowns and Dirichlet values are shared)."""
-        from .assembly import build_system, level_warnings
+        ``(C, n)``, and one command's LinearSystem (unknowns and Dirichlet values are shared).
 
-        if n_theta not in self._stacked:
-            grid = dataclasses.replace(self.grid, n_theta=int(n_theta))
+        Each command's coefficients are constants, so its regular rows come from tables and its
+        system is in sweep order (:class:`~srhc_pde.numerics.assembly.Discretization`); where any
+        command's cannot be (σ not constant, no regular row at this level) all are assembled in
+        flat order, so that the rows of one policy always line up."""
+        from .assembly import Discretization
+
+        nt = int(n_theta)
+        if nt not in self._stacked:
             prof = self.profile
-            with level_warnings(int(n_theta), self.n_theta):
-                systems = [build_system(grid, self.labels, prof.speeds[c], self.sigma, prof.rates[c],
-                                        self.goal_value, self.scheme, self.domain) for c in range(len(prof.commands))]
-            self._stacked[n_theta] = (sp.vstack([s.A for s in systems], format="csr"),
-                                      np.stack([s.b for s in systems]), systems[0])
-        return self._stacked[n_theta]
+
+            def assembled(from_tables):
+                families = [Discretization(self.grid, self.labels, float(prof.speeds[c]), self.sigma,
+                                           float(prof.rates[c]), self.goal_value, self.scheme, self.domain,
+                                           from_tables=from_tables) for c in range(len(prof.commands))]
+                return [f.system(nt) for f in families], [f.sweep_order(nt) for f in families]
+
+            systems, orders = assembled(None)
+            if any(o is None for o in orders) and any(o is not None for o in orders):
+                systems, orders = assembled(False)
+            self._order[nt] = orders[0]
+            self._stacked[nt] = (sp.vstack([s.A for s in systems], format="csr"),
+                                 np.stack([s.b for s in systems]), systems[0])
+        return self._stacked[nt]
+
+    def quadrant_ordering(self, n_theta: int | None = None):
+        """As :meth:`HeadingLevels.quadrant_ordering`; the identity for systems already in sweep order."""
+        nt = self.level(n_theta)
+        self.stacked(nt)
+        order = self._order[nt]
+        if order is None:
+            return super().quadrant_ordering(nt)
+        return np.arange(order[1][-1]), order[1], order[2]
+
+    def natural(self, n_theta: int, v: np.ndarray) -> np.ndarray:
+        """``v`` over the level's unknowns in flat order (planar node major, θ fastest)."""
+        self.stacked(n_theta)
+        order = self._order[n_theta]
+        if order is None:
+            return v
+        out = np.empty_like(v)
+        out[order[0]] = v
+        return out
+
+    def layout(self, n_theta: int, v: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`natural`: ``v`` in flat order to the level system's order."""
+        self.stacked(n_theta)
+        order = self._order[n_theta]
+        return v if order is None else v[order[0]]
 
     def set_policy(self, policy: np.ndarray) -> None:
         """Command index per unknown of the full-resolution system."""
@@ -95,7 +134,8 @@ class PolicySystems(HeadingLevels):
         return self._current[nt]
 
     def _policy_at(self, nt: int) -> np.ndarray:
-        return self.policy.reshape(-1, self.n_theta)[:, :: self.n_theta // nt].ravel()
+        flat = self.natural(self.n_theta, self.policy)
+        return self.layout(nt, flat.reshape(-1, self.n_theta)[:, :: self.n_theta // nt].ravel())
 
     def level_unknowns(self, n_theta: int) -> np.ndarray:
         return self.stacked(n_theta)[2].unknowns  # the same for every policy: no policy needed
@@ -140,6 +180,15 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver, so
     return np.where(c >= 0, c, node_commands(field, profile)), values, levels
 
 
+#: Fewest headings on a coarse level of the angular multigrid in ``best_policy``'s evaluations
+#: (the field solves' default is 32). Its coarse levels are assembled once and serve every
+#: evaluation, and a policy's chain, unlike g's, has long excursions that the sweeps alone do not
+#: shorten: on the re-planning room at 4 mm / 32 headings (slow profile) an exact evaluation took
+#: 26–39 steps with no coarse level and 4–5 with levels of 16 and 8 headings (best policy 59.5 s
+#: against 96.9 s, one run each; 16 alone: 6–12 steps, 80.4 s); on the left leg at the default
+#: resolution 1–5 steps either way (27.5–31.7 s, within the machine's noise).
+POLICY_COARSEST = 8
+
 #: ``best_policy``'s evaluations are loose (``optimistic``) while more than this fraction of the
 #: nodes change command in an iteration.
 OPTIMISTIC_UNTIL = 1e-3
@@ -169,7 +218,8 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
         of from the quantized ω*. The coarse iterations are in ``meta["policy_iteration"]["levels"]``.
     solver : str
         Linear solver of every policy-evaluation step, a name from :data:`srhc_pde.numerics.solvers.SOLVERS`;
-        ``solver_options`` as for :func:`~srhc_pde.numerics.solvers.make_solver`.
+        ``solver_options`` as for :func:`~srhc_pde.numerics.solvers.make_solver`, the angular
+        multigrid's ``coarsest`` level :data:`POLICY_COARSEST` unless given.
     optimistic : float or None
         Relative residual of the evaluations while more than :data:`OPTIMISTIC_UNTIL` of the nodes
         change command (when looser than the solver's ``tol``); from then on, and always for the
@@ -189,6 +239,7 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
     from .solvers import make_solver
 
     say = progress or (lambda m: None)
+    solver_options.setdefault("coarsest", POLICY_COARSEST)
     grid, labels = field.grid, field.labels
     scheme = field.meta.get("scheme", "aligned")
     sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))

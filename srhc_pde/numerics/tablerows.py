@@ -101,12 +101,18 @@ def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.nd
     return A
 
 
+#: Wall clearance (in grid steps) beyond which :func:`regular_rows` does not measure it: far more
+#: than a jump of any scheme here (at most five steps) plus the two-cell margin.
+CLEARANCE_CAP = 32
+
+
 def regular_rows(grid: Grid, labels: np.ndarray, pflat: np.ndarray, domain, probe, n_classes: int = 1):
     """Which interior planar nodes have the regular rows of a piecewise-constant scheme, and its table.
 
     ``probe(ranks, c)`` returns the :class:`~srhc_pde.numerics.stencil.Stencil` of all headings of
     the planar nodes of those ranks with the coefficients of class ``c`` (of ``n_classes``). The
-    rows of the node farthest from the walls and the goal circle are the table; a node is regular
+    rows of the node farthest from the walls and the goal circle (the first of those at least
+    :data:`CLEARANCE_CAP` steps from the walls) are the table; a node is regular
     if it is farther than the table's longest jump (over all classes) plus two cells from both, and
     every node a jump of any class reaches is interior.
 
@@ -127,7 +133,9 @@ def regular_rows(grid: Grid, labels: np.ndarray, pflat: np.ndarray, domain, prob
         return none
     pts = grid.points()[pflat]
     cx, cy = domain.goal.center
-    clearance = np.minimum(domain.region.distance_to_boundary(pts),
+    # clearances are needed only up to far beyond any jump: capped, each wall edge is measured to
+    # the nodes near it alone (the table is the same from any node that far from the boundary)
+    clearance = np.minimum(domain.region.distance_to_boundary(pts, upto=CLEARANCE_CAP * grid.h),
                            np.abs(np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) - domain.goal.radius))
     r0 = int(np.argmax(clearance))
     stencils = [probe(np.array([r0]), c) for c in range(n_classes)]
