@@ -26,7 +26,6 @@ gather from them (:class:`PolicySystems`): no assembly per iteration.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
