@@ -108,7 +108,7 @@ def _runs(args):
         fixed = None if replanning else SwitchingController([p.leg for p in base], r.profile)
         flown = _Capped(ctrl) if replanning else fixed
         state = {"box": None, "entered": False, "latency": [], "solved": r.counts["solved"], "event": None,
-                 "wall": time.perf_counter()}
+                 "wall": time.perf_counter(), "replanning": False, "follower_wait": 0.0}
 
         def on_step(t, q, cmd, state=state):
             solved = r.counts["solved"]
@@ -150,7 +150,8 @@ def _runs(args):
         out.append({**failed, "seed": int(seed), "success": bool(outcome.success and replans <= MAX_REPLANS),
                     "reason": outcome.reason if replans <= MAX_REPLANS else "over 20 re-plans",
                     "time_s": outcome.time_s, "replans": replans, "replan_s": outcome.replan_s,
-                    "latency": state["latency"], "entered_new_obstacle": bool(entered),
+                    "latency": state["latency"], "follower_wait_s": state["follower_wait"],
+                    "entered_new_obstacle": bool(entered),
                     "box_appeared": state["box"] is not None, "closest_wall_mm": near})
         if state.get("box_id"):
             r.update_arena(remove=[state["box_id"]])
@@ -181,14 +182,24 @@ class _Capped:
 
 def _background_latency(ctrl, cmd, state, solved) -> None:
     """Record the wall seconds from a background re-plan's start to the first command of a new leg
-    (and how many fields were solved meanwhile); keep to real time while one runs or the robot stands."""
+    (and how many fields were solved meanwhile), and the seconds the robot stands at the end of a
+    re-plan's first leg waiting for its later legs; keep to real time while one runs or the robot
+    stands.
+
+    A re-plan starts when the controller goes from not re-planning to re-planning: one that
+    publishes its first leg and goes on solving the others is the same re-plan until it ends (at
+    bcc690e and before, its continuation was counted as another re-plan, timed to the robot's
+    switch to the next leg: up to 12 s of wall time with five fields solved, most of it flying)."""
     now = time.perf_counter()
-    if state["event"] is None and ctrl.replanning:
+    if state["event"] is None and ctrl.replanning and not state["replanning"]:
         state["event"] = (now, {id(p) for p in ctrl.legs}, state["solved"])
     elif state["event"] is not None and cmd.index >= 0 and id(ctrl.legs[ctrl.leg]) not in state["event"][1]:
         t0, _, solved0 = state["event"]
         state["latency"].append((now - t0, solved - solved0))
         state["event"] = None
+    if cmd.index < 0 and ctrl.partial:  # at the end of a first leg, its followers still solving
+        state["follower_wait"] += now - state["wall"]
+    state["replanning"] = ctrl.replanning
     if ctrl.replanning or cmd.index < 0:
         time.sleep(max(0.0, 1.0 / HZ - (now - state["wall"])))
     state["wall"] = time.perf_counter()
@@ -321,10 +332,12 @@ def _bench(args, cache: str) -> int:
         t1 = time.perf_counter()
         rows, counts = _spread(cfg, "latency:replan", args.latency_runs, args.workers, 20_000)
         background = [x for row in rows for x in row["latency"]]
+        waits = [row["follower_wait_s"] for row in rows]
         doc["sections"]["latency"] = {"replan": summary(rows, half), "replan_counts": counts,
-                                      "wall_s": time.perf_counter() - t1}
+                                      "follower_wait_s": waits, "wall_s": time.perf_counter() - t1}
         print(f"latency: {len(background)} background re-plans in {args.latency_runs} runs "
-              f"({time.perf_counter() - t1:.0f} s)", flush=True)
+              f"({time.perf_counter() - t1:.0f} s); standing at a first leg's end for its followers: "
+              f"{sum(w > 0 for w in waits)} runs, {sum(waits):.1f} s in all, at most {max(waits):.1f} s", flush=True)
 
     def pct(v):
         s = [x for x, _ in v]

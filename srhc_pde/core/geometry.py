@@ -169,7 +169,7 @@ def segment_crossing(p0: np.ndarray, p1: np.ndarray, edges: np.ndarray) -> np.nd
         The smallest parameter ``t ∈ [0, 1]`` at which the segment meets an edge,
         ``inf`` where it meets none. Above :data:`BRUTE_FORCE_EDGES` edges only the pairs whose
         bounding boxes meet are tested (the re-planning room less the half-width, 74 edges,
-        200 000 segments: 7–9× faster for 4–17 mm segments, the jumps of the schemes, and 3× for
+        200 000 segments: 6–9× faster for 4–17 mm segments, the jumps of the schemes, and 3× for
         300 mm ones).
     """
     p0, p1, edges = np.asarray(p0, float), np.asarray(p1, float), np.asarray(edges, float)
