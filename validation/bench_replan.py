@@ -198,7 +198,7 @@ def _background_latency(ctrl, cmd, state, solved) -> None:
         state["latency"].append((now - t0, solved - solved0))
         state["event"] = None
     if cmd.index < 0 and ctrl.partial:  # at the end of a first leg, its followers still solving
-        state["follower_wait"] += now - state["wall"]
+        state["follower_wait"] += 1.0 / HZ  # kept to real time while it stands
     state["replanning"] = ctrl.replanning
     if ctrl.replanning or cmd.index < 0:
         time.sleep(max(0.0, 1.0 / HZ - (now - state["wall"])))
