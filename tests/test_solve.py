@@ -145,3 +145,21 @@ def test_stationary_iteration_goes_on_while_steps_contract_enough(rate, stationa
     else:  # GMRES takes over at once and solves a diagonal system in far fewer steps
         assert rate > KrylovPreconditioner.contraction
         assert len(res) - 1 < np.log(1e-8) / np.log(rate) / 2
+
+
+def test_slow_steps_deepen_the_angular_hierarchy(model, monkeypatch):
+    """A plain field on a 1.6 × 1.2 m room at 10 mm / 32 headings: the sweeps alone contract too
+    little, so the hierarchy gains coarser heading levels (16, 8) and converges in a few
+    stationary steps, to the solution GMRES finds without them."""
+    from srhc_pde.core.domain import Domain, GoalDisc
+    from srhc_pde.core.geometry import Region
+    from srhc_pde.numerics.sweeps import AngularMultigrid
+
+    room = Domain("room", Region(np.array([[0.0, 0.0], [1600.0, 0.0], [1600.0, 1200.0], [0.0, 1200.0]])),
+                  GoalDisc((1450.0, 1050.0), 40.0))
+    deep = srhc_pde.solve_field(room, model, h=10.0, n_theta=32, tol=1e-10)
+    assert deep.stats["levels"] >= 2 and deep.stats["iterations"] <= 16, deep.stats
+    monkeypatch.setattr(AngularMultigrid, "deepen", lambda self: False)
+    flat = srhc_pde.solve_field(room, model, h=10.0, n_theta=32, tol=1e-10)
+    assert flat.stats["levels"] == 1 and flat.stats["iterations"] > 2 * deep.stats["iterations"], flat.stats
+    assert np.max(np.abs(deep.g - flat.g)) < 1e-7

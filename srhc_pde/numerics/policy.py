@@ -52,7 +52,7 @@ class PolicySystems(HeadingLevels):
         self.grid, self.labels, self.profile = grid, labels, profile
         self.sigma, self.goal_value, self.scheme, self.domain = sigma, goal_value, scheme, domain
         self._stacked: dict[int, tuple] = {}
-        self._order: dict[int, np.ndarray | None] = {}
+        self._order: dict[int, tuple | None] = {}  # each level's sweep ordering, None: flat order
         self._current: dict[int, object] = {}
         self.policy = None
 

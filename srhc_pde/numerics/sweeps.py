@@ -112,28 +112,46 @@ class KrylovPreconditioner:
     A = None
     restart = 60
     #: the stationary iteration goes on while each step cuts the true residual at least this much.
-    #: 0.6 by measurement (default resolution): the closed-loop systems' second step cuts only
-    #: 0.24–0.49× and the later ones 0.03–0.24×, and their stationary iteration then converges in
-    #: 7–11 steps where GMRES, taking over at 0.3, needed as many iterations at twice the cost of
-    #: each (left leg, default profile: solve 1.8 s against 3.3–3.7 s); the sweeps alone cut
-    #: far less than 0.6× a step and still go to GMRES.
+    #: 0.6 by measurement: at the default resolution a closed loop's second step cuts it only
+    #: 0.24–0.49× and the later ones 0.03–0.24×, and its stationary iteration converges in 7–11
+    #: steps where GMRES, taking over at 0.3, needed as many iterations at about twice the cost of
+    #: each (left leg, default profile: solve 1.67 s against 2.51 s, medians of 3 fresh processes,
+    #: ``validation/results/bench_closedloop_stationary.json``). The sweeps alone cut it 0.34–0.56×
+    #: a step at h = 2 mm, nθ = 32, where stationary steps are quicker than GMRES (left leg: 11 in
+    #: 0.25–0.28 s against 10 iterations in 0.36–0.41 s, scratch), and 0.59–0.69× at the default
+    #: resolution, where GMRES takes over after a step or two.
     contraction = 0.6
+    #: two stationary steps in a row that cut the residual less than this (but at least
+    #: :attr:`contraction`) ask the preconditioner for a deeper hierarchy (:meth:`deepen`). 0.15 by
+    #: measurement: the field equations on the canonical legs cut it 0.03–0.06× a step and never ask;
+    #: a plain field on the 1.6 m clutter room at 8 mm / 32 headings took 21 steps at about 0.4× and
+    #: takes 8 with one more level (16 headings), a slow-profile closed loop on a 140 mm corridor leg
+    #: 11 steps at about 0.2× and 7 with it.
+    deepen_above = 0.15
 
     def apply(self, r):  # pragma: no cover - every subclass defines it
         raise NotImplementedError
+
+    def deepen(self) -> bool:
+        """Add a coarser level to the preconditioner; False when there is none to add (here)."""
+        return False
 
     def solve(self, b, x0, tol, maxiter, residuals):
         """Solve ``A x = b`` to relative residual ``tol``; returns ``(x, info)`` (0 converged, > 0
         iteration budget spent).
 
         First the stationary iteration x ← x + M(b − A x) with this preconditioner M: one apply
-        and one product with A per step, no Krylov basis. With the angular multigrid it cuts the
-        true residual 20–30× per step on the field equations (4–30× on closed loops), and then it
+        and one product with A per step, no Krylov basis; two steps in a row that cut the
+        residual less than :attr:`deepen_above`, or one that cuts it less than
+        :attr:`contraction` (that step then taken again), make M deeper (:meth:`deepen`) where
+        it can be. With the angular multigrid it cuts the
+        true residual 20–30× per step on the field equations (2–30× on closed loops), and then it
         needs no more steps than GMRES and about 60 % of its time (left leg: 6 steps in 1.9 s
         against 7 iterations in 3.1 s). When a step cuts it less than :attr:`contraction` (the
-        sweeps alone), GMRES goes on from the best iterate so far. ``residuals`` gets 1.0 and then, per step, the true relative
-        residual of the stationary steps, or the relative preconditioned residual norm GMRES
-        reports after each of its iterations.
+        sweeps alone at the default resolution), GMRES goes on from the best iterate so far.
+        ``residuals`` gets 1.0 and then, per step, the true relative residual of the stationary
+        steps, or the relative preconditioned residual norm GMRES reports after each of its
+        iterations.
         """
         import scipy.sparse.linalg as spla
 
@@ -145,12 +163,19 @@ class KrylovPreconditioner:
         residuals.append(1.0)
         if last <= tol * bnorm:  # a warm start that already meets the tolerance
             return x, 0
+        slow = 0  # stationary steps in a row that cut the residual less than deepen_above
         while len(residuals) <= maxiter:
             step = x + self.apply(r)
             r_step = b - A @ step
             now = float(np.linalg.norm(r_step))
             if now > self.contraction * last:
+                if self.deepen():  # the step again, with the deeper hierarchy
+                    slow = 0
+                    continue
                 break
+            slow = slow + 1 if now > self.deepen_above * last else 0
+            if slow >= 2 and self.deepen():
+                slow = 0
             x, r, last = step, r_step, now
             residuals.append(now / first)
             if now <= tol * bnorm:
@@ -188,7 +213,8 @@ class AngularMultigrid(KrylovPreconditioner):
     family
         Has ``system(n_theta)`` (the rediscretized LinearSystem) and ``quadrant_ordering(n_theta)``.
     coarsest : int
-        Stop halving nθ below this (and where nθ is odd).
+        Stop halving nθ below this (and where nθ is odd); :meth:`deepen` halves it further, down to
+        4 headings, when the stationary iteration contracts slowly.
     coarse_sweeps : int
         Sweep rounds on the coarsest level.
     """
@@ -202,6 +228,16 @@ class AngularMultigrid(KrylovPreconditioner):
         self.family = family
         self.coarse_sweeps = coarse_sweeps
         self.A = self.levels[0][1].A
+
+    def deepen(self) -> bool:
+        """Add the level with half the coarsest level's headings (rediscretized by the family);
+        False where nθ there is odd or under 8."""
+        nt = self.levels[-1][0]
+        if nt % 2 or nt // 2 < 4:
+            return False
+        nt //= 2
+        self.levels.append((nt, QuadrantSmoother(self.family.system(nt).A, self.family.quadrant_ordering(nt))))
+        return True
 
     def operator_complexity(self) -> float:
         """Nonzeros over all levels / nonzeros of the fine level."""

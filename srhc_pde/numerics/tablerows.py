@@ -111,8 +111,8 @@ def regular_rows(grid: Grid, labels: np.ndarray, pflat: np.ndarray, domain, prob
 
     ``probe(ranks, c)`` returns the :class:`~srhc_pde.numerics.stencil.Stencil` of all headings of
     the planar nodes of those ranks with the coefficients of class ``c`` (of ``n_classes``). The
-    rows of the node farthest from the walls and the goal circle (the first of those at least
-    :data:`CLEARANCE_CAP` steps from the walls) are the table; a node is regular
+    rows of the node farthest from the walls and the goal circle (or of the first node at least
+    :data:`CLEARANCE_CAP` steps from both) are the table; a node is regular
     if it is farther than the table's longest jump (over all classes) plus two cells from both, and
     every node a jump of any class reaches is interior.
 
