@@ -72,7 +72,9 @@ class Solver:
         measurement (left leg, fresh processes): at nθ = 64 one coarse level of 32 headings solves
         in the same 6 steps as two (32 and 16) and saves assembling and setting up the third
         (total 3.7–3.9 s against 4.5–5.3 s); at nθ = 128 three levels take 7 steps (two took 14);
-        at nθ ≤ 32 the sweeps alone take 5–6.
+        at nθ ≤ 32 the sweeps alone take 5–6 on the canonical legs. Where steps contract slowly
+        (large rooms, some closed loops) the hierarchy adds coarser levels itself, below
+        ``coarsest`` (:meth:`~srhc_pde.numerics.sweeps.AngularMultigrid.deepen`).
     """
 
     name: str = "auto"
