@@ -23,14 +23,13 @@ import math
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 
-from validation.common import save_result
+from validation.common import save_result, scratch_dir
 from validation.simrobot import free_udp_port, udp_receiver
 
 ANGLE = math.radians(30.0)
@@ -126,7 +125,7 @@ def main() -> int:
     from srhc_pde.core.model import DubinsModel
     from srhc_pde.missions.fields import mission_legs
 
-    tmp = Path(tempfile.mkdtemp(prefix="bench_bundle_"))
+    tmp = scratch_dir("bench_bundle_")
     model, profile = DubinsModel(), load_profile("octoroach")
     field = cached_field(corridor(), model)
     rows = []

@@ -23,14 +23,13 @@ from __future__ import annotations
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 
-from validation.common import ROOT, commit, save_result
+from validation.common import ROOT, commit, save_result, scratch_dir
 from validation.simrobot import free_udp_port, udp_receiver
 
 
@@ -94,7 +93,7 @@ def _fly(bundle: Path, rate: float, tree: Path, work: Path) -> dict:
 
 
 def paced(args) -> int:
-    tmp = Path(tempfile.mkdtemp())
+    tmp = scratch_dir("bench_runtime_")
     bundles = {k: v for k, v in _paced_bundles(tmp).items() if k in args.missions}
     trees = [("this", ROOT)] + ([("against", Path(args.against).resolve())] if args.against else [])
     decode = {name: _decode_times(b) for name, b in bundles.items()}
@@ -140,7 +139,7 @@ def unpaced() -> int:
     from srhc_pde.core.controller import SwitchingController
     from srhc_pde.missions.mission import load_mission
 
-    tmp = Path(tempfile.mkdtemp())
+    tmp = scratch_dir("bench_runtime_")
     bundle = tmp / "wall_course.npz"
     subprocess.run([sys.executable, "-m", "srhc_pde.cli", "export", str(ROOT / "meshes" / "wall_course.toml"), "-o",
                     str(bundle)], check=True, capture_output=True)

@@ -22,7 +22,7 @@ from srhc_pde.missions.mission import relocated_mission_text
 from srhc_pde.numerics.assembly import SCHEME_REVISION
 
 __all__ = ["ROOT", "RESULTS", "commit", "machine", "stamp", "save_result", "write_json", "wall_course_file",
-           "run_in_tree", "SCHEME_REVISION"]
+           "run_in_tree", "scratch_dir", "SCHEME_REVISION"]
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "validation" / "results"
@@ -60,6 +60,17 @@ def run_in_tree(tree: Path, module: str, args: list) -> dict | None:
         print(out.stderr, file=sys.stderr)
         return None
     return {**json.loads(out.stdout.strip().splitlines()[-1]), "process_s": process_s}
+
+
+def scratch_dir(prefix: str = "srhc_validation_") -> Path:
+    """A new temporary folder, removed (with what is in it) when the process exits."""
+    import atexit
+    import shutil
+    import tempfile
+
+    path = Path(tempfile.mkdtemp(prefix=prefix))
+    atexit.register(shutil.rmtree, path, True)
+    return path
 
 
 def machine() -> dict:

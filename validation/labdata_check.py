@@ -11,12 +11,10 @@ v, σ and the rates against the true values. Writes ``validation/results/labdata
 from __future__ import annotations
 
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 
-from validation.common import save_result, wall_course_file
+from validation.common import save_result, scratch_dir, wall_course_file
 from validation.labfiles import MODEL, TRUE, all_formats, trajectories
 
 
@@ -31,7 +29,7 @@ def fly_and_identify(seeds=(3, 4, 5, 6)) -> dict:
     from srhc_pde.lab.identify import identify
     from srhc_pde.lab.readers import read_lab_logs
 
-    work = Path(tempfile.mkdtemp())
+    work = scratch_dir("labdata_check_")
     wall_course_file(work)
     subprocess.run([sys.executable, "-m", "srhc_pde.cli", "export", str(work / "wc.toml"), "-o", str(work / "b.npz")],
                    check=True, capture_output=True)
@@ -66,7 +64,7 @@ def main() -> int:
     print(f"truth: v {MODEL.v:g} mm/s, sigma {MODEL.sigma:g} rad/sqrt(s), rates "
           + ", ".join(f"{k} {r:+g}" for k, (r, _) in TRUE.items()))
     print(f"{'format':<38} {'runs':>4} {'v':>8} {'sigma':>7} " + " ".join(f"{k[:12]:>12}" for k in TRUE) + "  read s")
-    for name, (paths, opts) in all_formats(tempfile.mkdtemp(), runs).items():
+    for name, (paths, opts) in all_formats(scratch_dir("labdata_formats_"), runs).items():
         t0 = time.perf_counter()
         got = read_lab_logs(paths, **opts)
         read_s = time.perf_counter() - t0

@@ -35,7 +35,6 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 import warnings
@@ -44,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 
-from validation.common import RESULTS, commit, save_result, wall_course_file
+from validation.common import RESULTS, commit, save_result, scratch_dir, wall_course_file
 from validation.simrobot import Faults, free_udp_port, simulate
 
 
@@ -419,7 +418,7 @@ def main(argv=None) -> int:
     p.add_argument("--only", choices=["readers", "cache", "runtime", "soak"], action="append")
     args = p.parse_args(argv)
     only = set(args.only or ["readers", "cache", "runtime", "soak"])
-    work = Path(tempfile.mkdtemp(prefix="robustness-"))
+    work = scratch_dir("robustness-")
     old = RESULTS / "robustness.json"
     doc = {k: v for k, v in json.loads(old.read_text()).items() if k in ("readers", "cache", "runtime", "soak")} \
         if args.only and old.is_file() else {}
