@@ -144,10 +144,9 @@ class KrylovPreconditioner:
         and one product with A per step, no Krylov basis; two steps in a row that cut the
         residual less than :attr:`deepen_above`, or one that cuts it less than
         :attr:`contraction` (that step then taken again), make M deeper (:meth:`deepen`) where
-        it can be. With the angular multigrid it cuts the
-        true residual 20–30× per step on the field equations (2–30× on closed loops), and then it
-        needs no more steps than GMRES and about 60 % of its time (left leg: 6 steps in 1.9 s
-        against 7 iterations in 3.1 s). When a step cuts it less than :attr:`contraction` (the
+        it can be. With the angular multigrid it cuts the true residual 20–30× per step on the
+        field equations (2–30× on closed loops), and then it needs no more steps than GMRES and
+        about 60 % of its time (left leg: 6 steps in 1.9 s against 7 iterations in 3.1 s). When a step cuts it less than :attr:`contraction` (the
         sweeps alone at the default resolution), GMRES goes on from the best iterate so far.
         ``residuals`` gets 1.0 and then, per step, the true relative residual of the stationary
         steps, or the relative preconditioned residual norm GMRES reports after each of its
