@@ -488,24 +488,3 @@ class Discretization(HeadingLevels):
         nt = self.level(n_theta)
         self.system(nt)
         return self._orderings.get(nt)
-
-    def quadrant_ordering(self, n_theta: int | None = None):
-        """As :meth:`HeadingLevels.quadrant_ordering`; the identity for a system already in sweep order."""
-        nt = self.level(n_theta)
-        self.system(nt)
-        if nt in self._orderings:
-            _, bounds, forward = self._orderings[nt]
-            return np.arange(bounds[-1]), bounds, forward
-        return super().quadrant_ordering(nt)
-
-    def natural(self, n_theta: int, v: np.ndarray) -> np.ndarray:
-        """``v`` over the level's unknowns in flat order (planar node major, θ fastest)."""
-        if n_theta not in self._orderings:
-            return v
-        out = np.empty_like(v)
-        out[self._orderings[n_theta][0]] = v
-        return out
-
-    def layout(self, n_theta: int, v: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`natural`: ``v`` in flat order to the level system's order."""
-        return v[self._orderings[n_theta][0]] if n_theta in self._orderings else v

@@ -105,17 +105,33 @@ class HeadingLevels:
     def level_unknowns(self, n_theta: int) -> np.ndarray:
         return self.system(n_theta).unknowns
 
+    def sweep_order(self, n_theta: int | None = None):
+        """``(perm, bounds, forward)`` of :func:`quadrant_ordering` when the level's system is
+        written in that order (``perm``: position → unknown number in flat order); None (here)
+        when it is in flat order. Subclasses whose systems come in sweep order override it."""
+        return None
+
     def natural(self, n_theta: int, v: np.ndarray) -> np.ndarray:
-        """``v`` in flat order: the identity, for systems assembled in flat order."""
-        return v
+        """``v`` over the level's unknowns (its system's order) in flat order (planar node major, θ fastest)."""
+        order = self.sweep_order(n_theta)
+        if order is None:
+            return v
+        out = np.empty_like(v)
+        out[order[0]] = v
+        return out
 
     def layout(self, n_theta: int, v: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`natural` (the identity here)."""
-        return v
+        """Inverse of :meth:`natural`: ``v`` in flat order to the level system's order."""
+        order = self.sweep_order(n_theta)
+        return v if order is None else v[order[0]]
 
     def quadrant_ordering(self, n_theta: int | None = None):
-        """:func:`quadrant_ordering` of the level at ``n_theta`` (default: the grid's)."""
+        """:func:`quadrant_ordering` of the level at ``n_theta`` (default: the grid's); the identity
+        for a system already in that order."""
         nt = self.level(n_theta)
+        order = self.sweep_order(nt)
+        if order is not None:
+            return np.arange(order[1][-1]), order[1], order[2]
         cache = self.__dict__.setdefault("_quadrant_orderings", {})
         if nt not in cache:
             cache[nt] = quadrant_ordering(dataclasses.replace(self.grid, n_theta=nt), self.level_unknowns(nt))

@@ -84,30 +84,12 @@ class PolicySystems(HeadingLevels):
                                  np.stack([s.b for s in systems]), systems[0])
         return self._stacked[nt]
 
-    def quadrant_ordering(self, n_theta: int | None = None):
-        """As :meth:`HeadingLevels.quadrant_ordering`; the identity for systems already in sweep order."""
+    def sweep_order(self, n_theta: int | None = None):
+        """The commands' common sweep ordering at ``n_theta`` headings, None where their systems
+        are in flat order (:meth:`stacked`)."""
         nt = self.level(n_theta)
         self.stacked(nt)
-        order = self._order[nt]
-        if order is None:
-            return super().quadrant_ordering(nt)
-        return np.arange(order[1][-1]), order[1], order[2]
-
-    def natural(self, n_theta: int, v: np.ndarray) -> np.ndarray:
-        """``v`` over the level's unknowns in flat order (planar node major, θ fastest)."""
-        self.stacked(n_theta)
-        order = self._order[n_theta]
-        if order is None:
-            return v
-        out = np.empty_like(v)
-        out[order[0]] = v
-        return out
-
-    def layout(self, n_theta: int, v: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`natural`: ``v`` in flat order to the level system's order."""
-        self.stacked(n_theta)
-        order = self._order[n_theta]
-        return v if order is None else v[order[0]]
+        return self._order[nt]
 
     def set_policy(self, policy: np.ndarray) -> None:
         """Command index per unknown of the full-resolution system."""
