@@ -409,6 +409,10 @@ def add_station(p):
     p.add_argument("--h", type=float, default=None, help="grid spacing of new fields, mm (default: the default "
                    "resolution; the bundle's fields must have been solved at the same)")
     p.add_argument("--n-theta", type=int, default=None, help="headings of new fields (default: the default resolution)")
+    p.add_argument("--horizon", default="legs", choices=["legs", "room"],
+                   help="legs: the planner's legs flown by quantized omega* (default); room: one leg over the room "
+                   "flown by the best policy over the profile's commands (a policy iteration per arena change, about "
+                   "a minute on 2 cores for a 1.6 m room; cached)")
     p.add_argument("--max-wall", type=float, default=None, help="stop after this many seconds")
     _add_workers(p, "new fields")
     p.add_argument("--cache", default=None, help=CACHE_HELP)
@@ -429,7 +433,7 @@ def cmd_station(args) -> int:
     key = read_key(args.key) if args.key else None
     replanner = Replanner(load_arena(args.arena), tuple(args.goal), profile=args.profile, inflate=args.inflate,
                           cache_dir=args.cache, workers=args.workers, scheduler=args.scheduler,
-                          resolution=(args.h, args.n_theta))
+                          resolution=(args.h, args.n_theta), horizon=args.horizon)
     x, y, th = args.start
     say = _progress()
     say(f"planning from ({x:g}, {y:g}) to ({args.goal[0]:g}, {args.goal[1]:g}) mm (half-width {replanner.inflate:g} mm)")

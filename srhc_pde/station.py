@@ -27,6 +27,7 @@ every pose, event, change, message and refusal.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import select
@@ -163,7 +164,8 @@ class Station:
 
     @staticmethod
     def _key(field) -> str:
-        return record_key(field.domain.digest(), field.grid.describe(), field.meta.get("model"))
+        policy = None if field.policy is None else hashlib.sha256(field.policy.tobytes()).hexdigest()[:20]
+        return record_key(field.domain.digest(), field.grid.describe(), field.meta.get("model"), policy)
 
     def _frame(self, header: dict, payload: bytes = b"") -> bytes:
         self._seq += 1

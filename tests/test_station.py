@@ -77,6 +77,19 @@ def test_station_robot_and_simulated_robot_over_loopback(tmp_path):
     assert "change" in live["events"] and "plan" in live["events"], report
 
 
+@pytest.mark.slow
+def test_station_with_the_room_horizon_over_loopback(tmp_path):
+    """As above with ``srhc-pde station --horizon room``: the station's first plan is the room leg, not
+    the robot's bundle, and the obstacle's datagram re-plans the room while the robot stands; it
+    reaches the goal flying the station's legs without entering the obstacle."""
+    from validation.stationloop import run
+
+    doc = run(tmp_path, horizon="room")
+    report = {k: v for k, v in doc.items() if not k.endswith(("stderr", "stdout"))}
+    assert not doc["hello_matches_plan"] and doc["plans_sent"] >= 2 and doc["plans_flown"] >= 2, report
+    assert doc["poses_in_obstacle"] == 0 and doc["passed"], (report, doc["robot_stderr"], doc["station_stderr"])
+
+
 def test_station_sends_a_replan_without_waiting_for_the_next_pose_and_placements_for_held_fields(tmp_path):
     """In process, a robot that reports one pose and then falls silent: a box added across a later leg
     is re-planned and sent (new records, switch at a waypoint) with no further pose; removing it gives
@@ -123,5 +136,66 @@ def test_station_sends_a_replan_without_waiting_for_the_next_pose_and_placements
     back, payload = plan()
     assert back["switch"] == "at_waypoint" and payload == b"" and all(e["record"] is None for e in back["legs"])
     assert [e["key"] for e in back["legs"]] == [e["key"] for e in first["legs"][1:]]
+    robot.close()
+    udp.close()
+
+
+def test_station_with_the_room_horizon_sends_the_room_leg_and_its_policy_and_replans_it_on_a_change(tmp_path):
+    """``horizon="room"`` (``srhc-pde station --horizon room``): the robot's bundle is not the
+    station's plan, so the room leg goes at once, as a record carrying its best policy under a key
+    of its own (a plain field of the same domain and grid has another); an obstacle added in the
+    room reaches the leg the robot flies: invalidated, and a new room leg sent at once."""
+    import json
+    import socket
+    import threading
+
+    import numpy as np
+
+    import srhc_pde
+    from srhc_pde.core.bundle import load_bundle
+    from srhc_pde.core.link import record_key
+    from srhc_pde.planning.arena import load_arena
+    from srhc_pde.station import Station
+    from srhc_robot.station import bundle_record_keys
+    from validation.stationloop import ARENA, BOX
+
+    (tmp_path / "room.toml").write_text(ARENA)
+    r = srhc_pde.Replanner(load_arena(tmp_path / "room.toml"), (1100, 300), resolution=(8.0, 16),
+                           cache_dir=tmp_path / "cache", horizon="room")
+    station = Station(r, (100.0, 300.0, 0.0), ("127.0.0.1", 0), changes=("127.0.0.1", 0), key=KEY)
+    changes = station.udp.getsockname()
+    threading.Thread(target=station.run, kwargs={"max_wall_s": 120}, daemon=True).start()
+    robot = socket.create_connection(station.address, timeout=60)
+    reader, seq = FrameReader(KEY), iter(range(1, 100))
+
+    def send(kind, **fields):
+        robot.sendall(encode_frame({"type": kind, "seq": next(seq), **fields}, b"", KEY))
+
+    def message(kind):
+        while True:
+            for head, payload in reader.feed(robot.recv(1 << 20)):
+                if head["type"] == kind:
+                    if kind == "plan":
+                        send("ack", ack=head["seq"], ok=True, error="")
+                    return head, payload
+
+    send("hello", mission="m", legs=[], leg_keys=[], keys=[])
+    first, payload = message("plan")
+    assert first["switch"] == "now" and len(first["legs"]) == 1 and first["legs"][0]["record"] == 0
+    (tmp_path / "rec.npz").write_bytes(payload)
+    records = load_bundle(tmp_path / "rec.npz")
+    field = records.legs.field_of(0)
+    assert field.policy is not None
+    assert np.array_equal(field.policy, station.ctrl.legs[0].leg.field.policy)
+    plain = record_key(field.domain.digest(), field.grid.describe(), field.meta.get("model"))
+    assert first["legs"][0]["key"] != plain != bundle_record_keys(records)[0]
+    send("pose", t=0.0, x=100.0, y=300.0, theta=0.0, leg=first["legs"][0]["id"], generation=1)
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.sendto(json.dumps({"add": {"box": BOX}}).encode(), changes)
+    invalid, _ = message("invalidate")
+    assert invalid["ids"] == [first["legs"][0]["id"]]
+    second, payload = message("plan")
+    assert second["switch"] == "now" and second["legs"][0]["record"] == 0 and payload
+    assert second["legs"][0]["key"] != first["legs"][0]["key"]
     robot.close()
     udp.close()

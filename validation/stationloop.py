@@ -53,6 +53,13 @@ def _inside_box(x: float, y: float) -> bool:
     return BOX[0][0] <= x <= BOX[1][0] and BOX[0][1] <= y <= BOX[2][1]
 
 
+def _wait_listening(station, err: Path, timeout_s: float = 180.0) -> None:
+    """Wait until the station says it listens (it has made its first plan), or has exited."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and station.poll() is None and "listening on" not in err.read_text():
+        time.sleep(0.1)
+
+
 def _watch_live(port: int, seen: dict) -> None:
     """Count what the station's live view sends (``seen``: topic → messages; ``events``: kinds)."""
     from validation.foxclient import FoxgloveClient
@@ -67,11 +74,13 @@ def _watch_live(port: int, seen: dict) -> None:
 
 
 def run(work, srhc_pde=None, robot_python: str = sys.executable, speedup: float = 10.0, seed: int = 2,
-        foxglove: bool = False) -> dict:
+        foxglove: bool = False, horizon: str = "legs") -> dict:
     """Run it in ``work``; returns the figures and ``passed`` (see the module docstring).
     ``srhc_pde``: the command of the full install (default: this interpreter's ``-m srhc_pde.cli``).
     ``foxglove``: the station also serves the live view, and a client watches it all along
-    (``live``: the topics it received and how often)."""
+    (``live``: the topics it received and how often). ``horizon="room"``: the station flies one leg
+    over the room by its best policy (``srhc-pde station --horizon room``), so the robot's bundle is
+    not the station's plan and the room leg is sent at once, and again after the change."""
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
     cli = [srhc_pde] if srhc_pde else [sys.executable, "-m", "srhc_pde.cli"]
@@ -86,15 +95,16 @@ def run(work, srhc_pde=None, robot_python: str = sys.executable, speedup: float 
     subprocess.run(cli + ["export", str(work / "plan" / "mission.toml"), "-o", str(bundle), "--cache", str(cache)],
                    check=True, capture_output=True)
     port, changes, ws = free_tcp_port(), free_udp_port(), free_tcp_port()
+    station_err = open(work / "station.err", "w")
     station = subprocess.Popen(cli + ["station", *common, "--listen", f"tcp://127.0.0.1:{port}", "--changes",
                                       f"udp://127.0.0.1:{changes}", "--key", str(key), "-o", str(work / "log"),
-                                      "--cache", str(cache), "--max-wall", "150", *res]
+                                      "--cache", str(cache), "--max-wall", "150", "--horizon", horizon, *res]
                                + (["--foxglove", str(ws)] if foxglove else []),
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.PIPE, stderr=station_err, text=True)
     live: dict = {}
     if foxglove:
         threading.Thread(target=_watch_live, args=(ws, live), daemon=True).start()
-    time.sleep(3.0)
+    _wait_listening(station, work / "station.err")  # it plans first (a room's policy iteration: seconds)
     p_pose, p_cmd = free_udp_port(), free_udp_port()
     robot = subprocess.Popen([robot_python, "-m", "srhc_robot.cli", "--bundle", str(bundle), "--pose",
                               f"udp://127.0.0.1:{p_pose}", "--commands", f"udp://127.0.0.1:{p_cmd}", "--station",
@@ -113,10 +123,12 @@ def run(work, srhc_pde=None, robot_python: str = sys.executable, speedup: float 
     threading.Thread(target=obstacle, daemon=True).start()
     track = []
     end = simulate(bundle, f"udp://127.0.0.1:{p_pose}", f"udp://127.0.0.1:{p_cmd}", speedup=speedup, seed=seed,
-                   max_t=600, patience=200, track=track)
+                   max_t=600, patience=200 if horizon == "legs" else 1000, track=track)  # a room's re-plan: ~7 s
     robot_err = robot.communicate(timeout=60)[1]
     station.terminate()
-    out, err = station.communicate(timeout=60)
+    out = station.communicate(timeout=60)[0]
+    station_err.close()
+    err = (work / "station.err").read_text()
     log_file = work / "log" / "station.jsonl"
     log = [json.loads(line) for line in log_file.read_text().splitlines()] if log_file.is_file() else []
     kinds = [e["kind"] for e in log]
@@ -131,11 +143,12 @@ def run(work, srhc_pde=None, robot_python: str = sys.executable, speedup: float 
            "refused": kinds.count("refused") + kinds.count("refused_message"),
            "station_logged_its_end": "end" in kinds,  # terminated (SIGTERM), it still closes its log
            # from the obstacle datagram to the station's log of the robot flying the first plan after it
-           "change_to_first_new_leg_s": (flown[0]["t"] - sent_at[0]) if flown and sent_at else None,
+           "change_to_first_new_leg_s": next((e["t"] - sent_at[0] for e in flown if sent_at and e["t"] > sent_at[0]),
+                                             None),
            "robot_stderr": robot_err, "station_stdout": out, "station_stderr": err, "live": dict(live)}
     doc["passed"] = bool(doc["complete"] and entered == 0 and doc["plans_sent"] >= 1
                          and doc["plans_received"] == doc["plans_sent"] and doc["plans_flown"] >= 1
-                         and doc["hello_matches_plan"] and doc["changes"] == 1 and doc["malformed_changes"] == 1
+                         and doc["hello_matches_plan"] == (horizon == "legs") and doc["changes"] == 1 and doc["malformed_changes"] == 1
                          and doc["refused"] == 0 and abs(end["x"] - 1100) < 30 and abs(end["y"] - 300) < 30)
     return doc
 
@@ -143,9 +156,10 @@ def run(work, srhc_pde=None, robot_python: str = sys.executable, speedup: float 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--srhc-pde", default=None, help="the full install's srhc-pde (default: this interpreter's)")
+    p.add_argument("--horizon", default="legs", choices=["legs", "room"], help="the station's horizon")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="stationloop-") as tmp:
-        doc = run(tmp, args.srhc_pde)
+        doc = run(tmp, args.srhc_pde, horizon=args.horizon)
     print(f"station loopback: {'passed' if doc['passed'] else 'FAILED'}; complete {doc['complete']}, "
           f"{doc['plans_sent']} plans sent, {doc['plans_received']} received, {doc['plans_flown']} flown, "
           f"{doc['poses_in_obstacle']} poses in the obstacle, change to first new leg "

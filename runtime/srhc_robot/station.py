@@ -46,7 +46,9 @@ BUNDLE_FIELDS_KEPT = 3
 
 def bundle_record_keys(bundle) -> list[str]:
     """The record key of each of a bundle's fields (:func:`~srhc_pde.core.link.record_key`)."""
-    return [record_key(f["domain"]["digest"], f["grid"], f.get("model")) for f in bundle.manifest["fields"]]
+    return [record_key(f["domain"]["digest"], f["grid"], f.get("model"),
+                       f["digests"][f"field{i}_policy"] if f.get("policy") else None)
+            for i, f in enumerate(bundle.manifest["fields"])]
 
 
 class StationLink:

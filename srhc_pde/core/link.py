@@ -64,9 +64,11 @@ def read_key(path) -> bytes:
     return key
 
 
-def record_key(domain_digest: str, grid: dict, model: dict | None) -> str:
-    """The key of a field record: its domain (leg frame), grid and model; equal keys, one field."""
-    return hashlib.sha256(json.dumps([domain_digest, grid, model], sort_keys=True, default=float).encode()).hexdigest()[:20]
+def record_key(domain_digest: str, grid: dict, model: dict | None, policy: str | None = None) -> str:
+    """The key of a field record: its domain (leg frame), grid and model, and for a field that
+    carries a best policy (flown instead of ω*) the policy's digest; equal keys, one field."""
+    parts = [domain_digest, grid, model] + ([] if policy is None else [policy])
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=float).encode()).hexdigest()[:20]
 
 
 def encode_frame(header: dict, payload: bytes = b"", key: bytes | None = None) -> bytes:
