@@ -56,18 +56,15 @@ def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.nd
     import scipy.sparse as sp
 
     nt, n = grid.n_theta, len(perm)
-    itype = np.int32 if n < 2**31 else np.int64
-    rank_of = np.full(grid.nx * grid.ny, -1, dtype=itype)
-    rank_of[pflat] = np.arange(len(pflat), dtype=itype)
-    position = np.empty(n, dtype=itype)
-    position[perm] = np.arange(n, dtype=itype)
+    rank_of = np.full(grid.nx * grid.ny, -1, dtype=np.int64)
+    rank_of[pflat] = np.arange(len(pflat))
+    position = np.empty(n, dtype=np.int64)
+    position[perm] = np.arange(n)
     off, head, rate, diag = table
     used = rate != 0  # the table's jumps come first in each heading's row (regular_rows)
     width = 1 + used.sum(axis=1)  # entries of a regular row, by heading (diagonal first)
-    # each jump's column of the tables, contiguous (1-d gathers: about a sixth faster than 2-d ones)
-    used_e, off_e, head_e, neg_rate_e = ([np.ascontiguousarray(a[:, e]) for e in range(off.shape[1])]
-                                         for a in (used, off, head, -rate))
     first, ip, ind, dat = irregular_rows
+    itype = np.int32 if n < 2**31 else np.int64
     r, k = np.divmod(perm, nt)
     reg = regular[r]
     local = np.where(reg, 0, first[r] + k)
@@ -88,11 +85,10 @@ def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.nd
         data[at] = diag[kr]
         base = pflat[r[ri]]
         for e in range(off.shape[1]):
-            rows = np.flatnonzero(used_e[e][kr])
+            rows = np.flatnonzero(used[kr, e])
             ke = kr[rows]
-            dst = at[rows] + (1 + e)
-            indices[dst] = position[rank_of[base[rows] + off_e[e][ke]] * nt + head_e[e][ke]]
-            data[dst] = neg_rate_e[e][ke]
+            indices[at[rows] + 1 + e] = position[rank_of[base[rows] + off[ke, e]] * nt + head[ke, e]]
+            data[at[rows] + 1 + e] = -rate[ke, e]
         # the other rows: their CSR rows, columns renumbered
         local = first[r[ii]] + k[ii]
         lens = ip[local + 1] - ip[local]
