@@ -2,6 +2,7 @@
 changes, the leg-frame field cache, and its controller's contract (never raises, Stop with a reason)."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -307,6 +308,46 @@ def test_the_room_leg_is_replanned_when_the_arena_changes_and_flown_round_the_ne
                        np.random.default_rng(5), 600.0)
     assert out.success, out.reason
     assert not box.buffer(r.inflate).intersects(shapely.LineString(out.path[:, :2]))
+
+
+def test_a_changed_room_is_flown_on_a_stopgap_leg_while_its_policy_iteration_runs(cache):
+    """Background re-plans, ``horizon="room"``: an arena change that needs a new policy iteration
+    first publishes the planner's first leg from the pose (quantized ω*, no policy) clear of the
+    new box, then the new room leg; a change back to an arena whose room is solved publishes the
+    room leg itself (no stopgap)."""
+    r = replanner(cache, horizon="room", resolution=ROOM_RES)
+    room = r.room_leg()
+    box = shapely.box(820, 260, 880, 440)  # not the box of the test above: its room is not solved
+    r.update_arena(add={"box": box})
+    got = []
+    legs = r.recovery((150.0, 300.0, 0.0), [room], 0, first=got.append)
+    assert r.counts["stopgaps"] == 1 and len(got) == 1
+    stopgap = got[0]
+    assert stopgap.leg.field.policy is None and in_leg(stopgap.leg, 150.0, 300.0)
+    assert stopgap.world.intersection(box.buffer(r.inflate)).area < 1e-6
+    assert len(legs) == 1 and legs[0] is not room and legs[0].leg.field.policy is not None
+    assert legs[0].world.intersection(box).area == 0.0
+    r.update_arena(remove=["box"])
+    got = []
+    again = r.recovery((150.0, 300.0, 0.0), legs, 0, first=got.append)
+    assert r.counts["stopgaps"] == 1 and got == again and again[0].leg.field.policy is not None
+    # the controller flies the stopgap at once, then the room leg once it is solved
+    r.update_arena(add={"box2": shapely.box(840, 240, 900, 420)})
+    ctrl = r.controller((150.0, 300.0, 0.0), blocking=False)
+    assert ctrl.legs[0].leg.field.policy is not None  # planned (blocking) at the start
+    box3 = shapely.box(300, 450, 360, 510)
+    r.update_arena(add={"box3": box3})
+    flew_stopgap, t, deadline = False, 0.0, time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        cmd = ctrl.step(150.0, 300.0, 0.0, t)
+        if ctrl.partial and ctrl.legs[0].leg.field.policy is None:
+            flew_stopgap = flew_stopgap or cmd.index >= 0
+        elif ctrl.replans and not ctrl.replanning:
+            break
+        t += 1.0 / 3.0
+        time.sleep(0.02)
+    assert flew_stopgap and ctrl.legs[0].leg.field.policy is not None and not ctrl.partial, ctrl.events
+    assert ctrl.legs[0].world.intersection(box3).area == 0.0
 
 
 def test_a_pose_outside_the_room_leg_starts_with_a_recovery_leg_into_it(cache):

@@ -23,7 +23,7 @@ from ..core.legs import Leg, chained_goal
 from ..core.controller import MODES
 from ..core.errors import MissionError
 
-__all__ = ["mission_legs", "best_policy_legs", "closed_loop_legs", "solve_mission_fields"]
+__all__ = ["mission_legs", "best_policy_legs", "best_policy_path", "closed_loop_legs", "solve_mission_fields"]
 
 
 def _solve_task(args):
@@ -73,6 +73,10 @@ def _chain_key(legs, i: int, chained: bool, profile, model, *extra) -> str:
                       profile.describe(), tail, SCHEME_REVISION, *extra])
 
 
+def _chain_path(cache: Path, prefix: str, legs, i: int, key: str) -> Path:
+    return cache / f"{prefix}-{legs[i].field.domain.name}-{key}.npz"
+
+
 def _chain(legs, profile, model, cache_dir, progress, chained, prefix: str, what: str, solve, extra=lambda i: ()):
     """Cached per-leg fields of ``solve(field, goal_value)``, last leg first (leg i's goal data
     are leg i+1's result when ``chained``, else 1); ``extra(i)``: more of leg i's key."""
@@ -102,7 +106,7 @@ def _chain(legs, profile, model, cache_dir, progress, chained, prefix: str, what
                 pf.meta.update(cache_key=key, scheme_revision=SCHEME_REVISION)
                 return pf
 
-            done[key] = pf = cached(cache / f"{prefix}-{name}-{key}.npz", make, progress, f"leg {i} {what}", writer)
+            done[key] = pf = cached(_chain_path(cache, prefix, legs, i, key), make, progress, f"leg {i} {what}", writer)
             out[i] = Leg(pf, legs[i].pose, legs[i].name)
     return out
 
@@ -120,6 +124,13 @@ def best_policy_legs(legs, profile, model, cache_dir=None, progress=None, chaine
 
     return _chain(legs, profile, model, cache_dir, progress, chained, "best", "best policy",
                   lambda field, goal: best_policy(field, profile, model, goal_value=goal))
+
+
+def best_policy_path(legs, i: int, profile, model, cache_dir=None, chained: bool = True) -> Path:
+    """Where :func:`best_policy_legs` keeps leg i's best-policy field (whether it is there: is it
+    solved already)."""
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    return _chain_path(cache, "best", legs, i, _chain_key(legs, i, chained, profile, model))
 
 
 def closed_loop_legs(legs, profile, model, cache_dir=None, progress=None, chained: bool = True, **solver_options):

@@ -30,8 +30,12 @@ the goal, flown by the best policy over the profile's commands (policy iteration
 :func:`~srhc_pde.numerics.policy.best_policy`) at :data:`ROOM_RESOLUTION`. That policy chooses the
 way round the obstacles itself and its only exits are the walls (less the half-width), so a robot
 that turns slowly is not lost at a leg's side; it costs a policy iteration over the room per arena
-change (1.5–3 min measured for the benchmark's 1.6 m room on 2 cores, against seconds a leg). A
-pose outside that leg (nearer a wall than the half-width) starts with a recovery leg to it.
+change (about a minute, cold, for the benchmark's 1.6 m room on 2 cores, against seconds a leg). A
+pose outside that leg (nearer a wall than the half-width) starts with a recovery leg to it. In the
+background (``blocking=False``), while a changed room's policy iteration runs, the robot flies a
+*stopgap*: the first leg of the planner's route from its pose through the changed arena (quantized
+ω*, seconds to solve), then the room leg as soon as it is ready (at the stopgap's goal it Stops
+until then).
 
 With ``blocking=True`` every re-plan finishes inside ``step`` and its seconds are reported as
 :attr:`Command.replan_s <srhc_pde.core.controller.Command.replan_s>` (for simulation); otherwise
@@ -160,7 +164,7 @@ class Replanner:
         self._fields: OrderedDict = OrderedDict()
         self._writer = ThreadPoolExecutor(1, thread_name_prefix="srhc-cache")  # cache writes, off the re-plan
         #: counts: fields solved, fields found in memory or on disk, recovery and rest re-plans
-        self.counts = {"solved": 0, "reused": 0, "recoveries": 0, "rest_replans": 0}
+        self.counts = {"solved": 0, "reused": 0, "recoveries": 0, "rest_replans": 0, "stopgaps": 0}
 
     # -- the arena ------------------------------------------------------------------------------
     @property
@@ -347,17 +351,20 @@ class Replanner:
             return self.recovery(start, [room], 0)
         return self._placed(plan_route(self.arena(), start, self.goal, self.settings).legs)
 
-    def room_leg(self, first=None) -> PlacedLeg:
+    def room_leg(self, first=None, stopgap=None) -> PlacedLeg:
         """The room leg for the arena as it is now (``horizon="room"``): the part of the planning
         free space that holds the goal, its best-policy field loaded, else solved (and cached);
-        ``first`` is given it as for :meth:`recovery`.
+        ``first`` is given it as for :meth:`recovery`. ``stopgap`` (a callable) is called first
+        when the room's policy iteration has to run (its best policy is neither in memory nor on
+        disk).
 
         Raises
         ------
         PlanError
             The goal is not in the planning free space, or too near its edge for the goal disc.
         """
-        from ..missions.fields import best_policy_legs
+        from ..missions.cache import field_cache_path
+        from ..missions.fields import best_policy_legs, best_policy_path
         from ..missions.mission import MissionLeg
 
         _, planning = self.free()
@@ -367,7 +374,15 @@ class Replanner:
         with self._lock:
             room = self._room[1] if self._room is not None and self._room[0] == digest else None
         if room is None:
+            h, n_theta = self.resolution
+            solved = field_cache_path(domain, self.model, h, n_theta, self.cache_dir)
+            if stopgap is not None and solved not in self._fields and not solved.is_file():
+                stopgap()  # the plain field is not solved: nor is its best policy
+                stopgap = None
             plain = self._placed([MissionLeg(domain, Pose(0.0, 0.0, 0.0), "")], [f"{self._version}:{domain.name}"])[0]
+            if stopgap is not None and not best_policy_path([plain.leg], 0, self.profile, self.model, self.cache_dir,
+                                                            chained=False).is_file():
+                stopgap()
             best = best_policy_legs([plain.leg], self.profile, self.model, self.cache_dir, chained=False)[0]
             room = PlacedLeg(best, plain.world)
             with self._lock:
@@ -420,7 +435,10 @@ class Replanner:
         if not shapely.contains_xy(true, x, y):
             raise PlanError(f"the pose ({x:.1f}, {y:.1f}) mm is not in the free space")
         if self.horizon == "room":  # the room leg as the arena is now, with a leg to it from a pose outside
-            room = self.room_leg()
+            stopgap = None if first is None else _Stopgap(lambda: self._stopgap(pose, first))
+            room = self.room_leg(stopgap=stopgap)
+            if stopgap is not None and stopgap.published:
+                first = None  # the stopgap is the first new leg; the room follows it
             if room.leg.contains(x, y):
                 if first is not None:
                     first(room)
@@ -494,6 +512,18 @@ class Replanner:
         if self.horizon == "room":
             raise PlanError(f"no recovery leg leads from ({x:.1f}, {y:.1f}) mm into the room leg")
         return self._placed(plan_route(arena, (x, y, float(pose[2])), self.goal, s).legs, first=first)
+
+    def _stopgap(self, pose, first) -> bool:
+        """Give ``first`` the first leg of the planner's route from ``pose`` through the arena as it
+        is now, to fly while the room's policy iteration runs (background re-plans with
+        ``horizon="room"``); False when the planner has none (the robot then stands)."""
+        try:
+            plan = plan_route(self.arena(), pose, self.goal, self.settings)
+        except PlanError:
+            return False
+        self.counts["stopgaps"] += 1
+        first(self._placed(plan.legs[:1], [f"{self._version}:stopgap-{plan.legs[0].domain.name}"])[0])
+        return True
 
     def _clear_points(self, clear, planning, p: np.ndarray, theta: float, reach: float):
         """Where a recovery leg from ``p`` (heading ``theta``) may lead to start a new route: the
@@ -569,6 +599,18 @@ class Replanner:
         from .replancontroller import ReplanController
 
         return ReplanController(self, start_pose, blocking, replan)
+
+
+class _Stopgap:
+    """A stopgap publisher called at most once; ``published``: whether it gave a leg."""
+
+    def __init__(self, publish):
+        self._publish, self.published, self._called = publish, False, False
+
+    def __call__(self) -> None:
+        if not self._called:
+            self._called = True
+            self.published = bool(self._publish())
 
 
 def _world_polygon(mission_leg):
