@@ -15,6 +15,10 @@ ends at the 21st). The JSON is written after every section (``"complete": false`
    corner and the second box), (a) while the robot is on leg 1, (b) while it is on the leg the
    box blocks, in its first quarter, the box's centre 3/4 of the leg's chord (about 150 mm)
    ahead of it; with and without re-planning. Runs entering the new box are counted.
+   With ``--background-changes`` the re-planning runs are flown with background re-plans instead
+   (in real time while one runs, as in the latency section, the box moved up to 10 mm each way per
+   run so that no run finds its changed arena solved), and their latency is reported per scenario
+   (with ``--horizon room`` also the seconds to the new room leg, after any stopgap).
 3. **latency** — every blocking re-plan's seconds (the step's ``replan_s``: the route, the domains
    and every solve of the re-plan), split by whether it solved a new leg shape or reused solved
    fields only; and, flown with background re-plans (``blocking=False``, ``--sections latency``),
@@ -85,6 +89,7 @@ def box_on_chord(a, b, frac: float):
 def _runs(args):
     """One worker's share: ``(cfg, kind, seeds)`` → list of per-run records."""
     import shapely
+    import shapely.affinity
 
     from srhc_pde.core.controller import SwitchingController
     from srhc_pde.montecarlo.arenarun import fly_in_arena
@@ -102,13 +107,15 @@ def _runs(args):
         rng = np.random.default_rng(seed)
         replanning = kind.endswith("replan")
         scenario = kind.split(":")[0]
-        background = scenario == "latency"
+        # flown with background re-plans: the latency section, and the changed arenas with --background-changes
+        jitter = bool(cfg.get("background_changes")) and scenario in ("earlier", "blocked")
+        background = replanning and (scenario == "latency" or jitter)
         ctrl = r.controller(start, blocking=not background) if replanning else None
         base = ctrl.legs if ctrl is not None else r.plan(start)
         fixed = None if replanning else SwitchingController([p.leg for p in base], r.profile)
         flown = _Capped(ctrl) if replanning else fixed
         state = {"box": None, "entered": False, "latency": [], "solved": r.counts["solved"], "event": None,
-                 "wall": time.perf_counter(), "replanning": False, "follower_wait": 0.0}
+                 "wall": time.perf_counter(), "replanning": False, "follower_wait": 0.0, "policy_latency": []}
 
         def on_step(t, q, cmd, state=state):
             solved = r.counts["solved"]
@@ -127,6 +134,9 @@ def _runs(args):
                     at = leg == 1 if scenario == "earlier" else leg == BLOCKED_LEG and frac < 0.25
                 if at:  # blocked: its centre 0.75 of the chord ahead of the robot, never over it
                     state["box"] = box_on_chord(a, b, 0.5 if scenario == "earlier" else max(frac, 0.0) + 0.75)
+                    if jitter:  # moved up to 10 mm each way, so that no run finds its changed arena solved
+                        state["box"] = shapely.affinity.translate(
+                            state["box"], *np.random.default_rng([int(seed), 7]).uniform(-10.0, 10.0, 2))
                     state["box_id"] = r.update_arena(add=[state["box"]])[0]
                     state["box_t"] = t
             if state["box"] is not None and state["box"].covers(shapely.Point(q[0], q[1])):
@@ -151,6 +161,7 @@ def _runs(args):
                     "reason": outcome.reason if replans <= MAX_REPLANS else "over 20 re-plans",
                     "time_s": outcome.time_s, "replans": replans, "replan_s": outcome.replan_s,
                     "latency": state["latency"], "follower_wait_s": state["follower_wait"],
+                    "policy_latency": state["policy_latency"],
                     "entered_new_obstacle": bool(entered),
                     "box_appeared": state["box"] is not None, "closest_wall_mm": near})
         if state.get("box_id"):
@@ -193,16 +204,29 @@ def _background_latency(ctrl, cmd, state, solved) -> None:
     now = time.perf_counter()
     if state["event"] is None and ctrl.replanning and not state["replanning"]:
         state["event"] = (now, {id(p) for p in ctrl.legs}, state["solved"])
+        state["policy_event"] = state["event"]
     elif state["event"] is not None and cmd.index >= 0 and id(ctrl.legs[ctrl.leg]) not in state["event"][1]:
         t0, _, solved0 = state["event"]
         state["latency"].append((now - t0, solved - solved0))
         state["event"] = None
+    pe, cur = state.get("policy_event"), ctrl.legs[ctrl.leg]
+    if pe is not None and cmd.index >= 0 and id(cur) not in pe[1] and cur.leg.field.policy is not None:
+        state["policy_latency"].append(now - pe[0])  # horizon room: a new room leg flown (after any stopgap)
+        state["policy_event"] = None
     if cmd.index < 0 and ctrl.partial:  # at the end of a first leg, its followers still solving
         state["follower_wait"] += 1.0 / HZ  # kept to real time while it stands
     state["replanning"] = ctrl.replanning
     if ctrl.replanning or cmd.index < 0:
         time.sleep(max(0.0, 1.0 / HZ - (now - state["wall"])))
     state["wall"] = time.perf_counter()
+
+
+def _percentiles(v) -> dict:
+    """p50, p95 and the values of ``v``: (seconds, fields solved meanwhile) pairs."""
+    s = [x for x, _ in v]
+    return {"n": len(v), "p50_s": float(np.percentile(s, 50)) if v else None,
+            "p95_s": float(np.percentile(s, 95)) if v else None,
+            "values": sorted([round(x, 3), n] for x, n in v)}
 
 
 def _plan_index(ctrl, base) -> int:
@@ -259,6 +283,9 @@ def main(argv=None) -> int:
     p.add_argument("--latency-runs", type=int, default=16, help="runs flown with background re-plans (latency)")
     p.add_argument("--sections", default="recovery,changed", help="any of recovery, changed, latency")
     p.add_argument("--scenarios", default="earlier,blocked", help="the changed-arena scenarios to run")
+    p.add_argument("--background-changes", action="store_true",
+                   help="fly the changed-arena scenarios with background re-plans in real time while one runs (the "
+                        "box moved up to 10 mm each way per run), and report their latency")
     p.add_argument("--cache", default=None, help="field cache (default: a fresh one, uncapped and removed at the end)")
     p.add_argument("--output", default=None, help="result file (default validation/results/bench_replan.json)")
     args = p.parse_args(argv)
@@ -279,7 +306,8 @@ def _bench(args, cache: str) -> int:
 
     measured = commit()  # the code that runs (the file is stamped when it is written, maybe later)
     cfg = {"profile": args.profile, "cache": cache, "resolution": (args.h, args.n_theta), "width": args.width,
-           "inflate": args.inflate, "t_max": math.inf, "horizon": args.horizon}
+           "inflate": args.inflate, "t_max": math.inf, "horizon": args.horizon,
+           "background_changes": args.background_changes}
     t0 = time.perf_counter()
     r = _replanner(cfg)
     half = r.profile.half_width_mm or 0.0  # the runs are judged with the robot's own half-width
@@ -320,12 +348,21 @@ def _bench(args, cache: str) -> int:
                 entry[who] = summary(rows, half)
                 if who == "replan":
                     entry["replan_counts"] = counts
-                    lat += [x for row in rows for x in row["latency"]]
+                    if args.background_changes:
+                        entry["background_latency"] = _percentiles([x for row in rows for x in row["latency"]])
+                        entry["new_policy_leg_s"] = sorted(round(x, 2) for row in rows for x in row["policy_latency"])
+                        entry["follower_wait_s"] = [row["follower_wait_s"] for row in rows]
+                    else:
+                        lat += [x for row in rows for x in row["latency"]]
             entry["wall_s"] = time.perf_counter() - t1
             doc["sections"]["changed"][scenario] = entry
             print(f"changed ({scenario}): fixed {entry['fixed']['success']:.3f} entered {entry['fixed']['entered_new_obstacle']}, "
                   f"re-planning {entry['replan']['success']:.3f} entered {entry['replan']['entered_new_obstacle']} "
                   f"({entry['wall_s']:.0f} s)", flush=True)
+            if args.background_changes:
+                bl = entry["background_latency"]
+                print(f"  background: event to a new leg n {bl['n']}, p50 {bl['p50_s']}, p95 {bl['p95_s']} s; to a new "
+                      f"room leg {entry['new_policy_leg_s']} s", flush=True)
             save_result("bench_replan", {**doc, "measured_commit": measured}, path=out)
     background = []
     if "latency" in args.sections:
@@ -339,11 +376,7 @@ def _bench(args, cache: str) -> int:
               f"({time.perf_counter() - t1:.0f} s); standing at a first leg's end for its followers: "
               f"{sum(w > 0 for w in waits)} runs, {sum(waits):.1f} s in all, at most {max(waits):.1f} s", flush=True)
 
-    def pct(v):
-        s = [x for x, _ in v]
-        return {"n": len(v), "p50_s": float(np.percentile(s, 50)) if v else None,
-                "p95_s": float(np.percentile(s, 95)) if v else None,
-                "values": sorted([round(x, 3), n] for x, n in v)}  # seconds, fields solved meanwhile
+    pct = _percentiles
 
     def split(values):
         return {"new_leg_shape": pct([(x, n) for x, n in values if n]),

@@ -519,7 +519,7 @@ class Replanner:
         ``horizon="room"``); False when the planner has none (the robot then stands)."""
         try:
             plan = plan_route(self.arena(), pose, self.goal, self.settings)
-        except PlanError:
+        except (PlanError, DomainError):  # no route from the pose (e.g. nearer a wall than the clearance)
             return False
         self.counts["stopgaps"] += 1
         first(self._placed(plan.legs[:1], [f"{self._version}:stopgap-{plan.legs[0].domain.name}"])[0])
