@@ -412,7 +412,8 @@ def add_station(p):
     p.add_argument("--horizon", default="legs", choices=["legs", "room"],
                    help="legs: the planner's legs flown by quantized omega* (default); room: one leg over the room "
                    "flown by the best policy over the profile's commands (a policy iteration per arena change, about "
-                   "a minute on 2 cores for a 1.6 m room; cached)")
+                   "a minute on 2 cores for a 1.6 m room, a stopgap leg flown meanwhile; cached); every field then at "
+                   "4 mm / 32 headings unless --h / --n-theta say otherwise")
     p.add_argument("--max-wall", type=float, default=None, help="stop after this many seconds")
     _add_workers(p, "new fields")
     p.add_argument("--cache", default=None, help=CACHE_HELP)
