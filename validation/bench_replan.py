@@ -376,11 +376,9 @@ def _bench(args, cache: str) -> int:
               f"({time.perf_counter() - t1:.0f} s); standing at a first leg's end for its followers: "
               f"{sum(w > 0 for w in waits)} runs, {sum(waits):.1f} s in all, at most {max(waits):.1f} s", flush=True)
 
-    pct = _percentiles
-
     def split(values):
-        return {"new_leg_shape": pct([(x, n) for x, n in values if n]),
-                "reused_fields_only": pct([(x, n) for x, n in values if not n])}
+        return {"new_leg_shape": _percentiles([(x, n) for x, n in values if n]),
+                "reused_fields_only": _percentiles([(x, n) for x, n in values if not n])}
 
     doc["latency"] = {**split(lat), "background": split(background),
                       "includes": "blocking: the whole re-plan (route, leg domains, every field solve or load); "
