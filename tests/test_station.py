@@ -94,50 +94,20 @@ def test_station_sends_a_replan_without_waiting_for_the_next_pose_and_placements
     """In process, a robot that reports one pose and then falls silent: a box added across a later leg
     is re-planned and sent (new records, switch at a waypoint) with no further pose; removing it gives
     back the first plan's rest, sent as placement-only records (the robot holds those fields)."""
-    import json
-    import socket
-    import threading
-
-    import srhc_pde
-    from srhc_pde.planning.arena import load_arena
-    from srhc_pde.station import Station
-    from validation.stationloop import ARENA, BOX
-
-    (tmp_path / "room.toml").write_text(ARENA)
-    r = srhc_pde.Replanner(load_arena(tmp_path / "room.toml"), (1100, 300), resolution=(4.0, 16),
-                           cache_dir=tmp_path / "cache")
-    station = Station(r, (100.0, 300.0, 0.0), ("127.0.0.1", 0), changes=("127.0.0.1", 0), key=KEY)
-    changes = station.udp.getsockname()
-    threading.Thread(target=station.run, kwargs={"max_wall_s": 60}, daemon=True).start()
-    robot = socket.create_connection(station.address, timeout=30)
-    reader, seq = FrameReader(KEY), iter(range(1, 100))
-
-    def send(kind, **fields):
-        robot.sendall(encode_frame({"type": kind, "seq": next(seq), **fields}, b"", KEY))
-
-    def plan():
-        """The next plan message (acknowledged, as a robot does); invalidations skipped."""
-        while True:
-            for head, payload in reader.feed(robot.recv(1 << 20)):
-                if head["type"] == "plan":
-                    send("ack", ack=head["seq"], ok=True, error="")
-                    return head, payload
-
-    send("hello", mission="m", legs=[], leg_keys=[], keys=[])  # holds nothing: the whole plan is sent
-    first, payload = plan()
+    robot = _SilentRobot(tmp_path, resolution=(4.0, 16))
+    robot.send("hello", mission="m", legs=[], leg_keys=[], keys=[])  # holds nothing: the whole plan is sent
+    first, payload = robot.message("plan")
     assert first["switch"] == "now" and all(e["record"] is not None for e in first["legs"]) and payload
-    send("pose", t=0.0, x=100.0, y=300.0, theta=0.0, leg=first["legs"][0]["id"], generation=1)
-    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    udp.sendto(json.dumps({"add": {"box": BOX}}).encode(), changes)
-    detour, payload = plan()  # no pose sent since
+    robot.send("pose", t=0.0, x=100.0, y=300.0, theta=0.0, leg=first["legs"][0]["id"], generation=1)
+    robot.change({"add": {"box": robot.box}})
+    detour, payload = robot.message("plan")  # no pose sent since
     assert detour["switch"] == "at_waypoint" and detour["after"] == first["legs"][0]["id"]
     assert payload and any(e["record"] is not None for e in detour["legs"])
-    udp.sendto(json.dumps({"remove": ["box"]}).encode(), changes)
-    back, payload = plan()
+    robot.change({"remove": ["box"]})
+    back, payload = robot.message("plan")
     assert back["switch"] == "at_waypoint" and payload == b"" and all(e["record"] is None for e in back["legs"])
     assert [e["key"] for e in back["legs"]] == [e["key"] for e in first["legs"][1:]]
     robot.close()
-    udp.close()
 
 
 def test_station_with_the_room_horizon_sends_the_room_leg_and_its_policy_and_replans_it_on_a_change(tmp_path):
@@ -145,57 +115,74 @@ def test_station_with_the_room_horizon_sends_the_room_leg_and_its_policy_and_rep
     station's plan, so the room leg goes at once, as a record carrying its best policy under a key
     of its own (a plain field of the same domain and grid has another); an obstacle added in the
     room reaches the leg the robot flies: invalidated, and a new room leg sent at once."""
-    import json
-    import socket
-    import threading
-
     import numpy as np
 
-    import srhc_pde
     from srhc_pde.core.bundle import load_bundle
     from srhc_pde.core.link import record_key
-    from srhc_pde.planning.arena import load_arena
-    from srhc_pde.station import Station
     from srhc_robot.station import bundle_record_keys
-    from validation.stationloop import ARENA, BOX
 
-    (tmp_path / "room.toml").write_text(ARENA)
-    r = srhc_pde.Replanner(load_arena(tmp_path / "room.toml"), (1100, 300), resolution=(8.0, 16),
-                           cache_dir=tmp_path / "cache", horizon="room")
-    station = Station(r, (100.0, 300.0, 0.0), ("127.0.0.1", 0), changes=("127.0.0.1", 0), key=KEY)
-    changes = station.udp.getsockname()
-    threading.Thread(target=station.run, kwargs={"max_wall_s": 120}, daemon=True).start()
-    robot = socket.create_connection(station.address, timeout=60)
-    reader, seq = FrameReader(KEY), iter(range(1, 100))
-
-    def send(kind, **fields):
-        robot.sendall(encode_frame({"type": kind, "seq": next(seq), **fields}, b"", KEY))
-
-    def message(kind):
-        while True:
-            for head, payload in reader.feed(robot.recv(1 << 20)):
-                if head["type"] == kind:
-                    if kind == "plan":
-                        send("ack", ack=head["seq"], ok=True, error="")
-                    return head, payload
-
-    send("hello", mission="m", legs=[], leg_keys=[], keys=[])
-    first, payload = message("plan")
+    robot = _SilentRobot(tmp_path, resolution=(8.0, 16), horizon="room")
+    robot.send("hello", mission="m", legs=[], leg_keys=[], keys=[])
+    first, payload = robot.message("plan")
     assert first["switch"] == "now" and len(first["legs"]) == 1 and first["legs"][0]["record"] == 0
     (tmp_path / "rec.npz").write_bytes(payload)
     records = load_bundle(tmp_path / "rec.npz")
     field = records.legs.field_of(0)
     assert field.policy is not None
-    assert np.array_equal(field.policy, station.ctrl.legs[0].leg.field.policy)
+    assert np.array_equal(field.policy, robot.station.ctrl.legs[0].leg.field.policy)
     plain = record_key(field.domain.digest(), field.grid.describe(), field.meta.get("model"))
     assert first["legs"][0]["key"] != plain != bundle_record_keys(records)[0]
-    send("pose", t=0.0, x=100.0, y=300.0, theta=0.0, leg=first["legs"][0]["id"], generation=1)
-    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    udp.sendto(json.dumps({"add": {"box": BOX}}).encode(), changes)
-    invalid, _ = message("invalidate")
+    robot.send("pose", t=0.0, x=100.0, y=300.0, theta=0.0, leg=first["legs"][0]["id"], generation=1)
+    robot.change({"add": {"box": robot.box}})
+    invalid, _ = robot.message("invalidate")
     assert invalid["ids"] == [first["legs"][0]["id"]]
-    second, payload = message("plan")
+    second, payload = robot.message("plan")
     assert second["switch"] == "now" and second["legs"][0]["record"] == 0 and payload
     assert second["legs"][0]["key"] != first["legs"][0]["key"]
     robot.close()
-    udp.close()
+
+
+class _SilentRobot:
+    """In process: a Station on validation/stationloop's room (its thread), and a robot's end of the
+    signed link that sends what it is told (no poses of its own) and arena-change datagrams."""
+
+    def __init__(self, tmp_path, **replanner):
+        import socket
+        import threading
+
+        import srhc_pde
+        from srhc_pde.planning.arena import load_arena
+        from srhc_pde.station import Station
+        from validation.stationloop import ARENA, BOX
+
+        (tmp_path / "room.toml").write_text(ARENA)
+        self.box = BOX
+        r = srhc_pde.Replanner(load_arena(tmp_path / "room.toml"), (1100, 300), cache_dir=tmp_path / "cache",
+                               **replanner)
+        self.station = Station(r, (100.0, 300.0, 0.0), ("127.0.0.1", 0), changes=("127.0.0.1", 0), key=KEY)
+        self._changes = self.station.udp.getsockname()
+        threading.Thread(target=self.station.run, kwargs={"max_wall_s": 120}, daemon=True).start()
+        self.sock = socket.create_connection(self.station.address, timeout=60)
+        self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._reader, self._seq = FrameReader(KEY), iter(range(1, 100))
+
+    def send(self, kind, **fields):
+        self.sock.sendall(encode_frame({"type": kind, "seq": next(self._seq), **fields}, b"", KEY))
+
+    def change(self, msg: dict):
+        import json
+
+        self.udp.sendto(json.dumps(msg).encode(), self._changes)
+
+    def message(self, kind):
+        """The next message of ``kind`` (a plan acknowledged, as a robot does); others skipped."""
+        while True:
+            for head, payload in self._reader.feed(self.sock.recv(1 << 20)):
+                if head["type"] == kind:
+                    if kind == "plan":
+                        self.send("ack", ack=head["seq"], ok=True, error="")
+                    return head, payload
+
+    def close(self):
+        self.sock.close()
+        self.udp.close()
