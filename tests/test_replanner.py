@@ -11,7 +11,6 @@ import shapely
 from srhc_pde.core.controller import SwitchingController
 from srhc_pde.montecarlo.arenarun import fly_in_arena
 from srhc_pde.planning.arena import Arena, ArenaError
-from srhc_pde.planning.planner import plan_route
 from srhc_pde.planning.replanner import Replanner
 
 RES = (4.0, 16)  # coarse: every solve a fraction of a second
@@ -322,13 +321,10 @@ def test_a_changed_room_is_flown_on_a_stopgap_leg_while_its_policy_iteration_run
     r.update_arena(add={"box": box})
     got = []
     legs = r.recovery((150.0, 300.0, 0.0), [room], 0, first=got.append)
-    # the stopgap: the planner's whole route from the pose, leg by leg, clear of the new box
-    route = plan_route(r.arena(), (150.0, 300.0, 0.0), r.goal, r.settings)
-    assert r.counts["stopgaps"] == 1 and len(got) == len(route.legs) > 1
-    assert np.allclose([p.leg.goal_world() for p in got], route.waypoints[1:])
+    assert r.counts["stopgaps"] == 1 and len(got) == 1
     stopgap = got[0]
-    assert all(p.leg.field.policy is None for p in got) and in_leg(stopgap.leg, 150.0, 300.0)
-    assert all(p.world.intersection(box.buffer(r.inflate)).area < 1e-6 for p in got)
+    assert stopgap.leg.field.policy is None and in_leg(stopgap.leg, 150.0, 300.0)
+    assert stopgap.world.intersection(box.buffer(r.inflate)).area < 1e-6
     assert len(legs) == 1 and legs[0] is not room and legs[0].leg.field.policy is not None
     assert legs[0].world.intersection(box).area == 0.0
     r.update_arena(remove=["box"])
@@ -341,20 +337,16 @@ def test_a_changed_room_is_flown_on_a_stopgap_leg_while_its_policy_iteration_run
     assert ctrl.legs[0].leg.field.policy is not None  # planned (blocking) at the start
     box3 = shapely.box(300, 450, 360, 510)
     r.update_arena(add={"box3": box3})
-    flew_stopgap, whole, t, deadline = False, 0, 0.0, time.monotonic() + 60.0
+    flew_stopgap, t, deadline = False, 0.0, time.monotonic() + 60.0
     while time.monotonic() < deadline:
         cmd = ctrl.step(150.0, 300.0, 0.0, t)
-        if ctrl.legs[0].leg.field.policy is None:
+        if ctrl.partial and ctrl.legs[0].leg.field.policy is None:
             flew_stopgap = flew_stopgap or cmd.index >= 0
-            if not ctrl.partial:  # the whole stopgap route, to the goal, while the room still solves
-                assert ctrl.replanning and np.allclose(ctrl.legs[-1].leg.goal_world(), r.goal)
-                whole = len(ctrl.legs)
         elif ctrl.replans and not ctrl.replanning:
             break
         t += 1.0 / 3.0
         time.sleep(0.02)
-    assert flew_stopgap and whole > 1, ctrl.events
-    assert ctrl.legs[0].leg.field.policy is not None and len(ctrl.legs) == 1 and not ctrl.partial, ctrl.events
+    assert flew_stopgap and ctrl.legs[0].leg.field.policy is not None and not ctrl.partial, ctrl.events
     assert ctrl.legs[0].world.intersection(box3).area == 0.0
 
 

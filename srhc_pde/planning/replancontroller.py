@@ -70,8 +70,8 @@ class ReplanController:
         self._no_route = None  # (arena version, reason) while no route leads to the goal
 
     def _set_plan(self, legs: list, version: int, partial: bool = False) -> None:
-        """Fly ``legs`` from the first; ``partial``: the first new legs of a re-plan whose other legs
-        are still being solved (flown meanwhile; Stop at the last one's goal until they come)."""
+        """Fly ``legs`` from the first; ``partial``: the first new leg of a re-plan whose other legs
+        are still being solved (flown meanwhile; Stop at its goal until they come)."""
         self._partial = False if partial else None
         self.legs = list(legs)
         self._ctrl = SwitchingController([p.leg for p in self.legs], self.profile)
@@ -85,9 +85,8 @@ class ReplanController:
 
     @property
     def partial(self) -> bool:
-        """Whether :attr:`legs` are the first new legs of a re-plan whose later legs are still
-        solving (the last one's goal is not the final goal: the controller Stops there until they
-        come)."""
+        """Whether :attr:`legs` is the first new leg of a re-plan whose later legs are still solving
+        (its goal is not the final goal: the controller Stops there until they come)."""
         return self._partial is not None
 
     @property
@@ -103,8 +102,7 @@ class ReplanController:
         p = self._pending
         if p is None or self.done or self.ended or self._no_route is not None:  # the step would not take it
             return False
-        return p[2].done() or (p[0] == "pose" and bool(p[4])) or (p[0] == "rest of a partial plan"
-                                                                  and len(p[4]) > len(self.legs))
+        return p[2].done() or (p[0] == "pose" and bool(p[4]))
 
     @property
     def upcoming(self):
@@ -184,24 +182,12 @@ class ReplanController:
         self._pending = ("rest of a partial plan", 0, fut, planned_for, box)
         return None, True
 
-    def _extend(self) -> None:
-        """Fly on along the legs a re-plan published after its first (a stopgap route's), from the
-        leg being flown (the next one when the robot waits at its goal); the plan is partial until
-        its last leg ends at the goal. It counts as planned for the re-plan's arena version, so a
-        later change is checked against every leg."""
-        _, _, _, planned_for, box = self._pending
-        leg = self.leg + (1 if self._partial else 0)
-        done = bool(np.allclose(box[-1].leg.goal_world(), self.replanner.goal))
-        self._set_plan(list(box), planned_for, partial=not done)
-        self._ctrl.leg = min(leg, len(self.legs) - 1)
-
     def _complete(self, result, version: int) -> str | None:
-        """Extend the partial plan being flown with the whole re-plan (its first leg is that plan's),
-        or replace a stopgap route with it (flown from its first leg); the error's message if the
-        re-plan failed."""
+        """Extend the partial plan being flown with the whole re-plan (its first leg is that plan's);
+        the error's message if the re-plan failed."""
         if isinstance(result, str):
             return result
-        leg = self.leg + (1 if self._partial else 0) if result[0] is self.legs[0] else 0
+        leg = self.leg + (1 if self._partial else 0)
         self._set_plan(result, version)
         self._ctrl.leg = min(leg, len(self.legs) - 1)
         return None
@@ -244,9 +230,6 @@ class ReplanController:
         if t < self.last_t:
             return self._stop(f"time went backwards ({t:g} s after {self.last_t:g} s)")
         self.last_t = t
-        p = self._pending
-        if p is not None and p[0] == "rest of a partial plan" and len(p[4]) > len(self.legs):
-            self._extend()  # a stopgap route's later legs
         r = self.replanner
         version = r.version
         need_pose = self._wait_free and r.in_free_space(x, y)

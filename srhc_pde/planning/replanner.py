@@ -33,9 +33,9 @@ that turns slowly is not lost at a leg's side; it costs a policy iteration over 
 change (about a minute, cold, for the benchmark's 1.6 m room on 2 cores, against seconds a leg). A
 pose outside that leg (nearer a wall than the half-width) starts with a recovery leg to it. In the
 background (``blocking=False``), while a changed room's policy iteration runs, the robot flies a
-*stopgap*: the planner's route from its pose through the changed arena (quantized ω*, seconds to
-solve; its first leg as soon as that leg's field is ready, the others once theirs are), then the
-room leg, from wherever the robot is, as soon as it is ready.
+*stopgap*: the first leg of the planner's route from its pose through the changed arena (quantized
+ω*, seconds to solve), then the room leg as soon as it is ready (at the stopgap's goal it Stops
+until then).
 
 With ``blocking=True`` every re-plan finishes inside ``step`` and its seconds are reported as
 :attr:`Command.replan_s <srhc_pde.core.controller.Command.replan_s>` (for simulation); otherwise
@@ -415,9 +415,7 @@ class Replanner:
         :data:`RECOVERY_RING`) and a whole new route from there (or from the pose). The plan is
         rejoined only after the last leg in ``invalid`` (indices of legs an arena change reached).
         ``first``, a callable, is given the first new leg as soon as its field is ready while the
-        others are still being loaded or solved; with ``horizon="room"``, when the room's policy
-        iteration has to run, it is given a stopgap route's legs one by one instead (then the
-        result replaces that route rather than continuing it).
+        others are still being loaded or solved.
 
         The recovery leg's domain reaches a tightest-turn diameter further behind its start than a
         planned leg (its chord shorter by as much), and is cut from the planning free space and, within
@@ -516,24 +514,15 @@ class Replanner:
         return self._placed(plan_route(arena, (x, y, float(pose[2])), self.goal, s).legs, first=first)
 
     def _stopgap(self, pose, first) -> bool:
-        """Give ``first`` the legs of the planner's route from ``pose`` through the arena as it is
-        now, in order (the first as soon as its field is ready, the others once all are), to fly
-        while the room's policy iteration runs (background re-plans with ``horizon="room"``); False
-        when the planner has none (the robot then stands)."""
+        """Give ``first`` the first leg of the planner's route from ``pose`` through the arena as it
+        is now, to fly while the room's policy iteration runs (background re-plans with
+        ``horizon="room"``); False when the planner has none (the robot then stands)."""
         try:
             plan = plan_route(self.arena(), pose, self.goal, self.settings)
         except (PlanError, DomainError):  # no route from the pose (e.g. nearer a wall than the clearance)
             return False
         self.counts["stopgaps"] += 1
-        published = []
-
-        def early(leg):
-            published.append(leg)
-            first(leg)
-
-        names = [f"{self._version}:stopgap-{m.domain.name}" for m in plan.legs]
-        for leg in self._placed(plan.legs, names, first=early)[len(published):]:
-            first(leg)
+        first(self._placed(plan.legs[:1], [f"{self._version}:stopgap-{plan.legs[0].domain.name}"])[0])
         return True
 
     def _clear_points(self, clear, planning, p: np.ndarray, theta: float, reach: float):
