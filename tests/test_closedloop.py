@@ -14,7 +14,7 @@ from srhc_pde.core.grid import GOAL
 from srhc_pde.core.legs import Leg
 from srhc_pde.montecarlo.fieldestimate import hit_probability_mc
 from srhc_pde.montecarlo.missionsim import simulate_mission
-from srhc_pde.numerics.closedloop import closed_loop_field, extrapolated_success, mission_success_fields
+from srhc_pde.numerics.closedloop import CLOSED_LOOP_TOL, closed_loop_field, extrapolated_success, mission_success_fields
 
 
 @pytest.fixture(scope="module")
@@ -77,8 +77,22 @@ def test_all_straight_policy_reduces_to_g(coarse_fields, model):
     prof = load_profile(MESHES / "profiles" / "octoroach.toml")
     f = coarse_fields["straight"]
     straight = np.full(f.grid.shape, prof.names.index("Straight"))
-    p = closed_loop_field(f, prof, model, commands=straight)
+    p = closed_loop_field(f, prof, model, commands=straight, tol=1e-8)  # g's stop, not CLOSED_LOOP_TOL
     assert np.allclose(p.g, f.g, atol=1e-8)
+
+
+@pytest.mark.parametrize("profile", ["octoroach", "octoroach_slow"])
+def test_the_closed_loop_stop_leaves_p_near_a_tight_solve(medium_fields, model, profile):
+    """The closed loop stops at CLOSED_LOOP_TOL unless told: its true residual meets it, and p
+    lies within 1e-4 of a solve to 1e-12 (at the default resolution the measured worst case was
+    6.7e-5)."""
+    prof = load_profile(profile)
+    f = medium_fields["left"]
+    p = closed_loop_field(f, prof, model)
+    ref = closed_loop_field(f, prof, model, tol=1e-12)
+    assert p.meta["stats"]["residual"] <= CLOSED_LOOP_TOL
+    assert p.meta["stats"]["iterations"] < ref.meta["stats"]["iterations"]
+    assert np.abs(p.g - ref.g).max() <= 1e-4
 
 
 def test_chaining_multiplies_through(coarse_fields, model):

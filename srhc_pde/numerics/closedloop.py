@@ -25,7 +25,17 @@ from ..core.field import Field, FieldKind
 from ..core.grid import INTERIOR
 from ..core.legs import Leg, chained_goal
 
-__all__ = ["closed_loop_field", "mission_success_fields", "extrapolated_success"]
+__all__ = ["closed_loop_field", "mission_success_fields", "extrapolated_success", "CLOSED_LOOP_TOL"]
+
+#: The closed-loop solve's stop (true relative residual) unless the solver options give ``tol``.
+#: 1e-6 by measurement against solves to 1e-12 (scratch, default resolution; the fields' 1e-8 is
+#: for ω*, a derivative of log g, which a closed loop does not take): on the left, right and a
+#: 140 × 200 mm corridor leg, both profiles, p moves by at most 6.7e-5 (the 1e-8 stop: 9.0e-7) in
+#: one step fewer (5–6 instead of 6–8); chained, the 8-leg slow-profile plan through the clutter
+#: room's mission success by 5.0e-6 and its fields by at most 7.3e-5 (48 steps instead of 58, the
+#: chain 27.6 s against 33.2 s), the 13-leg slalom's by 7.4e-6 (70 steps instead of 85). The
+#: closed-loop PDE's own error against Monte Carlo is up to 0.048 (README, "Known limits").
+CLOSED_LOOP_TOL = 1e-6
 
 
 def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np.ndarray | None = None,
@@ -44,6 +54,9 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
         Dirichlet data on the goal (chaining: the next leg's success probability).
     commands : (nx, ny, nθ) int array, optional
         Command index per node; default the quantized ω* (:func:`node_commands`).
+    solver, **solver_options
+        As for :func:`~srhc_pde.numerics.solvers.make_solver`; ``tol`` defaults to
+        :data:`CLOSED_LOOP_TOL`.
     h, n_theta : optional
         Solve on this grid instead of the field's, each node commanded as the controller commands
         at that state (:func:`~srhc_pde.core.feedback.applied_commands`: the quantized *interpolated*
@@ -78,7 +91,7 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
                             scheme=field.meta.get("scheme", "upwind"), domain=field.domain, classes=c)
     system = family.system()
     assembly_s = time.perf_counter() - t0
-    p, stats = make_solver(solver, **solver_options)(system.A, system.b, family=family)
+    p, stats = make_solver(solver, **{"tol": CLOSED_LOOP_TOL, **solver_options})(system.A, system.b, family=family)
     stats["assembly_s"] = assembly_s
     full = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)
     rate = np.where(cmd >= 0, profile.rates[np.maximum(cmd, 0)], 0.0)

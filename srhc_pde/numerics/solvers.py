@@ -58,7 +58,8 @@ class Solver:
         field, and the quantized ω* command changes at 0.016–0.057 % of the interior nodes, none
         where g > 1e-3 (at 1e-10: 1.2e-10 – 9.8e-9 and 0.0001–0.001 %), in 1–2 fewer steps. A
         looser 1e-6 moves commands where g > 1e-3 (0.0001–0.0006 % of those nodes) and at
-        0.24–0.79 % of all.
+        0.24–0.79 % of all. (Closed-loop fields, which take no ω*, stop at
+        :data:`~srhc_pde.numerics.closedloop.CLOSED_LOOP_TOL` unless told.)
     maxiter : int
         Krylov iteration budget, over all restarts.
     accel : str
