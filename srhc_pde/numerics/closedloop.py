@@ -31,7 +31,7 @@ __all__ = ["closed_loop_field", "mission_success_fields", "extrapolated_success"
 #: 1e-6 by measurement against solves to 1e-12 (scratch, default resolution; the fields' 1e-8 is
 #: for ω*, a derivative of log g, which a closed loop does not take): on the left, right and a
 #: 140 × 200 mm corridor leg, both profiles, p moves by at most 6.7e-5 (the 1e-8 stop: 9.0e-7) in
-#: one step fewer (5–6 instead of 6–8); chained, the 8-leg slow-profile plan through the clutter
+#: one or two steps fewer (5–6 instead of 6–8); chained, the 8-leg slow-profile plan through the clutter
 #: room's mission success by 5.0e-6 and its fields by at most 7.3e-5 (48 steps instead of 58, the
 #: chain 27.6 s against 33.2 s), the 13-leg slalom's by 7.4e-6 (70 steps instead of 85). The
 #: closed-loop PDE's own error against Monte Carlo is up to 0.048 (README, "Known limits").
