@@ -115,7 +115,8 @@ def _runs(args):
         fixed = None if replanning else SwitchingController([p.leg for p in base], r.profile)
         flown = _Capped(ctrl) if replanning else fixed
         state = {"box": None, "entered": False, "latency": [], "solved": r.counts["solved"], "event": None,
-                 "wall": time.perf_counter(), "replanning": False, "follower_wait": 0.0, "policy_latency": []}
+                 "wall": time.perf_counter(), "replanning": False, "follower_wait": 0.0, "policy_event": None,
+                 "policy_latency": []}
 
         def on_step(t, q, cmd, state=state):
             solved = r.counts["solved"]
@@ -209,7 +210,7 @@ def _background_latency(ctrl, cmd, state, solved) -> None:
         t0, _, solved0 = state["event"]
         state["latency"].append((now - t0, solved - solved0))
         state["event"] = None
-    pe, cur = state.get("policy_event"), ctrl.legs[ctrl.leg]
+    pe, cur = state["policy_event"], ctrl.legs[ctrl.leg]
     if pe is not None and cmd.index >= 0 and id(cur) not in pe[1] and cur.leg.field.policy is not None:
         state["policy_latency"].append(now - pe[0])  # horizon room: a new room leg flown (after any stopgap)
         state["policy_event"] = None
