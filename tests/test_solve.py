@@ -163,3 +163,11 @@ def test_slow_steps_deepen_the_angular_hierarchy(model, monkeypatch):
     flat = srhc_pde.solve_field(room, model, h=10.0, n_theta=32, tol=1e-10)
     assert flat.stats["levels"] == 1 and flat.stats["iterations"] > 2 * deep.stats["iterations"], flat.stats
     assert np.max(np.abs(deep.g - flat.g)) < 1e-7
+
+
+def test_residual_norm_without_blas_matches_numpy():
+    from srhc_pde.numerics.sweeps import norm
+
+    rng = np.random.default_rng(3)
+    for v in (rng.standard_normal(1_000_003), rng.random(7) * 1e-150, np.zeros(5), np.array([3.0, -4.0])):
+        assert norm(v) == pytest.approx(float(np.linalg.norm(v)), rel=1e-13, abs=0.0)

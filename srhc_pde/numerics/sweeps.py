@@ -22,7 +22,20 @@ import numpy as np
 
 from .orderings import MultigridFamily
 
-__all__ = ["SweepSmoother", "QuadrantSmoother", "KrylovPreconditioner", "SweepPreconditioner", "AngularMultigrid"]
+__all__ = ["SweepSmoother", "QuadrantSmoother", "KrylovPreconditioner", "SweepPreconditioner", "AngularMultigrid",
+           "norm"]
+
+
+def norm(v: np.ndarray) -> float:
+    """The Euclidean norm of a 1-d float array, without BLAS.
+
+    ``np.linalg.norm`` calls OpenBLAS's ``ddot``, which on vectors this long starts its worker
+    threads, and they spin for a while after every call: on a 2-core machine that takes the
+    other core from a second solve (a plan's workers) or the cache writer for nothing, since a
+    dot product of this size is bound by memory bandwidth (two left and right solves side by
+    side: 2.9-3.3 s instead of 4.0-4.5 s, scratch). numpy's own sum-of-products loop does not.
+    """
+    return float(np.sqrt(np.einsum("i,i->", v, v)))
 
 
 def _gs(M, x, b):
@@ -155,10 +168,10 @@ class KrylovPreconditioner:
         import scipy.sparse.linalg as spla
 
         A, n = self.A, self.A.shape[0]
-        bnorm = float(np.linalg.norm(b)) or 1.0
+        bnorm = norm(b) or 1.0
         x = np.array(x0, dtype=float)
         r = b - A @ x
-        first = last = float(np.linalg.norm(r)) or 1.0
+        first = last = norm(r) or 1.0
         residuals.append(1.0)
         if last <= tol * bnorm:  # a warm start that already meets the tolerance
             return x, 0
@@ -166,7 +179,7 @@ class KrylovPreconditioner:
         while len(residuals) <= maxiter:
             step = x + self.apply(r)
             r_step = b - A @ step
-            now = float(np.linalg.norm(r_step))
+            now = norm(r_step)
             if now > self.contraction * last:
                 if self.deepen():  # the step again, with the deeper hierarchy
                     slow = 0
