@@ -116,3 +116,23 @@ def test_only_piecewise_constant_coefficients_come_from_tables(domains, model):
     fine = Discretization(grid, labels, speed, model.sigma, scheme="aligned", domain=d, classes=np.arange(n) % 3 > 0)
     slow = Discretization(grid, labels, speed, model.sigma, scheme="aligned", domain=d, from_tables=False)
     _assert_same_system(fine, slow, 16)
+
+
+@pytest.mark.parametrize("classes", [False, True])
+def test_the_matrix_is_the_same_written_in_small_blocks(domains, model, monkeypatch, classes):
+    """table_matrix writes a few planar nodes at a time (and across the quadrant groups' ends)."""
+    import functools
+
+    from srhc_pde.numerics import tablerows
+
+    d = domains["left"]
+    field = srhc_pde.solve_field(d, model, h=3.0, n_theta=16)
+    prof = srhc_pde.load_profile("octoroach_slow")
+    c = node_commands(field, prof).ravel()[field.grid.nodes_labelled(field.labels, INTERIOR)]
+    args = (field.grid, field.labels, prof.speeds[c] if classes else model.v, model.sigma)
+    kw = dict(omega=prof.rates[c], classes=c) if classes else {}
+    whole = Discretization(*args, scheme="aligned", domain=d, **kw).system().A
+    monkeypatch.setattr(tablerows, "table_matrix", functools.partial(tablerows.table_matrix, block=7 * 16))
+    small = Discretization(*args, scheme="aligned", domain=d, **kw)
+    _assert_same_system(small, Discretization(*args, scheme="aligned", domain=d, from_tables=False, **kw), 16)
+    assert (small.system().A != whole).nnz == 0

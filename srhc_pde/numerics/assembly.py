@@ -378,7 +378,7 @@ def build_table_system(grid: Grid, labels: np.ndarray, speed, sigma: float, goal
     first[irr] = np.arange(len(irr)) * nt
     ordering = quadrant_ordering(grid, unknowns)
     perm = ordering[0]
-    A = table_matrix(grid, pflat, perm, regular, table,
+    A = table_matrix(grid, pflat, ordering, regular, table,
                      (first, np.cumsum(np.concatenate(counts)), np.concatenate(indices), np.concatenate(data)),
                      classes=classes)
     return LinearSystem(A, b[perm], unknowns[perm], node_values), ordering

@@ -24,17 +24,19 @@ from ..core.grid import INTERIOR, Grid
 __all__ = ["regular_rows", "table_matrix"]
 
 
-def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.ndarray, table, irregular_rows,
+def table_matrix(grid: Grid, pflat: np.ndarray, ordering, regular: np.ndarray, table, irregular_rows,
                  block: int = 1 << 18, classes: np.ndarray | None = None):
-    """The CSR matrix in the order ``perm`` (position → assembled unknown number).
+    """The CSR matrix in the quadrant order ``ordering`` (:func:`~srhc_pde.numerics.orderings.quadrant_ordering`).
 
     Parameters
     ----------
     grid : Grid
     pflat : (P,) int64
         Planar flat index of each interior planar node (rank order).
-    perm : (n,) int64
-        The row and column order: position → unknown number ``rank·nθ + k``.
+    ordering : tuple
+        ``(perm, bounds, forward)`` of :func:`~srhc_pde.numerics.orderings.quadrant_ordering`:
+        ``perm`` maps a position to the assembled unknown number ``rank·nθ + k``; within group g,
+        position ``bounds[g] + i·m + j`` holds the group's i-th planar node at its j-th heading.
     regular : (P,) bool
         Planar nodes whose rows come from ``table`` (:func:`regular_rows`).
     table : tuple
@@ -52,51 +54,89 @@ def table_matrix(grid: Grid, pflat: np.ndarray, perm: np.ndarray, regular: np.nd
     -------
     scipy.sparse.csr_matrix
         Column indices unsorted within a row (Gauss–Seidel and products do not need them sorted).
+
+    Notes
+    -----
+    Written group by group in blocks of planar nodes, so that a block's headings are a second
+    array axis: with one class the table's entries are the same down each column and are
+    broadcast, not gathered, and a column's position is looked up in a (nθ, P) table of positions
+    whose rows a block reads almost in order (0.6× the time of looking positions up per row by
+    unknown number, scratch, warm; the same matrix entry by entry).
     """
     import scipy.sparse as sp
 
-    nt, n = grid.n_theta, len(perm)
-    rank_of = np.full(grid.nx * grid.ny, -1, dtype=np.int64)
-    rank_of[pflat] = np.arange(len(pflat))
-    position = np.empty(n, dtype=np.int64)
-    position[perm] = np.arange(n)
+    perm, bounds = ordering[0], ordering[1]
+    nt, n, P = grid.n_theta, len(perm), len(pflat)
+    itype = np.int32 if n < 2**31 else np.int64
+    rank_of = np.full(grid.nx * grid.ny, -1, dtype=itype)
+    rank_of[pflat] = np.arange(P, dtype=itype)
+    groups = []  # (first position, headings m, the headings, the planar nodes in order)
+    where = np.empty((nt, P), dtype=itype)  # where[k, rank]: the position of unknown rank·nθ + k
+    for g in range(len(bounds) - 1):
+        b0, b1 = int(bounds[g]), int(bounds[g + 1])
+        if b1 > b0:
+            m = (b1 - b0) // P
+            heads, order = perm[b0:b0 + m] % nt, perm[b0:b1:m] // nt
+            where[heads[:, None], order[None, :]] = b0 + np.arange(P)[None, :] * m + np.arange(m)[:, None]
+            groups.append((b0, m, heads, order))
+    where = where.ravel()
     off, head, rate, diag = table
     used = rate != 0  # the table's jumps come first in each heading's row (regular_rows)
-    width = 1 + used.sum(axis=1)  # entries of a regular row, by heading (diagonal first)
+    width = 1 + used.sum(axis=1)  # entries of a regular row, by table row (diagonal first)
     first, ip, ind, dat = irregular_rows
-    itype = np.int32 if n < 2**31 else np.int64
-    r, k = np.divmod(perm, nt)
-    reg = regular[r]
-    local = np.where(reg, 0, first[r] + k)
-    indptr = np.zeros(n + 1, dtype=np.int64)  # written once, block by block (no copies to join)
-    t = k if classes is None else classes[perm] * nt + k  # table row of each position
-    np.cumsum(np.where(reg, width[t], ip[local + 1] - ip[local]), out=indptr[1:])
-    del r, k, t, local
-    indices = np.empty(int(indptr[-1]), dtype=itype)
-    data = np.empty(len(indices))
-    for lo in range(0, n, block):
-        r, k = np.divmod(perm[lo:lo + block], nt)
-        start = indptr[lo:lo + len(r)]
-        ri, ii = np.flatnonzero(reg[lo:lo + block]), np.flatnonzero(~reg[lo:lo + block])
-        at, kr = start[ri], k[ri]
-        if classes is not None:
-            kr = kr + classes[perm[lo:lo + block][ri]] * nt
-        indices[at] = lo + ri
-        data[at] = diag[kr]
-        base = pflat[r[ri]]
+    cls = None if classes is None else classes.reshape(P, nt)
+    step = max(1, block // nt)
+
+    def blocks():
+        for b0, m, heads, order in groups:
+            for lo in range(0, P, step):
+                R = order[lo:lo + step]
+                yield b0, m, heads, R, b0 + (lo + np.arange(len(R)))[:, None] * m + np.arange(m)[None, :]
+
+    def table_row(R, heads):  # (len(R), m) table rows, or (1, m) with one class
+        return heads[None, :] if cls is None else cls[R][:, heads] * nt + heads[None, :]
+
+    indptr = np.zeros(n + 1, dtype=np.int64)  # row lengths first, then summed in place
+    for b0, m, heads, R, rows in blocks():
+        lens = np.broadcast_to(width[table_row(R, heads)], rows.shape).copy()
+        ii = np.flatnonzero(~regular[R])
+        loc = first[R[ii]][:, None] + heads[None, :]
+        lens[ii] = ip[loc + 1] - ip[loc]
+        indptr[1 + rows.ravel()] = lens.ravel()
+    np.cumsum(indptr, out=indptr)
+    nnz = int(indptr[-1])
+    indices = np.empty(nnz, dtype=itype)
+    data = np.empty(nnz)
+    for b0, m, heads, R, rows in blocks():
+        reg = regular[R]
+        ri, ii = np.flatnonzero(reg), np.flatnonzero(~reg)
+        at = indptr[rows[ri]]
+        t = table_row(R[ri], heads)
+        indices[at] = rows[ri]
+        data[at] = diag[t]
+        base = pflat[R[ri]][:, None]
         for e in range(off.shape[1]):
-            rows = np.flatnonzero(used[kr, e])
-            ke = kr[rows]
-            indices[at[rows] + 1 + e] = position[rank_of[base[rows] + off[ke, e]] * nt + head[ke, e]]
-            data[at[rows] + 1 + e] = -rate[ke, e]
+            if cls is None:  # one class: the same jump down each column
+                cols = used[heads, e]
+                te = heads[cols][None, :]
+                dst = at[:, cols] + 1 + e
+                nb = rank_of[base + off[te, e]]
+            else:
+                u = used[t, e]
+                te = t[u]
+                dst = at[u] + 1 + e
+                nb = rank_of[np.broadcast_to(base, t.shape)[u] + off[te, e]]
+            indices[dst] = where[head[te, e] * P + nb]
+            data[dst] = -rate[te, e]
         # the other rows: their CSR rows, columns renumbered
-        local = first[r[ii]] + k[ii]
-        lens = ip[local + 1] - ip[local]
-        step = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
-        src, dst = np.repeat(ip[local], lens) + step, np.repeat(start[ii], lens) + step
-        indices[dst] = position[ind[src]]
+        loc = (first[R[ii]][:, None] + heads[None, :]).ravel()
+        lens = ip[loc + 1] - ip[loc]
+        within = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
+        src, dst = np.repeat(ip[loc], lens) + within, np.repeat(indptr[rows[ii].ravel()], lens) + within
+        r2, k2 = np.divmod(ind[src], nt)
+        indices[dst] = where[k2 * P + r2]
         data[dst] = dat[src]
-    A = sp.csr_matrix((data, indices, indptr.astype(itype)), shape=(n, n))
+    A = sp.csr_matrix((data, indices, indptr.astype(itype) if nnz < 2**31 else indptr), shape=(n, n))
     A.has_sorted_indices = False
     return A
 
