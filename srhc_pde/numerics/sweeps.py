@@ -29,11 +29,12 @@ __all__ = ["SweepSmoother", "QuadrantSmoother", "KrylovPreconditioner", "SweepPr
 def norm(v: np.ndarray) -> float:
     """The Euclidean norm of a 1-d float array, without BLAS.
 
-    ``np.linalg.norm`` calls OpenBLAS's ``ddot``, which on vectors this long starts its worker
-    threads, and they spin for a while after every call: on a 2-core machine that takes the
-    other core from a second solve (a plan's workers) or the cache writer for nothing, since a
-    dot product of this size is bound by memory bandwidth (two left and right solves side by
-    side: 2.9-3.3 s instead of 4.0-4.5 s, scratch). numpy's own sum-of-products loop does not.
+    ``np.linalg.norm`` calls OpenBLAS's ``ddot``, which on vectors this long wakes its worker
+    threads, and they spin for a while after every call: a default solve took 1.5 s of CPU for
+    0.9 s of wall time. On a 2-core machine that takes the second core from a second solve (a
+    plan's workers) or the cache writer, for a product bound by memory bandwidth. numpy's own
+    sum-of-products loop does not (the default left and right fields solved side by side in two
+    fresh processes: 1.27–1.49 s each against 1.62–1.93 s, scratch, 4 runs alternating).
     """
     return float(np.sqrt(np.einsum("i,i->", v, v)))
 
