@@ -51,8 +51,17 @@ FORMAT_VERSION = 2
 
 def omega_from_g(g: np.ndarray, sigma2: np.ndarray | float, dtheta: float) -> np.ndarray:
     """Node values of ω* = σ² ∂θ log g for ``g`` of shape ``(..., nθ)`` (see module docstring)."""
-    logg = np.log(np.maximum(g, G_FLOOR))
-    return sigma2 * (np.roll(logg, -1, axis=-1) - np.roll(logg, 1, axis=-1)) / (2 * dtheta)
+    logg = np.maximum(g, G_FLOOR)
+    np.log(logg, out=logg)
+    out = np.roll(logg, -1, axis=-1)
+    out -= np.roll(logg, 1, axis=-1)
+    del logg
+    if np.ndim(sigma2) == 0:
+        out *= sigma2
+    else:
+        out = sigma2 * out
+    out /= 2 * dtheta
+    return out
 
 
 def omega_from_pair(g_up, g_down, sigma2, dtheta: float):

@@ -199,7 +199,9 @@ def _solve_pde(domain: Domain, model: DubinsModel, grid: Grid, scheme: str, slv,
             f"solution leaves [0, 1] by {violation:.2e} (> {allowance:g}): the discrete maximum "
             "principle is violated, so the solve is not trustworthy; tighten tol or change solver"
         )
-    g = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)
+    g = system.full(p)
+    del family, system, p  # both levels' matrices go before g and ω* are written (peak memory)
+    g = np.clip(g, 0.0, 1.0, out=g).reshape(grid.shape)
     if model.sigma_is_constant:
         sigma2 = model.sigma**2
     else:

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..core.errors import ArgumentError, SolverError
 from .orderings import MultigridFamily
-from .sweeps import norm
+from .sweeps import norm, residual_vector
 
 __all__ = ["Solver", "make_solver", "SOLVERS"]
 
@@ -176,7 +176,7 @@ class Solver:
                 x, info = _krylov(ml, b, x, inner_tol, self.accel, self.maxiter - its, res)
                 its += max(len(res) - 1, 1)
                 history += [float(r) for r in res[1:]]
-                true = norm(b - A @ x) / bnorm
+                true = norm(residual_vector(A, x, b)) / bnorm
                 if true <= self.tol:
                     break
                 # the Krylov method measured a different (preconditioned) residual: ask it for more
@@ -186,7 +186,7 @@ class Solver:
                          krylov_residuals=[r / first for r in history], krylov_info=int(info))
             if hasattr(ml, "levels"):
                 stats.update(levels=len(ml.levels), operator_complexity=float(ml.operator_complexity()))
-        residual = norm(b - A @ x) / bnorm
+        residual = norm(residual_vector(A, x, b)) / bnorm
         stats["residual"] = residual
         if not np.all(np.isfinite(x)):
             raise SolverError(f"{name} solver returned non-finite values ({n} unknowns)")

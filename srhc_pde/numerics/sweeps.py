@@ -23,7 +23,7 @@ import numpy as np
 from .orderings import MultigridFamily
 
 __all__ = ["SweepSmoother", "QuadrantSmoother", "KrylovPreconditioner", "SweepPreconditioner", "AngularMultigrid",
-           "norm"]
+           "norm", "residual_vector"]
 
 
 def norm(v: np.ndarray) -> float:
@@ -37,6 +37,12 @@ def norm(v: np.ndarray) -> float:
     fresh processes: 1.27–1.49 s each against 1.62–1.93 s, scratch, 4 runs alternating).
     """
     return float(np.sqrt(np.einsum("i,i->", v, v)))
+
+
+def residual_vector(A, x, b):
+    """``b − A x`` in one new vector (not two: a solve's peak memory is its time in a fresh process)."""
+    out = A @ x
+    return np.subtract(b, out, out=out)
 
 
 def _gs(M, x, b):
@@ -171,15 +177,16 @@ class KrylovPreconditioner:
         A, n = self.A, self.A.shape[0]
         bnorm = norm(b) or 1.0
         x = np.array(x0, dtype=float)
-        r = b - A @ x
+        r = residual_vector(A, x, b)
         first = last = norm(r) or 1.0
         residuals.append(1.0)
         if last <= tol * bnorm:  # a warm start that already meets the tolerance
             return x, 0
         slow = 0  # stationary steps in a row that cut the residual less than deepen_above
         while len(residuals) <= maxiter:
-            step = x + self.apply(r)
-            r_step = b - A @ step
+            step = self.apply(r)
+            step += x
+            r_step = residual_vector(A, step, b)
             now = norm(r_step)
             if now > self.contraction * last:
                 if self.deepen():  # the step again, with the deeper hierarchy
@@ -282,7 +289,7 @@ class AngularMultigrid(KrylovPreconditioner):
             return sm.smooth(x, r, self.coarse_sweeps)
         sm.smooth(x, r)
         fam = self.family  # restriction and prolongation act on the flat (planar node, θ) order
-        rc = fam.layout(nt // 2, self._restrict(fam.natural(nt, r - sm.A @ x), nt))
+        rc = fam.layout(nt // 2, self._restrict(fam.natural(nt, residual_vector(sm.A, x, r)), nt))
         ec = self._vcycle(level + 1, np.ascontiguousarray(rc))
         x += fam.layout(nt, self._prolong(fam.natural(nt // 2, ec), nt // 2))
         return sm.smooth(x, r)
