@@ -36,6 +36,7 @@ def norm(v: np.ndarray) -> float:
     sum-of-products loop does not (the default left and right fields solved side by side in two
     fresh processes: 1.27–1.49 s each against 1.62–1.93 s, scratch, 4 runs alternating).
     """
+    v = np.asarray(v, dtype=float)  # (no copy for a float vector; an integer one would sum in integers)
     return float(np.sqrt(np.einsum("i,i->", v, v)))
 
 
