@@ -60,7 +60,7 @@ def table_matrix(grid: Grid, pflat: np.ndarray, ordering, regular: np.ndarray, t
     Written group by group in blocks of planar nodes, so that a block's headings are a second
     array axis: with one class the table's entries are the same down each column and are
     broadcast, not gathered, and a column's position is looked up in a (nθ, P) table of positions
-    whose rows a block reads almost in order (0.6× the time of looking positions up per row by
+    whose rows a block reads almost in order (0.5–0.75× the time of looking positions up per row by
     unknown number, scratch, warm; the same matrix entry by entry).
     """
     import scipy.sparse as sp
