@@ -169,5 +169,6 @@ def test_residual_norm_without_blas_matches_numpy():
     from srhc_pde.numerics.sweeps import norm
 
     rng = np.random.default_rng(3)
-    for v in (rng.standard_normal(1_000_003), rng.random(7) * 1e-150, np.zeros(5), np.array([3.0, -4.0]), np.array([3, 4]), np.full(4, 2**40)):
+    for v in (rng.standard_normal(1_000_003), rng.random(7) * 1e-150, np.zeros(5), np.array([3.0, -4.0]),
+              np.array([3, 4]), np.full(4, 2**40)):
         assert norm(v) == pytest.approx(float(np.linalg.norm(v)), rel=1e-13, abs=0.0)

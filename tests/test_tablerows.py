@@ -120,7 +120,7 @@ def test_only_piecewise_constant_coefficients_come_from_tables(domains, model):
 
 @pytest.mark.parametrize("classes", [False, True])
 def test_the_matrix_is_the_same_written_in_small_blocks(domains, model, monkeypatch, classes):
-    """table_matrix writes a few planar nodes at a time (and across the quadrant groups' ends)."""
+    """table_matrix writes each quadrant group a few planar nodes at a time (7 a block here)."""
     import functools
 
     from srhc_pde.numerics import tablerows
