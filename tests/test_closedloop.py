@@ -184,3 +184,42 @@ def test_chained_closed_loop_fields_are_cached_by_everything_they_depend_on(coar
     assert len(solves) == 3 and alone[0].field is alone[1].field
     assert np.array_equal(alone[0].field.g, first[1].field.g)
     assert len(list(tmp_path.glob("closed-*.npz"))) == 5  # 2 + leg 0 moved + 2 of the other profile
+
+
+def test_a_chain_on_two_workers_is_the_chain_solved_in_order(coarse_fields, model, tmp_path):
+    """closed_loop_legs(workers=2): each leg's system is prepared on one process while the next leg
+    solves on the other; the fields are bitwise those of the chain solved in order, also when a
+    leg in the middle comes from the cache (its neighbours then solve on either side of it)."""
+    from srhc_pde.missions.fields import closed_loop_legs
+
+    prof = load_profile(MESHES / "profiles" / "octoroach_slow.toml")
+    f, g = coarse_fields["straight"], coarse_fields["left"]
+    legs = [Leg(f, Pose(0.0, 0.0, 0.0)), Leg(g, Pose(200.0, 0.0, 0.0)), Leg(f, Pose(290.0, 90.0, 1.5707963)),
+            Leg(f, Pose(290.0, 290.0, 1.5707963))]
+    want = mission_success_fields(legs, prof, model)
+    assert 0.05 < want[0].probability(np.zeros((1, 3)))[0] < 0.95  # the chain's goal data matter
+    for cache in ("both", "middle"):
+        if cache == "middle":  # only leg 2's entry kept
+            for path in (tmp_path / "both").glob("closed-*.npz"):
+                if closed_loop_legs(legs, prof, model, tmp_path / "both")[2].field.meta["cache_key"] not in path.name:
+                    path.unlink()
+        got = closed_loop_legs(legs, prof, model, tmp_path / "both", workers=2)
+        for a, b in zip(got, want):
+            assert np.array_equal(a.field.g, b.g) and np.array_equal(a.field.omega_nodes, b.omega_nodes)
+    assert len(list((tmp_path / "both").glob("closed-*.npz"))) == 4
+
+
+def test_a_closed_loop_prepared_before_its_goal_data_is_the_same_field(coarse_fields, model, profile):
+    """prepare_closed_loop assembles and sets up without the goal data; solve adds them (to b and
+    the goal nodes only): the field of closed_loop_field, and solved once."""
+    from srhc_pde.numerics.closedloop import prepare_closed_loop
+
+    f = coarse_fields["left"]
+    goal = lambda q: 0.3 + 0.5 * np.cos(q[:, 2]) ** 2  # noqa: E731 - varies over the goal
+    problem = prepare_closed_loop(f, profile, model)
+    got, want = problem.solve(goal), closed_loop_field(f, profile, model, goal_value=goal)
+    assert np.array_equal(got.g, want.g)
+    goal_nodes = np.repeat(f.labels.ravel() == GOAL, f.grid.n_theta)
+    assert np.allclose(got.g.ravel()[goal_nodes], goal(f.grid.node_states(np.flatnonzero(goal_nodes))))
+    with pytest.raises(ArgumentError, match="solved already"):
+        problem.solve(1.0)

@@ -360,3 +360,29 @@ def test_quadrant_ordering_is_the_group_major_lattice_order(domains):
     g = group[A.row[off]]
     ahead = pos[A.col[off]] - pos[A.row[off]]
     assert np.all(np.where(forward[g], ahead < 0, ahead > 0))
+
+
+@pytest.mark.parametrize("scheme", ["aligned", "upwind"])
+@pytest.mark.parametrize("from_tables", [True, False])
+def test_goal_data_given_after_assembly_give_the_same_system(domains, scheme, from_tables):
+    """goal_value=DEFERRED: the matrix is the same, b and the node values lack the goal's data
+    (here all zero: the walls' data are 0), and with_goal adds them: b equal to 1e-15 relative and the node values exactly
+    those assembled with the goal data, for a goal value that varies over the goal."""
+    from srhc_pde.numerics.assembly import DEFERRED, Discretization
+
+    d = domains["left"]
+    grid = make_grid(d, 4.0, 16)
+    labels = classify_nodes(grid, d)
+    goal = lambda q: 0.5 + 0.4 * np.cos(q[:, 2]) * np.sin(q[:, 0] / 50.0)  # noqa: E731
+
+    def system(goal_value):
+        return Discretization(grid, labels, 100.0, 0.5, goal_value=goal_value, scheme=scheme, domain=d,
+                              from_tables=from_tables).system()
+
+    want, later = system(goal), system(DEFERRED)
+    assert want.goal is None and len(later.goal.rows) > 0
+    assert (want.A != later.A).nnz == 0
+    assert np.all(later.node_values == 0.0) and np.all(later.b == 0.0)  # the walls' data are 0
+    got = later.with_goal(goal)
+    assert got.goal is None and np.allclose(got.b, want.b, rtol=1e-15, atol=1e-15 * np.abs(want.b).max())
+    assert np.array_equal(got.node_values, want.node_values)

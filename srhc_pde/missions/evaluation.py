@@ -35,14 +35,15 @@ def leg_success_pde(legs, profile, model, starts, cache_dir=None, **grid) -> lis
     return [float(leg.field.probability(np.asarray(q)[None])[0]) for leg, q in zip(solved, starts)]
 
 
-def mission_success_pde(legs, profile, model, start_local, cache_dir=None, **grid) -> float:
+def mission_success_pde(legs, profile, model, start_local, cache_dir=None, workers: int = 1, **grid) -> float:
     """The whole mission's closed-loop success probability (PDE, legs chained) from leg 0's local
     start state; for chained best-policy legs that is p* itself. The chained fields are cached
-    (:func:`~srhc_pde.missions.fields.closed_loop_legs`); ``grid`` as in :func:`leg_success_pde`."""
+    (:func:`~srhc_pde.missions.fields.closed_loop_legs`, on two processes with ``workers`` ≥ 2);
+    ``grid`` as in :func:`leg_success_pde`."""
     q = np.asarray(start_local)[None]
     if legs[0].field.policy is not None:
         return float(legs[0].field.probability(q)[0])
-    return float(closed_loop_legs(legs, profile, model, cache_dir, **grid)[0].field.probability(q)[0])
+    return float(closed_loop_legs(legs, profile, model, cache_dir, workers=workers, **grid)[0].field.probability(q)[0])
 
 
 def mission_monte_carlo(controller, legs, model, start, runs: int, hold_s: float, seed: int = 0,
@@ -118,7 +119,7 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     say("closed-loop success probability (PDE), per leg and chained"
         + ("" if closed_loop_h is None else f", on grids of h = {closed_loop_h:g} mm"))
     per_leg = leg_success_pde(legs, mission.profile, mission.model, starts, cache_dir, **grid)
-    p_mission = mission_success_pde(legs, mission.profile, mission.model, starts[0], cache_dir, **grid)
+    p_mission = mission_success_pde(legs, mission.profile, mission.model, starts[0], cache_dir, workers, **grid)
     extrapolated = _extrapolated(mission, legs, starts, closed_loop_h, per_leg, p_mission, say, cache_dir)
     mc_sampled, mc_cont = mission_monte_carlo(ctrl, legs, mission.model, mission.start, runs, hold, seed,
                                               continuous_runs, say, workers=workers, scheduler=scheduler, record=50)

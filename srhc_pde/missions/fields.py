@@ -77,38 +77,141 @@ def _chain_path(cache: Path, prefix: str, legs, i: int, key: str) -> Path:
     return cache / f"{prefix}-{legs[i].field.domain.name}-{key}.npz"
 
 
-def _chain(legs, profile, model, cache_dir, progress, chained, prefix: str, what: str, solve, extra=lambda i: ()):
+def _chain(legs, profile, model, cache_dir, progress, chained, prefix: str, what: str, solve, extra=lambda i: (),
+           pipeline=None):
     """Cached per-leg fields of ``solve(field, goal_value)``, last leg first (leg i's goal data
-    are leg i+1's result when ``chained``, else 1); ``extra(i)``: more of leg i's key."""
+    are leg i+1's result when ``chained``, else 1); ``extra(i)``: more of leg i's key.
+
+    ``pipeline(todo)``, when given and more than one chained leg is to be solved: a
+    :class:`_ChainPipeline` for the legs ``todo`` (in solve order), which solves them instead."""
     from concurrent.futures import ThreadPoolExecutor
 
     from ..numerics.assembly import SCHEME_REVISION
 
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     out = [None] * len(legs)
+    keys = [_chain_key(legs, i, chained, profile, model, *extra(i)) for i in range(len(legs))]
+    paths = [_chain_path(cache, prefix, legs, i, keys[i]) for i in range(len(legs))]
+    todo = [i for i in range(len(legs) - 1, -1, -1)
+            if keys[i] not in keys[i + 1:] and not paths[i].is_file()]
+    # started before the cache writer's thread, so that its processes are not forked while that writes
+    pipe = pipeline(todo) if pipeline is not None and chained and len(todo) > 1 else None
     done: dict = {}  # key → field, for legs that share one (unchained legs of the same field)
-    # entries are compressed and written on a thread while the next leg solves (zlib lets go of the GIL)
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="srhc-cache-writer") as writer:
-        for i in range(len(legs) - 1, -1, -1):
-            last = i == len(legs) - 1 or not chained
-            goal = 1.0 if last else chained_goal(legs[i], out[i + 1])
-            field = legs[i].field
-            key = _chain_key(legs, i, chained, profile, model, *extra(i))
-            name = field.domain.name
-            if key in done:
-                out[i] = Leg(done[key], legs[i].pose, legs[i].name)
-                continue
+    try:
+        # entries are compressed and written on a thread while the next leg solves (zlib lets go of the GIL)
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="srhc-cache-writer") as writer:
+            for i in range(len(legs) - 1, -1, -1):
+                last = i == len(legs) - 1 or not chained
+                field, key, name = legs[i].field, keys[i], legs[i].field.domain.name
+                if key in done:
+                    out[i] = Leg(done[key], legs[i].pose, legs[i].name)
+                    continue
 
-            def make(field=field, goal=goal, i=i, name=name, key=key):
-                if progress:
-                    progress(f"{what} for leg {i} ({name}, profile {profile.name})")
-                pf = solve(field, goal)
-                pf.meta.update(cache_key=key, scheme_revision=SCHEME_REVISION)
-                return pf
+                def make(field=field, i=i, name=name, key=key, last=last):
+                    if progress:
+                        progress(f"{what} for leg {i} ({name}, profile {profile.name})")
+                    if pipe is not None:
+                        pf = pipe.solve(i, legs[i].pose, None if last else out[i + 1])
+                    else:
+                        pf = solve(field, 1.0 if last else chained_goal(legs[i], out[i + 1]))
+                    pf.meta.update(cache_key=key, scheme_revision=SCHEME_REVISION)
+                    return pf
 
-            done[key] = pf = cached(_chain_path(cache, prefix, legs, i, key), make, progress, f"leg {i} {what}", writer)
-            out[i] = Leg(pf, legs[i].pose, legs[i].name)
+                done[key] = pf = cached(paths[i], make, progress, f"leg {i} {what}", writer)
+                out[i] = Leg(pf, legs[i].pose, legs[i].name)
+    finally:
+        if pipe is not None:
+            pipe.close()
     return out
+
+
+#: A chain worker's closed loops (:class:`_ChainPipeline`) by leg index: prepared, then solved.
+_PREPARED: dict = {}
+_SOLVED: dict = {}
+
+
+def _assemble_closed_loop(i, field, profile, model, options):
+    """Assemble leg i here; returns where its goal data are needed (its local states)."""
+    from ..numerics.closedloop import prepare_closed_loop
+
+    _PREPARED[i] = problem = prepare_closed_loop(field, profile, model, set_up=False, **options)
+    return problem.goal_states
+
+
+def _set_up_closed_loop(i) -> None:
+    _PREPARED[i].set_up()
+
+
+def _finish_closed_loop(i, values) -> None:
+    _SOLVED[i] = _PREPARED.pop(i).solve(values)
+
+
+def _goal_values(i, pose, states, previous_pose):
+    """Leg i's solved success at the goal states of the leg before it (placed at ``previous_pose``)."""
+    return chained_goal(Leg(None, previous_pose), Leg(_SOLVED[i], pose))(states)
+
+
+def _solved(i):
+    return _SOLVED.pop(i)
+
+
+class _ChainPipeline:
+    """A chain's closed loops on two processes: leg i's system is assembled and its hierarchy set
+    up on one while leg i + 1 solves on the other (the goal data enter only the right-hand side,
+    :func:`~srhc_pde.numerics.closedloop.prepare_closed_loop`). As soon as leg i + 1 is solved its
+    worker evaluates it at leg i's goal states and leg i solves, so the chain takes about a solve
+    a leg instead of an assembly, a set-up and a solve; the fields are those solved in order,
+    bitwise.
+
+    ``order``: the legs to solve, last leg first; ``args(i)``: ``(field, profile, model, options)``
+    to prepare leg i with; ``poses[i]``: its placement."""
+
+    def __init__(self, order, args, poses):
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.order, self.args, self.poses = list(order), args, poses
+        self.pools = [ProcessPoolExecutor(max_workers=1), ProcessPoolExecutor(max_workers=1)]
+        self.slot = {i: k % 2 for k, i in enumerate(self.order)}
+        self.prepared: dict = {}  # leg → futures of its assembly (its goal states) and its set-up
+        self.finishing: dict = {}  # leg → future of its solve
+        for i in self.order[:2]:
+            self._prepare(i)
+
+    def _prepare(self, i) -> None:
+        self.slot.setdefault(i, 0)  # a leg not foreseen (its cache entry went away meanwhile)
+        pool = self.pools[self.slot[i]]  # the goal states first, then the hierarchy's set-up
+        self.prepared[i] = (pool.submit(_assemble_closed_loop, i, *self.args(i)), pool.submit(_set_up_closed_loop, i))
+
+    def _finish(self, i, values) -> None:
+        self.finishing[i] = self.pools[self.slot[i]].submit(_finish_closed_loop, i, values)
+
+    def solve(self, i, pose, next_leg):
+        """Leg i's closed-loop field, its goal data from ``next_leg`` (None: the last leg, goal 1)
+        unless the pipeline solved that leg itself (then its solve is under way already)."""
+        if i not in self.prepared:
+            self._prepare(i)
+        if i not in self.finishing:
+            states = self.prepared[i][0].result()
+            self._finish(i, 1.0 if next_leg is None else chained_goal(Leg(None, pose), next_leg)(states))
+        pool = self.pools[self.slot[i]]
+        j, values = i - 1, None
+        if j in self.slot and j not in self.finishing:  # the leg before it: its goal data from this one's worker
+            if j not in self.prepared:
+                self._prepare(j)
+            values = pool.submit(_goal_values, i, pose, self.prepared[j][0].result(), self.poses[j])
+        result = pool.submit(_solved, i)
+        k = self.order.index(i) if i in self.order else len(self.order)
+        if k + 2 < len(self.order) and self.order[k + 2] not in self.prepared:
+            self._prepare(self.order[k + 2])  # this worker prepares its next leg while the other one solves
+        self.finishing.pop(i).result()  # an error in the solve is raised here
+        self.prepared.pop(i)[1].result()
+        if values is not None:
+            self._finish(j, values.result())
+        return result.result()
+
+    def close(self) -> None:
+        for pool in self.pools:
+            pool.shutdown(cancel_futures=True)
 
 
 def best_policy_legs(legs, profile, model, cache_dir=None, progress=None, chained: bool = True):
@@ -133,12 +236,15 @@ def best_policy_path(legs, i: int, profile, model, cache_dir=None, chained: bool
     return _chain_path(cache, "best", legs, i, _chain_key(legs, i, chained, profile, model))
 
 
-def closed_loop_legs(legs, profile, model, cache_dir=None, progress=None, chained: bool = True, **solver_options):
+def closed_loop_legs(legs, profile, model, cache_dir=None, progress=None, chained: bool = True, workers: int = 1,
+                     **solver_options):
     """Closed-loop success fields of the quantized ω* controller for controller legs (cached),
     last leg first: :func:`~srhc_pde.numerics.closedloop.mission_success_fields` when ``chained``
     (``out[i]``: the probability of finishing the mission from leg i), else each leg alone (goal
     value 1). Keyed as :func:`best_policy_legs`, and by ``solver_options`` (``h``, ``n_theta``,
     the solver's), which go to :func:`~srhc_pde.numerics.closedloop.closed_loop_field`.
+    With ``workers`` ≥ 2 a chain is solved on two processes, each leg's system prepared while the
+    next leg solves (:class:`_ChainPipeline`; the same fields).
     """
     from ..numerics.closedloop import closed_loop_field
 
@@ -147,9 +253,13 @@ def closed_loop_legs(legs, profile, model, cache_dir=None, progress=None, chaine
         return sorted(solver_options.items()), [[leg.field.meta.get("cache_key"), leg.field.policy is not None]
                                                 for leg in later]
 
+    def pipeline(todo):
+        return _ChainPipeline(todo, lambda i: (legs[i].field, profile, model, solver_options),
+                              [leg.pose for leg in legs])
+
     return _chain(legs, profile, model, cache_dir, progress, chained, "closed", "closed loop",
                   lambda field, goal: closed_loop_field(field, profile, model, goal_value=goal, **solver_options),
-                  extra)
+                  extra, pipeline if workers >= 2 else None)
 
 
 def mission_legs(mission, cache_dir=None, progress=None, mode: str | None = None):

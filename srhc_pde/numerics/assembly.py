@@ -44,11 +44,82 @@ from ..core.grid import GOAL, INTERIOR, WALL, Grid
 from .orderings import HeadingLevels
 from .stencil import Stencil, theta_rates
 
-__all__ = ["LinearSystem", "Discretization", "SCHEMES", "SCHEME_REVISION", "GoalValue", "assemble", "build_system",
-           "upwind_stencil", "level_warnings"]
+__all__ = ["LinearSystem", "Discretization", "SCHEMES", "SCHEME_REVISION", "GoalValue", "GoalTerms", "DEFERRED",
+           "assemble", "build_system", "upwind_stencil", "level_warnings"]
 
 
 GoalValue = Union[float, Callable[[np.ndarray], np.ndarray]]
+
+
+class _Deferred:
+    def __repr__(self):
+        return "DEFERRED"
+
+
+#: ``goal_value=DEFERRED``: the goal's data are given after assembly. The system's ``b`` and node
+#: values then hold the walls' data alone, and its :attr:`LinearSystem.goal` terms add the goal's
+#: (:meth:`LinearSystem.with_goal`), so that a chained leg's matrix and hierarchy can be built
+#: before the next leg's success is known.
+DEFERRED = _Deferred()
+
+
+@dataclass(frozen=True)
+class GoalTerms:
+    """The goal's part of a system's right-hand side, for goal data given after assembly.
+
+    Attributes
+    ----------
+    rows, weights : (m,) int64, float
+        Row (in the system's order) and jump rate of every jump that lands on the goal.
+    which : (m,) int64
+        The state of ``states`` each jump lands on.
+    nodes : (k,) int64
+        The goal nodes (flat grid index); the first k ``states`` are theirs.
+    states : (s, 3) float
+        Where the goal data are needed: the goal nodes, then the exits onto the goal circle.
+    """
+
+    rows: np.ndarray
+    weights: np.ndarray
+    which: np.ndarray
+    nodes: np.ndarray
+    states: np.ndarray
+
+    def apply(self, b: np.ndarray, node_values: np.ndarray, goal_value: GoalValue):
+        """``(b, node_values)`` with the goal's data ``goal_value`` added (new arrays)."""
+        v = _boundary_values(goal_value, self.states)
+        b = b + np.bincount(self.rows, weights=self.weights * v[self.which], minlength=len(b))
+        node_values = node_values.copy()
+        node_values[self.nodes] = v[:len(self.nodes)]
+        return b, node_values
+
+
+class _GoalCollector:
+    """Collects :class:`GoalTerms` while rows are assembled with ``goal_value=DEFERRED``."""
+
+    def __init__(self, grid: Grid, labels):
+        self.grid, self.labels = grid, np.asarray(labels).ravel()
+        self.nodes = np.flatnonzero(grid.node_labels(labels) == GOAL)
+        self.parts, self.exit_states, self.n_states = [], [], len(self.nodes)
+
+    def jumps(self, rows, rates, targets):
+        """Jumps (rows, rates) to Dirichlet nodes ``targets``: those on goal nodes are kept."""
+        at = self.labels[targets // self.grid.n_theta] == GOAL
+        self.parts.append((rows[at], rates[at], np.searchsorted(self.nodes, targets[at])))
+
+    def exits(self, rows, rates, states):
+        """Exits (rows, rates) onto the goal circle at ``states``."""
+        self.parts.append((rows, rates, self.n_states + np.arange(len(states))))
+        self.exit_states.append(states)
+        self.n_states += len(states)
+
+    def terms(self, position=None) -> GoalTerms:
+        """The terms, their rows renumbered by ``position`` (assembled number → row) if given."""
+        rows, weights, which = (np.concatenate([np.zeros(0, dtype=dt)] + [p[k] for p in self.parts])
+                                for k, dt in enumerate((np.int64, float, np.int64)))
+        states = np.concatenate([self.grid.node_states(self.nodes).reshape(-1, 3)]
+                                + [s.reshape(-1, 3) for s in self.exit_states])
+        return GoalTerms(rows if position is None else position[rows], weights, which, self.nodes, states)
 
 
 @dataclass(frozen=True)
@@ -66,12 +137,23 @@ class LinearSystem:
         Flat grid index of each unknown (increasing, except in the sweep order).
     node_values : (grid.size,) float
         Dirichlet values at the non-interior nodes (0 on walls, goal data on goal nodes).
+    goal : GoalTerms or None
+        The goal's part of ``b`` still to add (:meth:`with_goal`) when assembled with
+        ``goal_value=DEFERRED`` (``b`` and ``node_values`` then lack the goal's data); else None.
     """
 
     A: sp.csr_matrix
     b: np.ndarray
     unknowns: np.ndarray
     node_values: np.ndarray
+    goal: GoalTerms | None = None
+
+    def with_goal(self, goal_value: GoalValue) -> "LinearSystem":
+        """This system (assembled with ``goal_value=DEFERRED``) with the goal's data added."""
+        if self.goal is None:
+            raise ArgumentError("the system's goal data are already in it (assembled without DEFERRED)")
+        b, node_values = self.goal.apply(self.b, self.node_values, goal_value)
+        return dataclasses.replace(self, b=b, node_values=node_values, goal=None)
 
     def full(self, p: np.ndarray) -> np.ndarray:
         """The grid-shaped field: ``p`` at the unknowns, Dirichlet values elsewhere (flat)."""
@@ -166,26 +248,31 @@ def assemble(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, stencil: Sten
         Rates out of each unknown, in the same order.
     goal_value : float or callable
         Dirichlet value on the goal: a probability, or ``f(states (m, 3)) -> (m,)``
-        (chained missions take it from the next leg's field).
+        (chained missions take it from the next leg's field), or :data:`DEFERRED` (given later:
+        :meth:`LinearSystem.with_goal`).
     wall_value : float or callable
         Dirichlet value where the chain leaves D, likewise (0: the walls; a goal patch's artificial
         edges carry the enclosing field's values, :mod:`srhc_pde.core.patch`).
     """
-    index, node_values = _numbering(grid, labels, unknowns, goal_value)
+    index, node_values, goal = _numbering(grid, labels, unknowns, goal_value)
     walls = _Walls(grid, labels, wall_value)
     rows = np.arange(len(unknowns))
-    return _system([_rows(index, node_values, stencil, goal_value, rows, len(unknowns), walls)], unknowns, node_values)
+    return _system([_rows(index, node_values, stencil, goal_value, rows, len(unknowns), walls, goal)], unknowns,
+                   node_values, goal)
 
 
 def _numbering(grid: Grid, labels, unknowns, goal_value):
-    """Unknown number of every grid node (−1 if not an unknown) and the Dirichlet node values."""
+    """Unknown number of every grid node (−1 if not an unknown), the Dirichlet node values, and
+    the collector of the goal's terms when ``goal_value`` is :data:`DEFERRED` (else None)."""
     index = np.full(grid.size, -1, dtype=np.int64)
     index[unknowns] = np.arange(len(unknowns))
     node_values = np.zeros(grid.size)
+    if goal_value is DEFERRED:
+        return index, node_values, _GoalCollector(grid, labels)
     goal_nodes = np.flatnonzero(grid.node_labels(labels) == GOAL)
     if len(goal_nodes):
         node_values[goal_nodes] = _boundary_values(goal_value, grid.node_states(goal_nodes))
-    return index, node_values
+    return index, node_values, None
 
 
 @dataclass(frozen=True)
@@ -210,9 +297,11 @@ class _Walls:
         return out
 
 
-def _rows(index, node_values, stencil: Stencil, goal_value, rows: np.ndarray, n_unknowns: int, walls: _Walls):
+def _rows(index, node_values, stencil: Stencil, goal_value, rows: np.ndarray, n_unknowns: int, walls: _Walls,
+          deferred: _GoalCollector | None = None):
     """The block of the stencil's rows, the unknowns ``rows``: ``(entries per row, column indices,
-    values, right-hand side)``, each row's columns sorted with duplicates summed."""
+    values, right-hand side)``, each row's columns sorted with duplicates summed. With ``deferred``
+    (goal data given later) the jumps onto the goal go there instead of into the right-hand side."""
     T, R = stencil.targets, stencil.rates
     n = len(T)
     if np.any(R < 0):
@@ -222,6 +311,8 @@ def _rows(index, node_values, stencil: Stencil, goal_value, rows: np.ndarray, n_
     diag = R @ np.ones(R.shape[1])  # row sums (a matrix-vector product: 5x faster than sum(axis=1))
     rb, cb = np.nonzero((col < 0) & (R > 0))
     vals = node_values[T[rb, cb]]
+    if deferred is not None:
+        deferred.jumps(rows[rb], R[rb, cb], T[rb, cb])
     if not walls.zero:
         vals = vals + walls.at_nodes(T[rb, cb])
     b = np.bincount(rb, weights=R[rb, cb] * vals, minlength=n)
@@ -230,6 +321,10 @@ def _rows(index, node_values, stencil: Stencil, goal_value, rows: np.ndarray, n_
         diag = diag + Re @ np.ones(Re.shape[1])
         goal = (stencil.exit_kinds == GOAL) & (Re > 0)
         wall = (stencil.exit_kinds != GOAL) & (Re > 0) & (not walls.zero)
+        if deferred is not None and goal.any():
+            er, ec = np.nonzero(goal)
+            deferred.exits(rows[er], Re[er, ec], stencil.exit_states[er, ec])
+            goal = np.zeros_like(goal)  # their data come later
         if goal.any() or wall.any():
             vals = np.zeros(Re.shape)
             vals[goal] = _boundary_values(goal_value, stencil.exit_states[goal])
@@ -250,7 +345,7 @@ def _rows(index, node_values, stencil: Stencil, goal_value, rows: np.ndarray, n_
     return np.diff(block.indptr), block.indices, block.data, b
 
 
-def _system(blocks, unknowns, node_values) -> LinearSystem:
+def _system(blocks, unknowns, node_values, deferred: _GoalCollector | None = None) -> LinearSystem:
     """The LinearSystem of row blocks from :func:`_rows`, in order."""
     n = len(unknowns)
     nnz = sum(len(blk[1]) for blk in blocks)
@@ -261,7 +356,8 @@ def _system(blocks, unknowns, node_values) -> LinearSystem:
     data = np.concatenate([blk[2] for blk in blocks])
     A = sp.csr_matrix((data, indices, indptr), shape=(n, n))
     A.has_sorted_indices = True
-    return LinearSystem(A, np.concatenate([blk[3] for blk in blocks]), unknowns, node_values)
+    return LinearSystem(A, np.concatenate([blk[3] for blk in blocks]), unknowns, node_values,
+                        None if deferred is None else deferred.terms())
 
 
 def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_value: GoalValue = 1.0,
@@ -296,7 +392,7 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
             states = grid.node_states(unknowns) if states is None else states
             value = value(states)
         coef[what] = _as_interior(value, n, what)
-    index, node_values = _numbering(grid, labels, unknowns, goal_value)
+    index, node_values, deferred = _numbering(grid, labels, unknowns, goal_value)
     walls = _Walls(grid, labels, wall_value)
     blocks = []
     for lo in range(0, n, ASSEMBLY_ROWS):
@@ -304,8 +400,8 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
         stencil = SCHEMES[scheme](grid, labels, unknowns[part], domain=domain,
                                   **{k: v[part] for k, v in coef.items()})
         rows = np.arange(lo, min(lo + ASSEMBLY_ROWS, n))
-        blocks.append(_rows(index, node_values, stencil, goal_value, rows, n, walls))
-    return _system(blocks, unknowns, node_values)
+        blocks.append(_rows(index, node_values, stencil, goal_value, rows, n, walls, deferred))
+    return _system(blocks, unknowns, node_values, deferred)
 
 
 def build_table_system(grid: Grid, labels: np.ndarray, speed, sigma: float, goal_value: GoalValue = 1.0,
@@ -359,7 +455,7 @@ def build_table_system(grid: Grid, labels: np.ndarray, speed, sigma: float, goal
     regular, table = regular_rows(grid, labels, pflat, domain, stencil, len(per_class[0]))
     if table is None:
         return None, None
-    index, node_values = _numbering(grid, labels, unknowns, goal_value)
+    index, node_values, deferred = _numbering(grid, labels, unknowns, goal_value)
     walls = _Walls(grid, labels, wall_value)
     irr = np.flatnonzero(~regular)
     b = np.zeros(n)
@@ -368,7 +464,7 @@ def build_table_system(grid: Grid, labels: np.ndarray, speed, sigma: float, goal
     for lo in range(0, len(irr), step):
         ranks = irr[lo:lo + step]
         rows = (ranks[:, None] * nt + heading).ravel()
-        c, i, v, rhs = _rows(index, node_values, stencil(ranks), goal_value, rows, n, walls)
+        c, i, v, rhs = _rows(index, node_values, stencil(ranks), goal_value, rows, n, walls, deferred)
         counts.append(c)
         indices.append(i.astype(np.int64, copy=False))
         data.append(v)
@@ -381,7 +477,12 @@ def build_table_system(grid: Grid, labels: np.ndarray, speed, sigma: float, goal
     A = table_matrix(grid, pflat, ordering, regular, table,
                      (first, np.cumsum(np.concatenate(counts)), np.concatenate(indices), np.concatenate(data)),
                      classes=classes)
-    return LinearSystem(A, b[perm], unknowns[perm], node_values), ordering
+    terms = None
+    if deferred is not None:  # the goal's rows renumbered to positions in the sweep order
+        position = np.empty(n, dtype=np.int64)
+        position[perm] = np.arange(n)
+        terms = deferred.terms(position)
+    return LinearSystem(A, b[perm], unknowns[perm], node_values, terms), ordering
 
 
 def _class_values(speed, omega, classes, n):

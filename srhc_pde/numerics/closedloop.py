@@ -25,7 +25,8 @@ from ..core.field import Field, FieldKind
 from ..core.grid import INTERIOR
 from ..core.legs import Leg, chained_goal
 
-__all__ = ["closed_loop_field", "mission_success_fields", "extrapolated_success", "CLOSED_LOOP_TOL"]
+__all__ = ["closed_loop_field", "prepare_closed_loop", "ClosedLoopProblem", "mission_success_fields",
+           "extrapolated_success", "CLOSED_LOOP_TOL"]
 
 #: The closed-loop solve's stop (true relative residual) unless the solver options give ``tol``.
 #: 1e-6 by measurement against solves to 1e-12 (scratch, default resolution; the fields' 1e-8 is
@@ -69,7 +70,19 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
         (:class:`~srhc_pde.core.errors.HeadingResolutionWarning`; at h = 0.5 mm, nθ = 32 on 41–65 % of
         the rows, and one start state with Monte Carlo 0.013 then reads exactly 0).
     """
-    from .assembly import Discretization
+    return prepare_closed_loop(field, profile, model, commands, solver, h=h, n_theta=n_theta,
+                               **solver_options).solve(goal_value)
+
+
+def prepare_closed_loop(field: Field, profile, model, commands: np.ndarray | None = None, solver: str = "auto", *,
+                        h: float | None = None, n_theta: int | None = None, set_up: bool = True,
+                        **solver_options) -> "ClosedLoopProblem":
+    """The closed-loop system of :func:`closed_loop_field` assembled and its solver set up, before
+    the goal data are known (they enter only the right-hand side): a chained leg is prepared while
+    the next leg solves (:func:`~srhc_pde.missions.fields.closed_loop_legs` on two workers).
+    Arguments as for :func:`closed_loop_field`; :meth:`ClosedLoopProblem.solve` takes the goal data.
+    ``set_up=False`` leaves the solver's set-up to :meth:`ClosedLoopProblem.set_up` (or the solve)."""
+    from .assembly import DEFERRED, Discretization
     from .solvers import make_solver
 
     grid, labels = field.grid, field.labels
@@ -87,17 +100,66 @@ def closed_loop_field(field: Field, profile, model, goal_value=1.0, commands: np
         raise ArgumentError("every interior node needs a command (ω* undefined somewhere)")
     sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
     t0 = time.perf_counter()
-    family = Discretization(grid, labels, profile.speeds[c], sigma, omega=profile.rates[c], goal_value=goal_value,
+    family = Discretization(grid, labels, profile.speeds[c], sigma, omega=profile.rates[c], goal_value=DEFERRED,
                             scheme=field.meta.get("scheme", "upwind"), domain=field.domain, classes=c)
     system = family.system()
     assembly_s = time.perf_counter() - t0
-    p, stats = make_solver(solver, **{"tol": CLOSED_LOOP_TOL, **solver_options})(system.A, system.b, family=family)
-    stats["assembly_s"] = assembly_s
-    full = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)
+    slv = make_solver(solver, **{"tol": CLOSED_LOOP_TOL, **solver_options})
     rate = np.where(cmd >= 0, profile.rates[np.maximum(cmd, 0)], 0.0)
-    meta = {"model": model.describe(), "scheme": field.meta.get("scheme"), "stats": stats, "profile": profile.name}
-    return Field(field.domain, grid, full, rate, labels, meta, kind=FieldKind.CLOSED_LOOP, method="closed-loop",
-                 goal_value=None if callable(goal_value) else float(goal_value))
+    meta = {"model": model.describe(), "scheme": field.meta.get("scheme"), "profile": profile.name}
+    problem = ClosedLoopProblem(field.domain, grid, labels, rate, meta, family, system, slv, assembly_s)
+    if set_up:
+        problem.set_up()
+    return problem
+
+
+class ClosedLoopProblem:
+    """A closed-loop system assembled and set up (:func:`prepare_closed_loop`), solved once for
+    its goal data by :meth:`solve`."""
+
+    def __init__(self, domain, grid, labels, rate, meta, family, system, solver, assembly_s):
+        self.domain, self.grid, self.labels, self.rate, self.meta = domain, grid, labels, rate, meta
+        self._parts = [family, system, solver, None]
+        self.assembly_s = assembly_s
+
+    def set_up(self) -> None:
+        """Set the solver up (the multigrid hierarchy), if not done yet."""
+        family, system, slv, ml = self._check()
+        if ml is None:
+            self._parts[3] = slv.setup(system.A, family)
+
+    def _check(self):
+        if self._parts is None:
+            raise ArgumentError("this closed-loop problem is solved already; prepare it again")
+        return self._parts
+
+    @property
+    def goal_states(self) -> np.ndarray:
+        """``(s, 3)``: the local states where :meth:`solve` needs the goal data."""
+        return self._parts[1].goal.states
+
+    def solve(self, goal_value=1.0) -> Field:
+        """The success field with ``goal_value`` on the goal: a float, a callable as for
+        :func:`closed_loop_field`, or the ``(s,)`` values at :attr:`goal_states`. Once: the system
+        and hierarchy are let go (memory)."""
+        self.set_up()
+        family, system, slv, ml = self._check()
+        self._parts = None
+        scalar = not callable(goal_value) and np.ndim(goal_value) == 0
+        if not scalar and not callable(goal_value):  # the values at the goal states
+            values = np.asarray(goal_value, dtype=float)
+            if values.shape != (len(system.goal.states),):
+                raise ArgumentError(f"goal values must be one per goal state ({len(system.goal.states)}), "
+                                    f"got shape {values.shape}")
+            goal_value = lambda q: values  # noqa: E731 - evaluated at exactly those states
+        system = system.with_goal(goal_value)
+        p, stats = slv(system.A, system.b, family=family, preconditioner=ml)
+        stats.update(assembly_s=self.assembly_s, setup_s=0.0 if ml is None else ml.setup_s)
+        del family, ml
+        full = np.clip(system.full(p), 0.0, 1.0).reshape(self.grid.shape)
+        meta = {**self.meta, "stats": stats}
+        return Field(self.domain, self.grid, full, self.rate, self.labels, meta, kind=FieldKind.CLOSED_LOOP,
+                     method="closed-loop", goal_value=float(goal_value) if scalar else None)
 
 
 def _controller_on_grid(field: Field, profile, h, n_theta):

@@ -86,7 +86,7 @@ def _solve_and_evaluate(arena, plan, mission, stage: Path, out: Path, runs, seed
     legs = mission_legs(mission, cache_dir=cache_dir)
     say("closed-loop success probability (PDE, chained)")
     starts = leg_starts(mission, legs)
-    p_pde = mission_success_pde(legs, mission.profile, mission.model, starts[0], cache_dir)
+    p_pde = mission_success_pde(legs, mission.profile, mission.model, starts[0], cache_dir, workers)
     say(f"Monte Carlo: {runs} runs at {mission.feedback_hz:g} Hz feedback")
     mc = simulate_mission(SwitchingController(legs, mission.profile), legs, mission.model, mission.start, runs,
                           hold_s=1.0 / mission.feedback_hz, seed=seed, workers=workers, scheduler=scheduler, record=50)
