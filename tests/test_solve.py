@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 import srhc_pde
+from conftest import MESHES
 from srhc_pde.core.errors import SolverError
 from srhc_pde.core.grid import classify_nodes
 from srhc_pde.numerics.assembly import build_system
@@ -172,3 +173,51 @@ def test_residual_norm_without_blas_matches_numpy():
     for v in (rng.standard_normal(1_000_003), rng.random(7) * 1e-150, np.zeros(5), np.array([3.0, -4.0]),
               np.array([3, 4]), np.full(4, 2**40)):
         assert norm(v) == pytest.approx(float(np.linalg.norm(v)), rel=1e-13, abs=0.0)
+
+
+def test_the_angular_solver_takes_pyamgs_kernel_without_importing_pyamg(tmp_path):
+    """In a fresh process a field solve loads only pyamg's relaxation extension, and a later
+    ``import pyamg`` takes that same module: its AMG solvers still work, and the kernel does what
+    pyamg's does (one forward pass on a small system, against scipy's triangular solve)."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "fresh.py"
+    script.write_text(
+        "import sys\nimport numpy as np\nimport scipy.sparse as sp\nimport scipy.sparse.linalg as spla\n"
+        "import srhc_pde\nfrom srhc_pde.numerics.sweeps import gauss_seidel\n"
+        "d = srhc_pde.load_domain(sys.argv[1])\n"
+        "f = srhc_pde.solve_field(d, srhc_pde.DubinsModel(), h=4.0, n_theta=16, solver='angular')\n"
+        "assert 'pyamg' not in sys.modules and 'pyamg.amg_core.relaxation' in sys.modules\n"
+        "rng = np.random.default_rng(0)\n"
+        "A = sp.random(40, 40, density=0.2, random_state=1, format='csr') + sp.identity(40, format='csr') * 10\n"
+        "A = A.tocsr(); b = rng.normal(size=40); x = np.zeros(40)\n"
+        "gauss_seidel()(A.indptr, A.indices, A.data, x, b, 0, 40, 1)\n"
+        "want = spla.spsolve_triangular(sp.tril(A).tocsr(), b, lower=True)\n"
+        "assert np.allclose(x, want, rtol=1e-12, atol=1e-12)\n"
+        "import pyamg\n"
+        "assert pyamg.amg_core.relaxation is sys.modules['pyamg.amg_core.relaxation']\n"
+        "g = srhc_pde.solve_field(d, srhc_pde.DubinsModel(), h=4.0, n_theta=16, solver='rs')\n"
+        "assert np.abs(g.g - f.g).max() < 1e-6\n"
+        "print('ok')\n")
+    out = subprocess.run([sys.executable, str(script), str(MESHES / "straight.toml")], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_the_kernel_falls_back_to_importing_pyamg(monkeypatch):
+    """Where pyamg's files are not where the direct load looks, the kernel comes from ``import pyamg``."""
+    import importlib.util
+    import sys
+
+    from pyamg import amg_core
+
+    from srhc_pde.numerics import sweeps
+
+    monkeypatch.delitem(sys.modules, "pyamg.amg_core.relaxation")
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)  # no such package, as far as it knows
+    sweeps.gauss_seidel.cache_clear()
+    try:
+        assert sweeps.gauss_seidel() is amg_core.gauss_seidel
+    finally:
+        sweeps.gauss_seidel.cache_clear()

@@ -9,8 +9,10 @@ JSON (with the commit and machine it measured) to ``validation/results/bench_sol
 a plot of error against unknowns and against seconds to ``validation/results/bench_solve.png``.
 
 "total" is solve_field's wall time in the fresh process (assembly, set-up, solve, checks, and any
-import it makes itself); "process" is the whole subprocess as the parent timed it
-(interpreter start, every import, reading the domain, exit).
+import it makes itself: the solver's, pyamg or its kernel alone); "process" is the whole subprocess
+as the parent timed it (interpreter start, every import, reading the domain, exit). (Before
+issue 29's kernel import, the case imported pyamg and scipy.sparse.linalg before the clock
+started, so "total" left them out.)
 
 The machine is shared and noisy (one case's total varies by 30 % between runs), so for timing
 ``--repeat N`` runs each case N times and keeps the median, and ``--against TREE`` runs the same
@@ -41,9 +43,6 @@ def run_case(domain: str, h: float, n_theta: int, scheme: str, solver: str, tol:
              goal_patch: float | None = None) -> dict:
     """Solve one case in this process and return its statistics (used by the subprocess); with
     ``goal_patch`` (mm) the field also gets a goal patch of that spacing, timed in the total."""
-    import pyamg  # noqa: F401  (imports are start-up, not solve time)
-    import scipy.sparse.linalg  # noqa: F401
-
     import importlib
 
     import srhc_pde

@@ -106,8 +106,6 @@ class Solver:
 
     def setup(self, A, family: MultigridFamily | None = None):
         """The preconditioner (hierarchy) for ``A``, with ``setup_s`` set on it; None for ``direct``."""
-        import pyamg
-
         from .sweeps import AngularMultigrid, SweepPreconditioner
 
         t0 = time.perf_counter()
@@ -120,12 +118,15 @@ class Solver:
             ml = AngularMultigrid(A, family.n_theta, family, self.coarsest, self.coarse_sweeps)
         elif name == "sweep":
             ml = SweepPreconditioner(A, family.orderings(family.n_theta) if family is not None else ())
-        elif name == "rs":
-            ml = pyamg.ruge_stuben_solver(A, **self.amg_options)
-        elif name == "air":
-            ml = pyamg.air_solver(A, **{"filter_operator": (True, 1e-4), **self.amg_options})
-        elif name == "sa":
-            ml = pyamg.smoothed_aggregation_solver(A, **{"symmetry": "nonsymmetric", **self.amg_options})
+        elif name in ("rs", "air", "sa"):
+            import pyamg  # (only here: the angular solver needs one kernel of it, sweeps.gauss_seidel)
+
+            if name == "rs":
+                ml = pyamg.ruge_stuben_solver(A, **self.amg_options)
+            elif name == "air":
+                ml = pyamg.air_solver(A, **{"filter_operator": (True, 1e-4), **self.amg_options})
+            else:
+                ml = pyamg.smoothed_aggregation_solver(A, **{"symmetry": "nonsymmetric", **self.amg_options})
         else:
             raise ArgumentError(f"solver {name!r} has no set-up; valid solvers: {', '.join(SOLVERS)}")
         ml.setup_s = time.perf_counter() - t0

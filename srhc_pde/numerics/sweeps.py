@@ -18,6 +18,9 @@ stay flat when h and Δθ are refined together (see validation/results/bench_sol
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
+
 import numpy as np
 
 from .orderings import MultigridFamily
@@ -46,12 +49,44 @@ def residual_vector(A, x, b):
     return np.subtract(b, out, out=out)
 
 
-def _gs(M, x, b):
-    from pyamg import amg_core
+@functools.cache
+def gauss_seidel():
+    """pyamg's Gauss–Seidel kernel (``pyamg.amg_core.gauss_seidel``), without importing pyamg.
 
+    ``import pyamg`` loads all its solvers, scipy.sparse.linalg and scipy.linalg: 0.10–0.12 s of
+    a default field solve's 1.1 s in a fresh process, where the angular solver needs this one
+    compiled kernel. Its extension module is loaded from the package's files (2 ms) under its
+    own name, so that a later ``import pyamg`` (the AMG solvers) uses the same module. Where
+    that fails (another layout of the package), pyamg is imported.
+    """
+    import importlib.machinery
+    import importlib.util
+    import sys
+
+    name = "pyamg.amg_core.relaxation"
+    try:
+        module = sys.modules.get(name)
+        if module is None:
+            spec = importlib.util.find_spec("pyamg")  # locates the package without running it
+            folder = Path(spec.submodule_search_locations[0]) / "amg_core"
+            path = next(p for p in (folder / f"relaxation{suffix}" for suffix in importlib.machinery.EXTENSION_SUFFIXES)
+                        if p.is_file())
+            loader = importlib.machinery.ExtensionFileLoader(name, str(path))
+            module = importlib.util.module_from_spec(importlib.util.spec_from_file_location(name, path, loader=loader))
+            loader.exec_module(module)
+            sys.modules[name] = module
+        return module.gauss_seidel
+    except Exception:  # noqa: BLE001 - any other layout: the package's own import
+        from pyamg import amg_core
+
+        return amg_core.gauss_seidel
+
+
+def _gs(M, x, b):
+    gs = gauss_seidel()
     n = M.shape[0]
-    amg_core.gauss_seidel(M.indptr, M.indices, M.data, x, b, 0, n, 1)
-    amg_core.gauss_seidel(M.indptr, M.indices, M.data, x, b, n - 1, -1, -1)
+    gs(M.indptr, M.indices, M.data, x, b, 0, n, 1)
+    gs(M.indptr, M.indices, M.data, x, b, n - 1, -1, -1)
 
 
 def permuted(A, perm):
@@ -97,9 +132,7 @@ class QuadrantSmoother:
     pass; used on the angular multigrid levels, where the coarse levels carry the θ coupling."""
 
     def __init__(self, A, ordering, passes: int = 2):
-        from pyamg import amg_core
-
-        self._gs = amg_core.gauss_seidel
+        self._gs = gauss_seidel()
         perm, bounds, forward = ordering
         A = A.tocsr()
         self.A = A
