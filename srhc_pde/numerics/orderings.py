@@ -86,6 +86,9 @@ class MultigridFamily(Protocol):
     def layout(self, n_theta: int, v: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`natural`."""
 
+    def add_layout(self, n_theta: int, x: np.ndarray, v: np.ndarray) -> None:
+        """``x += layout(n_theta, v)``, in place."""
+
 
 class HeadingLevels:
     """The orderings of a :class:`MultigridFamily`, from the unknowns of each level (computed once
@@ -124,6 +127,19 @@ class HeadingLevels:
         """Inverse of :meth:`natural`: ``v`` in flat order to the level system's order."""
         order = self.sweep_order(n_theta)
         return v if order is None else v[order[0]]
+
+    def add_layout(self, n_theta: int, x: np.ndarray, v: np.ndarray, piece: int = 1 << 18) -> None:
+        """``x += layout(n_theta, v)`` in place, gathered ``piece`` entries at a time (no
+        temporary as long as ``x``)."""
+        order = self.sweep_order(n_theta)
+        if order is None:
+            x += v
+            return
+        perm = order[0]
+        buf = np.empty(min(piece, len(x)))
+        for lo in range(0, len(x), piece):
+            hi = min(lo + piece, len(x))
+            x[lo:hi] += np.take(v, perm[lo:hi], out=buf[:hi - lo], mode="clip")  # ("raise" buffers)
 
     def quadrant_ordering(self, n_theta: int | None = None):
         """:func:`quadrant_ordering` of the level at ``n_theta`` (default: the grid's); the identity

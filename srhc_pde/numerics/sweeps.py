@@ -302,19 +302,28 @@ class AngularMultigrid(KrylovPreconditioner):
                          for lvl, (nt, sm) in enumerate(self.levels))
         return f"AngularMultigrid\n  level |   nθ |   unknowns |    nonzeros\n{rows}"
 
+    # Restriction and prolongation write into their outputs, without temporaries as long as them
+    # (the V-cycle's peak memory is a solve's; the same arithmetic, so bitwise the same values).
     @staticmethod
     def _prolong(ec, nt_coarse):
         E = ec.reshape(-1, nt_coarse)
         F = np.empty((E.shape[0], 2 * nt_coarse))
         F[:, 0::2] = E
-        F[:, 1::2] = 0.5 * (E + np.roll(E, -1, axis=1))
+        odd = F[:, 1::2]  # 0.5 (E_k + E_k+1), around the circle
+        np.add(E[:, :-1], E[:, 1:], out=odd[:, :-1])
+        np.add(E[:, -1], E[:, 0], out=odd[:, -1])
+        odd *= 0.5
         return F.ravel()
 
     @staticmethod
     def _restrict(rf, nt_fine):
         R = rf.reshape(-1, nt_fine)
-        odd = R[:, 1::2]
-        return (0.5 * R[:, 0::2] + 0.25 * odd + 0.25 * np.roll(odd, 1, axis=1)).ravel()
+        out = 0.5 * R[:, 0::2]  # + 0.25 (R_2k+1 + R_2k-1), around the circle
+        quarter = np.multiply(R[:, 1::2], 0.25)
+        out += quarter
+        out[:, 1:] += quarter[:, :-1]
+        out[:, 0] += quarter[:, -1]
+        return out.ravel()
 
     def _vcycle(self, level, r):
         nt, sm = self.levels[level]
@@ -324,8 +333,9 @@ class AngularMultigrid(KrylovPreconditioner):
         sm.smooth(x, r)
         fam = self.family  # restriction and prolongation act on the flat (planar node, θ) order
         rc = fam.layout(nt // 2, self._restrict(fam.natural(nt, residual_vector(sm.A, x, r)), nt))
-        ec = self._vcycle(level + 1, np.ascontiguousarray(rc))
-        x += fam.layout(nt, self._prolong(fam.natural(nt // 2, ec), nt // 2))
+        ec = fam.natural(nt // 2, self._vcycle(level + 1, np.ascontiguousarray(rc)))
+        del rc  # (each vector goes as soon as it is used: the V-cycle's peak memory is a solve's)
+        fam.add_layout(nt, x, self._prolong(ec, nt // 2))
         return sm.smooth(x, r)
 
     def apply(self, r):
