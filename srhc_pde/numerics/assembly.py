@@ -327,7 +327,8 @@ def _rows(index, node_values, stencil: Stencil, goal_value, rows: np.ndarray, n_
             goal = np.zeros_like(goal)  # their data come later
         if goal.any() or wall.any():
             vals = np.zeros(Re.shape)
-            vals[goal] = _boundary_values(goal_value, stencil.exit_states[goal])
+            if goal.any():
+                vals[goal] = _boundary_values(goal_value, stencil.exit_states[goal])
             vals[wall] = _boundary_values(walls.value, stencil.exit_states[wall], "wall")
             b = b + (Re * vals) @ np.ones(Re.shape[1])
     K = R.shape[1]

@@ -53,9 +53,9 @@ def residual_vector(A, x, b):
 def gauss_seidel():
     """pyamg's Gauss–Seidel kernel (``pyamg.amg_core.gauss_seidel``), without importing pyamg.
 
-    ``import pyamg`` loads all its solvers, scipy.sparse.linalg and scipy.linalg: 0.10–0.12 s of
-    a default field solve's 1.1 s in a fresh process, where the angular solver needs this one
-    compiled kernel. Its extension module is loaded from the package's files (2 ms) under its
+    ``import pyamg`` loads all its solvers, scipy.sparse.linalg and scipy.linalg: 60–120 ms and
+    27 MB of a default field solve's 1–1.5 s and 370–450 MB in a fresh process, where the angular
+    solver needs this one compiled kernel. Its extension module is loaded from the package's files (2 ms) under its
     own name, so that a later ``import pyamg`` (the AMG solvers) uses the same module. Where
     that fails (another layout of the package), pyamg is imported.
     """
