@@ -223,3 +223,17 @@ def test_a_closed_loop_prepared_before_its_goal_data_is_the_same_field(coarse_fi
     assert np.allclose(got.g.ravel()[goal_nodes], goal(f.grid.node_states(np.flatnonzero(goal_nodes))))
     with pytest.raises(ArgumentError, match="solved already"):
         problem.solve(1.0)
+
+
+def test_legs_alone_on_two_workers_are_the_legs_solved_in_turn(coarse_fields, model, tmp_path):
+    """closed_loop_legs(chained=False, workers=2) solves the distinct legs side by side: the same
+    fields, bitwise, one per distinct field (legs of one field share it)."""
+    from srhc_pde.missions.fields import closed_loop_legs
+
+    prof = load_profile(MESHES / "profiles" / "octoroach_slow.toml")
+    f, g = coarse_fields["straight"], coarse_fields["left"]
+    legs = [Leg(f, Pose(0.0, 0.0, 0.0)), Leg(g, Pose(200.0, 0.0, 0.0)), Leg(f, Pose(290.0, 90.0, 1.5707963))]
+    got = closed_loop_legs(legs, prof, model, tmp_path, chained=False, workers=2)
+    for a, field in zip(got, (f, g, f)):
+        assert np.array_equal(a.field.g, closed_loop_field(field, prof, model).g)
+    assert got[0].field is got[2].field and len(list(tmp_path.glob("closed-*.npz"))) == 2

@@ -26,12 +26,13 @@ from ..core.purepursuit import PurePursuitController
 __all__ = ["evaluate_mission", "summary_markdown", "leg_success_pde", "mission_success_pde", "mission_monte_carlo"]
 
 
-def leg_success_pde(legs, profile, model, starts, cache_dir=None, **grid) -> list[float]:
+def leg_success_pde(legs, profile, model, starts, cache_dir=None, workers: int = 1, **grid) -> list[float]:
     """Each leg's closed-loop success probability (PDE) from its start state, the leg alone:
     the quantized ω* controller, or a best-policy leg's own policy. One solve per distinct field,
-    cached (:func:`~srhc_pde.missions.fields.closed_loop_legs`); ``grid`` (``h``, ``n_theta``)
-    solves it on another grid (:func:`~srhc_pde.numerics.closedloop.closed_loop_field`)."""
-    solved = closed_loop_legs(legs, profile, model, cache_dir, chained=False, **grid)
+    cached (:func:`~srhc_pde.missions.fields.closed_loop_legs`, on up to ``workers`` processes);
+    ``grid`` (``h``, ``n_theta``) solves it on another grid
+    (:func:`~srhc_pde.numerics.closedloop.closed_loop_field`)."""
+    solved = closed_loop_legs(legs, profile, model, cache_dir, chained=False, workers=workers, **grid)
     return [float(leg.field.probability(np.asarray(q)[None])[0]) for leg, q in zip(solved, starts)]
 
 
@@ -118,7 +119,7 @@ def evaluate_mission(mission: Mission, out_dir, runs: int = 1000, continuous_run
     grid = {} if closed_loop_h is None else {"h": closed_loop_h}
     say("closed-loop success probability (PDE), per leg and chained"
         + ("" if closed_loop_h is None else f", on grids of h = {closed_loop_h:g} mm"))
-    per_leg = leg_success_pde(legs, mission.profile, mission.model, starts, cache_dir, **grid)
+    per_leg = leg_success_pde(legs, mission.profile, mission.model, starts, cache_dir, workers, **grid)
     p_mission = mission_success_pde(legs, mission.profile, mission.model, starts[0], cache_dir, workers, **grid)
     extrapolated = _extrapolated(mission, legs, starts, closed_loop_h, per_leg, p_mission, say, cache_dir)
     mc_sampled, mc_cont = mission_monte_carlo(ctrl, legs, mission.model, mission.start, runs, hold, seed,

@@ -78,12 +78,14 @@ def _chain_path(cache: Path, prefix: str, legs, i: int, key: str) -> Path:
 
 
 def _chain(legs, profile, model, cache_dir, progress, chained, prefix: str, what: str, solve, extra=lambda i: (),
-           pipeline=None):
+           pipeline=None, parallel=None):
     """Cached per-leg fields of ``solve(field, goal_value)``, last leg first (leg i's goal data
     are leg i+1's result when ``chained``, else 1); ``extra(i)``: more of leg i's key.
 
-    ``pipeline(todo)``, when given and more than one chained leg is to be solved: a
-    :class:`_ChainPipeline` for the legs ``todo`` (in solve order), which solves them instead."""
+    When more than one leg is to be solved: ``pipeline(todo)`` (chained) is a
+    :class:`_ChainPipeline` for the legs ``todo`` (in solve order), which solves them instead;
+    ``parallel(todo)`` (unchained) yields their fields in that order, solved side by side (each
+    stored as it comes, while the others solve)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from ..numerics.assembly import SCHEME_REVISION
@@ -96,6 +98,15 @@ def _chain(legs, profile, model, cache_dir, progress, chained, prefix: str, what
             if keys[i] not in keys[i + 1:] and not paths[i].is_file()]
     # started before the cache writer's thread, so that its processes are not forked while that writes
     pipe = pipeline(todo) if pipeline is not None and chained and len(todo) > 1 else None
+    side = parallel(todo) if parallel is not None and not chained and len(todo) > 1 else None
+    solved = zip(todo, side) if side is not None else iter(())
+
+    def from_side(i):  # leg i's field from the side-by-side solves (None: not among them)
+        for leg, pf in solved:
+            if leg == i:
+                return pf
+        return None
+
     done: dict = {}  # key → field, for legs that share one (unchained legs of the same field)
     try:
         # entries are compressed and written on a thread while the next leg solves (zlib lets go of the GIL)
@@ -110,9 +121,10 @@ def _chain(legs, profile, model, cache_dir, progress, chained, prefix: str, what
                 def make(field=field, i=i, name=name, key=key, last=last):
                     if progress:
                         progress(f"{what} for leg {i} ({name}, profile {profile.name})")
-                    if pipe is not None:
+                    pf = from_side(i) if i in todo else None
+                    if pf is None and pipe is not None:
                         pf = pipe.solve(i, legs[i].pose, None if last else out[i + 1])
-                    else:
+                    elif pf is None:
                         pf = solve(field, 1.0 if last else chained_goal(legs[i], out[i + 1]))
                     pf.meta.update(cache_key=key, scheme_revision=SCHEME_REVISION)
                     return pf
@@ -122,6 +134,8 @@ def _chain(legs, profile, model, cache_dir, progress, chained, prefix: str, what
     finally:
         if pipe is not None:
             pipe.close()
+        if side is not None:
+            side.close()
     return out
 
 
@@ -140,6 +154,14 @@ def _assemble_closed_loop(i, field, profile, model, options):
 
 def _set_up_closed_loop(i) -> None:
     _PREPARED[i].set_up()
+
+
+def _closed_loop_task(args):
+    """One leg's closed loop alone (goal 1), for :func:`~srhc_pde.parallel.run_tasks`."""
+    from ..numerics.closedloop import closed_loop_field
+
+    field, profile, model, options = args
+    return closed_loop_field(field, profile, model, **options)
 
 
 def _finish_closed_loop(i, values) -> None:
@@ -244,7 +266,8 @@ def closed_loop_legs(legs, profile, model, cache_dir=None, progress=None, chaine
     value 1). Keyed as :func:`best_policy_legs`, and by ``solver_options`` (``h``, ``n_theta``,
     the solver's), which go to :func:`~srhc_pde.numerics.closedloop.closed_loop_field`.
     With ``workers`` ≥ 2 a chain is solved on two processes, each leg's system prepared while the
-    next leg solves (:class:`_ChainPipeline`; the same fields).
+    next leg solves (:class:`_ChainPipeline`), and legs alone on up to ``workers`` processes side
+    by side; the same fields either way.
     """
     from ..numerics.closedloop import closed_loop_field
 
@@ -253,13 +276,20 @@ def closed_loop_legs(legs, profile, model, cache_dir=None, progress=None, chaine
         return sorted(solver_options.items()), [[leg.field.meta.get("cache_key"), leg.field.policy is not None]
                                                 for leg in later]
 
+    from ..parallel import run_tasks
+
+    def args(i):
+        return legs[i].field, profile, model, solver_options
+
     def pipeline(todo):
-        return _ChainPipeline(todo, lambda i: (legs[i].field, profile, model, solver_options),
-                              [leg.pose for leg in legs])
+        return _ChainPipeline(todo, args, [leg.pose for leg in legs])
+
+    def parallel(todo):
+        return run_tasks(_closed_loop_task, [args(i) for i in todo], workers)
 
     return _chain(legs, profile, model, cache_dir, progress, chained, "closed", "closed loop",
                   lambda field, goal: closed_loop_field(field, profile, model, goal_value=goal, **solver_options),
-                  extra, pipeline if workers >= 2 else None)
+                  extra, *((pipeline, parallel) if workers >= 2 else (None, None)))
 
 
 def mission_legs(mission, cache_dir=None, progress=None, mode: str | None = None):
