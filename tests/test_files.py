@@ -123,11 +123,16 @@ def test_npz_members_are_deflated_only_where_that_pays(tmp_path):
     from srhc_pde.core.files import write_npz
 
     rng = np.random.default_rng(0)
-    arrays = {"noise": rng.random(300_000), "labels": np.zeros((500, 400), np.int8), "empty": np.zeros(0)}
+    fifth, half = rng.random(300_000), rng.random(300_000)
+    fifth[::5] = 0.0  # deflates to about 0.8: not worth its CPU (COMPRESS_BELOW)
+    half[::2] = 0.0  # to about 0.5
+    arrays = {"noise": rng.random(300_000), "fifth": fifth, "half": half, "labels": np.zeros((500, 400), np.int8),
+              "empty": np.zeros(0)}
     write_npz(tmp_path / "a.npz", arrays)
     with zipfile.ZipFile(tmp_path / "a.npz") as zf:
         kinds = {i.filename: i.compress_type for i in zf.infolist()}
-    assert kinds["noise.npy"] == zipfile.ZIP_STORED and kinds["labels.npy"] == zipfile.ZIP_DEFLATED
+    assert kinds["noise.npy"] == kinds["fifth.npy"] == zipfile.ZIP_STORED
+    assert kinds["half.npy"] == kinds["labels.npy"] == zipfile.ZIP_DEFLATED
     with np.load(tmp_path / "a.npz", allow_pickle=False) as got:
         for k, v in arrays.items():
             assert np.array_equal(got[k], v) and got[k].dtype == v.dtype

@@ -23,11 +23,19 @@ import numpy as np
 __all__ = ["atomic_write", "staged_files", "array_digest", "read_npy"]
 
 
+#: A member is deflated when a sample of it deflates to at most this fraction. 0.75 by
+#: measurement: the slalom's fields deflate to 0.82–0.88 at 0.3–0.4 s of CPU a write, which a
+#: plan pays beside its solves on 2 cores; closed-loop fields' p to 0.60–0.65 and their rates to
+#: 0.02 (still deflated). Was 0.9.
+COMPRESS_BELOW = 0.75
+
+
 def write_npz(path, arrays: dict) -> None:
     """Write ``arrays`` as an ``.npz`` file (what ``numpy.load`` reads), each member compressed
-    (deflate, level 1) only where 64 pieces across it compress by a tenth or more: a solved field's
-    float64 values hardly compress, and deflating them cost most of a cache write (measured on the
-    default left leg: 1.2 s with ``numpy.savez_compressed``, 28.7 MB of 30)."""
+    (deflate, level 1) only where 64 pieces across it compress by a quarter or more
+    (:data:`COMPRESS_BELOW`): a solved field's float64 values hardly compress, and deflating them
+    cost most of a cache write (measured on the default left leg: 1.2 s with
+    ``numpy.savez_compressed``, 28.7 MB of 30)."""
     import zipfile
     import zlib
 
@@ -38,7 +46,7 @@ def write_npz(path, arrays: dict) -> None:
             step = max(1, len(raw) // 64)
             sample = b"".join(raw[k:k + 4096].tobytes() for k in range(0, len(raw), step))  # 64 pieces across it
             member = name + ".npy"  # deflated at level 1, the file's default
-            if len(zlib.compress(sample, 1)) > 0.9 * len(sample):
+            if len(zlib.compress(sample, 1)) > COMPRESS_BELOW * len(sample):
                 member = zipfile.ZipInfo(member, date_time=(1980, 1, 1, 0, 0, 0))
                 member.compress_type = zipfile.ZIP_STORED
             with zf.open(member, "w", force_zip64=True) as fh:
