@@ -198,15 +198,20 @@ def test_a_chain_on_two_workers_is_the_chain_solved_in_order(coarse_fields, mode
             Leg(f, Pose(290.0, 290.0, 1.5707963))]
     want = mission_success_fields(legs, prof, model)
     assert 0.05 < want[0].probability(np.zeros((1, 3)))[0] < 0.95  # the chain's goal data matter
-    for cache in ("both", "middle"):
-        if cache == "middle":  # only leg 2's entry kept
-            for path in (tmp_path / "both").glob("closed-*.npz"):
-                if closed_loop_legs(legs, prof, model, tmp_path / "both")[2].field.meta["cache_key"] not in path.name:
-                    path.unlink()
-        got = closed_loop_legs(legs, prof, model, tmp_path / "both", workers=2)
+    got = closed_loop_legs(legs, prof, model, tmp_path, workers=2)
+    for again in (False, True):
         for a, b in zip(got, want):
             assert np.array_equal(a.field.g, b.g) and np.array_equal(a.field.omega_nodes, b.omega_nodes)
-    assert len(list((tmp_path / "both").glob("closed-*.npz"))) == 4
+        if not again:  # only leg 2's entry kept: legs 3, then 1 and 0, solve around it
+            keep = got[2].field.meta["cache_key"]
+            for path in list(tmp_path.glob("closed-*.npz")):
+                if keep not in path.name:
+                    path.unlink()
+            (kept,) = tmp_path.glob("closed-*.npz")
+            stamp = kept.stat().st_mtime_ns
+            got = closed_loop_legs(legs, prof, model, tmp_path, workers=2)
+    assert kept.stat().st_mtime_ns == stamp  # loaded, not solved again
+    assert len(list(tmp_path.glob("closed-*.npz"))) == 4
 
 
 def test_a_closed_loop_prepared_before_its_goal_data_is_the_same_field(coarse_fields, model, profile):
