@@ -208,9 +208,9 @@ def test_a_chain_on_two_workers_is_the_chain_solved_in_order(coarse_fields, mode
                 if keep not in path.name:
                     path.unlink()
             (kept,) = tmp_path.glob("closed-*.npz")
-            stamp = kept.stat().st_mtime_ns
+            inode = kept.stat().st_ino  # (loading touches an entry; storing replaces it with a new file)
             got = closed_loop_legs(legs, prof, model, tmp_path, workers=2)
-    assert kept.stat().st_mtime_ns == stamp  # loaded, not solved again
+    assert kept.stat().st_ino == inode  # loaded, not solved and stored again
     assert len(list(tmp_path.glob("closed-*.npz"))) == 4
 
 
