@@ -9,6 +9,7 @@ chained the same way, are cached too (:func:`closed_loop_legs`).
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from .cache import (
@@ -265,9 +266,9 @@ def closed_loop_legs(legs, profile, model, cache_dir=None, progress=None, chaine
     (``out[i]``: the probability of finishing the mission from leg i), else each leg alone (goal
     value 1). Keyed as :func:`best_policy_legs`, and by ``solver_options`` (``h``, ``n_theta``,
     the solver's), which go to :func:`~srhc_pde.numerics.closedloop.closed_loop_field`.
-    With ``workers`` ≥ 2 a chain is solved on two processes, each leg's system prepared while the
-    next leg solves (:class:`_ChainPipeline`), and legs alone on up to ``workers`` processes side
-    by side; the same fields either way.
+    With ``workers`` ≥ 2 (and as many cores) a chain is solved on two processes, each leg's system
+    prepared while the next leg solves (:class:`_ChainPipeline`), and legs alone on up to
+    ``workers`` processes side by side; the same fields either way.
     """
     from ..numerics.closedloop import closed_loop_field
 
@@ -289,7 +290,7 @@ def closed_loop_legs(legs, profile, model, cache_dir=None, progress=None, chaine
 
     return _chain(legs, profile, model, cache_dir, progress, chained, "closed", "closed loop",
                   lambda field, goal: closed_loop_field(field, profile, model, goal_value=goal, **solver_options),
-                  extra, *((pipeline, parallel) if workers >= 2 else (None, None)))
+                  extra, *((pipeline, parallel) if min(workers, os.cpu_count() or 1) >= 2 else (None, None)))
 
 
 def mission_legs(mission, cache_dir=None, progress=None, mode: str | None = None):
