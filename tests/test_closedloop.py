@@ -226,8 +226,9 @@ def test_a_closed_loop_prepared_before_its_goal_data_is_the_same_field(coarse_fi
     assert np.array_equal(got.g, want.g)
     goal_nodes = np.repeat(f.labels.ravel() == GOAL, f.grid.n_theta)
     assert np.allclose(got.g.ravel()[goal_nodes], goal(f.grid.node_states(np.flatnonzero(goal_nodes))))
-    with pytest.raises(ArgumentError, match="solved already"):
-        problem.solve(1.0)
+    for after in (lambda: problem.solve(1.0), lambda: problem.goal_states):
+        with pytest.raises(ArgumentError, match="solved already"):
+            after()
 
 
 def test_legs_alone_on_two_workers_are_the_legs_solved_in_turn(coarse_fields, model, tmp_path):

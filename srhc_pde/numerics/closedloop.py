@@ -136,7 +136,7 @@ class ClosedLoopProblem:
     @property
     def goal_states(self) -> np.ndarray:
         """``(s, 3)``: the local states where :meth:`solve` needs the goal data."""
-        return self._parts[1].goal.states
+        return self._check()[1].goal.states
 
     def solve(self, goal_value=1.0) -> Field:
         """The success field with ``goal_value`` on the goal: a float, a callable as for
