@@ -382,7 +382,7 @@ def test_goal_data_given_after_assembly_give_the_same_system(domains, scheme, fr
     want, later = system(goal), system(DEFERRED)
     assert want.goal is None and len(later.goal.rows) > 0
     assert (want.A != later.A).nnz == 0
-    assert np.all(later.node_values == 0.0) and np.all(later.b == 0.0)  # the walls' data are 0
+    assert np.all(later.node_values.dense() == 0.0) and np.all(later.b == 0.0)  # the walls' data are 0
     got = later.with_goal(goal)
     assert got.goal is None and np.allclose(got.b, want.b, rtol=1e-15, atol=1e-15 * np.abs(want.b).max())
-    assert np.array_equal(got.node_values, want.node_values)
+    assert np.array_equal(got.node_values.dense(), want.node_values.dense())

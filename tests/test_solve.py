@@ -166,6 +166,28 @@ def test_slow_steps_deepen_the_angular_hierarchy(model, monkeypatch):
     assert np.max(np.abs(deep.g - flat.g)) < 1e-7
 
 
+@pytest.mark.parametrize("name", ["left", "right"])
+def test_float32_coarse_levels_give_the_float64_solution(domains, model, name):
+    """The angular multigrid's coarse levels in float32 (the default) against float64: the same
+    steps to a 1e-12 stop, solutions 1e-10 apart (the stop's own reach), and the coarse matrices
+    are the float64 ones rounded."""
+    from srhc_pde.numerics.assembly import Discretization
+    from srhc_pde.numerics.sweeps import AngularMultigrid
+
+    d = domains[name]
+    grid = make_grid(d, h=2.0, n_theta=32)
+    fam = Discretization(grid, classify_nodes(grid, d), model.v, model.sigma, scheme="aligned", domain=d)
+    A, b = fam.system().A, fam.system().b
+    slv = make_solver("angular", tol=1e-12)
+    runs = {dt: slv(A, b, family=fam, preconditioner=AngularMultigrid(A, 32, fam, coarsest=16, coarse_dtype=dt))
+            for dt in (np.float32, np.float64)}
+    (p32, s32), (p64, s64) = runs[np.float32], runs[np.float64]
+    assert s32["iterations"] == s64["iterations"] and s32["levels"] == 2
+    assert np.max(np.abs(p32 - p64)) <= 1e-10
+    coarse = fam.operator(16, np.float32)
+    np.testing.assert_array_equal(coarse.data, fam.operator(16, np.float64).data.astype(np.float32))
+
+
 def test_residual_norm_without_blas_matches_numpy():
     from srhc_pde.numerics.sweeps import norm
 

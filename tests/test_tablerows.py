@@ -31,7 +31,7 @@ def _assert_same_system(fast, slow, nt):
     assert not np.array_equal(P, np.arange(len(P)))  # really another order
     np.testing.assert_array_equal(got.unknowns, want.unknowns[P])
     np.testing.assert_array_equal(got.b, want.b[P])
-    np.testing.assert_array_equal(got.node_values, want.node_values)
+    np.testing.assert_array_equal(got.node_values.dense(), want.node_values.dense())
     W = want.A[P][:, P].tocsr()
     W.sort_indices()
     G = got.A.copy()
@@ -56,9 +56,17 @@ def test_table_rows_are_the_assembled_matrix_entry_by_entry(domains, model, name
     r = want.A @ x
     np.testing.assert_allclose(fast.natural(nt, sm.smooth(np.zeros(len(x)), r[P], times=2)),
                                ref.smooth(np.zeros(len(x)), r, times=2), rtol=1e-12, atol=1e-12)
-    # and so does the V-cycle over both levels
-    ml, ml_ref = AngularMultigrid(got.A, nt, fast, coarsest=4), AngularMultigrid(want.A, nt, slow, coarsest=4)
+    # and so does the V-cycle over both levels (coarse levels in float64: the same arithmetic)
+    ml, ml_ref = (AngularMultigrid(got.A, nt, fast, coarsest=4, coarse_dtype=np.float64),
+                  AngularMultigrid(want.A, nt, slow, coarsest=4, coarse_dtype=np.float64))
     np.testing.assert_allclose(fast.natural(nt, ml.apply(r[P])), ml_ref.apply(r), rtol=1e-10, atol=1e-12)
+    # float32 coarse levels (the default) round the coarse correction only: float32's 6e-8 of its
+    # size (that of the output), grown over the coarse sweeps, far below what one step leaves of
+    # the residual (3–12 %)
+    ml32 = AngularMultigrid(got.A, nt, fast, coarsest=4)
+    assert {sm.A.dtype for _, sm in ml32.levels[1:]} == {np.dtype(np.float32)}
+    y32, y64 = ml32.apply(r[P]), ml.apply(r[P])
+    assert np.max(np.abs(y32 - y64)) <= 1e-6 * np.max(np.abs(y64))
 
 
 @pytest.mark.parametrize("profile", ["octoroach", "octoroach_slow"])

@@ -44,7 +44,8 @@ from ..core.grid import GOAL, INTERIOR, WALL, Grid
 from .orderings import HeadingLevels
 from .stencil import Stencil, theta_rates
 
-__all__ = ["LinearSystem", "Discretization", "SCHEMES", "SCHEME_REVISION", "GoalValue", "GoalTerms", "DEFERRED",
+__all__ = ["LinearSystem", "NodeValues", "Discretization", "SCHEMES", "SCHEME_REVISION", "GoalValue", "GoalTerms",
+           "DEFERRED",
            "assemble", "build_system", "upwind_stencil", "level_warnings"]
 
 
@@ -85,13 +86,45 @@ class GoalTerms:
     nodes: np.ndarray
     states: np.ndarray
 
-    def apply(self, b: np.ndarray, node_values: np.ndarray, goal_value: GoalValue):
-        """``(b, node_values)`` with the goal's data ``goal_value`` added (new arrays)."""
+    def apply(self, b: np.ndarray, node_values: "NodeValues", goal_value: GoalValue):
+        """``(b, node_values)`` with the goal's data ``goal_value`` added (new ones)."""
         v = _boundary_values(goal_value, self.states)
         b = b + np.bincount(self.rows, weights=self.weights * v[self.which], minlength=len(b))
-        node_values = node_values.copy()
-        node_values[self.nodes] = v[:len(self.nodes)]
-        return b, node_values
+        dense = node_values.dense()
+        dense[self.nodes] = v[:len(self.nodes)]
+        return b, NodeValues.of(dense)
+
+
+@dataclass(frozen=True)
+class NodeValues:
+    """Dirichlet values at the grid nodes, kept as the nonzero ones: on a field only the goal's
+    nodes carry data (the walls' go into ``b``), and a ``(grid.size,)`` array would stay in
+    memory for the whole solve (20 MB of a default left field's).
+
+    Attributes
+    ----------
+    size : int
+        Grid nodes.
+    nodes : (k,) int64
+        Flat index of each node with a nonzero value.
+    values : (k,) float
+    """
+
+    size: int
+    nodes: np.ndarray
+    values: np.ndarray
+
+    @classmethod
+    def of(cls, dense: np.ndarray) -> "NodeValues":
+        """The nonzero entries of a ``(grid.size,)`` array."""
+        nodes = np.flatnonzero(dense)
+        return cls(len(dense), nodes, dense[nodes])
+
+    def dense(self) -> np.ndarray:
+        """The ``(grid.size,)`` array (a new one)."""
+        out = np.zeros(self.size)
+        out[self.nodes] = self.values
+        return out
 
 
 class _GoalCollector:
@@ -133,10 +166,12 @@ class LinearSystem:
         order of :func:`build_table_system`.
     b : (n,) float
         Right-hand side carrying the eliminated Dirichlet values.
-    unknowns : (n,) int64
-        Flat grid index of each unknown (increasing, except in the sweep order).
-    node_values : (grid.size,) float
-        Dirichlet values at the non-interior nodes (0 on walls, goal data on goal nodes).
+    unknowns : (n,) int
+        Flat grid index of each unknown (increasing, except in the sweep order; int32 there
+        where the grid has under 2³¹ nodes).
+    node_values : NodeValues
+        Dirichlet values at the non-interior nodes (0 on walls, goal data on goal nodes); a
+        ``(grid.size,)`` array given here is kept as its nonzero entries.
     goal : GoalTerms or None
         The goal's part of ``b`` still to add (:meth:`with_goal`) when assembled with
         ``goal_value=DEFERRED`` (``b`` and ``node_values`` then lack the goal's data); else None.
@@ -145,8 +180,12 @@ class LinearSystem:
     A: sp.csr_matrix
     b: np.ndarray
     unknowns: np.ndarray
-    node_values: np.ndarray
+    node_values: NodeValues
     goal: GoalTerms | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.node_values, NodeValues):
+            object.__setattr__(self, "node_values", NodeValues.of(np.asarray(self.node_values, dtype=float)))
 
     def with_goal(self, goal_value: GoalValue) -> "LinearSystem":
         """This system (assembled with ``goal_value=DEFERRED``) with the goal's data added."""
@@ -157,7 +196,7 @@ class LinearSystem:
 
     def full(self, p: np.ndarray) -> np.ndarray:
         """The grid-shaped field: ``p`` at the unknowns, Dirichlet values elsewhere (flat)."""
-        out = self.node_values.copy()
+        out = self.node_values.dense()
         out[self.unknowns] = p
         return out
 
@@ -407,7 +446,7 @@ def build_system(grid: Grid, labels: np.ndarray, speed, sigma, omega=0.0, goal_v
 
 def build_table_system(grid: Grid, labels: np.ndarray, speed, sigma: float, goal_value: GoalValue = 1.0,
                        scheme: str = "upwind", domain=None, wall_value: GoalValue = 0.0, omega=0.0,
-                       classes: np.ndarray | None = None):
+                       classes: np.ndarray | None = None, dtype=np.float64):
     """The system of :func:`build_system` for piecewise-constant coefficients, in the sweep
     (quadrant) order, with its regular rows written from per-heading tables
     (:mod:`srhc_pde.numerics.tablerows`).
@@ -419,17 +458,19 @@ def build_table_system(grid: Grid, labels: np.ndarray, speed, sigma: float, goal
     classes : (n,) int array, optional
         A class per interior unknown within which speed and omega are constant (a closed loop's
         command index); checked. None: speed and omega are scalars.
+    dtype
+        Of the matrix entries (float32 for a coarse multigrid level: :meth:`Discretization.operator`).
 
     Returns
     -------
     system : LinearSystem or None
-        Rows, columns, ``b`` and ``unknowns`` in the order of ``ordering``; None where no row is
+        Rows, columns, ``b`` and ``unknowns`` in the order of ``layout``; None where no row is
         regular (then use :func:`build_system`).
-    ordering : tuple
-        ``(perm, bounds, forward)`` of :func:`~srhc_pde.numerics.orderings.quadrant_ordering` for
-        the assembled unknowns: ``perm`` maps a position here to the assembled unknown number.
+    layout : SweepLayout
+        :func:`~srhc_pde.numerics.orderings.quadrant_layout` of the assembled unknowns (its
+        ``perm`` maps a position here to the assembled unknown number).
     """
-    from .orderings import quadrant_ordering
+    from .orderings import quadrant_layout
     from .tablerows import regular_rows, table_matrix
 
     if scheme not in SCHEMES:
@@ -460,30 +501,33 @@ def build_table_system(grid: Grid, labels: np.ndarray, speed, sigma: float, goal
     walls = _Walls(grid, labels, wall_value)
     irr = np.flatnonzero(~regular)
     b = np.zeros(n)
-    counts, indices, data = [np.zeros(1, dtype=np.int64)], [np.zeros(0, dtype=np.int64)], [np.zeros(0)]
+    counts, indices, data = [np.zeros(1, dtype=np.int64)], [np.zeros(0, dtype=np.int32)], [np.zeros(0)]
     step = max(1, (ASSEMBLY_ROWS // 4) // nt)  # planar nodes a block: a quarter of build_system's rows (peak memory)
     for lo in range(0, len(irr), step):
         ranks = irr[lo:lo + step]
         rows = (ranks[:, None] * nt + heading).ravel()
         c, i, v, rhs = _rows(index, node_values, stencil(ranks), goal_value, rows, n, walls, deferred)
         counts.append(c)
-        indices.append(i.astype(np.int64, copy=False))
+        indices.append(i)  # (int32 where scipy numbers them so; int64 beyond)
         data.append(v)
         b[rows] = rhs
     del index
+    node_values = NodeValues.of(node_values)  # (before the matrix is written: peak memory)
     first = np.full(len(pflat), -1, dtype=np.int64)
     first[irr] = np.arange(len(irr)) * nt
-    ordering = quadrant_ordering(grid, unknowns)
-    perm = ordering[0]
-    A = table_matrix(grid, pflat, ordering, regular, table,
-                     (first, np.cumsum(np.concatenate(counts)), np.concatenate(indices), np.concatenate(data)),
-                     classes=classes)
+    irregular = (first, np.cumsum(np.concatenate(counts)), np.concatenate(indices), np.concatenate(data))
+    del counts, indices, data  # (the blocks, once joined)
+    layout = quadrant_layout(grid, unknowns)
+    A = table_matrix(grid, pflat, layout, regular, table, irregular, classes=classes, dtype=dtype)
+    del irregular
+    perm = layout.perm
+    b, unknowns = b[perm], unknowns[perm].astype(np.int32 if grid.size < 2**31 else np.int64)  # (kept for the solve)
     terms = None
     if deferred is not None:  # the goal's rows renumbered to positions in the sweep order
         position = np.empty(n, dtype=np.int64)
         position[perm] = np.arange(n)
         terms = deferred.terms(position)
-    return LinearSystem(A, b[perm], unknowns[perm], node_values, terms), ordering
+    return LinearSystem(A, b, unknowns, node_values, terms), layout
 
 
 def _class_values(speed, omega, classes, n):
@@ -548,7 +592,7 @@ class Discretization(HeadingLevels):
             raise ArgumentError("rows from tables need a constant sigma, speed and omega constant or constant "
                                 "within given classes, and the domain")
         self.from_tables = piecewise and domain is not None if from_tables is None else bool(from_tables)
-        self._orderings: dict[int, tuple] = {}
+        self._orderings: dict = {}  # n_theta → SweepLayout, or None (flat order)
         self.coef = {"speed": speed, "sigma": sigma, "omega": omega}
         self.classes = classes
         self.goal_value, self.wall_value = goal_value, wall_value
@@ -565,28 +609,46 @@ class Discretization(HeadingLevels):
         """The assembled system at ``n_theta`` headings (default: the grid's); cached."""
         nt = self.level(n_theta)
         if nt not in self._systems:
-            if self.grid.n_theta % nt:
-                raise ValueError(f"n_theta {nt} does not divide {self.grid.n_theta}")
-            grid = dataclasses.replace(self.grid, n_theta=nt)
-            c = {k: self._coarse(v, nt) for k, v in self.coef.items()}
-            with level_warnings(nt, self.grid.n_theta):
-                system = None
-                if self.from_tables:
-                    system, ordering = build_table_system(grid, self.labels, c["speed"], c["sigma"], self.goal_value,
-                                                          self.scheme, self.domain, self.wall_value, c["omega"],
-                                                          None if self.classes is None
-                                                          else self._coarse(self.classes, nt))
-                    if system is not None:
-                        self._orderings[nt] = ordering
-                if system is None:
-                    system = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"], self.goal_value,
-                                          self.scheme, self.domain, self.wall_value)
-                self._systems[nt] = system
+            self._systems[nt] = self._assemble(nt)
         return self._systems[nt]
 
-    def sweep_order(self, n_theta: int | None = None):
-        """``(perm, bounds, forward)`` of the level's system when it is in sweep order (rows from
-        tables; ``perm``: position → unknown number in flat order), None when it is in flat order."""
+    def level_unknowns(self, n_theta: int) -> np.ndarray:
+        """The level's interior unknowns in flat order (from the labels: no assembly)."""
+        return dataclasses.replace(self.grid, n_theta=self.level(n_theta)).nodes_labelled(self.labels, INTERIOR)
+
+    def operator(self, n_theta: int, dtype=np.float32) -> sp.csr_matrix:
+        """A coarse level's matrix in ``dtype``, assembled without keeping its system (a coarse
+        multigrid level needs only its matrix; its right-hand side and node values would stay in
+        memory for the whole solve). The grid's own level keeps its cached system."""
         nt = self.level(n_theta)
-        self.system(nt)
-        return self._orderings.get(nt)
+        system = self._systems.get(nt) if nt == self.grid.n_theta else self._systems.pop(nt, None)
+        if system is None:
+            system = self._assemble(nt, dtype)
+        return system.A.astype(dtype, copy=False)
+
+    def _assemble(self, nt: int, dtype=np.float64) -> LinearSystem:
+        """The system at ``nt`` headings (matrix entries in ``dtype``); records its sweep order."""
+        if self.grid.n_theta % nt:
+            raise ValueError(f"n_theta {nt} does not divide {self.grid.n_theta}")
+        grid = dataclasses.replace(self.grid, n_theta=nt)
+        c = {k: self._coarse(v, nt) for k, v in self.coef.items()}
+        with level_warnings(nt, self.grid.n_theta):
+            system = ordering = None
+            if self.from_tables:
+                system, ordering = build_table_system(grid, self.labels, c["speed"], c["sigma"], self.goal_value,
+                                                      self.scheme, self.domain, self.wall_value, c["omega"],
+                                                      None if self.classes is None
+                                                      else self._coarse(self.classes, nt), dtype=dtype)
+            if system is None:
+                system = build_system(grid, self.labels, c["speed"], c["sigma"], c["omega"], self.goal_value,
+                                      self.scheme, self.domain, self.wall_value)
+        self._orderings[nt] = ordering
+        return system
+
+    def sweep_order(self, n_theta: int | None = None):
+        """The :class:`~srhc_pde.numerics.orderings.SweepLayout` of the level's system when it is in
+        sweep order (rows from tables), None when it is in flat order."""
+        nt = self.level(n_theta)
+        if nt not in self._orderings:
+            self.system(nt)
+        return self._orderings[nt]

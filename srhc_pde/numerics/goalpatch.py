@@ -8,7 +8,6 @@ leaves P through S's edge it takes the enclosing field's value there, at D's wal
 from __future__ import annotations
 
 import numpy as np
-import shapely
 
 from ..core.domain import Domain
 from ..core.errors import ArgumentError
@@ -25,6 +24,8 @@ EDGE_TOL = 1e-6
 def patch_domain(domain: Domain, spec: GoalPatch) -> Domain:
     """P: the part of D ∩ S that holds the goal, with D's goal (named ``<name>-goal-patch``)."""
     cx, cy = domain.goal.center
+    import shapely  # (here: a field solve without a patch does not load GEOS, 4 MB)
+
     disc = shapely.Point(cx, cy).buffer(spec.radius(domain), quad_segs=SIDES // 4)
     inter = shapely.Polygon(domain.region.outer, list(domain.region.holes)).intersection(disc)
     parts = [g for g in getattr(inter, "geoms", [inter]) if isinstance(g, shapely.Polygon) and g.area > 0]

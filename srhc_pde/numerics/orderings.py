@@ -5,6 +5,8 @@ of motion, so the chain's jumps (downstream) are mostly already updated when a r
 from __future__ import annotations
 
 import dataclasses
+import functools
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -12,7 +14,7 @@ import numpy as np
 from ..core.errors import ArgumentError
 from ..core.grid import Grid
 
-__all__ = ["sweep_orderings", "quadrant_ordering", "MultigridFamily", "HeadingLevels"]
+__all__ = ["sweep_orderings", "quadrant_ordering", "quadrant_layout", "SweepLayout", "MultigridFamily", "HeadingLevels"]
 
 
 def sweep_orderings(grid: Grid, unknowns: np.ndarray) -> list[np.ndarray]:
@@ -26,21 +28,96 @@ def sweep_orderings(grid: Grid, unknowns: np.ndarray) -> list[np.ndarray]:
     return [np.argsort(grid.ravel(i, grid.ny - 1 - j, k), kind="stable")]
 
 
-def quadrant_ordering(grid: Grid, unknowns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One ordering in which a single Gauss–Seidel pass sweeps every heading downstream.
+@dataclass(frozen=True, eq=False)
+class SweepLayout:
+    """Where the unknowns of one heading level sit in its system's order, without an n-long
+    permutation: group ``g`` holds positions ``bounds[g]:bounds[g + 1]``, a ``(P, len(heads[g]))``
+    block of the interior planar nodes (rows, in the planar order ``planar(g)``: ranks) by the
+    group's headings ``heads[g]`` (θ fastest).
+
+    The quadrant order (:func:`quadrant_layout`) has four groups over two planar orders (natural
+    and y reversed); the flat order (:meth:`flat`: planar node major, θ fastest) one group of all
+    headings. The angular multigrid restricts and prolongs between levels block by block
+    (:meth:`gather`), so that no n-long permutation or reordered copy of a vector is needed.
+
+    Attributes
+    ----------
+    n_theta : int
+    heads : tuple of int arrays
+        Each group's headings, in their order within a block row.
+    orders : tuple
+        Each group's planar order, ``(P,)`` ranks, or None for the natural order (``arange(P)``).
+    bounds : (groups + 1,) int array
+    forward : (groups,) bool array
+        Sweep direction of each group.
+    planar_nodes : int
+        P.
+    """
+
+    n_theta: int
+    heads: tuple
+    orders: tuple
+    bounds: np.ndarray
+    forward: np.ndarray
+    planar_nodes: int
+
+    @classmethod
+    def flat(cls, planar_nodes: int, n_theta: int) -> "SweepLayout":
+        """The flat order: planar node major (ranks ascending), θ fastest."""
+        return cls(n_theta, (np.arange(n_theta),), (None,), np.array([0, planar_nodes * n_theta]), np.array([True]),
+                   planar_nodes)
+
+    @property
+    def size(self) -> int:
+        return int(self.bounds[-1])
+
+    def planar(self, g: int) -> np.ndarray:
+        """Group ``g``'s planar nodes (ranks) in its order."""
+        order = self.orders[g]
+        return np.arange(self.planar_nodes) if order is None else order
+
+    @property
+    def perm(self) -> np.ndarray:
+        """Position → unknown number ``rank·nθ + k`` (n long: built on each call)."""
+        return np.concatenate([(self.planar(g)[:, None] * self.n_theta + h[None, :]).ravel()
+                               for g, h in enumerate(self.heads)])
+
+    def block(self, v: np.ndarray, g: int) -> np.ndarray:
+        """Group ``g``'s part of ``v`` (this layout's order) as its ``(P, len(heads[g]))`` block (a view)."""
+        return v[self.bounds[g]:self.bounds[g + 1]].reshape(self.planar_nodes, len(self.heads[g]))
+
+    @functools.cached_property
+    def _where(self):
+        group, column = np.empty(self.n_theta, dtype=np.int64), np.empty(self.n_theta, dtype=np.int64)
+        for g, h in enumerate(self.heads):
+            group[h], column[h] = g, np.arange(len(h))
+        inverse = tuple(None if o is None else np.argsort(o) for o in self.orders)
+        return group, column, inverse
+
+    def gather(self, v: np.ndarray, headings: np.ndarray, order: np.ndarray | None) -> np.ndarray:
+        """``v`` (this layout's order) at ``headings`` of every planar node: ``(P, len(headings))``,
+        its rows in the planar order ``order`` (ranks; None: natural)."""
+        group, column, inverse = self._where
+        out = np.empty((self.planar_nodes, len(headings)), dtype=v.dtype)
+        g_of = group[headings]
+        for g in np.unique(g_of):
+            sel = np.flatnonzero(g_of == g)
+            vals = self.block(v, g)[:, column[headings[sel]]]
+            mine = self.orders[g]
+            if mine is not order:  # rows from this group's planar order to ``order``
+                rows = inverse[g] if order is None else order if mine is None else inverse[g][order]
+                vals = vals[rows]
+            out[:, sel] = vals
+        return out
+
+
+def quadrant_layout(grid: Grid, unknowns: np.ndarray) -> SweepLayout:
+    """The quadrant order of the interior unknowns (flat order, every planar node carrying all
+    headings), in which a single Gauss–Seidel pass sweeps every heading downstream.
 
     Unknowns are grouped by heading quadrant; each group is ordered so that a forward (or
     backward) pass over it visits the nodes in the direction of motion: (−,−) natural order
     forward, (+,+) natural backward, (−,+) y-reversed forward, (+,−) y-reversed backward.
-
-    Returns
-    -------
-    perm : (n,) int
-        New position → unknown index.
-    bounds : (5,) int
-        Row ranges of the four groups in the new order.
-    forward : (4,) bool
-        Sweep direction of each group.
     """
     nt = grid.n_theta
     c, s = np.cos(grid.theta), np.sin(grid.theta)
@@ -52,11 +129,27 @@ def quadrant_ordering(grid: Grid, unknowns: np.ndarray) -> tuple[np.ndarray, np.
     if len(planar) * nt != len(unknowns):
         raise ArgumentError("quadrant_ordering needs every heading of each interior planar node")
     i, j = np.divmod(planar, grid.ny)
-    orders = (np.arange(len(planar)), np.argsort(i * grid.ny + (grid.ny - 1 - j), kind="stable"))  # natural, y reversed
-    parts = [(orders[g >= 2][:, None] * nt + np.flatnonzero(group == g)[None, :]).ravel() for g in range(4)]
-    perm = np.concatenate(parts)
-    bounds = np.concatenate([[0], np.cumsum([len(q) for q in parts])])
-    return perm, bounds, np.array([True, False, True, False])
+    reverse = np.argsort(i * grid.ny + (grid.ny - 1 - j), kind="stable")  # y reversed
+    heads = tuple(np.flatnonzero(group == g) for g in range(4))
+    bounds = np.concatenate([[0], np.cumsum([len(planar) * len(h) for h in heads])])
+    return SweepLayout(nt, heads, (None, None, reverse, reverse), bounds, np.array([True, False, True, False]),
+                       len(planar))
+
+
+def quadrant_ordering(grid: Grid, unknowns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`quadrant_layout` as a permutation.
+
+    Returns
+    -------
+    perm : (n,) int
+        New position → unknown index.
+    bounds : (5,) int
+        Row ranges of the four groups in the new order.
+    forward : (4,) bool
+        Sweep direction of each group.
+    """
+    layout = quadrant_layout(grid, unknowns)
+    return layout.perm, layout.bounds, layout.forward
 
 
 class MultigridFamily(Protocol):
@@ -76,6 +169,9 @@ class MultigridFamily(Protocol):
     def system(self, n_theta: int | None = None):
         """The assembled :class:`~srhc_pde.numerics.assembly.LinearSystem` at ``n_theta`` headings."""
 
+    def operator(self, n_theta: int, dtype=np.float32):
+        """A coarse level's matrix in ``dtype`` (the multigrid keeps only it)."""
+
     def quadrant_ordering(self, n_theta: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
     def orderings(self, n_theta: int | None = None) -> list[np.ndarray]: ...
@@ -86,8 +182,8 @@ class MultigridFamily(Protocol):
     def layout(self, n_theta: int, v: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`natural`."""
 
-    def add_layout(self, n_theta: int, x: np.ndarray, v: np.ndarray) -> None:
-        """``x += layout(n_theta, v)``, in place."""
+    def vector_layout(self, n_theta: int) -> SweepLayout:
+        """Where the level's unknowns sit in its system's order."""
 
 
 class HeadingLevels:
@@ -108,11 +204,25 @@ class HeadingLevels:
     def level_unknowns(self, n_theta: int) -> np.ndarray:
         return self.system(n_theta).unknowns
 
-    def sweep_order(self, n_theta: int | None = None):
-        """``(perm, bounds, forward)`` of :func:`quadrant_ordering` when the level's system is
-        written in that order (``perm``: position → unknown number in flat order); None (here)
-        when it is in flat order. Subclasses whose systems come in sweep order override it."""
+    def operator(self, n_theta: int, dtype=np.float32):
+        """The level's matrix in ``dtype``, for a coarse multigrid level (which only preconditions:
+        its precision does not change the solution, only, slightly, each correction).
+        :class:`~srhc_pde.numerics.assembly.Discretization` assembles it without keeping the rest of its system."""
+        return self.system(n_theta).A.astype(dtype, copy=False)
+
+    def sweep_order(self, n_theta: int | None = None) -> SweepLayout | None:
+        """The :func:`quadrant_layout` of the level's unknowns when its system is written in that
+        order; None (here) when it is in flat order. Subclasses whose systems come in sweep order
+        override it."""
         return None
+
+    def vector_layout(self, n_theta: int) -> SweepLayout:
+        """Where the level's unknowns sit in its system's order: its sweep order, or the flat order."""
+        order = self.sweep_order(n_theta)
+        if order is not None:
+            return order
+        planar = len(self.level_unknowns(self.n_theta)) // self.n_theta  # the same planar nodes at every level
+        return SweepLayout.flat(planar, self.level(n_theta))
 
     def natural(self, n_theta: int, v: np.ndarray) -> np.ndarray:
         """``v`` over the level's unknowns (its system's order) in flat order (planar node major, θ fastest)."""
@@ -120,26 +230,13 @@ class HeadingLevels:
         if order is None:
             return v
         out = np.empty_like(v)
-        out[order[0]] = v
+        out[order.perm] = v
         return out
 
     def layout(self, n_theta: int, v: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`natural`: ``v`` in flat order to the level system's order."""
         order = self.sweep_order(n_theta)
-        return v if order is None else v[order[0]]
-
-    def add_layout(self, n_theta: int, x: np.ndarray, v: np.ndarray, piece: int = 1 << 18) -> None:
-        """``x += layout(n_theta, v)`` in place, gathered ``piece`` entries at a time (no
-        temporary as long as ``x``)."""
-        order = self.sweep_order(n_theta)
-        if order is None:
-            x += v
-            return
-        perm = order[0]
-        buf = np.empty(min(piece, len(x)))
-        for lo in range(0, len(x), piece):
-            hi = min(lo + piece, len(x))
-            x[lo:hi] += np.take(v, perm[lo:hi], out=buf[:hi - lo], mode="clip")  # ("raise" buffers)
+        return v if order is None else v[order.perm]
 
     def quadrant_ordering(self, n_theta: int | None = None):
         """:func:`quadrant_ordering` of the level at ``n_theta`` (default: the grid's); the identity
@@ -147,7 +244,7 @@ class HeadingLevels:
         nt = self.level(n_theta)
         order = self.sweep_order(nt)
         if order is not None:
-            return np.arange(order[1][-1]), order[1], order[2]
+            return np.arange(order.size), order.bounds, order.forward
         cache = self.__dict__.setdefault("_quadrant_orderings", {})
         if nt not in cache:
             cache[nt] = quadrant_ordering(dataclasses.replace(self.grid, n_theta=nt), self.level_unknowns(nt))

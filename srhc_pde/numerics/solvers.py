@@ -170,7 +170,7 @@ class Solver:
             ml = preconditioner if preconditioner is not None else self.setup(A, family)
             setup_s = 0.0 if preconditioner is not None else ml.setup_s
             t0 = time.perf_counter()
-            x = np.zeros(n) if x0 is None else np.array(x0, float)
+            x = None if x0 is None else np.array(x0, float)  # (None: zeros the solve drops after its first step)
             its, inner_tol, history, info = 0, self.tol, [], 0
             while its < self.maxiter:
                 res: list = []

@@ -186,6 +186,11 @@ class KrylovPreconditioner:
     def apply(self, r):  # pragma: no cover - every subclass defines it
         raise NotImplementedError
 
+    def cycle(self, x, b):
+        """``x + M(b − A x)``, written into ``x`` (which it returns)."""
+        x += self.apply(residual_vector(self.A, x, b))
+        return x
+
     def deepen(self) -> bool:
         """Add a coarser level to the preconditioner; False when there is none to add (here)."""
         return False
@@ -194,8 +199,10 @@ class KrylovPreconditioner:
         """Solve ``A x = b`` to relative residual ``tol``; returns ``(x, info)`` (0 converged, > 0
         iteration budget spent).
 
-        First the stationary iteration x ← x + M(b − A x) with this preconditioner M: one apply
-        and one product with A per step, no Krylov basis; two steps in a row that cut the
+        First the stationary iteration x ← x + M(b − A x) with this preconditioner M (:meth:`cycle`:
+        the angular multigrid cycles on ``A x = b`` from x, in place, so that a step holds no
+        vector but the iterate, its copy and the cycle's residual): one cycle and one product
+        with A per step, no Krylov basis; two steps in a row that cut the
         residual less than :attr:`deepen_above`, or one that cuts it less than
         :attr:`contraction` (that step then taken again), make M deeper (:meth:`deepen`) where
         it can be. With the angular multigrid it cuts the true residual 20–30× per step on the
@@ -206,22 +213,17 @@ class KrylovPreconditioner:
         steps, or the relative preconditioned residual norm GMRES reports after each of its
         iterations.
         """
-        import scipy.sparse.linalg as spla
-
         A, n = self.A, self.A.shape[0]
         bnorm = norm(b) or 1.0
-        x = np.array(x0, dtype=float)
-        r = residual_vector(A, x, b)
-        first = last = norm(r) or 1.0
+        x = np.zeros(len(b)) if x0 is None else np.asarray(x0, dtype=float)  # (no copy: never written in place)
+        first = last = norm(residual_vector(A, x, b)) or 1.0
         residuals.append(1.0)
         if last <= tol * bnorm:  # a warm start that already meets the tolerance
             return x, 0
         slow = 0  # stationary steps in a row that cut the residual less than deepen_above
         while len(residuals) <= maxiter:
-            step = self.apply(r)
-            step += x
-            r_step = residual_vector(A, step, b)
-            now = norm(r_step)
+            step = self.cycle(x.copy(), b)
+            now = norm(residual_vector(A, step, b))
             if now > self.contraction * last:
                 if self.deepen():  # the step again, with the deeper hierarchy
                     slow = 0
@@ -230,13 +232,15 @@ class KrylovPreconditioner:
             slow = slow + 1 if now > self.deepen_above * last else 0
             if slow >= 2 and self.deepen():
                 slow = 0
-            x, r, last = step, r_step, now
+            x, last = step, now
             residuals.append(now / first)
             if now <= tol * bnorm:
                 return x, 0
         left = maxiter - (len(residuals) - 1)
         if left <= 0:
             return x, 1
+        import scipy.sparse.linalg as spla  # only here: 20 MB and 50 ms a fresh process seldom needs
+
         M = spla.LinearOperator((n, n), matvec=self.apply, dtype=float)
         x, info = spla.gmres(A, b, x0=x, rtol=tol, atol=0.0, restart=self.restart,
                              maxiter=max(1, -(-left // self.restart)), M=M, callback=residuals.append,
@@ -265,23 +269,33 @@ class AngularMultigrid(KrylovPreconditioner):
         carrying all nθ headings.
     n_theta : int
     family
-        Has ``system(n_theta)`` (the rediscretized LinearSystem) and ``quadrant_ordering(n_theta)``.
+        Has ``operator(n_theta, dtype)`` (the rediscretized matrix) and ``quadrant_ordering(n_theta)``.
     coarsest : int
         Stop halving nθ below this (and where nθ is odd); :meth:`deepen` halves it further, down to
         4 headings, when the stationary iteration contracts slowly.
     coarse_sweeps : int
         Sweep rounds on the coarsest level.
+    coarse_dtype
+        Of the coarse levels' matrices and vectors. float32 by default: a coarse level only
+        corrects the fine residual (computed in float64), so its rounding changes each correction
+        by about 1e-7 of itself, not the solution; it halves the coarse matrices' values (the
+        solve's peak memory) and the memory traffic of their sweeps.
     """
 
-    def __init__(self, A, n_theta: int, family: MultigridFamily, coarsest: int = 32, coarse_sweeps: int = 3):
+    def __init__(self, A, n_theta: int, family: MultigridFamily, coarsest: int = 32, coarse_sweeps: int = 3,
+                 coarse_dtype=np.float32):
         self.levels = [(n_theta, QuadrantSmoother(A, family.quadrant_ordering(n_theta)))]
-        nt = n_theta
-        while nt % 2 == 0 and nt // 2 >= max(coarsest, 4):
-            nt //= 2
-            self.levels.append((nt, QuadrantSmoother(family.system(nt).A, family.quadrant_ordering(nt))))
         self.family = family
         self.coarse_sweeps = coarse_sweeps
+        self.coarse_dtype = coarse_dtype
         self.A = self.levels[0][1].A
+        while n_theta % 2 == 0 and n_theta // 2 >= max(coarsest, 4):
+            n_theta //= 2
+            self._add_level(n_theta)
+
+    def _add_level(self, nt: int) -> None:
+        A = self.family.operator(nt, self.coarse_dtype)
+        self.levels.append((nt, QuadrantSmoother(A, self.family.quadrant_ordering(nt))))
 
     def deepen(self) -> bool:
         """Add the level with half the coarsest level's headings (rediscretized by the family);
@@ -289,8 +303,7 @@ class AngularMultigrid(KrylovPreconditioner):
         nt = self.levels[-1][0]
         if nt % 2 or nt // 2 < 4:
             return False
-        nt //= 2
-        self.levels.append((nt, QuadrantSmoother(self.family.system(nt).A, self.family.quadrant_ordering(nt))))
+        self._add_level(nt // 2)
         return True
 
     def operator_complexity(self) -> float:
@@ -302,41 +315,55 @@ class AngularMultigrid(KrylovPreconditioner):
                          for lvl, (nt, sm) in enumerate(self.levels))
         return f"AngularMultigrid\n  level |   nθ |   unknowns |    nonzeros\n{rows}"
 
-    # Restriction and prolongation write into their outputs, without temporaries as long as them
-    # (the V-cycle's peak memory is a solve's; the same arithmetic, so bitwise the same values).
+    # Restriction and prolongation go block by block between the levels' own orders
+    # (SweepLayout.gather): no n-long reordered copy of a vector (the V-cycle's peak memory is a
+    # solve's). The same arithmetic as on the flat order, so bitwise the same values.
     @staticmethod
-    def _prolong(ec, nt_coarse):
-        E = ec.reshape(-1, nt_coarse)
-        F = np.empty((E.shape[0], 2 * nt_coarse))
-        F[:, 0::2] = E
-        odd = F[:, 1::2]  # 0.5 (E_k + E_k+1), around the circle
-        np.add(E[:, :-1], E[:, 1:], out=odd[:, :-1])
-        np.add(E[:, -1], E[:, 0], out=odd[:, -1])
-        odd *= 0.5
-        return F.ravel()
+    def _restrict(rf, fine, coarse, dtype):
+        """Full weighting in θ, ½ at heading 2k and ¼ at 2k ± 1 around the circle: the fine
+        residual (``fine``'s order) on the coarse level (``coarse``'s order, in ``dtype``)."""
+        out = np.empty(coarse.size, dtype=dtype)
+        nt = fine.n_theta
+        for g, K in enumerate(coarse.heads):
+            if len(K):
+                order = coarse.orders[g]
+                B = 0.5 * fine.gather(rf, 2 * K, order)
+                B += 0.25 * fine.gather(rf, (2 * K + 1) % nt, order)
+                B += 0.25 * fine.gather(rf, (2 * K - 1) % nt, order)
+                coarse.block(out, g)[...] = B
+        return out
 
     @staticmethod
-    def _restrict(rf, nt_fine):
-        R = rf.reshape(-1, nt_fine)
-        out = 0.5 * R[:, 0::2]  # + 0.25 (R_2k+1 + R_2k-1), around the circle
-        quarter = np.multiply(R[:, 1::2], 0.25)
-        out += quarter
-        out[:, 1:] += quarter[:, :-1]
-        out[:, 0] += quarter[:, -1]
-        return out.ravel()
+    def _prolong_add(x, ec, coarse, fine):
+        """``x`` (``fine``'s order) += the coarse correction ``ec`` interpolated linearly in θ:
+        itself at heading 2k, ½ (e_k + e_k+1) at 2k + 1 around the circle."""
+        nt = coarse.n_theta
+        for g, J in enumerate(fine.heads):
+            if len(J):
+                order, X = fine.orders[g], fine.block(x, g)
+                even, odd = np.flatnonzero(J % 2 == 0), np.flatnonzero(J % 2)
+                if len(even):
+                    X[:, even] += coarse.gather(ec, J[even] // 2, order)
+                if len(odd):
+                    E = coarse.gather(ec, J[odd] // 2, order)
+                    E += coarse.gather(ec, (J[odd] // 2 + 1) % nt, order)
+                    X[:, odd] += 0.5 * E.astype(x.dtype)
 
-    def _vcycle(self, level, r):
+    def _vcycle(self, level, r, x=None):
+        """The V-cycle from ``level`` down on ``A x = r`` from ``x`` (default 0), in place."""
         nt, sm = self.levels[level]
-        x = np.zeros(len(r))
+        x = np.zeros(len(r), dtype=sm.A.dtype) if x is None else x
         if level == len(self.levels) - 1:
             return sm.smooth(x, r, self.coarse_sweeps)
         sm.smooth(x, r)
-        fam = self.family  # restriction and prolongation act on the flat (planar node, θ) order
-        rc = fam.layout(nt // 2, self._restrict(fam.natural(nt, residual_vector(sm.A, x, r)), nt))
-        ec = fam.natural(nt // 2, self._vcycle(level + 1, np.ascontiguousarray(rc)))
-        del rc  # (each vector goes as soon as it is used: the V-cycle's peak memory is a solve's)
-        fam.add_layout(nt, x, self._prolong(ec, nt // 2))
+        fine, coarse = self.family.vector_layout(nt), self.family.vector_layout(nt // 2)
+        ec = self._vcycle(level + 1, self._restrict(residual_vector(sm.A, x, r), fine, coarse, self.coarse_dtype))
+        self._prolong_add(x, ec, coarse, fine)
+        del ec
         return sm.smooth(x, r)
 
     def apply(self, r):
         return self._vcycle(0, np.ascontiguousarray(r, dtype=float))
+
+    def cycle(self, x, b):
+        return self._vcycle(0, np.ascontiguousarray(b, dtype=float), x)

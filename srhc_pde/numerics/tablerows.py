@@ -24,19 +24,18 @@ from ..core.grid import INTERIOR, Grid
 __all__ = ["regular_rows", "table_matrix"]
 
 
-def table_matrix(grid: Grid, pflat: np.ndarray, ordering, regular: np.ndarray, table, irregular_rows,
-                 block: int = 1 << 18, classes: np.ndarray | None = None):
-    """The CSR matrix in the quadrant order ``ordering`` (:func:`~srhc_pde.numerics.orderings.quadrant_ordering`).
+def table_matrix(grid: Grid, pflat: np.ndarray, layout, regular: np.ndarray, table, irregular_rows,
+                 block: int = 1 << 18, classes: np.ndarray | None = None, dtype=np.float64):
+    """The CSR matrix in the quadrant order ``layout`` (:func:`~srhc_pde.numerics.orderings.quadrant_layout`).
 
     Parameters
     ----------
     grid : Grid
     pflat : (P,) int64
         Planar flat index of each interior planar node (rank order).
-    ordering : tuple
-        ``(perm, bounds, forward)`` of :func:`~srhc_pde.numerics.orderings.quadrant_ordering`:
-        ``perm`` maps a position to the assembled unknown number ``rank·nθ + k``; within group g,
-        position ``bounds[g] + i·m + j`` holds the group's i-th planar node at its j-th heading.
+    layout : SweepLayout
+        Within group g, position ``bounds[g] + i·m + j`` holds the group's i-th planar node
+        (``layout.planar(g)[i]``) at its j-th heading (``layout.heads[g][j]``).
     regular : (P,) bool
         Planar nodes whose rows come from ``table`` (:func:`regular_rows`).
     table : tuple
@@ -49,6 +48,8 @@ def table_matrix(grid: Grid, pflat: np.ndarray, ordering, regular: np.ndarray, t
     classes : (n,) int array, optional
         Class of each unknown (by unknown number): a regular row of class c at heading k is the
         table's row ``c·nθ + k``. None: one class.
+    dtype
+        Of the matrix entries.
 
     Returns
     -------
@@ -65,18 +66,17 @@ def table_matrix(grid: Grid, pflat: np.ndarray, ordering, regular: np.ndarray, t
     """
     import scipy.sparse as sp
 
-    perm, bounds = ordering[0], ordering[1]
-    nt, n, P = grid.n_theta, len(perm), len(pflat)
+    bounds = layout.bounds
+    nt, n, P = grid.n_theta, layout.size, len(pflat)
     itype = np.int32 if n < 2**31 else np.int64
     rank_of = np.full(grid.nx * grid.ny, -1, dtype=itype)
     rank_of[pflat] = np.arange(P, dtype=itype)
     groups = []  # (first position, headings m, the headings, the planar nodes in order)
     where = np.empty((nt, P), dtype=itype)  # where[k, rank]: the position of unknown rank·nθ + k
-    for g in range(len(bounds) - 1):
-        b0, b1 = int(bounds[g]), int(bounds[g + 1])
-        if b1 > b0:
-            m = (b1 - b0) // P
-            heads, order = perm[b0:b0 + m] % nt, perm[b0:b1:m] // nt
+    for g, heads in enumerate(layout.heads):
+        b0, m = int(bounds[g]), len(heads)
+        if m:
+            order = layout.planar(g)
             where[heads[:, None], order[None, :]] = b0 + np.arange(P)[None, :] * m + np.arange(m)[:, None]
             groups.append((b0, m, heads, order))
     where = where.ravel()
@@ -106,7 +106,7 @@ def table_matrix(grid: Grid, pflat: np.ndarray, ordering, regular: np.ndarray, t
     np.cumsum(indptr, out=indptr)
     nnz = int(indptr[-1])
     indices = np.empty(nnz, dtype=itype)
-    data = np.empty(nnz)
+    data = np.empty(nnz, dtype=dtype)
     for b0, m, heads, R, rows in blocks():
         reg = regular[R]
         ri, ii = np.flatnonzero(reg), np.flatnonzero(~reg)
