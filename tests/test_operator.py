@@ -386,3 +386,19 @@ def test_goal_data_given_after_assembly_give_the_same_system(domains, scheme, fr
     got = later.with_goal(goal)
     assert got.goal is None and np.allclose(got.b, want.b, rtol=1e-15, atol=1e-15 * np.abs(want.b).max())
     assert np.array_equal(got.node_values.dense(), want.node_values.dense())
+
+
+def test_assembly_turns_numpys_huge_pages_off_only_while_it_runs():
+    from srhc_pde.numerics.assembly import small_pages
+
+    switch = np._core.multiarray._set_madvise_hugepage  # returns the setting it replaces
+    before = switch(True)
+    try:
+        with small_pages():
+            assert switch(False) is False  # off inside
+        assert switch(True) is True  # and back on after
+        with pytest.raises(RuntimeError), small_pages():
+            raise RuntimeError("an assembly that fails")
+        assert switch(True) is True  # restored after an error too
+    finally:
+        switch(before)

@@ -46,7 +46,7 @@ from .stencil import Stencil, theta_rates
 
 __all__ = ["LinearSystem", "NodeValues", "Discretization", "SCHEMES", "SCHEME_REVISION", "GoalValue", "GoalTerms",
            "DEFERRED",
-           "assemble", "build_system", "upwind_stencil", "level_warnings"]
+           "assemble", "build_system", "upwind_stencil", "level_warnings", "small_pages"]
 
 
 GoalValue = Union[float, Callable[[np.ndarray], np.ndarray]]
@@ -566,6 +566,30 @@ def level_warnings(n_theta: int, n_theta_fine: int):
         yield
 
 
+@contextlib.contextmanager
+def small_pages():
+    """Arrays allocated inside are not marked for transparent huge pages.
+
+    numpy asks the kernel for huge pages on every array of 4 MB or more. Where the kernel then
+    compacts memory when such an array is first written (THP defrag ``madvise``, the default of
+    many distributions and of this machine), writing a fresh matrix stalls: a default left leg's
+    closed-loop ``table_matrix`` took 0.61 s with them against 0.34 s without (line profile, two
+    levels; its diagonal's scattered first writes 367 ms against 66 ms). An assembly's arrays are
+    written once and then streamed by the sweeps, which gain nothing measurable from huge pages
+    (the same solve times either way). numpy's switch is process-wide: restored on exit.
+    """
+    core = getattr(np, "_core", None) or np.core  # numpy 2 / 1
+    switch = getattr(core.multiarray, "_set_madvise_hugepage", None)
+    if switch is None:  # pragma: no cover - a numpy without the switch
+        yield
+        return
+    before = switch(False)
+    try:
+        yield
+    finally:
+        switch(before)
+
+
 class Discretization(HeadingLevels):
     """One problem (grid, labels, coefficients, goal data, scheme), assembled on demand at its own
     and at coarser heading resolutions (the angular multigrid levels).
@@ -632,7 +656,7 @@ class Discretization(HeadingLevels):
             raise ValueError(f"n_theta {nt} does not divide {self.grid.n_theta}")
         grid = dataclasses.replace(self.grid, n_theta=nt)
         c = {k: self._coarse(v, nt) for k, v in self.coef.items()}
-        with level_warnings(nt, self.grid.n_theta):
+        with level_warnings(nt, self.grid.n_theta), small_pages():
             system = ordering = None
             if self.from_tables:
                 system, ordering = build_table_system(grid, self.labels, c["speed"], c["sigma"], self.goal_value,
