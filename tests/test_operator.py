@@ -402,3 +402,21 @@ def test_assembly_turns_numpys_huge_pages_off_only_while_it_runs():
         assert switch(True) is True  # restored after an error too
     finally:
         switch(before)
+
+
+def test_a_levels_unknowns_are_in_its_systems_order_also_once_its_system_is_dropped(domains, model):
+    """The sweep solver's orderings and the quadrant ordering of a flat system come from
+    level_unknowns: in the system's own order (the sweep order for rows from tables), also at a
+    coarse level whose system the multigrid did not keep (``operator``)."""
+    from srhc_pde.numerics.assembly import Discretization
+
+    d = domains["left"]
+    grid = make_grid(d, h=4.0, n_theta=16)
+    labels = classify_nodes(grid, d)
+    for tables in (None, False):
+        fam = Discretization(grid, labels, model.v, model.sigma, scheme="aligned", domain=d, from_tables=tables)
+        ref = Discretization(grid, labels, model.v, model.sigma, scheme="aligned", domain=d, from_tables=tables)
+        assert (fam.sweep_order() is None) == (tables is False)
+        assert np.array_equal(fam.level_unknowns(16), fam.system().unknowns)
+        fam.operator(8)
+        assert 8 not in fam._systems and np.array_equal(fam.level_unknowns(8), ref.system(8).unknowns)

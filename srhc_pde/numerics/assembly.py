@@ -45,8 +45,7 @@ from .orderings import HeadingLevels
 from .stencil import Stencil, theta_rates
 
 __all__ = ["LinearSystem", "NodeValues", "Discretization", "SCHEMES", "SCHEME_REVISION", "GoalValue", "GoalTerms",
-           "DEFERRED",
-           "assemble", "build_system", "upwind_stencil", "level_warnings", "small_pages"]
+           "DEFERRED", "assemble", "build_system", "upwind_stencil", "level_warnings", "small_pages"]
 
 
 GoalValue = Union[float, Callable[[np.ndarray], np.ndarray]]
@@ -637,8 +636,14 @@ class Discretization(HeadingLevels):
         return self._systems[nt]
 
     def level_unknowns(self, n_theta: int) -> np.ndarray:
-        """The level's interior unknowns in flat order (from the labels: no assembly)."""
-        return dataclasses.replace(self.grid, n_theta=self.level(n_theta)).nodes_labelled(self.labels, INTERIOR)
+        """The level's interior unknowns in its system's order, from the labels (a coarse level's
+        system is not kept)."""
+        nt = self.level(n_theta)
+        if nt not in self._orderings:
+            self.system(nt)
+        flat = dataclasses.replace(self.grid, n_theta=nt).nodes_labelled(self.labels, INTERIOR)
+        layout = self._orderings[nt]
+        return flat if layout is None else flat[layout.perm]
 
     def operator(self, n_theta: int, dtype=np.float32) -> sp.csr_matrix:
         """A coarse level's matrix in ``dtype``, assembled without keeping its system (a coarse
