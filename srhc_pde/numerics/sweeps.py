@@ -347,7 +347,7 @@ class AngularMultigrid(KrylovPreconditioner):
                 if len(odd):
                     E = coarse.gather(ec, J[odd] // 2, order)
                     E += coarse.gather(ec, (J[odd] // 2 + 1) % nt, order)
-                    X[:, odd] += 0.5 * E.astype(x.dtype)
+                    X[:, odd] += 0.5 * E.astype(x.dtype, copy=False)
 
     def _vcycle(self, level, r, x=None):
         """The V-cycle from ``level`` down on ``A x = r`` from ``x`` (default 0), in place."""
