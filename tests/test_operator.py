@@ -420,3 +420,31 @@ def test_a_levels_unknowns_are_in_its_systems_order_also_once_its_system_is_drop
         assert np.array_equal(fam.level_unknowns(16), fam.system().unknowns)
         fam.operator(8)
         assert 8 not in fam._systems and np.array_equal(fam.level_unknowns(8), ref.system(8).unknowns)
+
+
+def test_overlapping_assemblies_restore_numpys_huge_page_switch_once_all_are_out():
+    import threading
+
+    from srhc_pde.numerics.assembly import small_pages
+
+    switch = np._core.multiarray._set_madvise_hugepage
+    before = switch(True)
+    inside, leave = threading.Event(), threading.Event()
+
+    def other():
+        with small_pages():
+            inside.set()
+            leave.wait(5)
+
+    try:
+        t = threading.Thread(target=other)
+        with small_pages():
+            t.start()
+            assert inside.wait(5)
+        assert switch(False) is False  # the other thread is still assembling: still off
+        leave.set()
+        t.join(5)
+        assert switch(True) is True  # both out: back on
+    finally:
+        leave.set()
+        switch(before)

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import threading
 import warnings
 from dataclasses import dataclass
 from typing import Callable, Union
@@ -565,6 +566,9 @@ def level_warnings(n_theta: int, n_theta_fine: int):
         yield
 
 
+_PAGES = {"lock": threading.Lock(), "inside": 0, "before": None}  # small_pages across threads
+
+
 @contextlib.contextmanager
 def small_pages():
     """Arrays allocated inside are not marked for transparent huge pages.
@@ -575,18 +579,25 @@ def small_pages():
     closed-loop ``table_matrix`` took 0.61 s with them against 0.34 s without (line profile, two
     levels; its diagonal's scattered first writes 367 ms against 66 ms). An assembly's arrays are
     written once and then streamed by the sweeps, which gain nothing measurable from huge pages
-    (the same solve times either way). numpy's switch is process-wide: restored on exit.
+    (the same solve times either way). numpy's switch is process-wide: the first of overlapping
+    assemblies (threads) turns it off and the last one out restores it.
     """
     core = getattr(np, "_core", None) or np.core  # numpy 2 / 1
     switch = getattr(core.multiarray, "_set_madvise_hugepage", None)
     if switch is None:  # pragma: no cover - a numpy without the switch
         yield
         return
-    before = switch(False)
+    with _PAGES["lock"]:
+        if _PAGES["inside"] == 0:
+            _PAGES["before"] = switch(False)
+        _PAGES["inside"] += 1
     try:
         yield
     finally:
-        switch(before)
+        with _PAGES["lock"]:
+            _PAGES["inside"] -= 1
+            if _PAGES["inside"] == 0:
+                switch(_PAGES["before"])
 
 
 class Discretization(HeadingLevels):
