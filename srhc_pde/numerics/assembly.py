@@ -650,8 +650,11 @@ class Discretization(HeadingLevels):
         """The level's interior unknowns in its system's order, from the labels (a coarse level's
         system is not kept)."""
         nt = self.level(n_theta)
+        if nt in self._systems:
+            return self._systems[nt].unknowns
         if nt not in self._orderings:
             self.system(nt)
+            return self._systems[nt].unknowns
         flat = dataclasses.replace(self.grid, n_theta=nt).nodes_labelled(self.labels, INTERIOR)
         layout = self._orderings[nt]
         return flat if layout is None else flat[layout.perm]

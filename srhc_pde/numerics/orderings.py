@@ -221,8 +221,12 @@ class HeadingLevels:
         order = self.sweep_order(n_theta)
         if order is not None:
             return order
-        planar = len(self.level_unknowns(self.n_theta)) // self.n_theta  # the same planar nodes at every level
-        return SweepLayout.flat(planar, self.level(n_theta))
+        nt = self.level(n_theta)
+        flat = self.__dict__.setdefault("_flat_layouts", {})  # (asked for twice a V-cycle)
+        if nt not in flat:
+            planar = len(self.level_unknowns(self.n_theta)) // self.n_theta  # the same planar nodes at every level
+            flat[nt] = SweepLayout.flat(planar, nt)
+        return flat[nt]
 
     def natural(self, n_theta: int, v: np.ndarray) -> np.ndarray:
         """``v`` over the level's unknowns (its system's order) in flat order (planar node major, θ fastest)."""
