@@ -448,3 +448,65 @@ def test_overlapping_assemblies_restore_numpys_huge_page_switch_once_all_are_out
     finally:
         leave.set()
         switch(before)
+
+
+def test_a_coarse_level_assembled_on_another_thread_silences_only_its_own_heading_warnings():
+    """level_warnings drops a coarse level's HeadingResolutionWarning in its own thread only: the
+    grid's own level, assembled meanwhile on this one, still warns (the warnings module's filters
+    are process-wide: an "ignore" filter there, as before, silenced this thread's too)."""
+    import threading
+    import warnings
+
+    from srhc_pde.core.errors import HeadingResolutionWarning, warn_heading_resolution
+    from srhc_pde.numerics.assembly import level_warnings
+
+    inside, leave = threading.Event(), threading.Event()
+
+    def coarse_level():
+        with level_warnings(8, 32):
+            inside.set()
+            leave.wait(5)
+            warn_heading_resolution("the coarse level's")
+
+    t = threading.Thread(target=coarse_level)
+    t.start()
+    try:
+        assert inside.wait(5)
+        with warnings.catch_warnings(record=True) as caught:  # (adds no filter of its own)
+            with level_warnings(32, 32):
+                warn_heading_resolution("the fine level's")
+            leave.set()
+            t.join(5)
+    finally:
+        leave.set()
+        t.join(5)
+    assert [str(w.message) for w in caught if w.category is HeadingResolutionWarning] == ["the fine level's"]
+
+
+@pytest.mark.parametrize("tables", [None, False])
+def test_coarse_levels_assembled_ahead_are_the_levels_assembled_in_turn(domains, model, tables):
+    """Discretization.assemble_ahead writes the coarse levels on a second thread; operator,
+    sweep_order and level_unknowns then give exactly what assembling them in turn gives, and the
+    solve is the same to the last bit."""
+    from srhc_pde.numerics.assembly import Discretization
+    from srhc_pde.numerics.solvers import make_solver
+
+    d = domains["left"]
+    grid = make_grid(d, h=4.0, n_theta=32)
+    labels = classify_nodes(grid, d)
+    fams = [Discretization(grid, labels, model.v, model.sigma, scheme="aligned", domain=d, from_tables=tables)
+            for _ in range(2)]
+    slv = make_solver("angular", coarsest=8)
+    slv.assemble_ahead(fams[0])
+    assert sorted(fams[0]._ahead) == [8, 16]
+    xs = []
+    for fam in fams:
+        system = fam.system()
+        xs.append(slv(system.A, system.b, family=fam)[0])
+    for nt in (8, 16):
+        assert nt not in fams[0]._ahead
+        assert np.array_equal(fams[0].level_unknowns(nt), fams[1].level_unknowns(nt))
+        assert (fams[0].sweep_order(nt) is None) == (tables is False)
+    assert np.array_equal(xs[0], xs[1])
+    a, b = (f.operator(8, np.float32) for f in fams)
+    assert a.dtype == np.float32 and (a != b).nnz == 0

@@ -1,6 +1,7 @@
 """Goal patches: data beyond the walls, the patch solve against a global fine solve, evaluation,
 symmetry, files, bad input and the CLI."""
 
+import dataclasses
 import zipfile
 
 import numpy as np
@@ -195,3 +196,28 @@ def test_cli_solve_and_info_with_a_goal_patch(tmp_path, capsys):
         err = capsys.readouterr().err
         assert "goal patch" in err and "Traceback" not in err
         assert not bad.exists()
+
+
+def test_the_patch_solve_starts_from_the_field_and_reaches_the_same_solution(domains, model, monkeypatch):
+    """The patch solve starts from the field's g (goalpatch.patch_start, bilinear at the patch's
+    unknowns, against the grid's own interpolation) and, solved to 1e-12, lands where a solve from
+    zero does; to the default stop it takes fewer steps."""
+    from srhc_pde.numerics import fieldsolve
+    from srhc_pde.numerics.goalpatch import patch_start
+
+    d = domains["left"]
+    base = srhc_pde.solve_field(d, model, h=2.0, n_theta=32)
+    pd, pgrid = fieldsolve.goal_patch_grid(d, base.grid, PATCH)
+    unknowns = pgrid.nodes_labelled(classify_nodes(pgrid, pd), INTERIOR)[::-1]  # any order
+    start = patch_start(base, pgrid, unknowns)
+    ref = np.clip(base.grid.interpolate(base.g, pgrid.node_states(unknowns)), 0.0, 1.0)
+    assert np.abs(start - ref).max() < 1e-12
+    between = dataclasses.replace(pgrid, n_theta=64)  # headings between g's: linear in θ
+    few = between.nodes_labelled(classify_nodes(between, pd), INTERIOR)[::7]
+    assert np.abs(patch_start(base, between, few)
+                  - np.clip(base.grid.interpolate(base.g, between.node_states(few)), 0, 1)).max() < 1e-12
+    warm = [srhc_pde.add_goal_patch(base, model, PATCH, tol=tol).patch for tol in (1e-12, 1e-8)]
+    monkeypatch.setattr(fieldsolve, "patch_start", lambda *a: None)
+    cold = [srhc_pde.add_goal_patch(base, model, PATCH, tol=tol).patch for tol in (1e-12, 1e-8)]
+    assert np.abs(warm[0].g - cold[0].g).max() < 1e-8
+    assert warm[1].stats["iterations"] < cold[1].stats["iterations"]  # (measured: 2 against 3)

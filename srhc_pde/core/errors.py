@@ -6,8 +6,12 @@ Messages name the file or parameter, the bad value and what would be valid. Any 
 exception is a bug: the CLI reports it as one (exit 1; the traceback with ``--debug``).
 """
 
+import contextlib
+import contextvars
+import warnings
+
 __all__ = ["brief", "SrhcError", "ArgumentError", "ModelError", "DomainError", "GridError", "FieldFileError", "SolverError",
-           "HeadingResolutionWarning", "read_toml", "read_number", "check_keys"]
+           "HeadingResolutionWarning", "heading_warnings", "warn_heading_resolution", "read_toml", "read_number", "check_keys"]
 
 
 class SrhcError(ValueError):
@@ -46,6 +50,28 @@ class SolverError(SrhcError):
 class HeadingResolutionWarning(RuntimeWarning):
     """A discretization whose heading resolution is too coarse for its h: the solve goes on, but the
     chain's heading variance is wrong at some nodes (not raised for multigrid coarse levels)."""
+
+
+# Per thread (a context variable, unlike the warnings module's process-wide filters): a coarse
+# level assembled on another thread must not silence the warnings of the grid's own level.
+_HEADING_WARNINGS = contextvars.ContextVar("srhc_heading_warnings", default=True)
+
+
+@contextlib.contextmanager
+def heading_warnings(on: bool):
+    """Inside, :func:`warn_heading_resolution` warns (``on``) or stays silent, in this thread only."""
+    token = _HEADING_WARNINGS.set(bool(on))
+    try:
+        yield
+    finally:
+        _HEADING_WARNINGS.reset(token)
+
+
+def warn_heading_resolution(message: str) -> None:
+    """Issue a :class:`HeadingResolutionWarning` for the caller's caller, unless :func:`heading_warnings`
+    turned them off in this thread."""
+    if _HEADING_WARNINGS.get():
+        warnings.warn(message, HeadingResolutionWarning, stacklevel=3)
 
 
 def one_line(text) -> str:

@@ -58,11 +58,9 @@ excess alone cost the closed loop up to 0.01 of success probability near walls).
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
-from ..core.errors import ArgumentError, HeadingResolutionWarning
+from ..core.errors import ArgumentError, warn_heading_resolution
 from ..core.geometry import circle_touch
 from ..core.grid import GOAL, INTERIOR, WALL, Grid
 from .stencil import Stencil, theta_rates
@@ -141,10 +139,10 @@ def aligned_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spe
     # the landing's heading interpolation already spreads θ: take that variance off the diffusion
     clipped = float(np.mean(0.5 * spread > rates[:, w])) if n else 0.0
     if clipped > 0.01:
-        warnings.warn(f"aligned scheme: at {clipped:.0%} of the rows the landing's interpolation between headings "
+        warn_heading_resolution(f"aligned scheme: at {clipped:.0%} of the rows the landing's interpolation between headings "
                       f"spreads θ more than the noise (σ² per unit time), so the chain's heading variance is too "
                       f"large there (Δθ = {grid.dtheta:.3g} rad, jumps of {int(cells)} cells at h = {grid.h:g} mm): "
-                      "use more headings (n_theta) or a larger h", HeadingResolutionWarning, stacklevel=2)
+                      "use more headings (n_theta) or a larger h")
     rates[:, w] = np.maximum(rates[:, w] - 0.5 * spread, 0.0)
     rates[:, w + 1] = np.maximum(rates[:, w + 1] - 0.5 * spread, 0.0)
     # a node on the goal circle heading into the disc is in the goal: its row reads the goal value

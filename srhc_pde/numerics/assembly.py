@@ -33,14 +33,13 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import threading
-import warnings
 from dataclasses import dataclass
 from typing import Callable, Union
 
 import numpy as np
 import scipy.sparse as sp
 
-from ..core.errors import ArgumentError, GridError, HeadingResolutionWarning
+from ..core.errors import ArgumentError, GridError, heading_warnings
 from ..core.grid import GOAL, INTERIOR, WALL, Grid
 from .orderings import HeadingLevels
 from .stencil import Stencil, theta_rates
@@ -559,10 +558,9 @@ def _class_values(speed, omega, classes, n):
 @contextlib.contextmanager
 def level_warnings(n_theta: int, n_theta_fine: int):
     """Assembly of the level with ``n_theta`` headings: a coarse multigrid level only preconditions,
-    so its :class:`~srhc_pde.core.errors.HeadingResolutionWarning` is not the solution's and is dropped."""
-    with warnings.catch_warnings():
-        if n_theta != n_theta_fine:
-            warnings.simplefilter("ignore", HeadingResolutionWarning)
+    so its :class:`~srhc_pde.core.errors.HeadingResolutionWarning` is not the solution's and is dropped
+    (in this thread only: another may be assembling the grid's own level meanwhile)."""
+    with heading_warnings(n_theta == n_theta_fine):
         yield
 
 
@@ -631,6 +629,7 @@ class Discretization(HeadingLevels):
         self.classes = classes
         self.goal_value, self.wall_value = goal_value, wall_value
         self._systems: dict[int, LinearSystem] = {}
+        self._ahead: dict = {}  # n_theta → (dtype, Future of its LinearSystem): assemble_ahead
 
     def _coarse(self, value, n_theta: int):
         if callable(value) or np.ndim(value) == 0:
@@ -642,14 +641,36 @@ class Discretization(HeadingLevels):
     def system(self, n_theta: int | None = None) -> LinearSystem:
         """The assembled system at ``n_theta`` headings (default: the grid's); cached."""
         nt = self.level(n_theta)
+        self._settle(nt)
         if nt not in self._systems:
             self._systems[nt] = self._assemble(nt)
         return self._systems[nt]
+
+    def assemble_ahead(self, levels, dtype=np.float32) -> None:
+        """Start assembling these coarse levels' matrices (:meth:`operator` in ``dtype``) on a
+        second thread, so that they are written while this thread assembles the grid's own level:
+        most of an assembly is numpy work that lets other threads run. :meth:`operator` then waits
+        for its level's matrix (and raises what its assembly raised)."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        todo = [nt for nt in map(self.level, levels) if nt != self.grid.n_theta and nt not in self._ahead]
+        if not todo:
+            return
+        pool = ThreadPoolExecutor(1, thread_name_prefix="srhc-coarse-level")
+        for nt in todo:
+            self._ahead[nt] = (np.dtype(dtype), pool.submit(self._assemble, nt, dtype))
+        pool.shutdown(wait=False)
+
+    def _settle(self, nt: int) -> None:
+        """Wait for a level :meth:`assemble_ahead` is writing (its order is recorded at the end)."""
+        if nt in self._ahead:
+            self._ahead[nt][1].result()
 
     def level_unknowns(self, n_theta: int) -> np.ndarray:
         """The level's interior unknowns in its system's order, from the labels (a coarse level's
         system is not kept)."""
         nt = self.level(n_theta)
+        self._settle(nt)
         if nt in self._systems:
             return self._systems[nt].unknowns
         if nt not in self._orderings:
@@ -665,6 +686,10 @@ class Discretization(HeadingLevels):
         memory for the whole solve). The grid's own level keeps its cached system."""
         nt = self.level(n_theta)
         system = self._systems.get(nt) if nt == self.grid.n_theta else self._systems.pop(nt, None)
+        ahead = self._ahead.pop(nt, None)
+        if ahead is not None:
+            done = ahead[1].result()
+            system = done if system is None and ahead[0] == np.dtype(dtype) else system
         if system is None:
             system = self._assemble(nt, dtype)
         return system.A.astype(dtype, copy=False)
@@ -692,6 +717,7 @@ class Discretization(HeadingLevels):
         """The :class:`~srhc_pde.numerics.orderings.SweepLayout` of the level's system when it is in
         sweep order (rows from tables), None when it is in flat order."""
         nt = self.level(n_theta)
+        self._settle(nt)
         if nt not in self._orderings:
             self.system(nt)
         return self._orderings[nt]

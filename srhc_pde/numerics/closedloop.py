@@ -102,9 +102,10 @@ def prepare_closed_loop(field: Field, profile, model, commands: np.ndarray | Non
     t0 = time.perf_counter()
     family = Discretization(grid, labels, profile.speeds[c], sigma, omega=profile.rates[c], goal_value=DEFERRED,
                             scheme=field.meta.get("scheme", "upwind"), domain=field.domain, classes=c)
+    slv = make_solver(solver, **{"tol": CLOSED_LOOP_TOL, **solver_options})
+    slv.assemble_ahead(family)
     system = family.system()
     assembly_s = time.perf_counter() - t0
-    slv = make_solver(solver, **{"tol": CLOSED_LOOP_TOL, **solver_options})
     rate = np.where(cmd >= 0, profile.rates[np.maximum(cmd, 0)], 0.0)
     meta = {"model": model.describe(), "scheme": field.meta.get("scheme"), "profile": profile.name}
     problem = ClosedLoopProblem(field.domain, grid, labels, rate, meta, family, system, slv, assembly_s)

@@ -15,7 +15,7 @@ from ..core.grid import Grid, classify_nodes
 from ..core.model import DubinsModel
 from .assembly import SCHEMES, Discretization, GoalValue
 from ..core.patch import GoalPatch
-from .goalpatch import edge_values, patch_domain
+from .goalpatch import edge_values, patch_domain, patch_start
 from .solvers import make_solver
 
 __all__ = ["solve_field", "add_goal_patch", "goal_patch_grid", "default_resolution", "make_grid", "DEFAULT_SCHEME", "DEFAULT_H", "DEFAULT_N_THETA", "MAX_PRINCIPLE_TOL"]
@@ -175,23 +175,31 @@ def _add_patch(field: Field, model: DubinsModel, goal_patch: GoalPatch, where, s
     pd, pgrid = where
     say(f"goal patch: h = {goal_patch.h:g} mm within {goal_patch.margin:g} mm of the goal")
     field = dataclasses.replace(field, patch=None, goal_patch=None)  # a patch already there is replaced, not used
-    patch = _solve_pde(pd, model, pgrid, field.meta["scheme"], slv, say, wall_value=edge_values(field))
+    patch = _solve_pde(pd, model, pgrid, field.meta["scheme"], slv, say, wall_value=edge_values(field), start=field)
     return dataclasses.replace(field, patch=patch, goal_patch=goal_patch)
 
 
 def _solve_pde(domain: Domain, model: DubinsModel, grid: Grid, scheme: str, slv, say,
-               wall_value: GoalValue = 0.0) -> Field:
-    """The PDE solve of :func:`solve_field` on one grid (``wall_value``: data beyond the walls)."""
+               wall_value: GoalValue = 0.0, start: Field | None = None) -> Field:
+    """The PDE solve of :func:`solve_field` on one grid (``wall_value``: data beyond the walls).
+
+    ``start``: an enclosing field (a goal patch's). Its g starts the solve (4 → 3 steps for the
+    left domain's 0.25 mm patch), and the coarse levels are assembled beside the patch's own
+    (:meth:`~srhc_pde.numerics.solvers.Solver.assemble_ahead`; a patch's peak is not a solve's)."""
     t0 = time.perf_counter()
     labels = classify_nodes(grid, domain)
     sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
     family = Discretization(grid, labels, model.v, sigma, scheme=scheme, domain=domain, wall_value=wall_value)
+    if start is not None:
+        slv.assemble_ahead(family)
     system = family.system()
     assembly_s = time.perf_counter() - t0
+    x0 = None if start is None else patch_start(start, grid, system.unknowns)
     n = system.A.shape[0]
     say(f"assembled {n:,} unknowns ({system.A.nnz:,} nonzeros) in {assembly_s:.2f} s; solving with "
         f"{slv.resolved_name(n, family)}")
-    p, stats = slv(system.A, system.b, family=family)
+    p, stats = slv(system.A, system.b, x0=x0, family=family)
+    del x0
     violation = float(max(0.0, -p.min(), p.max() - 1.0))
     allowance = MAX_PRINCIPLE_TOL + 10 * getattr(slv, "tol", 0.0)
     if violation > allowance:

@@ -104,6 +104,18 @@ class Solver:
             return "angular" if family is not None else "sweep"
         return self.name
 
+    def assemble_ahead(self, family) -> None:
+        """Start assembling the coarse levels that :meth:`setup` will need for the angular solver
+        on a second thread (:meth:`~srhc_pde.numerics.assembly.Discretization.assemble_ahead`),
+        before ``family.system()`` assembles the grid's own level on this one: the set-up then
+        waits for what is left of them. It costs the memory of both assemblies at once (the left
+        field: a 365 MB peak against 302 MB, at 0.89× the time), so the field solves, whose peak
+        is the solve's, do not use it; closed loops do."""
+        from .sweeps import COARSE_DTYPE, coarse_levels
+
+        if self.name in ("auto", "angular") and family.grid.size > self.direct_limit:
+            family.assemble_ahead(coarse_levels(family.n_theta, self.coarsest), COARSE_DTYPE)
+
     def setup(self, A, family: MultigridFamily | None = None):
         """The preconditioner (hierarchy) for ``A``, with ``setup_s`` set on it; None for ``direct``."""
         from .sweeps import AngularMultigrid, SweepPreconditioner

@@ -26,7 +26,7 @@ import numpy as np
 from .orderings import MultigridFamily
 
 __all__ = ["SweepSmoother", "QuadrantSmoother", "KrylovPreconditioner", "SweepPreconditioner", "AngularMultigrid",
-           "norm", "residual_vector"]
+           "coarse_levels", "COARSE_DTYPE", "norm", "residual_vector"]
 
 
 def norm(v: np.ndarray) -> float:
@@ -259,6 +259,20 @@ class SweepPreconditioner(KrylovPreconditioner):
         return self.smoother.smooth(np.zeros(self.smoother.n), np.ascontiguousarray(r, dtype=float))
 
 
+#: The coarse levels' matrices and vectors (:class:`AngularMultigrid`).
+COARSE_DTYPE = np.float32
+
+
+def coarse_levels(n_theta: int, coarsest: int = 32) -> list[int]:
+    """The heading counts of the coarse levels :class:`AngularMultigrid` sets up below ``n_theta``:
+    halved while even and not under ``coarsest`` (nor 4)."""
+    out = []
+    while n_theta % 2 == 0 and n_theta // 2 >= max(coarsest, 4):
+        n_theta //= 2
+        out.append(n_theta)
+    return out
+
+
 class AngularMultigrid(KrylovPreconditioner):
     """Angular multigrid V-cycle (see the module docstring) as a GMRES preconditioner.
 
@@ -283,15 +297,14 @@ class AngularMultigrid(KrylovPreconditioner):
     """
 
     def __init__(self, A, n_theta: int, family: MultigridFamily, coarsest: int = 32, coarse_sweeps: int = 3,
-                 coarse_dtype=np.float32):
+                 coarse_dtype=COARSE_DTYPE):
         self.levels = [(n_theta, QuadrantSmoother(A, family.quadrant_ordering(n_theta)))]
         self.family = family
         self.coarse_sweeps = coarse_sweeps
         self.coarse_dtype = coarse_dtype
         self.A = self.levels[0][1].A
-        while n_theta % 2 == 0 and n_theta // 2 >= max(coarsest, 4):
-            n_theta //= 2
-            self._add_level(n_theta)
+        for nt in coarse_levels(n_theta, coarsest):
+            self._add_level(nt)
 
     def _add_level(self, nt: int) -> None:
         A = self.family.operator(nt, self.coarse_dtype)
