@@ -25,6 +25,8 @@ with this tree's, and prints the ratio of the median totals.
         --domains straight left right validation/room.toml --against /tmp/before
     python -m validation.bench_solve --levels 1:64 --schemes aligned --goal-patch 0.25 \
         --against . --json validation/results/bench_goal_patch.json   # the patch's cost and accuracy
+    python -m validation.bench_solve --levels 1:64 --schemes aligned --goal-patch 0.25 --patch-against \
+        --against /tmp/before                                     # the patch's cost, A/B
 """
 
 from __future__ import annotations
@@ -128,7 +130,10 @@ def main(argv=None) -> int:
                    help="source tree of another commit (e.g. a git worktree): its cases alternate with this tree's "
                         "in the same run and the table gives this tree's median total over that tree's")
     p.add_argument("--goal-patch", type=float, default=None, metavar="MM",
-                   help="give every field a goal patch of this spacing (timed in the total; this tree only)")
+                   help="give every field a goal patch of this spacing (timed in the total; this tree only, "
+                        "unless --patch-against)")
+    p.add_argument("--patch-against", action="store_true",
+                   help="give the --against tree's fields the goal patch too (to compare the patch's cost)")
     p.add_argument("--json", default=str(RESULTS / "bench_solve.json"))
     p.add_argument("--case", nargs=5, metavar=("DOMAIN", "H", "NTHETA", "SCHEME", "SOLVER"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -151,7 +156,8 @@ def main(argv=None) -> int:
                 for _ in range(args.repeat):
                     for name, tree in trees:  # alternating, so both trees see the same machine load
                         runs[name].append(_run_subprocess(tree, [domain, h, n, scheme, args.solver], args.tol,
-                                                          args.goal_patch if name == "this" else None))
+                                                          args.goal_patch if name == "this" or args.patch_against
+                                                          else None))
                         if runs[name][-1] is None:
                             return 1
                 for name, _ in trees:
@@ -165,7 +171,7 @@ def main(argv=None) -> int:
     print(f"solver {args.solver}, {machine()}")
     print(table([r for r in rows if r["tree"] == "this"]))
     result = stamp("bench_solve", {"tol": args.tol, "date": time.strftime("%Y-%m-%d %H:%M:%S"), "repeat": args.repeat,
-                                   "goal_patch": args.goal_patch, "rows": rows})
+                                   "goal_patch": args.goal_patch, "patch_against": args.patch_against, "rows": rows})
     if args.against:
         result.update(against=str(trees[1][1]), against_commit=commit(trees[1][1]), ratios=ratios)
     write_json(args.json, result)

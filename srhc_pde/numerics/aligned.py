@@ -139,10 +139,10 @@ def aligned_stencil(grid: Grid, labels: np.ndarray, unknowns: np.ndarray, *, spe
     # the landing's heading interpolation already spreads θ: take that variance off the diffusion
     clipped = float(np.mean(0.5 * spread > rates[:, w])) if n else 0.0
     if clipped > 0.01:
-        warn_heading_resolution(f"aligned scheme: at {clipped:.0%} of the rows the landing's interpolation between headings "
-                      f"spreads θ more than the noise (σ² per unit time), so the chain's heading variance is too "
-                      f"large there (Δθ = {grid.dtheta:.3g} rad, jumps of {int(cells)} cells at h = {grid.h:g} mm): "
-                      "use more headings (n_theta) or a larger h")
+        warn_heading_resolution(f"aligned scheme: at {clipped:.0%} of the rows the landing's interpolation between "
+                                f"headings spreads θ more than the noise (σ² per unit time), so the chain's heading "
+                                f"variance is too large there (Δθ = {grid.dtheta:.3g} rad, jumps of {int(cells)} cells "
+                                f"at h = {grid.h:g} mm): use more headings (n_theta) or a larger h")
     rates[:, w] = np.maximum(rates[:, w] - 0.5 * spread, 0.0)
     rates[:, w + 1] = np.maximum(rates[:, w + 1] - 0.5 * spread, 0.0)
     # a node on the goal circle heading into the disc is in the goal: its row reads the goal value

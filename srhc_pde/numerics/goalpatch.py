@@ -62,31 +62,27 @@ def patch_start(field, grid, unknowns: np.ndarray) -> np.ndarray:
     unknowns): the patch's planar nodes are interpolated once for all headings, then read.
     """
     with small_pages():  # (fresh arrays written once: assembly.small_pages)
-        return _start(field, grid, unknowns)
-
-
-def _start(field, grid, unknowns):
-    fg = field.grid
-    planar, k = np.divmod(np.asarray(unknowns), grid.n_theta)
-    used = np.zeros(grid.nx * grid.ny, dtype=bool)
-    used[planar] = True
-    nodes = np.flatnonzero(used)
-    xy = np.column_stack([grid.x[nodes // grid.ny], grid.y[nodes % grid.ny]])
-    i, j, _, tx, ty, _ = fg.cells(np.column_stack([xy, np.zeros(len(xy))]))
-    rows = np.zeros((len(nodes), fg.n_theta))  # the used planar nodes, every heading of g
-    for di, wx in ((0, 1 - tx), (1, tx)):
-        for dj, wy in ((0, 1 - ty), (1, ty)):
-            rows += (wx * wy)[:, None] * field.g[i + di, j + dj]
-    rows = rows.ravel()
-    rank = np.cumsum(used) - 1  # planar node → its row
-    at = rank[planar] * fg.n_theta
-    if fg.n_theta % grid.n_theta == 0:  # the patch's headings are among g's
-        at += k * (fg.n_theta // grid.n_theta)
-        out = rows[at]
-    else:
-        ft = k * (fg.n_theta / grid.n_theta)
-        k0 = np.floor(ft).astype(np.int64)
-        t = ft - k0
-        out = (1 - t) * rows[at + k0 % fg.n_theta]
-        out += t * rows[at + (k0 + 1) % fg.n_theta]
-    return np.clip(out, 0.0, 1.0, out=out)
+        fg = field.grid
+        planar, k = np.divmod(np.asarray(unknowns), grid.n_theta)
+        used = np.zeros(grid.nx * grid.ny, dtype=bool)
+        used[planar] = True
+        nodes = np.flatnonzero(used)
+        xy = np.column_stack([grid.x[nodes // grid.ny], grid.y[nodes % grid.ny]])
+        i, j, _, tx, ty, _ = fg.cells(np.column_stack([xy, np.zeros(len(xy))]))
+        rows = np.zeros((len(nodes), fg.n_theta))  # the used planar nodes, every heading of g
+        for di, wx in ((0, 1 - tx), (1, tx)):
+            for dj, wy in ((0, 1 - ty), (1, ty)):
+                rows += (wx * wy)[:, None] * field.g[i + di, j + dj]
+        rows = rows.ravel()
+        rank = np.cumsum(used) - 1  # planar node → its row
+        at = rank[planar] * fg.n_theta
+        if fg.n_theta % grid.n_theta == 0:  # the patch's headings are among g's
+            at += k * (fg.n_theta // grid.n_theta)
+            out = rows[at]
+        else:
+            ft = k * (fg.n_theta / grid.n_theta)
+            k0 = np.floor(ft).astype(np.int64)
+            t = ft - k0
+            out = (1 - t) * rows[at + k0 % fg.n_theta]
+            out += t * rows[at + (k0 + 1) % fg.n_theta]
+        return np.clip(out, 0.0, 1.0, out=out)
