@@ -484,8 +484,9 @@ def test_a_coarse_level_assembled_on_another_thread_silences_only_its_own_headin
 
 
 @pytest.mark.parametrize("tables", [None, False])
-def test_coarse_levels_assembled_ahead_are_the_levels_assembled_in_turn(domains, model, tables):
-    """Discretization.assemble_ahead writes the coarse levels on a second thread; operator,
+def test_coarse_levels_assembled_ahead_are_the_levels_assembled_in_turn(domains, model, tables, monkeypatch):
+    """Discretization.assemble_ahead writes the coarse levels on a second thread (where the process
+    has two: SRHC_PDE_THREADS here); operator,
     sweep_order and level_unknowns then give exactly what assembling them in turn gives, and the
     solve is the same to the last bit."""
     from srhc_pde.numerics.assembly import Discretization
@@ -497,6 +498,10 @@ def test_coarse_levels_assembled_ahead_are_the_levels_assembled_in_turn(domains,
     fams = [Discretization(grid, labels, model.v, model.sigma, scheme="aligned", domain=d, from_tables=tables)
             for _ in range(2)]
     slv = make_solver("angular", coarsest=8)
+    monkeypatch.setenv("SRHC_PDE_THREADS", "1")
+    slv.assemble_ahead(fams[0])
+    assert not fams[0]._ahead  # one thread: the levels are assembled in turn, by the set-up
+    monkeypatch.setenv("SRHC_PDE_THREADS", "2")
     slv.assemble_ahead(fams[0])
     assert sorted(fams[0]._ahead) == [8, 16]
     xs = []

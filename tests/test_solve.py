@@ -243,3 +243,27 @@ def test_the_kernel_falls_back_to_importing_pyamg(monkeypatch):
         assert sweeps.gauss_seidel() is amg_core.gauss_seidel
     finally:
         sweeps.gauss_seidel.cache_clear()
+
+
+def _threads(_job):
+    from srhc_pde.parallel import solve_threads
+
+    return solve_threads()
+
+
+def test_a_solve_takes_a_second_thread_only_where_the_process_has_the_cores(monkeypatch):
+    """solve_threads: the environment variable when set (a bad value is an error naming it), else
+    the CPUs the process may use; the package's process pools give each worker one thread, so a
+    closed loop there assembles its coarse levels in turn (Solver.assemble_ahead)."""
+    from srhc_pde.core.errors import ArgumentError
+    from srhc_pde.parallel import THREADS_ENV, run_tasks, solve_threads
+
+    monkeypatch.setenv(THREADS_ENV, "3")
+    assert solve_threads() == 3
+    monkeypatch.setenv(THREADS_ENV, "many")
+    with pytest.raises(ArgumentError, match=f"{THREADS_ENV}='many'"):
+        solve_threads()
+    monkeypatch.delenv(THREADS_ENV)
+    assert solve_threads() == len(__import__("os").sched_getaffinity(0))
+    assert list(run_tasks(_threads, [0, 1], workers=2)) == [1, 1]
+    assert THREADS_ENV not in __import__("os").environ  # (the pool's workers only)

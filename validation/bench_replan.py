@@ -240,7 +240,9 @@ def _plan_index(ctrl, base) -> int:
 def _spread(cfg, kind, runs, workers, seed0):
     seeds = np.arange(seed0, seed0 + runs)
     parts = [(cfg, kind, list(seeds[k::workers])) for k in range(workers)]
-    with ProcessPoolExecutor(workers) as pool:
+    from srhc_pde.parallel import one_thread_each
+
+    with ProcessPoolExecutor(workers, initializer=one_thread_each) as pool:
         results = list(pool.map(_runs, parts))
     rows = sorted((row for part, _ in results for row in part), key=lambda row: row["seed"])
     counts = {key: sum(c[key] for _, c in results) for key in results[0][1]}

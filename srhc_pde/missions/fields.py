@@ -192,8 +192,10 @@ class _ChainPipeline:
     def __init__(self, order, args, poses):
         from concurrent.futures import ProcessPoolExecutor
 
+        from ..parallel import one_thread_each
+
         self.order, self.args, self.poses = list(order), args, poses
-        self.pools = [ProcessPoolExecutor(max_workers=1), ProcessPoolExecutor(max_workers=1)]
+        self.pools = [ProcessPoolExecutor(max_workers=1, initializer=one_thread_each) for _ in range(2)]
         self.slot = {i: k % 2 for k, i in enumerate(self.order)}
         self.prepared: dict = {}  # leg → futures of its assembly (its goal states) and its set-up
         self.finishing: dict = {}  # leg → future of its solve

@@ -108,12 +108,16 @@ class Solver:
         """Start assembling the coarse levels that :meth:`setup` will need for the angular solver
         on a second thread (:meth:`~srhc_pde.numerics.assembly.Discretization.assemble_ahead`),
         before ``family.system()`` assembles the grid's own level on this one: the set-up then
-        waits for what is left of them. It costs the memory of both assemblies at once (the left
-        field: a 365 MB peak against 302 MB, at 0.89× the time), so the field solves, whose peak
-        is the solve's, do not use it; closed loops do."""
+        waits for what is left of them. Not where this process has one thread to itself
+        (:func:`~srhc_pde.parallel.solve_threads`: the package's process pools, where it slowed
+        the slalom's chained closed loops on two workers from 17.4 to 23.6 s). It costs the
+        memory of both assemblies at once (the left field: a 365 MB peak against 302 MB, at
+        0.89× the time), so the field solves, whose peak is the solve's, do not use it; closed
+        loops and goal patches do."""
+        from ..parallel import solve_threads
         from .sweeps import COARSE_DTYPE, coarse_levels
 
-        if self.name in ("auto", "angular") and family.grid.size > self.direct_limit:
+        if self.name in ("auto", "angular") and family.grid.size > self.direct_limit and solve_threads() >= 2:
             family.assemble_ahead(coarse_levels(family.n_theta, self.coarsest), COARSE_DTYPE)
 
     def setup(self, A, family: MultigridFamily | None = None):
