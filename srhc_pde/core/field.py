@@ -53,8 +53,11 @@ def omega_from_g(g: np.ndarray, sigma2: np.ndarray | float, dtheta: float) -> np
     """Node values of ω* = σ² ∂θ log g for ``g`` of shape ``(..., nθ)`` (see module docstring)."""
     logg = np.maximum(g, G_FLOOR)
     np.log(logg, out=logg)
-    out = np.roll(logg, -1, axis=-1)
-    out -= np.roll(logg, 1, axis=-1)
+    nt = logg.shape[-1]
+    out = np.empty_like(logg)  # log g(θ+Δθ) − log g(θ−Δθ), periodic, without np.roll's two full copies
+    np.subtract(logg[..., 2:], logg[..., :-2], out=out[..., 1:-1])
+    out[..., 0] = logg[..., 1 % nt] - logg[..., -1]
+    out[..., -1] = logg[..., 0] - logg[..., (nt - 2) % nt]
     del logg
     if np.ndim(sigma2) == 0:
         out *= sigma2
