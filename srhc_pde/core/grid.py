@@ -196,6 +196,35 @@ class Grid:
                     out += w * wt * values[i + di, j + dj, (k + dk) % gr.n_theta]
         return out
 
+    def resample(self, values: np.ndarray, grid: "Grid", nodes: np.ndarray | None = None) -> np.ndarray:
+        """The node array ``values (nx, ny, nθ)`` of this grid at the nodes of another ``grid``
+        (flat indices ``nodes``, any order; default all, flat order): bilinear in (x, y) and
+        linear in θ, as :meth:`interpolate`, but with the planar weights worked out once per
+        planar node of ``grid`` for all headings (an initial guess on a finer or coarser grid:
+        3.7 M nodes in 0.1–0.2 s against 2–3 s for the states one by one)."""
+        nt = self.n_theta
+        planar, k = np.divmod(np.arange(grid.size) if nodes is None else np.asarray(nodes), grid.n_theta)
+        used = np.zeros(grid.nx * grid.ny, dtype=bool)
+        used[planar] = True
+        at = np.flatnonzero(used)
+        i, j, _, tx, ty, _ = self.cells(np.column_stack([grid.x[at // grid.ny], grid.y[at % grid.ny],
+                                                         np.zeros(len(at))]))
+        rows = np.zeros((len(at), nt))  # the planar nodes in use, at every heading of this grid
+        for di, wx in ((0, 1 - tx), (1, tx)):
+            for dj, wy in ((0, 1 - ty), (1, ty)):
+                rows += (wx * wy)[:, None] * values[i + di, j + dj]
+        rows = rows.ravel()
+        first = (np.cumsum(used) - 1)[planar] * nt  # each node's row
+        if nt % grid.n_theta == 0:  # its headings are among this grid's
+            first += k * (nt // grid.n_theta)
+            return rows[first]
+        ft = k * (nt / grid.n_theta)
+        k0 = np.floor(ft).astype(np.int64)
+        t = ft - k0
+        out = (1 - t) * rows[first + k0 % nt]
+        out += t * rows[first + (k0 + 1) % nt]
+        return out
+
     def cell(self, x: float, y: float, theta: float):
         """:meth:`cells` for one state, in plain Python floats (the control loop's path), with the
         same operations, so the two agree to the last bit."""

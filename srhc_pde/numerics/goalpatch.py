@@ -55,34 +55,12 @@ def edge_values(field):
 
 def patch_start(field, grid, unknowns: np.ndarray) -> np.ndarray:
     """The patch solve's first iterate: ``field``'s g at the patch ``grid``'s ``unknowns`` (flat
-    node numbers, in the system's order), bilinear in (x, y) and linear in θ.
+    node numbers, in the system's order), bilinear in (x, y) and linear in θ
+    (:meth:`~srhc_pde.core.grid.Grid.resample`).
 
     Only the solve's starting point, so not :meth:`~srhc_pde.core.field.Field.probability`'s
     finer interpolation (its look-ahead near walls cost 2.9 s for the left patch's 3.7 M
-    unknowns): the patch's planar nodes are interpolated once for all headings, then read.
-    """
+    unknowns)."""
     with small_pages():  # (fresh arrays written once: assembly.small_pages)
-        fg = field.grid
-        planar, k = np.divmod(np.asarray(unknowns), grid.n_theta)
-        used = np.zeros(grid.nx * grid.ny, dtype=bool)
-        used[planar] = True
-        nodes = np.flatnonzero(used)
-        xy = np.column_stack([grid.x[nodes // grid.ny], grid.y[nodes % grid.ny]])
-        i, j, _, tx, ty, _ = fg.cells(np.column_stack([xy, np.zeros(len(xy))]))
-        rows = np.zeros((len(nodes), fg.n_theta))  # the used planar nodes, every heading of g
-        for di, wx in ((0, 1 - tx), (1, tx)):
-            for dj, wy in ((0, 1 - ty), (1, ty)):
-                rows += (wx * wy)[:, None] * field.g[i + di, j + dj]
-        rows = rows.ravel()
-        rank = np.cumsum(used) - 1  # planar node → its row
-        at = rank[planar] * fg.n_theta
-        if fg.n_theta % grid.n_theta == 0:  # the patch's headings are among g's
-            at += k * (fg.n_theta // grid.n_theta)
-            out = rows[at]
-        else:
-            ft = k * (fg.n_theta / grid.n_theta)
-            k0 = np.floor(ft).astype(np.int64)
-            t = ft - k0
-            out = (1 - t) * rows[at + k0 % fg.n_theta]
-            out += t * rows[at + (k0 + 1) % fg.n_theta]
+        out = field.grid.resample(field.g, grid, unknowns)
         return np.clip(out, 0.0, 1.0, out=out)
