@@ -22,7 +22,8 @@ def slow():
 
 @pytest.fixture(scope="module")
 def best(medium_fields, slow, model):
-    return {n: best_policy(medium_fields[n], slow, model) for n in ("left", "right")}
+    """Success alone (no clock), whose p* the properties below are of."""
+    return {n: best_policy(medium_fields[n], slow, model, discount=0.0) for n in ("left", "right")}
 
 
 def test_converges_monotonically(best, coarse_fields, slow, model):
@@ -33,7 +34,7 @@ def test_converges_monotonically(best, coarse_fields, slow, model):
         assert changed[-1] == 0 and changed[0] > 0
     # exact policy iteration never lowers a value; solved to 1e-12 the decrease is round-off (at the
     # default tol it is the solver's algebraic error, measured up to ~50x the relative residual)
-    it = best_policy(coarse_fields["left"], slow, model, tol=1e-12).meta["policy_iteration"]
+    it = best_policy(coarse_fields["left"], slow, model, tol=1e-12, discount=0.0).meta["policy_iteration"]
     assert it["converged"] and it["iterations"] >= 3
     assert it["min_value_increase"] > -10 * 1e-12
 
@@ -51,7 +52,7 @@ def test_single_command_reduces_to_the_linear_solve(coarse_fields, model):
     only = RobotProfile("one", (CommandSpec("Go", -np.inf, np.inf, True, True, (1, 1), 0.1, 15.0),))
     f = coarse_fields["straight"]
     # both solved to a 1e-12 stop: the same discrete solution (their solvers' hierarchies differ)
-    pf = best_policy(f, only, model, tol=1e-12)
+    pf = best_policy(f, only, model, tol=1e-12, discount=0.0)
     lin = closed_loop_field(f, only, model, commands=np.zeros(f.grid.shape, int), tol=1e-12)
     assert pf.meta["policy_iteration"]["iterations"] == 1
     assert np.allclose(pf.g, lin.g, rtol=0, atol=1e-10)
@@ -160,3 +161,46 @@ def test_optimistic_evaluations_give_the_exact_iterations_policy(medium_fields, 
     assert np.abs(fast.g - exact.g).max() < 1e-8
     inside = exact.policy >= 0
     assert (fast.policy == exact.policy)[inside & (exact.g > 1e-6)].mean() > 0.9999  # ties may break either way
+
+
+def test_a_loose_evaluation_that_changes_nothing_tightens_the_next(medium_fields, slow, model, monkeypatch):
+    """A loose evaluation after which no node changes command is only a fixed point of the loose
+    values: the next evaluation is LOOSE_STEP times tighter (not exact at once), and the iteration
+    still ends on an exact one that changes nothing, at the exact iterations' values."""
+    from srhc_pde.numerics import policy
+
+    f = medium_fields["left"]
+    exact = best_policy(f, slow, model, optimistic=None, coarse_start=False, tol=1e-12)
+    monkeypatch.setattr(policy, "OPTIMISTIC_UNTIL", 0.0)  # loose until a loose fixed point, then the ladder
+    run = best_policy(f, slow, model, coarse_start=False, tol=1e-12, optimistic=1e-2)
+    hist = run.meta["policy_iteration"]["history"]
+    loose = [h for h in hist if not h["exact"]]
+    steps = [(a, b) for a, b in zip(hist, hist[1:]) if not a["exact"] and a["changed"] == 0]
+    assert steps, [(h["changed"], h["tol"]) for h in hist]
+    for a, b in steps:
+        assert b["tol"] == pytest.approx(a["tol"] * policy.LOOSE_STEP) or (b["exact"] and b["tol"] == 1e-12)
+    assert loose[0]["tol"] == 1e-2 and min(h["tol"] for h in loose) < 1e-2
+    assert hist[-1]["exact"] and hist[-1]["changed"] == 0
+    assert np.abs(run.g - exact.g).max() < 1e-8
+
+
+def test_the_policys_clock_costs_little_success_and_the_iterations_path_does_not_matter(medium_fields, slow, model):
+    """With the clock (POLICY_DISCOUNT) the policy found succeeds (its g, evaluated without the
+    clock) within the clock's rate times a leg's time of the success-only p*, never above it; a
+    faster clock trades more success for time; and the default's values are the same whichever
+    way the iteration goes (loose or exact evaluations)."""
+    from srhc_pde.core.errors import ArgumentError
+    from srhc_pde.numerics.policy import POLICY_DISCOUNT
+
+    f = medium_fields["left"]
+    free = best_policy(f, slow, model, discount=0.0, coarse_start=False, tol=1e-12)  # (algebraic error ≪ 1e-7)
+    timed = best_policy(f, slow, model, coarse_start=False, tol=1e-12)
+    faster = best_policy(f, slow, model, discount=1e-2, coarse_start=False, tol=1e-12)
+    assert timed.meta["discount"] == POLICY_DISCOUNT and free.meta["discount"] == 0.0
+    gap, gap_faster = free.g - timed.g, free.g - faster.g
+    assert gap.min() > -1e-7 and gap.max() < POLICY_DISCOUNT * 600.0  # (a 250 mm leg at 20 mm/s: far under 600 s)
+    assert gap_faster.min() > -1e-7 and gap_faster.max() > 10 * max(gap.max(), 1e-7)
+    other = best_policy(f, slow, model, coarse_start=False, optimistic=None, tol=1e-12)
+    assert np.abs(other.g - timed.g).max() < 1e-6
+    with pytest.raises(ArgumentError, match="discount"):
+        best_policy(f, slow, model, discount=-1.0)

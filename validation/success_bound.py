@@ -97,7 +97,7 @@ def bound(scenario: str, rule: str, h: float, n_theta: int, profile, model) -> d
     domain = room_domain(free, REQUESTS["clutter"][1], PlanSettings().goal_radius_mm, f"clutter-{scenario}-{rule}")
     t0 = time.perf_counter()
     field = solve_field(domain, model, h=h, n_theta=n_theta)
-    best = best_policy(field, profile, model)
+    best = best_policy(field, profile, model, discount=0.0)  # success alone: no time limit
     p = best.probability(states)
     pim = best.meta["policy_iteration"]
     return {"scenario": scenario, "rule": rule, "h": h, "n_theta": n_theta, "unknowns": field.stats["unknowns"],

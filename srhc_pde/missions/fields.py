@@ -245,20 +245,25 @@ def best_policy_legs(legs, profile, model, cache_dir=None, progress=None, chaine
     With ``chained`` (a mission's max-success controller) leg i's goal data are leg i+1's optimal
     success probability, so ``out[i]`` is the best probability of finishing the mission from leg
     i; otherwise every leg has goal value 1 (the best probability of finishing that leg alone).
-    The cache key covers the leg's field, the profile, the model, the scheme revision and, when
-    chained, every later leg's domain and placement.
+    The cache key covers the leg's field, the profile, the model, the scheme revision, the
+    policy's clock (:data:`~srhc_pde.numerics.policy.POLICY_DISCOUNT`) and, when chained, every
+    later leg's domain and placement.
     """
-    from ..numerics.policy import best_policy
+    from ..numerics.policy import POLICY_DISCOUNT, best_policy
 
     return _chain(legs, profile, model, cache_dir, progress, chained, "best", "best policy",
-                  lambda field, goal: best_policy(field, profile, model, goal_value=goal))
+                  lambda field, goal: best_policy(field, profile, model, goal_value=goal),
+                  extra=lambda i: (("discount", POLICY_DISCOUNT),))
 
 
 def best_policy_path(legs, i: int, profile, model, cache_dir=None, chained: bool = True) -> Path:
     """Where :func:`best_policy_legs` keeps leg i's best-policy field (whether it is there: is it
     solved already)."""
+    from ..numerics.policy import POLICY_DISCOUNT
+
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    return _chain_path(cache, "best", legs, i, _chain_key(legs, i, chained, profile, model))
+    return _chain_path(cache, "best", legs, i, _chain_key(legs, i, chained, profile, model,
+                                                          ("discount", POLICY_DISCOUNT)))
 
 
 def closed_loop_legs(legs, profile, model, cache_dir=None, progress=None, chained: bool = True, workers: int = 1,

@@ -34,7 +34,8 @@ import scipy.sparse as sp
 from ..core.field import Field
 from .orderings import HeadingLevels
 
-__all__ = ["best_policy", "PolicySystems", "OPTIMISTIC_UNTIL", "POLICY_COARSEST"]
+__all__ = ["best_policy", "PolicySystems", "OPTIMISTIC_UNTIL", "LOOSE_STEP", "POLICY_COARSEST",
+           "POLICY_DISCOUNT"]
 
 
 class PolicySystems(HeadingLevels):
@@ -46,10 +47,12 @@ class PolicySystems(HeadingLevels):
     system is a CSR row gather. ``system(n_theta)`` and ``quadrant_ordering(n_theta)`` make this a
     ``family`` for the angular multigrid solver, coarse levels taking the policy injected to
     ``n_theta`` headings as :class:`~srhc_pde.numerics.assembly.Discretization` does with coefficient arrays.
+    ``discount`` (1/s) is added to every row's diagonal: the rate of :func:`best_policy`'s clock.
     """
 
-    def __init__(self, grid, labels, profile, sigma, goal_value=1.0, scheme: str = "aligned", domain=None):
-        self.grid, self.labels, self.profile = grid, labels, profile
+    def __init__(self, grid, labels, profile, sigma, goal_value=1.0, scheme: str = "aligned", domain=None,
+                 discount: float = 0.0):
+        self.grid, self.labels, self.profile, self.discount = grid, labels, profile, float(discount)
         self.sigma, self.goal_value, self.scheme, self.domain = sigma, goal_value, scheme, domain
         self._stacked: dict[int, tuple] = {}
         self._order: dict[int, tuple | None] = {}  # each level's sweep ordering, None: flat order
@@ -79,6 +82,9 @@ class PolicySystems(HeadingLevels):
             systems, orders = assembled(None)
             if any(o is None for o in orders) and any(o is not None for o in orders):
                 systems, orders = assembled(False)
+            if self.discount:  # the clock's rate on every row's diagonal (each row has its entry there)
+                for system in systems:
+                    system.A.setdiag(system.A.diagonal() + self.discount)
             self._order[nt] = orders[0]
             self._stacked[nt] = (sp.vstack([s.A for s in systems], format="csr"),
                                  np.stack([s.b for s in systems]), systems[0])
@@ -129,7 +135,8 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver, so
     Returns the command of the nearest coarse node at every node (measured: 7 instead of 8 fine
     iterations on the left leg against :meth:`Field.command`'s best-corner rule, which is used
     where the nearest coarse node is not interior), the quantized ω* where both are undefined;
-    the coarse p* at every node (flat, the first solve's initial guess); and the coarse level's
+    the coarse p* at every node (flat, bilinear and linear in θ: the first solve's initial guess;
+    :meth:`Field.probability` took 2.9 s of the benchmark room's 33 s there); and the coarse level's
     iteration record in a list. ``(None, None, [])`` when the grid is too coarse (under 32
     headings, or a goal under two coarse cells)."""
     from ..core.errors import SrhcError
@@ -154,7 +161,8 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver, so
     off = c < 0
     c[off] = pc.command(q[off])
     c = c.reshape(grid.shape)
-    values = pc.probability(q)
+    del q
+    values = np.clip(pc.grid.resample(pc.g, grid), 0.0, 1.0)  # (a first guess: not Field.probability)
     pim = pc.meta["policy_iteration"]
     levels = [{"h": coarse.grid.h, "n_theta": coarse.grid.n_theta, "iterations": pim["iterations"],
                "changed": [r["changed"] for r in pim["history"]], "wall_s": pim["wall_s"]}]
@@ -170,14 +178,30 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver, so
 #: resolution 1–5 steps either way (27.5–31.7 s, within the machine's noise).
 POLICY_COARSEST = 8
 
+#: The rate (1/s) of :func:`best_policy`'s clock. Without one, p* ≈ 1 over open floor whatever
+#: the command, the commands there tie, and the policy the iteration ends at can circle: a robot
+#: flying a changed room's best policy (8 mm / 16 headings, a test's room) wandered until its
+#: 600 s ran out when the evaluations' tolerances changed the iteration's path. 1e-5 costs at
+#: most λ·E[T] of success (1e-3 for a 100 s leg) and separates a command one jump faster from the
+#: tie tolerance.
+POLICY_DISCOUNT = 1e-5
+
 #: ``best_policy``'s evaluations are loose (``optimistic``) while more than this fraction of the
 #: nodes change command in an iteration.
 OPTIMISTIC_UNTIL = 1e-3
 
+#: A loose evaluation after which no node changes command is a fixed point of the loose values
+#: only: the evaluations after it are this much tighter, still loose while many nodes change
+#: (until as tight as the solver's ``tol``). Measured on the benchmark room with the blocked
+#: scenario's box (4 mm / 32 headings, slow profile, no clock, scratch): exact evaluations from
+#: there took 8 of 12 iterations, 6 solver steps each while 280 000 nodes still changed command;
+#: with this ladder 2 of 13, 20 solver steps in all against 35.
+LOOSE_STEP = 1e-2
+
 
 def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20, initial=None,
                 progress=None, coarse_start: bool = True, solver: str = "auto", optimistic: float | None = 1e-3,
-                **solver_options) -> Field:
+                discount: float | None = None, **solver_options) -> Field:
     """Policy iteration for the success-maximizing command field on one leg.
 
     Parameters
@@ -203,15 +227,25 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
         multigrid's ``coarsest`` level :data:`POLICY_COARSEST` unless given.
     optimistic : float or None
         Relative residual of the evaluations while more than :data:`OPTIMISTIC_UNTIL` of the nodes
-        change command (when looser than the solver's ``tol``); from then on, and always for the
-        last, every evaluation is to ``tol``, and the iteration stops only after an exact one
-        changes nothing. None: every evaluation exact (p* then differs by up to 4.4e-7 and the
+        change command (when looser than the solver's ``tol``; :data:`LOOSE_STEP` times tighter
+        after each loose one that changes nothing); from then on, and always for the last, every
+        evaluation is to ``tol``, and the iteration stops only after an exact one changes
+        nothing. None: every evaluation exact (p* then differs by up to 4.4e-7 and the
         command at some tied nodes, measured).
+
+    discount : float, optional
+        Rate (1/s) of a clock that ends the run, default :data:`POLICY_DISCOUNT`: the policy
+        maximizes the probability of reaching the goal before a wall *and* before the clock, so
+        that where commands tie on success (open floor, where any command gets there in the end)
+        the faster way wins. 0: success alone, whatever the time (then the tie-breaks of the
+        iteration's path decide how directly the robot goes).
 
     Returns
     -------
     Field
-        ``g`` = p*, ``policy`` = the optimal command index per node, ``omega_nodes`` = that
+        ``g`` = p*, the success probability of the policy found (with a clock, evaluated without
+        it: at most the clock's rate times the mean time to the goal below the success-only
+        optimum), ``policy`` = the optimal command index per node, ``omega_nodes`` = that
         command's achieved rate; ``meta["policy_iteration"]`` has the iterations (and how many
         were exact), the number of nodes that changed command at each, and the values'
         monotonicity check (between successive exact evaluations).
@@ -224,12 +258,18 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
     grid, labels = field.grid, field.labels
     scheme = field.meta.get("scheme", "aligned")
     sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
-    family = PolicySystems(grid, labels, profile, sigma, goal_value, scheme, field.domain)
+    discount = POLICY_DISCOUNT if discount is None else float(discount)
+    if not (np.isfinite(discount) and discount >= 0):
+        from ..core.errors import ArgumentError
+
+        raise ArgumentError(f"discount must be a finite rate >= 0 (1/s), got {discount!r}")
+    family = PolicySystems(grid, labels, profile, sigma, goal_value, scheme, field.domain, discount)
     unknowns = family.stacked(grid.n_theta)[2].unknowns
     t0 = time.perf_counter()
     levels, guess = [], None
     if initial is None and coarse_start:
-        initial, guess, levels = _coarse_start(field, profile, model, goal_value, progress, solver, solver_options)
+        initial, guess, levels = _coarse_start(field, profile, model, goal_value, progress, solver,
+                                               {**solver_options, "discount": discount})
         if initial is not None:
             say(f"fine grid (h = {grid.h:g} mm, n_theta = {grid.n_theta}) from the coarse best policy")
     policy = node_commands(field, profile) if initial is None else np.asarray(initial)
@@ -261,22 +301,30 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
         improve = gains[rows, best] > current + tol
         changed = int(improve.sum())
         history.append({"iteration": it, "changed": changed, "solver_iterations": stats["iterations"],
-                        "residual": stats["residual"], "exact": exact})
+                        "residual": stats["residual"], "exact": exact, "tol": (slv if exact else loose).tol})
         say(f"policy iteration {it}{'' if exact else ' (loose)'}: {changed:,} nodes change command")
         if changed == 0 and exact:
             break
-        if loose is not None and changed <= OPTIMISTIC_UNTIL * len(pi):
+        if loose is not None and changed == 0 and loose.tol * LOOSE_STEP > slv.tol:
+            loose = make_solver(solver, **{**solver_options, "tol": loose.tol * LOOSE_STEP})
+        elif loose is not None and changed <= OPTIMISTIC_UNTIL * len(pi):
             loose = None  # few changes left: evaluate exactly from now on
         pi = np.where(improve, best, pi)
         n_exact += exact
         if n_exact >= max_iter:
             break
+    if discount:  # the success of the policy found, without the clock (p from the last one, + 1–3 steps)
+        A = system.A.copy()
+        A.setdiag(A.diagonal() - discount)
+        p, stats = slv(A, system.b, x0=p, family=family)
+        del A
     full_policy = np.full(grid.size, -1, dtype=np.int8)
     full_policy[unknowns] = pi
     full_policy = full_policy.reshape(grid.shape)
     g = np.clip(system.full(p), 0.0, 1.0).reshape(grid.shape)
     rate = np.where(full_policy >= 0, profile.rates[np.maximum(full_policy, 0)], 0.0)
     meta = {"model": model.describe(), "scheme": scheme, "profile": profile.name, "command_names": profile.names,
+            "discount": discount,
             "stats": {**stats, "assembly_s": 0.0},
             "policy_iteration": {"iterations": len(history), "exact_iterations": sum(h["exact"] for h in history),
                                  "converged": history[-1]["changed"] == 0 and history[-1]["exact"],
