@@ -19,6 +19,13 @@ those evaluations lead to is then improved with exact ones, so the result is the
 left leg at the default resolution, 95.7 s against 97.4 s on the benchmark room at 4 mm; from the
 quantized ω* (no coarse start) 74 s against 122 s on that room at 6 mm.
 
+Success alone does not price time: over open floor p* ≈ 1 whatever the command, so the commands
+there tie and the policy an iteration ends at may circle (a changed room's did, until its run's
+600 s ran out, once the evaluations' tolerances changed the iteration's path). By default the
+policy therefore maximizes the probability of reaching the goal before a wall and before an
+exponential clock of rate :data:`POLICY_DISCOUNT` (its rate added to every row's diagonal), and
+the policy found is then evaluated without the clock: ``g`` is its success probability.
+
 A row of the scheme depends only on its own node's coefficients, so every command's system is
 assembled once (per heading resolution of the angular multigrid) and a policy's system is a row
 gather from them (:class:`PolicySystems`): no assembly per iteration.
@@ -179,11 +186,12 @@ def _coarse_start(field: Field, profile, model, goal_value, progress, solver, so
 POLICY_COARSEST = 8
 
 #: The rate (1/s) of :func:`best_policy`'s clock. Without one, p* ≈ 1 over open floor whatever
-#: the command, the commands there tie, and the policy the iteration ends at can circle: a robot
-#: flying a changed room's best policy (8 mm / 16 headings, a test's room) wandered until its
-#: 600 s ran out when the evaluations' tolerances changed the iteration's path. 1e-5 costs at
-#: most λ·E[T] of success (1e-3 for a 100 s leg) and separates a command one jump faster from the
-#: tie tolerance.
+#: the command, the commands there tie, and the policy the iteration ends at can circle: flying
+#: a changed room's best policy (a test's 1.2 m room with a new box, 8 mm / 16 headings, octoroach,
+#: seed 5) the robot reached the goal in 92 s, and wandered until its 600 s ran out once the loose
+#: evaluations' tolerances (:data:`LOOSE_STEP`) changed the iteration's path; with this clock it
+#: arrived in 66 s both ways. The policy found gives up at most the rate times its mean time to
+#: the goal of success (1e-3 for 100 s).
 POLICY_DISCOUNT = 1e-5
 
 #: ``best_policy``'s evaluations are loose (``optimistic``) while more than this fraction of the
@@ -232,7 +240,6 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
         evaluation is to ``tol``, and the iteration stops only after an exact one changes
         nothing. None: every evaluation exact (p* then differs by up to 4.4e-7 and the
         command at some tied nodes, measured).
-
     discount : float, optional
         Rate (1/s) of a clock that ends the run, default :data:`POLICY_DISCOUNT`: the policy
         maximizes the probability of reaching the goal before a wall *and* before the clock, so
@@ -258,11 +265,13 @@ def best_policy(field: Field, profile, model, goal_value=1.0, max_iter: int = 20
     grid, labels = field.grid, field.labels
     scheme = field.meta.get("scheme", "aligned")
     sigma = model.sigma if model.sigma_is_constant else (lambda q: model.sigma_at(q[:, 0], q[:, 1], q[:, 2]))
-    discount = POLICY_DISCOUNT if discount is None else float(discount)
-    if not (np.isfinite(discount) and discount >= 0):
+    if discount is None:
+        discount = POLICY_DISCOUNT
+    if not (isinstance(discount, (int, float)) and np.isfinite(discount) and discount >= 0):
         from ..core.errors import ArgumentError
 
         raise ArgumentError(f"discount must be a finite rate >= 0 (1/s), got {discount!r}")
+    discount = float(discount)
     family = PolicySystems(grid, labels, profile, sigma, goal_value, scheme, field.domain, discount)
     unknowns = family.stacked(grid.n_theta)[2].unknowns
     t0 = time.perf_counter()
