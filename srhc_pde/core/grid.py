@@ -200,8 +200,8 @@ class Grid:
         """The node array ``values (nx, ny, nθ)`` of this grid at the nodes of another ``grid``
         (flat indices ``nodes``, any order; default all, flat order): bilinear in (x, y) and
         linear in θ, as :meth:`interpolate`, but with the planar weights worked out once per
-        planar node of ``grid`` for all headings (an initial guess on a finer or coarser grid:
-        3.7 M nodes in 0.1–0.2 s against 2–3 s for the states one by one)."""
+        planar node of ``grid`` for all headings (an initial guess on a finer or coarser grid: a
+        goal patch's 3.7 M nodes in 0.1–0.2 s, against 2.9 s for ``Field.probability`` there)."""
         nt = self.n_theta
         planar, k = np.divmod(np.arange(grid.size) if nodes is None else np.asarray(nodes), grid.n_theta)
         used = np.zeros(grid.nx * grid.ny, dtype=bool)
