@@ -249,21 +249,24 @@ def best_policy_legs(legs, profile, model, cache_dir=None, progress=None, chaine
     policy's clock (:data:`~srhc_pde.numerics.policy.POLICY_DISCOUNT`) and, when chained, every
     later leg's domain and placement.
     """
-    from ..numerics.policy import POLICY_DISCOUNT, best_policy
+    from ..numerics.policy import best_policy
 
     return _chain(legs, profile, model, cache_dir, progress, chained, "best", "best policy",
-                  lambda field, goal: best_policy(field, profile, model, goal_value=goal),
-                  extra=lambda i: (("discount", POLICY_DISCOUNT),))
+                  lambda field, goal: best_policy(field, profile, model, goal_value=goal), extra=_best_key)
 
 
 def best_policy_path(legs, i: int, profile, model, cache_dir=None, chained: bool = True) -> Path:
     """Where :func:`best_policy_legs` keeps leg i's best-policy field (whether it is there: is it
     solved already)."""
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    return _chain_path(cache, "best", legs, i, _chain_key(legs, i, chained, profile, model, *_best_key(i)))
+
+
+def _best_key(i):
+    """The best-policy fields' part of a leg's cache key beyond :func:`_chain_key`'s: the policy's clock."""
     from ..numerics.policy import POLICY_DISCOUNT
 
-    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    return _chain_path(cache, "best", legs, i, _chain_key(legs, i, chained, profile, model,
-                                                          ("discount", POLICY_DISCOUNT)))
+    return (("discount", POLICY_DISCOUNT),)
 
 
 def closed_loop_legs(legs, profile, model, cache_dir=None, progress=None, chained: bool = True, workers: int = 1,

@@ -117,7 +117,7 @@ class Solver:
         from ..parallel import solve_threads
         from .sweeps import COARSE_DTYPE, coarse_levels
 
-        if self.name in ("auto", "angular") and family.grid.size > self.direct_limit and solve_threads() >= 2:
+        if self.resolved_name(family.grid.size, family) == "angular" and solve_threads() >= 2:
             family.assemble_ahead(coarse_levels(family.n_theta, self.coarsest), COARSE_DTYPE)
 
     def setup(self, A, family: MultigridFamily | None = None):
